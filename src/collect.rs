@@ -1,0 +1,85 @@
+//! `deer collect`: run the vector env under a config's physics schedule with a uniform random policy
+//! and log every episode. (The learning `deer train` builds on the same loop.)
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{Context, Result};
+use serde_json::json;
+
+use crate::bench::random_actions;
+use crate::config::Config;
+use crate::env::{Env, StepBatch, VecEnv};
+use crate::rng::Rng;
+
+/// Create `out/<task>__<algo>__s<seed>__<unix time>/` and write the resolved config into it.
+pub fn make_run_dir(out: &Path, cfg: &Config, algo: &str) -> Result<PathBuf> {
+    let time = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)?
+        .as_secs();
+    let dir = out.join(format!("{}__{algo}__s{}__{time}", cfg.env.task, cfg.seed));
+    std::fs::create_dir_all(&dir).with_context(|| format!("creating run directory {}", dir.display()))?;
+    std::fs::write(dir.join("config.toml"), cfg.to_toml())?;
+    Ok(dir)
+}
+
+pub fn collect(cfg: &Config, out: &Path) -> Result<serde_json::Value> {
+    let dir = make_run_dir(out, cfg, "random")?;
+    let mut vec = VecEnv::new(
+        cfg.env.task,
+        cfg.env.num_envs,
+        cfg.seed,
+        cfg.env.threads,
+        cfg.env.schedule()?,
+    )?;
+    let probe = Env::new(cfg.env.task)?;
+    let mut rng = Rng::new(cfg.seed, 2);
+    let mut w = std::io::BufWriter::new(std::fs::File::create(dir.join("episodes.csv"))?);
+    writeln!(w, "global_step,env_id,return,length,phase")?;
+    let phases = vec.schedule().changes.len() + 1;
+    let (mut sums, mut counts) = (vec![0.0f64; phases], vec![0u64; phases]);
+    let mut batch = StepBatch::default();
+    let t0 = Instant::now();
+    let total = cfg.total_steps;
+    let mut next_report = total / 10;
+    while vec.global_step() < total {
+        let actions = random_actions(&probe, vec.num_envs(), 1, &mut rng).remove(0);
+        vec.step(&actions, &mut batch)?;
+        for e in &batch.episodes {
+            writeln!(
+                w,
+                "{},{},{},{},{}",
+                vec.global_step(),
+                e.env_id,
+                e.ret,
+                e.len,
+                e.phase
+            )?;
+            sums[e.phase as usize] += e.ret;
+            counts[e.phase as usize] += 1;
+        }
+        if vec.global_step() >= next_report {
+            let sps = vec.global_step() as f64 / t0.elapsed().as_secs_f64();
+            println!(
+                "step {:>9}/{total}  phase {:?}  episodes {}  SPS {sps:.0}",
+                vec.global_step(),
+                vec.phases().iter().max().unwrap(),
+                counts.iter().sum::<u64>()
+            );
+            next_report += (total / 10).max(1);
+        }
+    }
+    w.flush()?;
+    let wall = t0.elapsed().as_secs_f64();
+    let per_phase: Vec<_> = (0..phases)
+        .map(|p| json!({"phase": p, "episodes": counts[p], "mean_return": if counts[p] > 0 { sums[p] / counts[p] as f64 } else { f64::NAN }}))
+        .collect();
+    Ok(json!({
+        "run_dir": dir.display().to_string(),
+        "task": cfg.env.task.name(),
+        "env_steps": vec.global_step(),
+        "env_steps_per_s": vec.global_step() as f64 / wall,
+        "phases": per_phase,
+    }))
+}

@@ -1,0 +1,167 @@
+//! Experiment configs (TOML): serde structs that reject unknown keys, `--set key=value` overrides,
+//! and `validate()` with errors that name the field.
+
+use std::path::Path;
+
+use anyhow::{Context, Result, bail};
+use serde::{Deserialize, Serialize};
+
+use crate::env::{ApplyMode, PhysicsChange, PhysicsSchedule, Task};
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Config {
+    /// Experiment seed (env copies and policies derive their streams from it).
+    #[serde(default)]
+    pub seed: u64,
+    /// Total env steps, summed over copies (CleanRL's `total_timesteps`).
+    pub total_steps: u64,
+    pub env: EnvConfig,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EnvConfig {
+    pub task: Task,
+    /// Env copies stepped together.
+    #[serde(default = "default_num_envs")]
+    pub num_envs: usize,
+    /// rayon threads for stepping the copies (0 = one per core).
+    #[serde(default)]
+    pub threads: usize,
+    /// When a change reaches a running copy: "boundary" (its next episode) or "immediate".
+    #[serde(default)]
+    pub apply: ApplyMode,
+    /// The non-stationary schedule: `[[env.changes]]` with at_step, friction_scale, damping_scale.
+    #[serde(default)]
+    pub changes: Vec<PhysicsChange>,
+}
+
+fn default_num_envs() -> usize {
+    1
+}
+
+impl EnvConfig {
+    pub fn schedule(&self) -> Result<PhysicsSchedule> {
+        PhysicsSchedule::new(self.changes.clone(), self.apply)
+    }
+}
+
+impl Config {
+    /// Read a config file and apply `key=value` overrides (dotted keys, TOML values).
+    pub fn load(path: &Path, overrides: &[String]) -> Result<Config> {
+        let text =
+            std::fs::read_to_string(path).with_context(|| format!("reading config {}", path.display()))?;
+        Config::parse(&text, overrides).with_context(|| format!("config {}", path.display()))
+    }
+
+    pub fn parse(text: &str, overrides: &[String]) -> Result<Config> {
+        let mut value: toml::Table = toml::from_str(text)?;
+        for o in overrides {
+            apply_override(&mut value, o)?;
+        }
+        let cfg: Config = value.try_into()?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    pub fn validate(&self) -> Result<()> {
+        if self.total_steps == 0 {
+            bail!("total_steps must be at least 1");
+        }
+        if self.env.num_envs == 0 {
+            bail!("env.num_envs must be at least 1");
+        }
+        let schedule = self.env.schedule()?;
+        if let Some((i, c)) = schedule
+            .changes
+            .iter()
+            .enumerate()
+            .find(|(_, c)| c.at_step >= self.total_steps)
+        {
+            bail!(
+                "env.changes[{i}].at_step = {} is not before total_steps = {}",
+                c.at_step,
+                self.total_steps
+            );
+        }
+        Ok(())
+    }
+
+    pub fn to_toml(&self) -> String {
+        toml::to_string(self).expect("a config always serialises")
+    }
+}
+
+/// Set `a.b.c = value` in a TOML table; the value is parsed as TOML, else taken as a string.
+fn apply_override(table: &mut toml::Table, kv: &str) -> Result<()> {
+    let Some((key, raw)) = kv.split_once('=') else {
+        bail!("--set '{kv}': expected key=value (e.g. env.num_envs=8)");
+    };
+    let value: toml::Value = match toml::from_str::<toml::Table>(&format!("v = {}", raw.trim())) {
+        Ok(mut t) => t.remove("v").expect("parsed key"),
+        Err(_) => toml::Value::String(raw.trim().to_string()),
+    };
+    let parts: Vec<&str> = key.trim().split('.').collect();
+    let mut cur = table;
+    for p in &parts[..parts.len() - 1] {
+        cur = match cur
+            .entry(p.to_string())
+            .or_insert_with(|| toml::Value::Table(toml::Table::new()))
+        {
+            toml::Value::Table(t) => t,
+            _ => bail!("--set '{kv}': '{p}' is not a table"),
+        };
+    }
+    cur.insert(parts[parts.len() - 1].to_string(), value);
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const BASE: &str = "total_steps = 1000\n[env]\ntask = \"hopper-v4\"\nnum_envs = 2\n";
+
+    #[test]
+    fn parses_and_overrides() {
+        let c = Config::parse(BASE, &["env.num_envs=8".into(), "seed=3".into()]).unwrap();
+        assert_eq!(c.env.num_envs, 8);
+        assert_eq!(c.seed, 3);
+        assert_eq!(c.env.task, Task::Hopper);
+        let again = Config::parse(&c.to_toml(), &[]).unwrap();
+        assert_eq!(again, c);
+    }
+
+    #[test]
+    fn unknown_keys_and_tasks_list_valid_ones() {
+        let e = format!(
+            "{:#}",
+            Config::parse(&BASE.replace("num_envs", "num_env"), &[]).unwrap_err()
+        );
+        assert!(
+            e.contains("num_env") && e.contains("num_envs") && e.contains("threads"),
+            "{e}"
+        );
+        let e = format!(
+            "{:#}",
+            Config::parse(&BASE.replace("hopper-v4", "hoper"), &[]).unwrap_err()
+        );
+        assert!(e.contains("hopper-v4") && e.contains("ant-v4"), "{e}");
+    }
+
+    #[test]
+    fn bad_values_name_the_field() {
+        let e = format!(
+            "{:#}",
+            Config::parse(BASE, &["env.num_envs=0".into()]).unwrap_err()
+        );
+        assert!(e.contains("env.num_envs"), "{e}");
+        let late = format!("{BASE}[[env.changes]]\nat_step = 5000\nfriction_scale = 2.0\n");
+        let e = format!("{:#}", Config::parse(&late, &[]).unwrap_err());
+        assert!(e.contains("env.changes[0].at_step"), "{e}");
+        let bad = format!("{BASE}apply = \"later\"\n");
+        let e = format!("{:#}", Config::parse(&bad, &[]).unwrap_err());
+        assert!(e.contains("boundary") && e.contains("immediate"), "{e}");
+    }
+}

@@ -1,0 +1,88 @@
+//! Small CSV helpers: numeric matrices read with errors that name the file and line.
+
+use std::path::Path;
+
+use anyhow::{Context, Result, bail};
+
+/// Read a file of comma-separated numbers, one row per line. A first line with no number in it is
+/// taken as a header and skipped; blank lines are skipped. Every value must be finite and every row
+/// `width` wide (when given).
+pub fn read_matrix(path: &Path, width: Option<usize>, what: &str) -> Result<Vec<Vec<f64>>> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {what} file {}", path.display()))?;
+    parse_matrix(&text, width, &format!("{what} file {}", path.display()))
+}
+
+pub fn parse_matrix(text: &str, width: Option<usize>, what: &str) -> Result<Vec<Vec<f64>>> {
+    let mut rows = Vec::new();
+    for (i, line) in text.lines().enumerate() {
+        let line = line.trim();
+        if line.is_empty() {
+            continue;
+        }
+        let fields: Vec<&str> = line.split(',').map(str::trim).collect();
+        let parsed: Vec<Option<f64>> = fields.iter().map(|f| f.parse::<f64>().ok()).collect();
+        if i == 0 && parsed.iter().all(|p| p.is_none()) && fields.iter().all(|f| is_column_name(f)) {
+            continue; // header
+        }
+        let mut row = Vec::with_capacity(fields.len());
+        for (j, (f, p)) in fields.iter().zip(&parsed).enumerate() {
+            match p {
+                Some(v) if v.is_finite() => row.push(*v),
+                Some(v) => bail!(
+                    "{what}, line {}, column {}: {v} is not a finite number",
+                    i + 1,
+                    j + 1
+                ),
+                None => bail!("{what}, line {}, column {}: '{f}' is not a number", i + 1, j + 1),
+            }
+        }
+        if let Some(w) = width
+            && row.len() != w
+        {
+            bail!("{what}, line {}: {} values, expected {w}", i + 1, row.len());
+        }
+        rows.push(row);
+    }
+    Ok(rows)
+}
+
+/// A header field: a name such as `obs_0`, `reward` or `a 1` (not a number, no punctuation).
+fn is_column_name(f: &str) -> bool {
+    let mut chars = f.chars();
+    chars.next().is_some_and(|c| c.is_ascii_alphabetic() || c == '_')
+        && chars.all(|c| c.is_ascii_alphanumeric() || c == '_' || c == ' ' || c == '.')
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn errors_name_the_line() {
+        let e = parse_matrix("a,b\n1,2\n3,x\n", Some(2), "actions")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("line 3") && e.contains("'x'"), "{e}");
+        let e = parse_matrix("1,2\n1,2,3\n", Some(2), "actions")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("line 2") && e.contains("expected 2"), "{e}");
+        let e = parse_matrix("1,NaN\n", Some(2), "actions")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("line 1") && e.contains("not a finite"), "{e}");
+        let e = parse_matrix("1,inf\n", Some(2), "actions")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("not a finite"), "{e}");
+        let e = parse_matrix("f(1),f(2)\n1,2\n", Some(2), "actions")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("line 1"), "{e}");
+        assert_eq!(
+            parse_matrix("x,y\n1,2\n\n3,4\n", Some(2), "a").unwrap(),
+            vec![vec![1.0, 2.0], vec![3.0, 4.0]]
+        );
+    }
+}

@@ -1,0 +1,166 @@
+//! One MuJoCo simulation (its own model and data, so physics can change per copy), with the few
+//! views the tasks need and the physics scaling of the non-stationary schedule.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use mujoco_rs::prelude::*;
+
+use super::physics::PhysicsScale;
+use super::task::TaskSpec;
+
+/// Where `scripts/setup` puts the MJCF assets; `DEER_ASSETS_DIR` overrides it at run time.
+pub fn assets_dir() -> PathBuf {
+    match std::env::var_os("DEER_ASSETS_DIR") {
+        Some(p) => PathBuf::from(p),
+        None => Path::new(env!("DEER_DEPS_DIR")).join("assets"),
+    }
+}
+
+/// Load a task's model, with a message naming the set-up command when the assets are missing.
+pub fn load_model(spec: &TaskSpec) -> Result<MjModel> {
+    let path = assets_dir().join(spec.xml);
+    if !path.is_file() {
+        bail!(
+            "MJCF asset {} not found: run `scripts/setup` (it copies the Gymnasium 1.4.0 v4 assets into .deps/)",
+            path.display()
+        );
+    }
+    MjModel::from_xml(&path).with_context(|| format!("loading {}", path.display()))
+}
+
+pub struct Sim {
+    data: MjData<Box<MjModel>>,
+    default_friction: Vec<f64>,
+    default_damping: Vec<f64>,
+    pub init_qpos: Vec<f64>,
+    pub init_qvel: Vec<f64>,
+    /// Ant's torso body id (0 elsewhere).
+    pub torso_body: usize,
+    pub timestep: f64,
+    bad_qacc_seen: i32,
+}
+
+// SAFETY: a Sim owns its model and data outright; nothing else points into them.
+unsafe impl Send for Sim {}
+
+impl Sim {
+    pub fn new(model: MjModel) -> Sim {
+        let default_friction: Vec<f64> = model.geom_friction().iter().map(|f| f[0]).collect();
+        let default_damping = model.dof_damping().to_vec();
+        let torso_body = model.name_to_id(MjtObjBase::mjOBJ_BODY, "torso").unwrap_or(0);
+        let timestep = model.opt().timestep;
+        let data = MjData::new(Box::new(model));
+        // Gymnasium's init_qpos / init_qvel are the freshly made data's (qpos0, zeros).
+        let init_qpos = data.qpos().to_vec();
+        let init_qvel = data.qvel().to_vec();
+        Sim {
+            data,
+            default_friction,
+            default_damping,
+            init_qpos,
+            init_qvel,
+            torso_body,
+            timestep,
+            bad_qacc_seen: 0,
+        }
+    }
+
+    pub fn nq(&self) -> usize {
+        self.init_qpos.len()
+    }
+    pub fn nv(&self) -> usize {
+        self.init_qvel.len()
+    }
+    pub fn nu(&self) -> usize {
+        self.data.ctrl().len()
+    }
+    /// Each actuator's `[low, high]` control range (Gymnasium's action space bounds).
+    pub fn ctrl_range(&self) -> Vec<[f64; 2]> {
+        self.data.model().actuator_ctrlrange().to_vec()
+    }
+    pub fn qpos(&self) -> &[f64] {
+        self.data.qpos()
+    }
+    pub fn qvel(&self) -> &[f64] {
+        self.data.qvel()
+    }
+    pub fn qfrc_constraint(&self) -> &[f64] {
+        self.data.qfrc_constraint()
+    }
+    pub fn xipos(&self, body: usize) -> [f64; 3] {
+        self.data.xipos()[body]
+    }
+    pub fn site_xpos(&self, site: usize) -> [f64; 3] {
+        self.data.site_xpos()[site]
+    }
+
+    /// Gymnasium's `mj_resetData` + `set_state(qpos, qvel)` (which ends with `mj_forward`).
+    pub fn reset_to(&mut self, qpos: &[f64], qvel: &[f64]) -> Result<()> {
+        if qpos.len() != self.nq() || qvel.len() != self.nv() {
+            bail!(
+                "initial state has {} + {} values; this task needs qpos ({}) then qvel ({})",
+                qpos.len(),
+                qvel.len(),
+                self.nq(),
+                self.nv()
+            );
+        }
+        if let Some(i) = qpos.iter().chain(qvel).position(|x| !x.is_finite()) {
+            bail!("initial state value {} is not finite", i);
+        }
+        self.data.reset();
+        self.data.qpos_mut().copy_from_slice(qpos);
+        self.data.qvel_mut().copy_from_slice(qvel);
+        self.data.forward();
+        self.bad_qacc_seen = self.bad_qacc_count();
+        Ok(())
+    }
+
+    fn bad_qacc_count(&self) -> i32 {
+        self.data.warning()[MjtWarning::mjWARN_BADQACC as usize].number
+    }
+
+    /// `data.ctrl[:] = ctrl; mj_step(model, data, nstep=frame_skip)`. An unstable simulation (which
+    /// MuJoCo would silently reset) is an error instead.
+    pub fn step(&mut self, ctrl: &[f64], frame_skip: usize) -> Result<()> {
+        self.data.ctrl_mut().copy_from_slice(ctrl);
+        for _ in 0..frame_skip {
+            self.data.step();
+        }
+        let bad = self.bad_qacc_count();
+        if bad != self.bad_qacc_seen {
+            self.bad_qacc_seen = bad;
+            bail!("the simulation became unstable (NaN, Inf or huge acceleration); MuJoCo reset its state");
+        }
+        Ok(())
+    }
+
+    /// Plain `mj_step` (for the raw-speed benchmark).
+    pub fn raw_step(&mut self) {
+        self.data.step();
+    }
+    pub fn ctrl_mut(&mut self) -> &mut [f64] {
+        self.data.ctrl_mut()
+    }
+
+    pub fn friction_damping(&self) -> (Vec<f64>, Vec<f64>) {
+        let m = self.data.model();
+        (
+            m.geom_friction().iter().map(|f| f[0]).collect(),
+            m.dof_damping().to_vec(),
+        )
+    }
+
+    /// Scale every geom's sliding friction and every dof's damping relative to the model's defaults.
+    pub fn set_physics(&mut self, scale: PhysicsScale) {
+        // SAFETY: friction and damping are real-valued model fields MuJoCo allows to change between steps.
+        let model = unsafe { self.data.model_mut() };
+        for (f, d) in model.geom_friction_mut().iter_mut().zip(&self.default_friction) {
+            f[0] = d * scale.friction;
+        }
+        for (v, d) in model.dof_damping_mut().iter_mut().zip(&self.default_damping) {
+            *v = d * scale.damping;
+        }
+    }
+}

@@ -1,0 +1,250 @@
+//! N copies of one task stepped in parallel on a rayon pool, with auto-reset and the physics schedule.
+//!
+//! Each copy owns its model (so physics can change per copy) and its random stream `(seed, copy)`,
+//! so results are identical for a given seed whatever the thread count.
+
+use anyhow::{Context, Result, bail};
+use rayon::prelude::*;
+
+use super::{Env, PhysicsSchedule, Task, TaskSpec, sim};
+use crate::env::physics::ApplyMode;
+use crate::rng::Rng;
+
+/// A finished episode.
+#[derive(Clone, Debug, PartialEq)]
+pub struct EpisodeEnd {
+    pub env_id: usize,
+    pub ret: f64,
+    pub len: u32,
+    /// The physics phase the episode ran under (its last step's, under `apply = "immediate"`).
+    pub phase: u32,
+}
+
+/// The result of one vector step, as contiguous arrays (copy-major).
+#[derive(Clone, Debug, Default)]
+pub struct StepBatch {
+    /// The true next observation of each transition: the final observation where an episode ended
+    /// (before the auto-reset), so truncated transitions can bootstrap from it.
+    pub next_obs: Vec<f32>,
+    pub reward: Vec<f32>,
+    pub terminated: Vec<bool>,
+    pub truncated: Vec<bool>,
+    /// The physics phase each transition was simulated under (0 before the first change).
+    pub phase: Vec<u32>,
+    pub episodes: Vec<EpisodeEnd>,
+}
+
+struct Slot {
+    env: Env,
+    rng: Rng,
+    phase: usize,
+    ep_return: f64,
+    ep_len: u32,
+    obs: Vec<f64>,
+    next_obs: Vec<f64>,
+    action: Vec<f64>,
+}
+
+struct SlotStep {
+    reward: f64,
+    terminated: bool,
+    truncated: bool,
+    phase: usize,
+    episode: Option<EpisodeEnd>,
+}
+
+pub struct VecEnv {
+    pub task: Task,
+    spec: &'static TaskSpec,
+    slots: Vec<Slot>,
+    pool: rayon::ThreadPool,
+    schedule: PhysicsSchedule,
+    global_step: u64,
+    obs: Vec<f32>,
+}
+
+impl VecEnv {
+    /// `num_envs` copies of `task`, seeded from `seed`, stepped on `threads` threads (0 = all cores).
+    pub fn new(
+        task: Task,
+        num_envs: usize,
+        seed: u64,
+        threads: usize,
+        schedule: PhysicsSchedule,
+    ) -> Result<VecEnv> {
+        if num_envs == 0 {
+            bail!("env.num_envs must be at least 1");
+        }
+        let spec = task.spec();
+        let model = sim::load_model(spec)?;
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .context("building the env thread pool")?;
+        let phase = schedule.phase_at(0);
+        let slots = (0..num_envs)
+            .map(|i| {
+                let mut env = Env::from_model(task, model.clone());
+                env.set_physics(schedule.scale(phase));
+                let mut rng = Rng::new(seed, 0x1000 + i as u64);
+                env.reset(&mut rng);
+                let obs = env.observation();
+                Slot {
+                    env,
+                    rng,
+                    phase,
+                    ep_return: 0.0,
+                    ep_len: 0,
+                    next_obs: obs.clone(),
+                    obs,
+                    action: vec![0.0; spec.act_dim],
+                }
+            })
+            .collect::<Vec<_>>();
+        let mut v = VecEnv {
+            task,
+            spec,
+            slots,
+            pool,
+            schedule,
+            global_step: 0,
+            obs: Vec::new(),
+        };
+        v.gather_obs();
+        Ok(v)
+    }
+
+    pub fn num_envs(&self) -> usize {
+        self.slots.len()
+    }
+    pub fn spec(&self) -> &'static TaskSpec {
+        self.spec
+    }
+    pub fn threads(&self) -> usize {
+        self.pool.current_num_threads()
+    }
+    /// Env steps taken so far, summed over copies.
+    pub fn global_step(&self) -> u64 {
+        self.global_step
+    }
+    /// The current observations (after any auto-reset), `num_envs * obs_dim`.
+    pub fn obs(&self) -> &[f32] {
+        &self.obs
+    }
+    /// The physics phase each copy is running now.
+    pub fn phases(&self) -> Vec<u32> {
+        self.slots.iter().map(|s| s.phase as u32).collect()
+    }
+    /// The physics scale copy `i` runs under now.
+    pub fn physics(&self, i: usize) -> super::PhysicsScale {
+        self.slots[i].env.physics()
+    }
+    /// The model values copy `i` simulates with now: (each geom's sliding friction, each dof's damping).
+    pub fn model_friction_damping(&self, i: usize) -> (Vec<f64>, Vec<f64>) {
+        self.slots[i].env.model_friction_damping()
+    }
+    pub fn schedule(&self) -> &PhysicsSchedule {
+        &self.schedule
+    }
+
+    fn gather_obs(&mut self) {
+        self.obs.clear();
+        for s in &self.slots {
+            self.obs.extend(s.obs.iter().map(|&x| x as f32));
+        }
+    }
+
+    /// Step every copy with `actions` (`num_envs * act_dim`, copy-major). Bad actions are an error
+    /// before any copy moves.
+    pub fn step(&mut self, actions: &[f32], out: &mut StepBatch) -> Result<()> {
+        let (n, act_dim, obs_dim) = (self.slots.len(), self.spec.act_dim, self.spec.obs_dim);
+        if actions.len() != n * act_dim {
+            bail!(
+                "{}: got {} action values for {n} envs x {act_dim} action dims = {}",
+                self.spec.name,
+                actions.len(),
+                n * act_dim
+            );
+        }
+        if let Some(i) = actions.iter().position(|a| !a.is_finite()) {
+            bail!(
+                "{}: action of env {} (dim {}) is {}, not finite",
+                self.spec.name,
+                i / act_dim,
+                i % act_dim,
+                actions[i]
+            );
+        }
+        let now = self.schedule.phase_at(self.global_step);
+        let after = self.schedule.phase_at(self.global_step + n as u64);
+        let immediate = self.schedule.apply == ApplyMode::Immediate;
+        let schedule = &self.schedule;
+        let slots = &mut self.slots;
+        let results: Vec<Result<SlotStep>> = self.pool.install(|| {
+            slots
+                .par_iter_mut()
+                .zip(actions.par_chunks(act_dim))
+                .enumerate()
+                .map(|(id, (slot, a))| {
+                    if immediate && slot.phase != now {
+                        slot.phase = now;
+                        slot.env.set_physics(schedule.scale(now));
+                    }
+                    for (d, &s) in slot.action.iter_mut().zip(a) {
+                        *d = s as f64;
+                    }
+                    let o = slot.env.step(&slot.action).with_context(|| format!("env {id}"))?;
+                    let phase = slot.phase;
+                    slot.ep_return += o.reward;
+                    slot.ep_len += 1;
+                    slot.env.observe(&mut slot.next_obs);
+                    let mut episode = None;
+                    if o.terminated || o.truncated {
+                        episode = Some(EpisodeEnd {
+                            env_id: id,
+                            ret: slot.ep_return,
+                            len: slot.ep_len,
+                            phase: phase as u32,
+                        });
+                        slot.ep_return = 0.0;
+                        slot.ep_len = 0;
+                        if slot.phase != after {
+                            slot.phase = after;
+                            slot.env.set_physics(schedule.scale(after));
+                        }
+                        slot.env.reset(&mut slot.rng);
+                        slot.env.observe(&mut slot.obs);
+                    } else {
+                        slot.obs.copy_from_slice(&slot.next_obs);
+                    }
+                    Ok(SlotStep {
+                        reward: o.reward,
+                        terminated: o.terminated,
+                        truncated: o.truncated,
+                        phase,
+                        episode,
+                    })
+                })
+                .collect()
+        });
+        self.global_step += n as u64;
+        out.next_obs.clear();
+        out.reward.clear();
+        out.terminated.clear();
+        out.truncated.clear();
+        out.phase.clear();
+        out.episodes.clear();
+        out.next_obs.reserve(n * obs_dim);
+        for (slot, r) in self.slots.iter().zip(results) {
+            let r = r?;
+            out.next_obs.extend(slot.next_obs.iter().map(|&x| x as f32));
+            out.reward.push(r.reward as f32);
+            out.terminated.push(r.terminated);
+            out.truncated.push(r.truncated);
+            out.phase.push(r.phase as u32);
+            out.episodes.extend(r.episode);
+        }
+        self.gather_obs();
+        Ok(())
+    }
+}

@@ -1,0 +1,12 @@
+//! `deer`: a vectorised off-policy trainer implementing "Sample Efficient Experience Replay in
+//! Non-stationary Environments" (DEER), with the four Gymnasium v4 MuJoCo tasks ported to Rust.
+//!
+//! Data flow: env -> collector -> buffer -> sampler/priorities -> agent -> logs/report.
+
+pub mod bench;
+pub mod collect;
+pub mod config;
+pub mod csvio;
+pub mod env;
+pub mod rng;
+pub mod rollout;

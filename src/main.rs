@@ -1,0 +1,180 @@
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::{Context, Result};
+use clap::{Parser, Subcommand};
+
+use deer::config::Config;
+use deer::env::{Env, PhysicsScale, Task};
+
+#[derive(Parser)]
+#[command(
+    name = "deer",
+    version,
+    about = "DEER: experience replay for non-stationary environments (MuJoCo, SAC/TD3)"
+)]
+struct Cli {
+    #[command(subcommand)]
+    cmd: Cmd,
+}
+
+#[derive(Subcommand)]
+enum Cmd {
+    /// List the tasks with their observation and action dimensions.
+    Tasks,
+    /// Run the vector env under a config's physics schedule with a uniform random policy; log episodes.
+    Collect {
+        /// Experiment config (TOML), e.g. configs/quick/hopper-random.toml
+        #[arg(long)]
+        config: PathBuf,
+        /// Override a config key, e.g. --set env.num_envs=8 (repeatable)
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        set: Vec<String>,
+        #[arg(long)]
+        seed: Option<u64>,
+        /// Parent folder of the run directory
+        #[arg(long, default_value = "runs")]
+        out: PathBuf,
+    },
+    /// Run one episode from a given state with given actions and write every step (for parity checks).
+    Rollout {
+        /// Task name (see `deer tasks`)
+        #[arg(long)]
+        task: Task,
+        /// CSV with one action row per step
+        #[arg(long)]
+        actions: PathBuf,
+        /// CSV with one row: qpos then qvel (default: the model's reset state without noise)
+        #[arg(long)]
+        init_state: Option<PathBuf>,
+        /// Physics scaling relative to the model's defaults, e.g. friction=1.5,damping=2
+        #[arg(long, default_value = "friction=1,damping=1")]
+        physics: String,
+        /// Output CSV: step,reward,terminated,truncated,obs_0,...
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Benchmarks; each prints one JSON object.
+    Bench {
+        #[command(subcommand)]
+        what: BenchCmd,
+    },
+}
+
+#[derive(Subcommand)]
+enum BenchCmd {
+    /// Vector-env throughput and its overhead over plain mj_step.
+    Env {
+        #[arg(long, default_value = "hopper-v4")]
+        task: Task,
+        #[arg(long, default_value_t = 16)]
+        envs: usize,
+        /// rayon threads (0 = one per core)
+        #[arg(long, default_value_t = 1)]
+        threads: usize,
+        /// Vector steps to time
+        #[arg(long, default_value_t = 2000)]
+        steps: usize,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+    },
+}
+
+fn run(cli: Cli) -> Result<()> {
+    match cli.cmd {
+        Cmd::Tasks => {
+            println!(
+                "{:<30} {:<26} {:>4} {:>4} {:>10}  action bounds",
+                "task", "gymnasium", "obs", "act", "frame_skip"
+            );
+            for t in Task::ALL {
+                let s = t.spec();
+                let b = Env::new(t)?.action_bounds();
+                let (lo, hi) = (
+                    b.iter().map(|x| x[0]).fold(f64::INFINITY, f64::min),
+                    b.iter().map(|x| x[1]).fold(f64::NEG_INFINITY, f64::max),
+                );
+                println!(
+                    "{:<30} {:<26} {:>4} {:>4} {:>10}  [{lo}, {hi}]",
+                    s.name, s.gymnasium_id, s.obs_dim, s.act_dim, s.frame_skip
+                );
+            }
+        }
+        Cmd::Collect {
+            config,
+            set,
+            seed,
+            out,
+        } => {
+            let mut cfg = Config::load(&config, &set)?;
+            if let Some(s) = seed {
+                cfg.seed = s;
+            }
+            let summary = deer::collect::collect(&cfg, &out)?;
+            println!("{}", serde_json::to_string_pretty(&summary)?);
+        }
+        Cmd::Rollout {
+            task,
+            actions,
+            init_state,
+            physics,
+            out,
+        } => {
+            let spec = task.spec();
+            let physics = PhysicsScale::parse(&physics)?;
+            let acts = deer::csvio::read_matrix(&actions, Some(spec.act_dim), "actions")?;
+            let init = match &init_state {
+                Some(p) => {
+                    let rows = deer::csvio::read_matrix(p, None, "initial state")?;
+                    let [row] = <[Vec<f64>; 1]>::try_from(rows).map_err(|r| {
+                        anyhow::anyhow!(
+                            "initial state file {}: expected exactly one row (qpos then qvel), found {}",
+                            p.display(),
+                            r.len()
+                        )
+                    })?;
+                    Some(row)
+                }
+                None => None,
+            };
+            let rows = deer::rollout::rollout(task, &acts, init.as_deref(), physics)?;
+            deer::rollout::write_rollout(&out, &rows, spec.obs_dim).context("writing the rollout")?;
+            let last = rows.last();
+            eprintln!(
+                "{} steps, terminated={}, truncated={} -> {}",
+                rows.len(),
+                last.is_some_and(|r| r.terminated),
+                last.is_some_and(|r| r.truncated),
+                out.display()
+            );
+        }
+        Cmd::Bench {
+            what:
+                BenchCmd::Env {
+                    task,
+                    envs,
+                    threads,
+                    steps,
+                    seed,
+                },
+        } => {
+            let r = deer::bench::bench_env(task, envs, threads, steps, seed)?;
+            println!("{}", serde_json::to_string(&r)?);
+        }
+    }
+    Ok(())
+}
+
+fn main() -> ExitCode {
+    // MuJoCo's messages (e.g. the model compiler's deprecation notes) go to the `log` crate, which
+    // has no logger here: they would otherwise interleave with CSV/JSON output on stdout.
+    // SAFETY: no other thread uses MuJoCo yet.
+    unsafe { mujoco_rs::prelude::install_logging_hook() };
+    match run(Cli::parse()) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}

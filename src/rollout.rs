@@ -1,0 +1,81 @@
+//! `deer rollout`: one episode from a given state with given actions, for parity checks.
+
+use std::io::Write;
+use std::path::Path;
+
+use anyhow::{Context, Result, bail};
+
+use crate::env::{Env, PhysicsScale, Task};
+
+pub struct RolloutRow {
+    pub step: usize,
+    pub reward: f64,
+    pub terminated: bool,
+    pub truncated: bool,
+    pub obs: Vec<f64>,
+}
+
+/// Run one episode: from `init` (qpos then qvel; `None` = the model's reset state without noise)
+/// under `physics`, with one action row per step; stops at termination, truncation or the last row.
+pub fn rollout(
+    task: Task,
+    actions: &[Vec<f64>],
+    init: Option<&[f64]>,
+    physics: PhysicsScale,
+) -> Result<Vec<RolloutRow>> {
+    let mut env = Env::new(task)?;
+    env.set_physics(physics);
+    if let Some(state) = init {
+        let nq = env.nq();
+        if state.len() != nq + env.nv() {
+            bail!(
+                "{task}: initial state has {} values, expected qpos ({nq}) then qvel ({})",
+                state.len(),
+                env.nv()
+            );
+        }
+        env.reset_to(&state[..nq], &state[nq..])?;
+    }
+    let mut rows = Vec::new();
+    for (i, a) in actions.iter().enumerate() {
+        let o = env.step(a).with_context(|| format!("action row {}", i + 1))?;
+        rows.push(RolloutRow {
+            step: i,
+            reward: o.reward,
+            terminated: o.terminated,
+            truncated: o.truncated,
+            obs: env.observation(),
+        });
+        if o.terminated || o.truncated {
+            break;
+        }
+    }
+    Ok(rows)
+}
+
+/// `step,reward,terminated,truncated,obs_0..` with shortest round-trip (exact) f64 text.
+pub fn write_rollout(path: &Path, rows: &[RolloutRow], obs_dim: usize) -> Result<()> {
+    let tmp = path.with_extension("csv.tmp");
+    let mut w = std::io::BufWriter::new(
+        std::fs::File::create(&tmp).with_context(|| format!("creating {}", tmp.display()))?,
+    );
+    write!(w, "step,reward,terminated,truncated")?;
+    for i in 0..obs_dim {
+        write!(w, ",obs_{i}")?;
+    }
+    writeln!(w)?;
+    for r in rows {
+        write!(
+            w,
+            "{},{:?},{},{}",
+            r.step, r.reward, r.terminated as u8, r.truncated as u8
+        )?;
+        for x in &r.obs {
+            write!(w, ",{x:?}")?;
+        }
+        writeln!(w)?;
+    }
+    w.into_inner().map_err(|e| e.into_error())?.sync_all()?;
+    std::fs::rename(&tmp, path).with_context(|| format!("writing {}", path.display()))?;
+    Ok(())
+}
