@@ -1,11 +1,12 @@
 //! Environments: the four Gymnasium v4 MuJoCo tasks, the non-stationary physics schedule and the
-//! rayon vector env.
+//! parallel vector env.
 
 pub mod ant;
 pub mod half_cheetah;
 pub mod hopper;
 pub mod inverted_double_pendulum;
 pub mod physics;
+pub mod pool;
 pub mod sim;
 pub mod task;
 pub mod vec_env;

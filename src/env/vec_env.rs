@@ -1,11 +1,13 @@
-//! N copies of one task stepped in parallel on a rayon pool, with auto-reset and the physics schedule.
+//! N copies of one task stepped in parallel on worker threads, with auto-reset and the physics schedule.
 //!
 //! Each copy owns its model (so physics can change per copy) and its random stream `(seed, copy)`,
 //! so results are identical for a given seed whatever the thread count.
 
-use anyhow::{Context, Result, bail};
-use rayon::prelude::*;
+use std::sync::atomic::{AtomicUsize, Ordering};
 
+use anyhow::{Context, Result, bail};
+
+use super::pool::Pool;
 use super::{Env, PhysicsSchedule, Task, TaskSpec, sim};
 use crate::env::physics::ApplyMode;
 use crate::rng::Rng;
@@ -43,6 +45,68 @@ struct Slot {
     obs: Vec<f64>,
     next_obs: Vec<f64>,
     action: Vec<f64>,
+    result: Option<Result<SlotStep>>,
+}
+
+/// The slots' base pointer, shared with the pool's parts (each copy is claimed by one part).
+#[derive(Clone, Copy)]
+struct SlotsPtr(*mut Slot);
+// SAFETY: see the use in `VecEnv::step`: no two parts touch the same slot.
+unsafe impl Sync for SlotsPtr {}
+unsafe impl Send for SlotsPtr {}
+impl SlotsPtr {
+    fn get(self) -> *mut Slot {
+        self.0
+    }
+}
+
+struct StepCtx<'a> {
+    schedule: &'a PhysicsSchedule,
+    /// The phase in force for this step (immediate mode) and after it (for copies that reset).
+    now: usize,
+    after: usize,
+    immediate: bool,
+}
+
+fn step_slot(slot: &mut Slot, a: &[f32], id: usize, ctx: &StepCtx) -> Result<SlotStep> {
+    if ctx.immediate && slot.phase != ctx.now {
+        slot.phase = ctx.now;
+        slot.env.set_physics(ctx.schedule.scale(ctx.now));
+    }
+    for (d, &s) in slot.action.iter_mut().zip(a) {
+        *d = s as f64;
+    }
+    let o = slot.env.step(&slot.action).with_context(|| format!("env {id}"))?;
+    let phase = slot.phase;
+    slot.ep_return += o.reward;
+    slot.ep_len += 1;
+    slot.env.observe(&mut slot.next_obs);
+    let mut episode = None;
+    if o.terminated || o.truncated {
+        episode = Some(EpisodeEnd {
+            env_id: id,
+            ret: slot.ep_return,
+            len: slot.ep_len,
+            phase: phase as u32,
+        });
+        slot.ep_return = 0.0;
+        slot.ep_len = 0;
+        if slot.phase != ctx.after {
+            slot.phase = ctx.after;
+            slot.env.set_physics(ctx.schedule.scale(ctx.after));
+        }
+        slot.env.reset(&mut slot.rng);
+        slot.env.observe(&mut slot.obs);
+    } else {
+        slot.obs.copy_from_slice(&slot.next_obs);
+    }
+    Ok(SlotStep {
+        reward: o.reward,
+        terminated: o.terminated,
+        truncated: o.truncated,
+        phase,
+        episode,
+    })
 }
 
 struct SlotStep {
@@ -57,7 +121,7 @@ pub struct VecEnv {
     pub task: Task,
     spec: &'static TaskSpec,
     slots: Vec<Slot>,
-    pool: rayon::ThreadPool,
+    pool: Pool,
     schedule: PhysicsSchedule,
     global_step: u64,
     obs: Vec<f32>,
@@ -77,10 +141,12 @@ impl VecEnv {
         }
         let spec = task.spec();
         let model = sim::load_model(spec)?;
-        let pool = rayon::ThreadPoolBuilder::new()
-            .num_threads(threads)
-            .build()
-            .context("building the env thread pool")?;
+        let threads = if threads == 0 {
+            std::thread::available_parallelism().map_or(1, |n| n.get())
+        } else {
+            threads
+        };
+        let pool = Pool::new(threads.min(num_envs)).context("starting the env worker threads")?;
         let phase = schedule.phase_at(0);
         let slots = (0..num_envs)
             .map(|i| {
@@ -98,6 +164,7 @@ impl VecEnv {
                     next_obs: obs.clone(),
                     obs,
                     action: vec![0.0; spec.act_dim],
+                    result: None,
                 }
             })
             .collect::<Vec<_>>();
@@ -121,7 +188,7 @@ impl VecEnv {
         self.spec
     }
     pub fn threads(&self) -> usize {
-        self.pool.current_num_threads()
+        self.pool.threads()
     }
     /// Env steps taken so far, summed over copies.
     pub fn global_step(&self) -> u64 {
@@ -175,57 +242,26 @@ impl VecEnv {
                 actions[i]
             );
         }
-        let now = self.schedule.phase_at(self.global_step);
-        let after = self.schedule.phase_at(self.global_step + n as u64);
-        let immediate = self.schedule.apply == ApplyMode::Immediate;
-        let schedule = &self.schedule;
-        let slots = &mut self.slots;
-        let results: Vec<Result<SlotStep>> = self.pool.install(|| {
-            slots
-                .par_iter_mut()
-                .zip(actions.par_chunks(act_dim))
-                .enumerate()
-                .map(|(id, (slot, a))| {
-                    if immediate && slot.phase != now {
-                        slot.phase = now;
-                        slot.env.set_physics(schedule.scale(now));
-                    }
-                    for (d, &s) in slot.action.iter_mut().zip(a) {
-                        *d = s as f64;
-                    }
-                    let o = slot.env.step(&slot.action).with_context(|| format!("env {id}"))?;
-                    let phase = slot.phase;
-                    slot.ep_return += o.reward;
-                    slot.ep_len += 1;
-                    slot.env.observe(&mut slot.next_obs);
-                    let mut episode = None;
-                    if o.terminated || o.truncated {
-                        episode = Some(EpisodeEnd {
-                            env_id: id,
-                            ret: slot.ep_return,
-                            len: slot.ep_len,
-                            phase: phase as u32,
-                        });
-                        slot.ep_return = 0.0;
-                        slot.ep_len = 0;
-                        if slot.phase != after {
-                            slot.phase = after;
-                            slot.env.set_physics(schedule.scale(after));
-                        }
-                        slot.env.reset(&mut slot.rng);
-                        slot.env.observe(&mut slot.obs);
-                    } else {
-                        slot.obs.copy_from_slice(&slot.next_obs);
-                    }
-                    Ok(SlotStep {
-                        reward: o.reward,
-                        terminated: o.terminated,
-                        truncated: o.truncated,
-                        phase,
-                        episode,
-                    })
-                })
-                .collect()
+        let ctx = StepCtx {
+            schedule: &self.schedule,
+            now: self.schedule.phase_at(self.global_step),
+            after: self.schedule.phase_at(self.global_step + n as u64),
+            immediate: self.schedule.apply == ApplyMode::Immediate,
+        };
+        // Every part claims copies one at a time from a shared counter, so a part that drew cheap
+        // copies (few contacts) takes more of them; each copy is claimed exactly once.
+        let next = AtomicUsize::new(0);
+        let slots = SlotsPtr(self.slots.as_mut_ptr());
+        self.pool.run(&|_part| {
+            loop {
+                let i = next.fetch_add(1, Ordering::Relaxed);
+                if i >= n {
+                    break;
+                }
+                // SAFETY: index i is handed to one part only, and `self.slots` outlives `run`.
+                let slot = unsafe { &mut *slots.get().add(i) };
+                slot.result = Some(step_slot(slot, &actions[i * act_dim..(i + 1) * act_dim], i, &ctx));
+            }
         });
         self.global_step += n as u64;
         out.next_obs.clear();
@@ -235,8 +271,8 @@ impl VecEnv {
         out.phase.clear();
         out.episodes.clear();
         out.next_obs.reserve(n * obs_dim);
-        for (slot, r) in self.slots.iter().zip(results) {
-            let r = r?;
+        for slot in self.slots.iter_mut() {
+            let r = slot.result.take().expect("every slot was stepped")?;
             out.next_obs.extend(slot.next_obs.iter().map(|&x| x as f32));
             out.reward.push(r.reward as f32);
             out.terminated.push(r.terminated);

@@ -1,0 +1,201 @@
+//! The `deer` binary as a user runs it: listings, the collect job, and clear errors on bad input.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn deer(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_deer"))
+        .args(args)
+        .output()
+        .unwrap()
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("deer-cli-{}-{name}", std::process::id()));
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+#[test]
+fn tasks_lists_all_four_with_dims() {
+    let o = deer(&["tasks"]);
+    assert!(o.status.success());
+    let s = String::from_utf8_lossy(&o.stdout);
+    for (name, obs, act) in [
+        ("ant-v4", 27, 8),
+        ("half-cheetah-v4", 17, 6),
+        ("hopper-v4", 11, 3),
+        ("inverted-double-pendulum-v4", 11, 1),
+    ] {
+        let line = s
+            .lines()
+            .find(|l| l.starts_with(name))
+            .unwrap_or_else(|| panic!("{name} missing: {s}"));
+        let cols: Vec<&str> = line.split_whitespace().collect();
+        assert_eq!(
+            (cols[2], cols[3]),
+            (obs.to_string().as_str(), act.to_string().as_str()),
+            "{line}"
+        );
+    }
+}
+
+#[test]
+fn unknown_task_lists_the_valid_ones() {
+    let d = tmp("task");
+    std::fs::write(d.join("a.csv"), "0\n").unwrap();
+    let o = deer(&[
+        "rollout",
+        "--task",
+        "hoper-v4",
+        "--actions",
+        d.join("a.csv").to_str().unwrap(),
+        "--out",
+        "x.csv",
+    ]);
+    assert!(!o.status.success());
+    let e = stderr(&o);
+    assert!(
+        e.contains("hoper-v4") && e.contains("hopper-v4") && e.contains("ant-v4"),
+        "{e}"
+    );
+}
+
+#[test]
+fn bad_action_files_name_the_line() {
+    let d = tmp("actions");
+    let out = d.join("o.csv");
+    let run = |text: &str| {
+        std::fs::write(d.join("a.csv"), text).unwrap();
+        deer(&[
+            "rollout",
+            "--task",
+            "hopper-v4",
+            "--actions",
+            d.join("a.csv").to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ])
+    };
+    let o = run("0,0,0\n0,0\n");
+    assert!(
+        !o.status.success() && stderr(&o).contains("line 2") && stderr(&o).contains("expected 3"),
+        "{}",
+        stderr(&o)
+    );
+    let o = run("0,0,0\n0,nan,0\n");
+    assert!(
+        !o.status.success() && stderr(&o).contains("line 2") && stderr(&o).contains("not a finite"),
+        "{}",
+        stderr(&o)
+    );
+    let o = run("0,0,0\n0,1e400,0\n");
+    assert!(
+        !o.status.success() && stderr(&o).contains("line 2"),
+        "{}",
+        stderr(&o)
+    );
+    assert!(!stderr(&o).contains("panicked"));
+    let o = run("0.1,0.2,0.3\n");
+    assert!(o.status.success(), "{}", stderr(&o));
+    let text = std::fs::read_to_string(&out).unwrap();
+    assert!(text.starts_with("step,reward,terminated,truncated,obs_0,"));
+    assert_eq!(text.lines().count(), 2);
+    // an initial state of the wrong size
+    std::fs::write(d.join("s.csv"), "1,2,3\n").unwrap();
+    let o = deer(&[
+        "rollout",
+        "--task",
+        "hopper-v4",
+        "--actions",
+        d.join("a.csv").to_str().unwrap(),
+        "--init-state",
+        d.join("s.csv").to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(
+        !o.status.success() && stderr(&o).contains("expected qpos (6) then qvel (6)"),
+        "{}",
+        stderr(&o)
+    );
+}
+
+fn write_config(dir: &Path, body: &str) -> PathBuf {
+    let p = dir.join("c.toml");
+    std::fs::write(&p, body).unwrap();
+    p
+}
+
+#[test]
+fn bad_configs_name_the_field_and_choices() {
+    let d = tmp("config");
+    let p = write_config(
+        &d,
+        "total_steps = 100\n[env]\ntask = \"hopper-v4\"\nnum_env = 2\n",
+    );
+    let o = deer(&["collect", "--config", p.to_str().unwrap()]);
+    let e = stderr(&o);
+    assert!(
+        !o.status.success() && e.contains("num_env") && e.contains("num_envs"),
+        "{e}"
+    );
+    let p = write_config(&d, "total_steps = 100\n[env]\ntask = \"walker-v4\"\n");
+    let e = stderr(&deer(&["collect", "--config", p.to_str().unwrap()]));
+    assert!(e.contains("walker-v4") && e.contains("half-cheetah-v4"), "{e}");
+    let p = write_config(
+        &d,
+        "total_steps = 100\n[env]\ntask = \"hopper-v4\"\n[[env.changes]]\nat_step = 50\nfriction_scale = -1.0\n",
+    );
+    let e = stderr(&deer(&["collect", "--config", p.to_str().unwrap()]));
+    assert!(e.contains("env.changes[0]") && e.contains("friction"), "{e}");
+}
+
+#[test]
+fn collect_logs_episodes_with_their_phase() {
+    let d = tmp("collect");
+    let p = write_config(
+        &d,
+        "seed = 1\ntotal_steps = 4000\n[env]\ntask = \"hopper-v4\"\nnum_envs = 4\n[[env.changes]]\nat_step = 2000\nfriction_scale = 1.5\ndamping_scale = 2.0\n",
+    );
+    let o = deer(&[
+        "collect",
+        "--config",
+        p.to_str().unwrap(),
+        "--out",
+        d.join("runs").to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let summary: serde_json::Value = {
+        let s = String::from_utf8_lossy(&o.stdout);
+        serde_json::from_str(&s[s.find('{').unwrap()..]).unwrap()
+    };
+    assert_eq!(summary["env_steps"], 4000);
+    let run = PathBuf::from(summary["run_dir"].as_str().unwrap());
+    assert!(
+        run.file_name()
+            .unwrap()
+            .to_str()
+            .unwrap()
+            .starts_with("hopper-v4__random__s1__")
+    );
+    let eps = std::fs::read_to_string(run.join("episodes.csv")).unwrap();
+    let rows: Vec<Vec<f64>> = eps
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').map(|x| x.parse().unwrap()).collect())
+        .collect();
+    assert!(rows.len() > 20);
+    // every episode that ended by step 2000 ran under phase 0
+    assert!(rows.iter().filter(|r| r[0] <= 2000.0).all(|r| r[4] == 0.0));
+    assert!(
+        rows.iter().any(|r| r[4] == 1.0),
+        "some episodes must run under the changed physics"
+    );
+    let cfg = std::fs::read_to_string(run.join("config.toml")).unwrap();
+    assert!(cfg.contains("friction_scale = 1.5"));
+}
