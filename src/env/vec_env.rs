@@ -46,6 +46,8 @@ struct Slot {
     next_obs: Vec<f64>,
     action: Vec<f64>,
     result: Option<Result<SlotStep>>,
+    /// Wall time of this copy's last step (for the claim order).
+    cost_ns: u64,
 }
 
 /// The slots' base pointer, shared with the pool's parts (each copy is claimed by one part).
@@ -125,6 +127,8 @@ pub struct VecEnv {
     schedule: PhysicsSchedule,
     global_step: u64,
     obs: Vec<f32>,
+    /// The order copies are claimed in (longest last step first).
+    order: Vec<usize>,
 }
 
 impl VecEnv {
@@ -165,6 +169,7 @@ impl VecEnv {
                     obs,
                     action: vec![0.0; spec.act_dim],
                     result: None,
+                    cost_ns: 0,
                 }
             })
             .collect::<Vec<_>>();
@@ -176,6 +181,7 @@ impl VecEnv {
             schedule,
             global_step: 0,
             obs: Vec::new(),
+            order: (0..num_envs).collect(),
         };
         v.gather_obs();
         Ok(v)
@@ -249,18 +255,28 @@ impl VecEnv {
             immediate: self.schedule.apply == ApplyMode::Immediate,
         };
         // Every part claims copies one at a time from a shared counter, so a part that drew cheap
-        // copies (few contacts) takes more of them; each copy is claimed exactly once.
+        // copies (few contacts) takes more of them; each copy is claimed exactly once. Claims go
+        // longest-first by each copy's last step time (costs change slowly), which keeps the last
+        // claim short. The order changes nothing in the results: copies are independent.
+        if self.pool.threads() > 1 {
+            let slots = &self.slots;
+            self.order.sort_by(|&a, &b| slots[b].cost_ns.cmp(&slots[a].cost_ns));
+        }
         let next = AtomicUsize::new(0);
         let slots = SlotsPtr(self.slots.as_mut_ptr());
+        let order = &self.order;
         self.pool.run(&|_part| {
             loop {
-                let i = next.fetch_add(1, Ordering::Relaxed);
-                if i >= n {
+                let k = next.fetch_add(1, Ordering::Relaxed);
+                if k >= n {
                     break;
                 }
+                let i = order[k];
                 // SAFETY: index i is handed to one part only, and `self.slots` outlives `run`.
                 let slot = unsafe { &mut *slots.get().add(i) };
+                let t = std::time::Instant::now();
                 slot.result = Some(step_slot(slot, &actions[i * act_dim..(i + 1) * act_dim], i, &ctx));
+                slot.cost_ns = t.elapsed().as_nanos() as u64;
             }
         });
         self.global_step += n as u64;
