@@ -97,3 +97,93 @@ pub fn bench_env(
         "overhead_ratio": best_env * threads as f64 / (spec.frame_skip as f64 * best_raw),
     }))
 }
+
+/// Prioritised replay at scale: a PER sampler over `capacity` transitions of the given widths.
+/// `per_sample_us`: 256 stratified indices + IS weights; `per_update_us`: 256 new priorities;
+/// `gather_us`: copying the sampled rows out; `rebuild_ms`: the whole tree from `capacity` priorities.
+pub fn bench_replay(
+    capacity: usize,
+    batch: usize,
+    obs_dim: usize,
+    act_dim: usize,
+    iters: usize,
+) -> Result<serde_json::Value> {
+    use crate::replay::{Batch, ReplayBuffer, ReplayConfig, Sampler, SamplerKind};
+    let cfg = ReplayConfig {
+        capacity,
+        sampler: SamplerKind::Per,
+        ..ReplayConfig::default()
+    };
+    let mut sampler = Sampler::new(&cfg)?;
+    let mut buf = ReplayBuffer::new(capacity, obs_dim, act_dim)?;
+    let mut rng = Rng::new(0, 3);
+    let chunk = 1000.min(capacity);
+    let (o, a, r) = (
+        vec![0.5f32; chunk * obs_dim],
+        vec![0.1f32; chunk * act_dim],
+        vec![1.0f32; chunk],
+    );
+    let (t, ph) = (vec![false; chunk], vec![0u32; chunk]);
+    while buf.inserted() < capacity as u64 {
+        let ids = buf.push_batch(&o, &a, &r, &o, &t, &ph, buf.inserted())?;
+        sampler.on_insert(&buf, ids)?;
+    }
+    let leaves: Vec<f64> = (0..capacity).map(|_| rng.uniform_range(0.01, 10.0)).collect();
+    let t0 = Instant::now();
+    sampler.rebuild(&buf, &leaves)?;
+    let mut rebuild = t0.elapsed().as_secs_f64();
+    for _ in 0..4 {
+        let t0 = Instant::now();
+        sampler.rebuild(&buf, &leaves)?;
+        rebuild = rebuild.min(t0.elapsed().as_secs_f64());
+    }
+    // 10 rounds; each figure is the median of the rounds' means (this VM's speed wanders).
+    const ROUNDS: usize = 10;
+    let per_round = iters.div_ceil(ROUNDS);
+    let (mut r_sample, mut r_update, mut r_gather) = (Vec::new(), Vec::new(), Vec::new());
+    let mut out = Batch::default();
+    let td: Vec<f32> = (0..batch).map(|_| rng.uniform_range(0.0, 5.0) as f32).collect();
+    for _ in 0..ROUNDS {
+        let (mut t_sample, mut t_update, mut t_gather) = (Duration::ZERO, Duration::ZERO, Duration::ZERO);
+        for _ in 0..per_round {
+            let t0 = Instant::now();
+            let b = sampler.sample(&buf, batch, 0.5, &mut rng)?;
+            let t1 = Instant::now();
+            buf.gather(&b[0].sample.slots, &mut out);
+            let t2 = Instant::now();
+            sampler.update(&buf, &b[0].sample.ids, &td)?;
+            let t3 = Instant::now();
+            t_sample += t1 - t0;
+            t_gather += t2 - t1;
+            t_update += t3 - t2;
+        }
+        let us = |d: Duration| d.as_secs_f64() * 1e6 / per_round as f64;
+        r_sample.push(us(t_sample));
+        r_update.push(us(t_update));
+        r_gather.push(us(t_gather));
+    }
+    let median = |v: &mut Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    let (sample_us, update_us, gather_us) = (
+        median(&mut r_sample),
+        median(&mut r_update),
+        median(&mut r_gather),
+    );
+    let tree_bytes = sampler.tree().map_or(0, |t| t.memory_bytes());
+    Ok(json!({
+        "bench": "replay",
+        "capacity": capacity,
+        "batch": batch,
+        "obs_dim": obs_dim,
+        "act_dim": act_dim,
+        "per_sample_us": sample_us,
+        "per_update_us": update_us,
+        "sample_plus_update_us": sample_us + update_us,
+        "gather_us": gather_us,
+        "rebuild_ms": rebuild * 1e3,
+        "buffer_bytes": buf.memory_bytes(),
+        "tree_bytes": tree_bytes,
+    }))
+}

@@ -8,5 +8,7 @@ pub mod collect;
 pub mod config;
 pub mod csvio;
 pub mod env;
+pub mod mem;
+pub mod replay;
 pub mod rng;
 pub mod rollout;

@@ -78,6 +78,21 @@ enum BenchCmd {
         #[arg(long, default_value_t = 0)]
         seed: u64,
     },
+    /// Prioritised replay: sample, update and rebuild times at a given capacity.
+    Replay {
+        #[arg(long, default_value_t = 1_000_000)]
+        capacity: usize,
+        #[arg(long, default_value_t = 256)]
+        batch: usize,
+        /// Transition widths (default: Ant's 27 / 8)
+        #[arg(long, default_value_t = 27)]
+        obs_dim: usize,
+        #[arg(long, default_value_t = 8)]
+        act_dim: usize,
+        /// Sample/update rounds to average over
+        #[arg(long, default_value_t = 2000)]
+        iters: usize,
+    },
 }
 
 fn run(cli: Cli) -> Result<()> {
@@ -148,17 +163,23 @@ fn run(cli: Cli) -> Result<()> {
                 out.display()
             );
         }
-        Cmd::Bench {
-            what:
+        Cmd::Bench { what } => {
+            let r = match what {
                 BenchCmd::Env {
                     task,
                     envs,
                     threads,
                     steps,
                     seed,
-                },
-        } => {
-            let r = deer::bench::bench_env(task, envs, threads, steps, seed)?;
+                } => deer::bench::bench_env(task, envs, threads, steps, seed)?,
+                BenchCmd::Replay {
+                    capacity,
+                    batch,
+                    obs_dim,
+                    act_dim,
+                    iters,
+                } => deer::bench::bench_replay(capacity, batch, obs_dim, act_dim, iters)?,
+            };
             println!("{}", serde_json::to_string(&r)?);
         }
     }

@@ -260,7 +260,8 @@ impl VecEnv {
         // claim short. The order changes nothing in the results: copies are independent.
         if self.pool.threads() > 1 {
             let slots = &self.slots;
-            self.order.sort_by(|&a, &b| slots[b].cost_ns.cmp(&slots[a].cost_ns));
+            self.order
+                .sort_by(|&a, &b| slots[b].cost_ns.cmp(&slots[a].cost_ns));
         }
         let next = AtomicUsize::new(0);
         let slots = SlotsPtr(self.slots.as_mut_ptr());

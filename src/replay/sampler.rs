@@ -1,0 +1,458 @@
+//! One sampler interface for uniform, PER, CER and LA3P (REFERENCE.md section 4).
+//!
+//! A sampler hands the agent a list of [`TrainBatch`]es: which transitions, their importance weights,
+//! which critic loss to use on them, whether the actor trains on them and whether their priorities
+//! are to be refreshed. Uniform, PER and CER give one batch; LA3P gives its three.
+
+use std::ops::Range;
+
+use anyhow::{Result, bail};
+use serde::{Deserialize, Serialize};
+
+use super::storage::ReplayBuffer;
+use super::sum_tree::SumTree;
+use crate::rng::Rng;
+
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SamplerKind {
+    #[default]
+    Uniform,
+    Per,
+    Cer,
+    La3p,
+}
+
+impl SamplerKind {
+    pub fn name(self) -> &'static str {
+        match self {
+            SamplerKind::Uniform => "uniform",
+            SamplerKind::Per => "per",
+            SamplerKind::Cer => "cer",
+            SamplerKind::La3p => "la3p",
+        }
+    }
+}
+
+/// PER (Schaul et al. 2016) constants.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PerConfig {
+    /// Priority exponent: P(k) = p_k^alpha / sum_i p_i^alpha (Eq. 17).
+    pub alpha: f64,
+    /// IS exponent, annealed linearly from beta_start to beta_end over training (Eq. 18).
+    pub beta_start: f64,
+    pub beta_end: f64,
+    /// Added to |TD| so no transition gets priority 0.
+    pub eps: f64,
+}
+
+impl Default for PerConfig {
+    fn default() -> Self {
+        PerConfig {
+            alpha: 0.6,
+            beta_start: 0.4,
+            beta_end: 1.0,
+            eps: 1e-6,
+        }
+    }
+}
+
+/// LA3P (Saglam et al.) constants, as in the official code.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct La3pConfig {
+    /// Priority max(|d1|, |d2|).clamp(min = min_priority)^alpha.
+    pub alpha: f64,
+    pub min_priority: f64,
+    /// Share of each update's batch drawn by priority (the rest uniformly); the actor batch drawn
+    /// from inverse priorities has the prioritised batch's size.
+    pub prioritized_fraction: f64,
+    /// Inverse priorities are 1 / (p + inverse_eps).
+    pub inverse_eps: f64,
+}
+
+impl Default for La3pConfig {
+    fn default() -> Self {
+        La3pConfig {
+            alpha: 0.4,
+            min_priority: 1.0,
+            prioritized_fraction: 0.5,
+            inverse_eps: 1e-6,
+        }
+    }
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ReplayConfig {
+    #[serde(default = "default_capacity")]
+    pub capacity: usize,
+    /// "uniform", "per", "cer" or "la3p".
+    #[serde(default)]
+    pub sampler: SamplerKind,
+    #[serde(default)]
+    pub per: PerConfig,
+    #[serde(default)]
+    pub la3p: La3pConfig,
+}
+
+fn default_capacity() -> usize {
+    1_000_000
+}
+
+impl Default for ReplayConfig {
+    fn default() -> Self {
+        ReplayConfig {
+            capacity: default_capacity(),
+            sampler: SamplerKind::Uniform,
+            per: PerConfig::default(),
+            la3p: La3pConfig::default(),
+        }
+    }
+}
+
+impl ReplayConfig {
+    pub fn validate(&self) -> Result<()> {
+        if self.capacity == 0 {
+            bail!("replay.capacity must be at least 1");
+        }
+        let p = &self.per;
+        let unit = |name: &str, v: f64| -> Result<()> {
+            if !(v > 0.0 && v <= 1.0) {
+                bail!("{name} = {v} must be in (0, 1]");
+            }
+            Ok(())
+        };
+        unit("replay.per.alpha", p.alpha)?;
+        unit("replay.per.beta_start", p.beta_start)?;
+        unit("replay.per.beta_end", p.beta_end)?;
+        if !(p.eps > 0.0 && p.eps.is_finite()) {
+            bail!("replay.per.eps = {} must be > 0", p.eps);
+        }
+        let l = &self.la3p;
+        unit("replay.la3p.alpha", l.alpha)?;
+        if !(l.prioritized_fraction > 0.0 && l.prioritized_fraction < 1.0) {
+            bail!(
+                "replay.la3p.prioritized_fraction = {} must be in (0, 1)",
+                l.prioritized_fraction
+            );
+        }
+        if !(l.min_priority > 0.0 && l.min_priority.is_finite()) {
+            bail!("replay.la3p.min_priority = {} must be > 0", l.min_priority);
+        }
+        if !(l.inverse_eps > 0.0 && l.inverse_eps.is_finite()) {
+            bail!("replay.la3p.inverse_eps = {} must be > 0", l.inverse_eps);
+        }
+        Ok(())
+    }
+}
+
+/// Sampled transitions: buffer slots, their insertion ids (for priority updates) and IS weights.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Sample {
+    pub slots: Vec<usize>,
+    pub ids: Vec<u64>,
+    pub weights: Vec<f32>,
+}
+
+impl Sample {
+    pub fn len(&self) -> usize {
+        self.slots.len()
+    }
+    pub fn is_empty(&self) -> bool {
+        self.slots.is_empty()
+    }
+}
+
+/// The critic loss a batch asks for (applied to each TD error x, times the IS weight).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum CriticLoss {
+    /// 0.5 x^2 (or MSE), weighted by the IS weights.
+    Mse,
+    /// LA3P's prioritised-approximation loss on uniform batches: 0.5 x^2 if |x| < 1 else
+    /// |x|^(1+alpha)/(1+alpha), divided by mean(max(|d1|,|d2|).clamp(min=1)^alpha).
+    Pal { alpha: f64 },
+    /// LAP's Huber loss on prioritised batches: 0.5 x^2 if |x| < 1 else |x|.
+    Huber,
+}
+
+#[derive(Clone, Debug, PartialEq)]
+pub struct TrainBatch {
+    pub sample: Sample,
+    /// `None`: the critic does not train on this batch.
+    pub critic_loss: Option<CriticLoss>,
+    pub train_actor: bool,
+    /// Feed this batch's |TD| back through [`Sampler::update`].
+    pub update_priorities: bool,
+}
+
+#[derive(Clone, Debug)]
+pub struct Sampler {
+    kind: SamplerKind,
+    cfg: ReplayConfig,
+    /// PER and LA3P: leaves hold p^alpha.
+    tree: Option<SumTree>,
+    /// LA3P: leaves hold 1 / (p^alpha + eps) over the filled part.
+    inverse: Option<SumTree>,
+    /// CER: insertions seen at the previous sample.
+    seen_at_last_sample: u64,
+}
+
+fn check_batch(buffer: &ReplayBuffer, batch: usize) -> Result<()> {
+    if buffer.is_empty() {
+        bail!("cannot sample from an empty replay buffer");
+    }
+    if batch == 0 || batch > buffer.len() {
+        bail!(
+            "batch of {batch} from a buffer holding {}: need 1 <= batch <= size",
+            buffer.len()
+        );
+    }
+    Ok(())
+}
+
+fn uniform_sample(buffer: &ReplayBuffer, n: usize, rng: &mut Rng) -> Sample {
+    let len = buffer.len() as u64;
+    let slots: Vec<usize> = (0..n).map(|_| rng.below(len) as usize).collect();
+    let ids = slots.iter().map(|&s| buffer.id_at(s)).collect();
+    Sample {
+        slots,
+        ids,
+        weights: vec![1.0; n],
+    }
+}
+
+/// Stratified sampling (one draw in each of n equal slices of the total).
+fn stratified(tree: &SumTree, buffer: &ReplayBuffer, n: usize, rng: &mut Rng) -> (Vec<usize>, Vec<u64>) {
+    let seg = tree.total() / n as f64;
+    let us: Vec<f64> = (0..n).map(|j| (j as f64 + rng.uniform()) * seg).collect();
+    let mut slots = vec![0; n];
+    tree.find_batch(&us, &mut slots);
+    let ids = slots.iter().map(|&s| buffer.id_at(s)).collect();
+    (slots, ids)
+}
+
+/// Eq. 18: w_k = (N P(k))^-beta / max_i w_i, with the max over the whole buffer, i.e. the weight of
+/// the minimum-priority transition (OpenAI baselines, cpprb, TorchRL): w_k = (p_k / p_min)^-beta.
+pub fn is_weight(p: f64, p_min: f64, beta: f64) -> f64 {
+    (p / p_min).powf(-beta)
+}
+
+impl Sampler {
+    pub fn new(cfg: &ReplayConfig) -> Result<Sampler> {
+        cfg.validate()?;
+        let tree = match cfg.sampler {
+            SamplerKind::Per | SamplerKind::La3p => Some(SumTree::new(cfg.capacity)?),
+            _ => None,
+        };
+        let inverse = match cfg.sampler {
+            SamplerKind::La3p => Some(SumTree::new(cfg.capacity)?),
+            _ => None,
+        };
+        Ok(Sampler {
+            kind: cfg.sampler,
+            cfg: cfg.clone(),
+            tree,
+            inverse,
+            seen_at_last_sample: 0,
+        })
+    }
+
+    pub fn kind(&self) -> SamplerKind {
+        self.kind
+    }
+    pub fn tree(&self) -> Option<&SumTree> {
+        self.tree.as_ref()
+    }
+    pub fn inverse_tree(&self) -> Option<&SumTree> {
+        self.inverse.as_ref()
+    }
+
+    /// The leaf a new transition gets: the largest priority in the buffer now (1 when none yet).
+    fn max_leaf(tree: &SumTree) -> f64 {
+        if tree.max() > 0.0 { tree.max() } else { 1.0 }
+    }
+
+    /// Register freshly inserted transitions (`ids` from `ReplayBuffer::push_*`): they get the
+    /// largest current priority, so each is likely to be replayed once before its TD error is known.
+    pub fn on_insert(&mut self, buffer: &ReplayBuffer, ids: Range<u64>) -> Result<()> {
+        let Some(tree) = self.tree.as_mut() else {
+            return Ok(());
+        };
+        let leaf = Sampler::max_leaf(tree);
+        // only the ids still held (a batch larger than the ring overwrote its own first ones)
+        let slots: Vec<usize> = ids
+            .filter(|&id| buffer.holds(id))
+            .map(|id| buffer.slot_of(id))
+            .collect();
+        tree.set_used(buffer.len());
+        tree.set_batch(&slots, &vec![leaf; slots.len()])?;
+        if let Some(inv) = self.inverse.as_mut() {
+            let w = 1.0 / (leaf + self.cfg.la3p.inverse_eps);
+            inv.set_batch(&slots, &vec![w; slots.len()])?;
+        }
+        Ok(())
+    }
+
+    /// PER's beta at training progress `progress` in [0, 1].
+    pub fn beta(&self, progress: f64) -> f64 {
+        let p = &self.cfg.per;
+        p.beta_start + (p.beta_end - p.beta_start) * progress.clamp(0.0, 1.0)
+    }
+
+    /// Draw this update's batches.
+    pub fn sample(
+        &mut self,
+        buffer: &ReplayBuffer,
+        batch: usize,
+        progress: f64,
+        rng: &mut Rng,
+    ) -> Result<Vec<TrainBatch>> {
+        check_batch(buffer, batch)?;
+        let one = |sample, update_priorities| {
+            vec![TrainBatch {
+                sample,
+                critic_loss: Some(CriticLoss::Mse),
+                train_actor: true,
+                update_priorities,
+            }]
+        };
+        Ok(match self.kind {
+            SamplerKind::Uniform => one(uniform_sample(buffer, batch, rng), false),
+            SamplerKind::Cer => {
+                let newest = (buffer.inserted() - self.seen_at_last_sample).min(batch as u64) as usize;
+                let mut s = uniform_sample(buffer, batch - newest, rng);
+                for id in buffer.inserted() - newest as u64..buffer.inserted() {
+                    s.slots.push(buffer.slot_of(id));
+                    s.ids.push(id);
+                    s.weights.push(1.0);
+                }
+                self.seen_at_last_sample = buffer.inserted();
+                one(s, false)
+            }
+            SamplerKind::Per => {
+                let tree = self.tree.as_ref().expect("PER has a tree");
+                let (slots, ids) = stratified(tree, buffer, batch, rng);
+                let beta = self.beta(progress);
+                let p_min = tree.min();
+                let weights = slots
+                    .iter()
+                    .map(|&s| is_weight(tree.get(s), p_min, beta) as f32)
+                    .collect();
+                one(Sample { slots, ids, weights }, true)
+            }
+            SamplerKind::La3p => {
+                let tree = self.tree.as_ref().expect("LA3P has a tree");
+                let inv = self.inverse.as_ref().expect("LA3P has an inverse tree");
+                let n_prio =
+                    ((batch as f64 * self.cfg.la3p.prioritized_fraction).round() as usize).clamp(1, batch);
+                let n_uniform = (batch - n_prio).max(1);
+                let uniform = uniform_sample(buffer, n_uniform, rng);
+                let (slots, ids) = stratified(tree, buffer, n_prio, rng);
+                let prioritized = Sample {
+                    weights: vec![1.0; slots.len()],
+                    slots,
+                    ids,
+                };
+                let (slots, ids) = stratified(inv, buffer, n_prio, rng);
+                let inverse = Sample {
+                    weights: vec![1.0; slots.len()],
+                    slots,
+                    ids,
+                };
+                vec![
+                    TrainBatch {
+                        sample: uniform,
+                        critic_loss: Some(CriticLoss::Pal {
+                            alpha: self.cfg.la3p.alpha,
+                        }),
+                        train_actor: true,
+                        update_priorities: true,
+                    },
+                    TrainBatch {
+                        sample: prioritized,
+                        critic_loss: Some(CriticLoss::Huber),
+                        train_actor: false,
+                        update_priorities: true,
+                    },
+                    TrainBatch {
+                        sample: inverse,
+                        critic_loss: None,
+                        train_actor: true,
+                        update_priorities: false,
+                    },
+                ]
+            }
+        })
+    }
+
+    /// The tree leaf for an absolute TD error: PER (|td| + eps)^alpha, LA3P max(|td|, min)^alpha.
+    pub fn leaf_for(&self, abs_td: f64) -> f64 {
+        match self.kind {
+            SamplerKind::La3p => abs_td.max(self.cfg.la3p.min_priority).powf(self.cfg.la3p.alpha),
+            _ => (abs_td + self.cfg.per.eps).powf(self.cfg.per.alpha),
+        }
+    }
+
+    /// Feed back |TD| (LA3P: max over the twin critics) for sampled ids. Ids overwritten since they
+    /// were sampled are dropped; returns how many were applied. A NaN, infinite or negative value is
+    /// an error and nothing is changed.
+    pub fn update(&mut self, buffer: &ReplayBuffer, ids: &[u64], abs_td: &[f32]) -> Result<usize> {
+        if ids.len() != abs_td.len() {
+            bail!("priority update: {} ids but {} values", ids.len(), abs_td.len());
+        }
+        if let Some(i) = abs_td.iter().position(|x| !x.is_finite() || *x < 0.0) {
+            bail!(
+                "priority update: value {i} is {}; |TD| must be finite and >= 0",
+                abs_td[i]
+            );
+        }
+        if self.tree.is_none() {
+            return Ok(0);
+        }
+        let (slots, leaves): (Vec<usize>, Vec<f64>) = ids
+            .iter()
+            .zip(abs_td)
+            .filter(|(id, _)| buffer.holds(**id))
+            .map(|(&id, &td)| (buffer.slot_of(id), self.leaf_for(td as f64)))
+            .unzip();
+        self.set_leaves(&slots, &leaves)?;
+        Ok(slots.len())
+    }
+
+    /// Set tree leaves directly (already exponentiated), keeping LA3P's inverse tree in step.
+    pub fn set_leaves(&mut self, slots: &[usize], leaves: &[f64]) -> Result<()> {
+        let Some(tree) = self.tree.as_mut() else {
+            bail!("the {} sampler keeps no priorities", self.kind.name())
+        };
+        tree.set_batch(slots, leaves)?;
+        if let Some(inv) = self.inverse.as_mut() {
+            let eps = self.cfg.la3p.inverse_eps;
+            let w: Vec<f64> = leaves.iter().map(|p| 1.0 / (p + eps)).collect();
+            inv.set_batch(slots, &w)?;
+        }
+        Ok(())
+    }
+
+    /// Replace every priority at once from leaves for slots [0, buffer.len()) (whole-buffer refresh).
+    pub fn rebuild(&mut self, buffer: &ReplayBuffer, leaves: &[f64]) -> Result<()> {
+        if leaves.len() != buffer.len() {
+            bail!(
+                "rebuild: {} priorities for a buffer holding {}",
+                leaves.len(),
+                buffer.len()
+            );
+        }
+        let Some(tree) = self.tree.as_mut() else {
+            bail!("the {} sampler keeps no priorities", self.kind.name())
+        };
+        tree.rebuild(leaves)?;
+        if let Some(inv) = self.inverse.as_mut() {
+            let eps = self.cfg.la3p.inverse_eps;
+            let w: Vec<f64> = leaves.iter().map(|p| 1.0 / (p + eps)).collect();
+            inv.rebuild(&w)?;
+        }
+        Ok(())
+    }
+}

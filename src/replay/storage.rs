@@ -1,0 +1,267 @@
+//! The replay ring: transitions as a struct of contiguous f32 arrays (plus the tags DEER needs).
+//!
+//! Every transition has an insertion id (0, 1, 2, ... over the buffer's life); it lives in slot
+//! `id % capacity` until `capacity` newer ones arrive. Samples carry ids, so a priority computed for a
+//! transition that has since been overwritten is recognised and dropped.
+
+use anyhow::{Result, bail};
+use serde::{Deserialize, Serialize};
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct ReplayBuffer {
+    capacity: usize,
+    obs_dim: usize,
+    act_dim: usize,
+    pub obs: Vec<f32>,
+    pub action: Vec<f32>,
+    pub reward: Vec<f32>,
+    pub next_obs: Vec<f32>,
+    /// Terminated (not truncated): a truncated transition still bootstraps from next_obs.
+    pub terminated: Vec<u8>,
+    /// Global env step at insertion.
+    pub step: Vec<u64>,
+    /// Physics phase the transition was simulated under.
+    pub phase: Vec<u32>,
+    /// Which env copy produced it.
+    pub env_id: Vec<u32>,
+    /// Transitions inserted over the buffer's life (the next insertion id).
+    inserted: u64,
+}
+
+impl ReplayBuffer {
+    pub fn new(capacity: usize, obs_dim: usize, act_dim: usize) -> Result<ReplayBuffer> {
+        if capacity == 0 {
+            bail!("replay.capacity must be at least 1");
+        }
+        Ok(ReplayBuffer {
+            capacity,
+            obs_dim,
+            act_dim,
+            obs: crate::mem::zeroed(capacity * obs_dim),
+            action: crate::mem::zeroed(capacity * act_dim),
+            reward: crate::mem::zeroed(capacity),
+            next_obs: crate::mem::zeroed(capacity * obs_dim),
+            terminated: crate::mem::zeroed(capacity),
+            step: crate::mem::zeroed(capacity),
+            phase: crate::mem::zeroed(capacity),
+            env_id: crate::mem::zeroed(capacity),
+            inserted: 0,
+        })
+    }
+
+    /// Bytes the arrays need for `capacity` transitions (what `new` allocates).
+    pub fn bytes_for(capacity: usize, obs_dim: usize, act_dim: usize) -> usize {
+        capacity * (4 * (2 * obs_dim + act_dim + 1) + 1 + 8 + 4 + 4)
+    }
+    pub fn memory_bytes(&self) -> usize {
+        ReplayBuffer::bytes_for(self.capacity, self.obs_dim, self.act_dim)
+    }
+
+    pub fn capacity(&self) -> usize {
+        self.capacity
+    }
+    pub fn obs_dim(&self) -> usize {
+        self.obs_dim
+    }
+    pub fn act_dim(&self) -> usize {
+        self.act_dim
+    }
+    /// Transitions held now.
+    pub fn len(&self) -> usize {
+        self.inserted.min(self.capacity as u64) as usize
+    }
+    pub fn is_empty(&self) -> bool {
+        self.inserted == 0
+    }
+    /// Insertions so far (also the id the next one gets).
+    pub fn inserted(&self) -> u64 {
+        self.inserted
+    }
+    pub fn slot_of(&self, id: u64) -> usize {
+        (id % self.capacity as u64) as usize
+    }
+    /// The id held by `slot` now (slots >= len hold none).
+    pub fn id_at(&self, slot: usize) -> u64 {
+        let cap = self.capacity as u64;
+        let last = self.inserted - 1;
+        last - ((last % cap + cap - slot as u64) % cap)
+    }
+    /// Whether transition `id` is still in the buffer (inserted and not overwritten).
+    pub fn holds(&self, id: u64) -> bool {
+        id < self.inserted && self.inserted - id <= self.capacity as u64
+    }
+
+    /// Insert a batch of transitions (copy-major arrays, as the vector env produces them); returns
+    /// the ids given to them. Bad widths are an error before anything is written.
+    #[allow(clippy::too_many_arguments)]
+    pub fn push_batch(
+        &mut self,
+        obs: &[f32],
+        action: &[f32],
+        reward: &[f32],
+        next_obs: &[f32],
+        terminated: &[bool],
+        phase: &[u32],
+        global_step: u64,
+    ) -> Result<std::ops::Range<u64>> {
+        let n = reward.len();
+        let (o, a) = (self.obs_dim, self.act_dim);
+        if obs.len() != n * o
+            || next_obs.len() != n * o
+            || action.len() != n * a
+            || terminated.len() != n
+            || phase.len() != n
+        {
+            bail!(
+                "push_batch: {n} rewards need {} obs, {} actions, {n} flags and phases; got {}, {}, {}, {}, {}",
+                n * o,
+                n * a,
+                obs.len(),
+                action.len(),
+                next_obs.len(),
+                terminated.len(),
+                phase.len()
+            );
+        }
+        let first = self.inserted;
+        for i in 0..n {
+            let s = self.slot_of(self.inserted);
+            self.obs[s * o..(s + 1) * o].copy_from_slice(&obs[i * o..(i + 1) * o]);
+            self.next_obs[s * o..(s + 1) * o].copy_from_slice(&next_obs[i * o..(i + 1) * o]);
+            self.action[s * a..(s + 1) * a].copy_from_slice(&action[i * a..(i + 1) * a]);
+            self.reward[s] = reward[i];
+            self.terminated[s] = terminated[i] as u8;
+            self.phase[s] = phase[i];
+            self.step[s] = global_step;
+            self.env_id[s] = i as u32;
+            self.inserted += 1;
+        }
+        Ok(first..self.inserted)
+    }
+
+    /// Insert one vector-env step: `obs` are the observations the actions were taken in.
+    pub fn push_step(
+        &mut self,
+        obs: &[f32],
+        action: &[f32],
+        batch: &crate::env::StepBatch,
+        global_step: u64,
+    ) -> Result<std::ops::Range<u64>> {
+        self.push_batch(
+            obs,
+            action,
+            &batch.reward,
+            &batch.next_obs,
+            &batch.terminated,
+            &batch.phase,
+            global_step,
+        )
+    }
+
+    /// Copy the sampled slots' fields into contiguous batch arrays.
+    pub fn gather(&self, slots: &[usize], out: &mut Batch) {
+        let (o, a) = (self.obs_dim, self.act_dim);
+        out.clear();
+        for &s in slots {
+            out.obs.extend_from_slice(&self.obs[s * o..(s + 1) * o]);
+            out.next_obs.extend_from_slice(&self.next_obs[s * o..(s + 1) * o]);
+            out.action.extend_from_slice(&self.action[s * a..(s + 1) * a]);
+            out.reward.push(self.reward[s]);
+            out.done.push(self.terminated[s] as f32);
+        }
+    }
+
+    pub fn obs_row(&self, slot: usize) -> &[f32] {
+        &self.obs[slot * self.obs_dim..(slot + 1) * self.obs_dim]
+    }
+    pub fn next_obs_row(&self, slot: usize) -> &[f32] {
+        &self.next_obs[slot * self.obs_dim..(slot + 1) * self.obs_dim]
+    }
+    pub fn action_row(&self, slot: usize) -> &[f32] {
+        &self.action[slot * self.act_dim..(slot + 1) * self.act_dim]
+    }
+}
+
+/// A gathered training batch (row-major, one row per sampled transition).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Batch {
+    pub obs: Vec<f32>,
+    pub action: Vec<f32>,
+    pub reward: Vec<f32>,
+    pub next_obs: Vec<f32>,
+    /// 1.0 where the transition terminated (no bootstrap), else 0.0.
+    pub done: Vec<f32>,
+}
+
+impl Batch {
+    pub fn clear(&mut self) {
+        self.obs.clear();
+        self.action.clear();
+        self.reward.clear();
+        self.next_obs.clear();
+        self.done.clear();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn push(b: &mut ReplayBuffer, r: f32) -> u64 {
+        b.push_batch(&[r, r], &[r], &[r], &[r + 1.0, r + 1.0], &[false], &[0], 0)
+            .unwrap()
+            .start
+    }
+
+    #[test]
+    fn wraps_and_tracks_ids() {
+        let mut b = ReplayBuffer::new(3, 2, 1).unwrap();
+        assert!(b.is_empty());
+        for i in 0..5 {
+            assert_eq!(push(&mut b, i as f32), i);
+        }
+        assert_eq!(b.len(), 3);
+        // slots hold ids 3, 4, 2
+        assert_eq!((b.id_at(0), b.id_at(1), b.id_at(2)), (3, 4, 2));
+        assert_eq!(b.reward, vec![3.0, 4.0, 2.0]);
+        assert_eq!(b.next_obs_row(1), &[5.0, 5.0]);
+        assert!(!b.holds(1) && b.holds(2) && b.holds(4) && !b.holds(5));
+    }
+
+    #[test]
+    fn memory_is_what_the_arrays_need() {
+        let b = ReplayBuffer::new(1000, 27, 8).unwrap();
+        let arrays = 4 * (b.obs.len() + b.next_obs.len() + b.action.len() + b.reward.len())
+            + b.terminated.len()
+            + 8 * b.step.len()
+            + 4 * (b.phase.len() + b.env_id.len());
+        assert_eq!(b.memory_bytes(), arrays);
+        assert_eq!(ReplayBuffer::bytes_for(1_000_000, 27, 8), 269_000_000);
+    }
+
+    #[test]
+    fn gather_copies_rows() {
+        let mut b = ReplayBuffer::new(3, 2, 1).unwrap();
+        for i in 0..3 {
+            push(&mut b, i as f32);
+        }
+        let mut out = Batch::default();
+        b.gather(&[2, 0], &mut out);
+        assert_eq!(out.obs, vec![2.0, 2.0, 0.0, 0.0]);
+        assert_eq!(out.next_obs, vec![3.0, 3.0, 1.0, 1.0]);
+        assert_eq!(
+            (out.action.clone(), out.reward.clone(), out.done.clone()),
+            (vec![2.0, 0.0], vec![2.0, 0.0], vec![0.0, 0.0])
+        );
+    }
+
+    #[test]
+    fn bad_widths_write_nothing() {
+        let mut b = ReplayBuffer::new(3, 2, 1).unwrap();
+        assert!(
+            b.push_batch(&[0.0], &[0.0], &[0.0], &[0.0, 0.0], &[false], &[0], 0)
+                .is_err()
+        );
+        assert_eq!(b.inserted(), 0);
+    }
+}
