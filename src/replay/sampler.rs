@@ -215,7 +215,7 @@ fn check_batch(buffer: &ReplayBuffer, batch: usize) -> Result<()> {
 fn uniform_sample(buffer: &ReplayBuffer, n: usize, rng: &mut Rng) -> Sample {
     let len = buffer.len() as u64;
     let slots: Vec<usize> = (0..n).map(|_| rng.below(len) as usize).collect();
-    let ids = slots.iter().map(|&s| buffer.id_at(s)).collect();
+    let ids = buffer.ids_of(&slots);
     Sample {
         slots,
         ids,
@@ -229,7 +229,7 @@ fn stratified(tree: &SumTree, buffer: &ReplayBuffer, n: usize, rng: &mut Rng) ->
     let us: Vec<f64> = (0..n).map(|j| (j as f64 + rng.uniform()) * seg).collect();
     let mut slots = vec![0; n];
     tree.find_batch(&us, &mut slots);
-    let ids = slots.iter().map(|&s| buffer.id_at(s)).collect();
+    let ids = buffer.ids_of(&slots);
     (slots, ids)
 }
 

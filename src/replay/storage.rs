@@ -82,9 +82,26 @@ impl ReplayBuffer {
     }
     /// The id held by `slot` now (slots >= len hold none).
     pub fn id_at(&self, slot: usize) -> u64 {
+        self.ids_of(&[slot])[0]
+    }
+    /// `id_at` for many slots (one division for the whole batch).
+    pub fn ids_of(&self, slots: &[usize]) -> Vec<u64> {
         let cap = self.capacity as u64;
         let last = self.inserted - 1;
-        last - ((last % cap + cap - slot as u64) % cap)
+        let last_slot = last % cap;
+        slots
+            .iter()
+            .map(|&s| {
+                let s = s as u64;
+                // how far back from the newest insertion this slot was written
+                let back = if s <= last_slot {
+                    last_slot - s
+                } else {
+                    last_slot + cap - s
+                };
+                last - back
+            })
+            .collect()
     }
     /// Whether transition `id` is still in the buffer (inserted and not overwritten).
     pub fn holds(&self, id: u64) -> bool {
