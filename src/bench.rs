@@ -187,3 +187,73 @@ pub fn bench_replay(
         "tree_bytes": tree_bytes,
     }))
 }
+
+/// SAC/TD3 gradient steps per second at a task's dimensions, on random data (uniform batches).
+pub fn bench_update(
+    algo: crate::agent::Algo,
+    task: Task,
+    device: crate::agent::device::DeviceChoice,
+    batch: usize,
+    steps: usize,
+) -> Result<serde_json::Value> {
+    use crate::agent::{ActionScale, Agent, AgentConfig};
+    use crate::replay::{Batch, CriticLoss, Sample, TrainBatch};
+    let chosen = crate::agent::device::choose(device)?;
+    let spec = task.spec();
+    let env = Env::new(task)?;
+    let cfg = AgentConfig {
+        algo,
+        batch_size: batch,
+        ..AgentConfig::default()
+    };
+    let mut agent = Agent::new(
+        &cfg,
+        spec.obs_dim,
+        ActionScale::from_bounds(&env.action_bounds()),
+        &chosen.device,
+        0,
+    )?;
+    let mut rng = Rng::new(0, 9);
+    let mut v = |k: usize| {
+        (0..k)
+            .map(|_| rng.uniform_range(-1.0, 1.0) as f32)
+            .collect::<Vec<_>>()
+    };
+    let data = vec![Batch {
+        obs: v(batch * spec.obs_dim),
+        action: v(batch * spec.act_dim),
+        reward: v(batch),
+        next_obs: v(batch * spec.obs_dim),
+        done: vec![0.0; batch],
+    }];
+    let tb = vec![TrainBatch {
+        sample: Sample {
+            slots: (0..batch).collect(),
+            ids: (0..batch as u64).collect(),
+            weights: vec![1.0; batch],
+        },
+        critic_loss: Some(CriticLoss::Mse),
+        train_actor: true,
+        update_priorities: false,
+    }];
+    let mut urng = Rng::new(0, 10);
+    for _ in 0..10 {
+        agent.update(&tb, &data, &mut urng)?;
+    }
+    let t0 = Instant::now();
+    for _ in 0..steps {
+        agent.update(&tb, &data, &mut urng)?;
+    }
+    let secs = t0.elapsed().as_secs_f64();
+    Ok(json!({
+        "bench": "update",
+        "algo": algo.name(),
+        "task": task.name(),
+        "batch": batch,
+        "steps": steps,
+        "device": chosen.kind,
+        "device_reason": chosen.reason,
+        "grad_steps_per_s": steps as f64 / secs,
+        "ms_per_step": secs * 1e3 / steps as f64,
+    }))
+}

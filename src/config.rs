@@ -6,7 +6,10 @@ use std::path::Path;
 use anyhow::{Context, Result, bail};
 use serde::{Deserialize, Serialize};
 
+use crate::agent::AgentConfig;
+use crate::agent::device::DeviceChoice;
 use crate::env::{ApplyMode, PhysicsChange, PhysicsSchedule, Task};
+use crate::replay::ReplayConfig;
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -17,6 +20,42 @@ pub struct Config {
     /// Total env steps, summed over copies (CleanRL's `total_timesteps`).
     pub total_steps: u64,
     pub env: EnvConfig,
+    #[serde(default)]
+    pub agent: AgentConfig,
+    #[serde(default)]
+    pub replay: ReplayConfig,
+    #[serde(default)]
+    pub train: TrainConfig,
+}
+
+/// The training loop's schedule.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrainConfig {
+    /// Env steps (summed over copies) of uniform random actions before learning starts.
+    pub learning_starts: u64,
+    /// Gradient steps per env step (summed over copies); fractions accumulate.
+    pub replay_ratio: f64,
+    /// "auto" (wgpu only on a real GPU adapter), "cpu" (burn's flex) or "wgpu".
+    pub device: DeviceChoice,
+    /// Write a metrics.csv row every this many env steps.
+    pub log_every: u64,
+    /// Deterministic evaluation every this many env steps (0 = never), over eval_episodes episodes.
+    pub eval_every: u64,
+    pub eval_episodes: usize,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        TrainConfig {
+            learning_starts: 5000,
+            replay_ratio: 1.0,
+            device: DeviceChoice::Auto,
+            log_every: 1000,
+            eval_every: 0,
+            eval_episodes: 5,
+        }
+    }
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -71,6 +110,34 @@ impl Config {
         }
         if self.env.num_envs == 0 {
             bail!("env.num_envs must be at least 1");
+        }
+        self.agent.validate()?;
+        self.replay.validate()?;
+        if !(self.train.replay_ratio >= 0.0 && self.train.replay_ratio.is_finite()) {
+            bail!(
+                "train.replay_ratio = {} must be a finite number >= 0",
+                self.train.replay_ratio
+            );
+        }
+        if self.env.num_envs > self.replay.capacity {
+            bail!(
+                "env.num_envs = {} is more than replay.capacity = {} holds",
+                self.env.num_envs,
+                self.replay.capacity
+            );
+        }
+        if self.agent.batch_size > self.replay.capacity {
+            bail!(
+                "agent.batch_size = {} is larger than replay.capacity = {}",
+                self.agent.batch_size,
+                self.replay.capacity
+            );
+        }
+        if self.train.log_every == 0 {
+            bail!("train.log_every must be at least 1");
+        }
+        if self.train.eval_every > 0 && self.train.eval_episodes == 0 {
+            bail!("train.eval_episodes must be at least 1 when train.eval_every > 0");
         }
         let schedule = self.env.schedule()?;
         if let Some((i, c)) = schedule

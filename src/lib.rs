@@ -3,6 +3,7 @@
 //!
 //! Data flow: env -> collector -> buffer -> sampler/priorities -> agent -> logs/report.
 
+pub mod agent;
 pub mod bench;
 pub mod collect;
 pub mod config;
@@ -12,3 +13,4 @@ pub mod mem;
 pub mod replay;
 pub mod rng;
 pub mod rollout;
+pub mod train;

@@ -36,6 +36,23 @@ enum Cmd {
         #[arg(long, default_value = "runs")]
         out: PathBuf,
     },
+    /// Train SAC or TD3 from a config; writes a run directory with config, episodes, metrics and evals.
+    Train {
+        /// Experiment config (TOML), e.g. configs/quick/idp-sac.toml
+        #[arg(long)]
+        config: PathBuf,
+        /// Override a config key, e.g. --set agent.algo="td3" (repeatable)
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        set: Vec<String>,
+        #[arg(long)]
+        seed: Option<u64>,
+        /// auto (wgpu only on a real GPU adapter), cpu (burn's flex) or wgpu; overrides train.device
+        #[arg(long, value_enum)]
+        device: Option<deer::agent::device::DeviceChoice>,
+        /// Parent folder of the run directory
+        #[arg(long, default_value = "runs")]
+        out: PathBuf,
+    },
     /// Run one episode from a given state with given actions and write every step (for parity checks).
     Rollout {
         /// Task name (see `deer tasks`)
@@ -78,6 +95,20 @@ enum BenchCmd {
         #[arg(long, default_value_t = 0)]
         seed: u64,
     },
+    /// Gradient steps per second of SAC or TD3 at a task's dimensions (batch 256 by default).
+    Update {
+        #[arg(long, value_enum, default_value = "sac")]
+        algo: AlgoArg,
+        #[arg(long, default_value = "hopper-v4")]
+        task: Task,
+        #[arg(long, value_enum, default_value = "cpu")]
+        device: deer::agent::device::DeviceChoice,
+        #[arg(long, default_value_t = 256)]
+        batch: usize,
+        /// Gradient steps to time (after 10 warm-up steps)
+        #[arg(long, default_value_t = 200)]
+        steps: usize,
+    },
     /// Prioritised replay: sample, update and rebuild times at a given capacity.
     Replay {
         #[arg(long, default_value_t = 1_000_000)]
@@ -93,6 +124,12 @@ enum BenchCmd {
         #[arg(long, default_value_t = 2000)]
         iters: usize,
     },
+}
+
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum AlgoArg {
+    Sac,
+    Td3,
 }
 
 fn run(cli: Cli) -> Result<()> {
@@ -126,6 +163,23 @@ fn run(cli: Cli) -> Result<()> {
                 cfg.seed = s;
             }
             let summary = deer::collect::collect(&cfg, &out)?;
+            println!("{}", serde_json::to_string_pretty(&summary)?);
+        }
+        Cmd::Train {
+            config,
+            set,
+            seed,
+            device,
+            out,
+        } => {
+            let mut cfg = Config::load(&config, &set)?;
+            if let Some(s) = seed {
+                cfg.seed = s;
+            }
+            if let Some(d) = device {
+                cfg.train.device = d;
+            }
+            let summary = deer::train::run::train(&cfg, &out)?;
             println!("{}", serde_json::to_string_pretty(&summary)?);
         }
         Cmd::Rollout {
@@ -172,6 +226,19 @@ fn run(cli: Cli) -> Result<()> {
                     steps,
                     seed,
                 } => deer::bench::bench_env(task, envs, threads, steps, seed)?,
+                BenchCmd::Update {
+                    algo,
+                    task,
+                    device,
+                    batch,
+                    steps,
+                } => {
+                    let algo = match algo {
+                        AlgoArg::Sac => deer::agent::Algo::Sac,
+                        AlgoArg::Td3 => deer::agent::Algo::Td3,
+                    };
+                    deer::bench::bench_update(algo, task, device, batch, steps)?
+                }
                 BenchCmd::Replay {
                     capacity,
                     batch,

@@ -1,0 +1,45 @@
+//! Critic losses per TD error x = Q(s, a) - y, as the samplers ask for them (REFERENCE.md section 4).
+
+use burn::prelude::*;
+
+use crate::replay::CriticLoss;
+
+/// PER's importance-weighted squared error, Eq. 19: mean_k w_k x_k^2.
+pub fn weighted_mse(x: Tensor<2>, w: Tensor<2>) -> Tensor<1> {
+    (x.powf_scalar(2.0) * w).mean()
+}
+
+/// LAP's Huber loss (min_priority 1): 0.5 x^2 where |x| < 1, else |x|; averaged.
+pub fn lap_huber(x: Tensor<2>) -> Tensor<1> {
+    let a = x.abs();
+    let quad = a.clone().powf_scalar(2.0).mul_scalar(0.5);
+    a.clone().mask_where(a.lower_elem(1.0), quad).mean()
+}
+
+/// LA3P's PAL loss (min_priority 1): 0.5 x^2 where |x| < 1, else |x|^(1+alpha)/(1+alpha); averaged.
+pub fn pal(x: Tensor<2>, alpha: f64) -> Tensor<1> {
+    let a = x.abs();
+    let quad = a.clone().powf_scalar(2.0).mul_scalar(0.5);
+    let lin = a.clone().powf_scalar(1.0 + alpha).div_scalar(1.0 + alpha);
+    lin.mask_where(a.lower_elem(1.0), quad).mean()
+}
+
+/// The loss of both critics' TD errors under the batch's rule. PAL is divided by
+/// mean(max(|x1|, |x2|).clamp(min = 1)^alpha) (detached), as LA3P does.
+pub fn critic_loss(rule: CriticLoss, x1: Tensor<2>, x2: Tensor<2>, w: Tensor<2>) -> Tensor<1> {
+    match rule {
+        CriticLoss::Mse => weighted_mse(x1, w.clone()) + weighted_mse(x2, w),
+        CriticLoss::Huber => lap_huber(x1) + lap_huber(x2),
+        CriticLoss::Pal { alpha } => {
+            let norm = x1
+                .clone()
+                .abs()
+                .max_pair(x2.clone().abs())
+                .clamp_min(1.0)
+                .powf_scalar(alpha)
+                .mean()
+                .detach();
+            (pal(x1, alpha) + pal(x2, alpha)) / norm
+        }
+    }
+}

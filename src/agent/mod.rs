@@ -1,0 +1,255 @@
+//! The agents: SAC and TD3 on burn, trained from the samplers' `TrainBatch`es.
+//!
+//! Training modules live on an autodiff device; everything that needs no gradient (targets, rollout
+//! inference, priority sweeps) runs on its inner device, so no autodiff graph is ever left dangling.
+
+pub mod device;
+pub mod losses;
+pub mod nets;
+pub mod params;
+pub mod sac;
+pub mod td3;
+
+use anyhow::{Result, bail};
+use burn::module::Module;
+use burn::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use crate::replay::{Batch, TrainBatch};
+use crate::rng::Rng;
+pub use nets::ActionScale;
+
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Algo {
+    #[default]
+    Sac,
+    Td3,
+}
+
+impl Algo {
+    pub fn name(self) -> &'static str {
+        match self {
+            Algo::Sac => "sac",
+            Algo::Td3 => "td3",
+        }
+    }
+}
+
+/// Agent hyperparameters. Defaults: the paper's (hidden [256, 256], learning rates 1e-3, gamma 0.99,
+/// batch 256) and CleanRL's for the rest.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct AgentConfig {
+    pub algo: Algo,
+    pub hidden: Vec<usize>,
+    pub actor_lr: f64,
+    pub critic_lr: f64,
+    pub gamma: f64,
+    /// Polyak factor of the target networks.
+    pub tau: f64,
+    pub batch_size: usize,
+    /// Actor (and TD3 target) updates every this many critic updates (CleanRL: 2).
+    pub policy_frequency: usize,
+    /// SAC: target critic update every this many critic updates (CleanRL: 1).
+    pub target_network_frequency: usize,
+    /// SAC: initial entropy coefficient, and whether to tune it (target entropy -act_dim by default).
+    pub alpha: f64,
+    pub autotune: bool,
+    pub alpha_lr: f64,
+    pub target_entropy: Option<f64>,
+    /// TD3: target policy smoothing noise and its clip, and the exploration noise (fractions of the
+    /// action scale).
+    pub policy_noise: f64,
+    pub noise_clip: f64,
+    pub exploration_noise: f64,
+}
+
+impl Default for AgentConfig {
+    fn default() -> Self {
+        AgentConfig {
+            algo: Algo::Sac,
+            hidden: vec![256, 256],
+            actor_lr: 1e-3,
+            critic_lr: 1e-3,
+            gamma: 0.99,
+            tau: 0.005,
+            batch_size: 256,
+            policy_frequency: 2,
+            target_network_frequency: 1,
+            alpha: 0.2,
+            autotune: true,
+            alpha_lr: 1e-3,
+            target_entropy: None,
+            policy_noise: 0.2,
+            noise_clip: 0.5,
+            exploration_noise: 0.1,
+        }
+    }
+}
+
+impl AgentConfig {
+    pub fn validate(&self) -> Result<()> {
+        if self.hidden.is_empty() || self.hidden.contains(&0) {
+            bail!(
+                "agent.hidden = {:?}: need at least one layer, every width >= 1",
+                self.hidden
+            );
+        }
+        for (name, v) in [
+            ("agent.actor_lr", self.actor_lr),
+            ("agent.critic_lr", self.critic_lr),
+            ("agent.alpha_lr", self.alpha_lr),
+        ] {
+            if !(v > 0.0 && v.is_finite()) {
+                bail!("{name} = {v} must be a positive number");
+            }
+        }
+        if !(self.gamma > 0.0 && self.gamma <= 1.0) {
+            bail!("agent.gamma = {} must be in (0, 1]", self.gamma);
+        }
+        if !(self.tau > 0.0 && self.tau <= 1.0) {
+            bail!("agent.tau = {} must be in (0, 1]", self.tau);
+        }
+        if self.batch_size == 0 {
+            bail!("agent.batch_size must be at least 1");
+        }
+        if self.policy_frequency == 0 || self.target_network_frequency == 0 {
+            bail!("agent.policy_frequency and agent.target_network_frequency must be at least 1");
+        }
+        if !(self.alpha > 0.0 && self.alpha.is_finite()) {
+            bail!("agent.alpha = {} must be positive", self.alpha);
+        }
+        for (name, v) in [
+            ("agent.policy_noise", self.policy_noise),
+            ("agent.noise_clip", self.noise_clip),
+            ("agent.exploration_noise", self.exploration_noise),
+        ] {
+            if !(v >= 0.0 && v.is_finite()) {
+                bail!("{name} = {v} must be >= 0");
+            }
+        }
+        Ok(())
+    }
+}
+
+/// What one update reports.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct UpdateStats {
+    /// Sum of both critics' losses (of the last critic batch).
+    pub critic_loss: f32,
+    /// The last actor loss, when the actor trained in this update.
+    pub actor_loss: Option<f32>,
+    pub alpha: f32,
+    pub mean_q: f32,
+    /// Per batch of the update: max(|TD1|, |TD2|) of each transition (empty for batches that do not
+    /// train the critic): the priority signal for PER and LA3P.
+    pub abs_td: Vec<Vec<f32>>,
+}
+
+/// A batch as tensors on one device.
+pub struct Tensors {
+    pub obs: Tensor<2>,
+    pub action: Tensor<2>,
+    pub reward: Tensor<2>,
+    pub next_obs: Tensor<2>,
+    pub not_done: Tensor<2>,
+    pub weight: Tensor<2>,
+}
+
+pub fn matrix(v: &[f32], rows: usize, device: &Device) -> Tensor<2> {
+    let cols = if rows == 0 { 0 } else { v.len() / rows };
+    Tensor::from_data(TensorData::new(v.to_vec(), [rows, cols]), device)
+}
+
+pub fn to_vec(t: Tensor<2>) -> Vec<f32> {
+    t.into_data().try_into_vec::<f32>().expect("f32 tensor")
+}
+
+impl Tensors {
+    pub fn new(b: &Batch, weights: &[f32], device: &Device) -> Tensors {
+        let n = b.reward.len();
+        let not_done: Vec<f32> = b.done.iter().map(|d| 1.0 - d).collect();
+        Tensors {
+            obs: matrix(&b.obs, n, device),
+            action: matrix(&b.action, n, device),
+            reward: matrix(&b.reward, n, device),
+            next_obs: matrix(&b.next_obs, n, device),
+            not_done: matrix(&not_done, n, device),
+            weight: matrix(weights, n, device),
+        }
+    }
+}
+
+/// Standard-normal noise `[rows, cols]` from our own stream (deterministic whatever the backend).
+pub fn normal_noise(rng: &mut Rng, rows: usize, cols: usize, device: &Device) -> Tensor<2> {
+    let v: Vec<f32> = (0..rows * cols).map(|_| rng.normal() as f32).collect();
+    matrix(&v, rows, device)
+}
+
+pub enum Agent {
+    Sac(Box<sac::Sac>),
+    Td3(Box<td3::Td3>),
+}
+
+impl Agent {
+    /// Build the networks on `device` (an autodiff device is made from it), seeded by `seed`.
+    pub fn new(
+        cfg: &AgentConfig,
+        obs_dim: usize,
+        scale: ActionScale,
+        device: &Device,
+        seed: u64,
+    ) -> Result<Agent> {
+        cfg.validate()?;
+        device.seed(seed);
+        Ok(match cfg.algo {
+            Algo::Sac => Agent::Sac(Box::new(sac::Sac::new(cfg, obs_dim, scale, device))),
+            Algo::Td3 => Agent::Td3(Box::new(td3::Td3::new(cfg, obs_dim, scale, device))),
+        })
+    }
+
+    /// Actions for `n` observations (row-major), on the inference (non-autodiff) device:
+    /// exploring (SAC samples, TD3 adds Gaussian noise) or deterministic (evaluation).
+    pub fn act(&mut self, obs: &[f32], n: usize, explore: bool, rng: &mut Rng) -> Vec<f32> {
+        match self {
+            Agent::Sac(a) => a.act(obs, n, explore, rng),
+            Agent::Td3(a) => a.act(obs, n, explore, rng),
+        }
+    }
+
+    /// One gradient step over the sampler's batches (each gathered into `data`).
+    pub fn update(&mut self, batches: &[TrainBatch], data: &[Batch], rng: &mut Rng) -> Result<UpdateStats> {
+        let s = match self {
+            Agent::Sac(a) => a.update(batches, data, rng),
+            Agent::Td3(a) => a.update(batches, data, rng),
+        }?;
+        if !s.critic_loss.is_finite() || s.actor_loss.is_some_and(|l| !l.is_finite()) {
+            bail!(
+                "non-finite loss (critic {}, actor {:?}): stopping",
+                s.critic_loss,
+                s.actor_loss
+            );
+        }
+        Ok(s)
+    }
+
+    /// (Q1(s, a), Q2(s, a)) of the online critics for `n` rows, on the inner device.
+    pub fn q_values(&self, obs: &[f32], act: &[f32], n: usize) -> (Vec<f32>, Vec<f32>) {
+        let critic = match self {
+            Agent::Sac(a) => a.critic(),
+            Agent::Td3(a) => a.critic(),
+        };
+        let inner = critic.devices()[0].clone();
+        let (q1, q2) = critic.forward(matrix(obs, n, &inner), matrix(act, n, &inner));
+        (to_vec(q1), to_vec(q2))
+    }
+
+    /// Every parameter of every network (online and target), for determinism checks.
+    pub fn flat_params(&self) -> Vec<f32> {
+        match self {
+            Agent::Sac(a) => a.flat_params(),
+            Agent::Td3(a) => a.flat_params(),
+        }
+    }
+}

@@ -1,0 +1,168 @@
+//! The networks: MLPs, twin critics, SAC's tanh-squashed Gaussian actor and TD3's deterministic actor
+//! (CleanRL's `sac_continuous_action.py` / `td3_continuous_action.py` shapes).
+
+use burn::module::Module;
+use burn::nn::{Linear, LinearConfig};
+use burn::prelude::*;
+use burn::tensor::activation::{relu, tanh};
+
+/// SAC's log-std range (CleanRL).
+pub const LOG_STD_MIN: f64 = -5.0;
+pub const LOG_STD_MAX: f64 = 2.0;
+
+#[derive(Module, Debug)]
+pub struct Mlp {
+    layers: Vec<Linear>,
+}
+
+impl Mlp {
+    /// `input -> hidden[0] -> ... -> output`, ReLU between layers, none after the last.
+    pub fn new(input: usize, hidden: &[usize], output: usize, device: &Device) -> Mlp {
+        let mut dims = vec![input];
+        dims.extend_from_slice(hidden);
+        dims.push(output);
+        let layers = dims
+            .windows(2)
+            .map(|w| LinearConfig::new(w[0], w[1]).init(device))
+            .collect();
+        Mlp { layers }
+    }
+
+    pub fn forward(&self, x: Tensor<2>) -> Tensor<2> {
+        let last = self.layers.len() - 1;
+        self.layers.iter().enumerate().fold(x, |x, (i, l)| {
+            let y = l.forward(x);
+            if i < last { relu(y) } else { y }
+        })
+    }
+}
+
+/// Two independent Q(s, a) networks.
+#[derive(Module, Debug)]
+pub struct TwinCritic {
+    q1: Mlp,
+    q2: Mlp,
+}
+
+impl TwinCritic {
+    pub fn new(obs_dim: usize, act_dim: usize, hidden: &[usize], device: &Device) -> TwinCritic {
+        TwinCritic {
+            q1: Mlp::new(obs_dim + act_dim, hidden, 1, device),
+            q2: Mlp::new(obs_dim + act_dim, hidden, 1, device),
+        }
+    }
+
+    /// (Q1(s, a), Q2(s, a)), each `[batch, 1]`.
+    pub fn forward(&self, obs: Tensor<2>, act: Tensor<2>) -> (Tensor<2>, Tensor<2>) {
+        let x = Tensor::cat(vec![obs, act], 1);
+        (self.q1.forward(x.clone()), self.q2.forward(x))
+    }
+}
+
+/// The affine map from tanh's (-1, 1) to the action bounds.
+#[derive(Clone, Debug)]
+pub struct ActionScale {
+    pub scale: Vec<f32>,
+    pub bias: Vec<f32>,
+}
+
+impl ActionScale {
+    pub fn from_bounds(bounds: &[[f64; 2]]) -> ActionScale {
+        ActionScale {
+            scale: bounds.iter().map(|[l, h]| ((h - l) / 2.0) as f32).collect(),
+            bias: bounds.iter().map(|[l, h]| ((h + l) / 2.0) as f32).collect(),
+        }
+    }
+    pub fn low(&self) -> Vec<f32> {
+        self.scale.iter().zip(&self.bias).map(|(s, b)| b - s).collect()
+    }
+    pub fn high(&self) -> Vec<f32> {
+        self.scale.iter().zip(&self.bias).map(|(s, b)| b + s).collect()
+    }
+    pub fn tensors(&self, device: &Device) -> (Tensor<2>, Tensor<2>) {
+        let n = self.scale.len();
+        (
+            Tensor::from_data(TensorData::new(self.scale.clone(), [1, n]), device),
+            Tensor::from_data(TensorData::new(self.bias.clone(), [1, n]), device),
+        )
+    }
+}
+
+/// SAC's actor: a trunk, then mean and log-std heads.
+#[derive(Module, Debug)]
+pub struct GaussianActor {
+    trunk: Mlp,
+    mean: Linear,
+    log_std: Linear,
+}
+
+impl GaussianActor {
+    pub fn new(obs_dim: usize, act_dim: usize, hidden: &[usize], device: &Device) -> GaussianActor {
+        let (last, rest) = hidden.split_last().expect("at least one hidden layer");
+        GaussianActor {
+            // the trunk ends in a hidden layer: ReLU it by adding it as the "output" and applying relu
+            trunk: Mlp::new(obs_dim, rest, *last, device),
+            mean: LinearConfig::new(*last, act_dim).init(device),
+            log_std: LinearConfig::new(*last, act_dim).init(device),
+        }
+    }
+
+    /// (mean, log_std), log_std squashed into [LOG_STD_MIN, LOG_STD_MAX] by tanh as in CleanRL.
+    pub fn forward(&self, obs: Tensor<2>) -> (Tensor<2>, Tensor<2>) {
+        let h = relu(self.trunk.forward(obs));
+        let mean = self.mean.forward(h.clone());
+        let log_std = tanh(self.log_std.forward(h));
+        let log_std = log_std
+            .add_scalar(1.0)
+            .mul_scalar(0.5 * (LOG_STD_MAX - LOG_STD_MIN))
+            .add_scalar(LOG_STD_MIN);
+        (mean, log_std)
+    }
+
+    /// Reparameterised sample with the given standard-normal noise: (action, log pi(a|s) `[batch, 1]`).
+    /// `log pi = sum_i [N(x_i; mu, sigma) log-density - ln(scale_i (1 - tanh(x_i)^2) + 1e-6)]`.
+    pub fn sample(
+        &self,
+        obs: Tensor<2>,
+        noise: Tensor<2>,
+        scale: &Tensor<2>,
+        bias: &Tensor<2>,
+    ) -> (Tensor<2>, Tensor<2>) {
+        let (mean, log_std) = self.forward(obs);
+        let std = log_std.clone().exp();
+        let x = mean + std * noise.clone();
+        let y = tanh(x);
+        let action = y.clone() * scale.clone() + bias.clone();
+        // Normal log-density at x = mean + std * noise: -noise^2 / 2 - log_std - ln(2 pi) / 2
+        let log_normal =
+            noise.powf_scalar(2.0).mul_scalar(-0.5) - log_std - 0.5 * (2.0 * std::f64::consts::PI).ln();
+        let correction = (scale.clone() * (y.powf_scalar(2.0).neg().add_scalar(1.0)))
+            .add_scalar(1e-6)
+            .log();
+        let log_prob = (log_normal - correction).sum_dim(1);
+        (action, log_prob)
+    }
+
+    /// The deterministic action tanh(mean) (evaluation).
+    pub fn mean_action(&self, obs: Tensor<2>, scale: &Tensor<2>, bias: &Tensor<2>) -> Tensor<2> {
+        let (mean, _) = self.forward(obs);
+        tanh(mean) * scale.clone() + bias.clone()
+    }
+}
+
+/// TD3's actor: tanh(MLP(s)) scaled to the bounds.
+#[derive(Module, Debug)]
+pub struct DetActor {
+    net: Mlp,
+}
+
+impl DetActor {
+    pub fn new(obs_dim: usize, act_dim: usize, hidden: &[usize], device: &Device) -> DetActor {
+        DetActor {
+            net: Mlp::new(obs_dim, hidden, act_dim, device),
+        }
+    }
+    pub fn forward(&self, obs: Tensor<2>, scale: &Tensor<2>, bias: &Tensor<2>) -> Tensor<2> {
+        tanh(self.net.forward(obs)) * scale.clone() + bias.clone()
+    }
+}

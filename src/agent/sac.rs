@@ -1,0 +1,201 @@
+//! Soft Actor-Critic (Haarnoja et al.; CleanRL's `sac_continuous_action.py` update schedule):
+//! twin critics with clipped double-Q targets, a tanh-squashed Gaussian actor, automatic entropy
+//! tuning, delayed actor updates (policy_frequency updates every policy_frequency steps).
+
+use anyhow::Result;
+use burn::module::{Module, Param};
+use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::prelude::*;
+
+use super::losses::critic_loss;
+use super::nets::{ActionScale, GaussianActor, TwinCritic};
+use super::params::{flat_params, soft_update};
+use super::{AgentConfig, Tensors, UpdateStats, matrix, normal_noise, to_vec};
+use crate::replay::{Batch, TrainBatch};
+use crate::rng::Rng;
+
+#[derive(Module, Debug)]
+pub struct LogAlpha {
+    pub value: Param<Tensor<1>>,
+}
+
+pub struct Sac {
+    cfg: AgentConfig,
+    device: Device,
+    inner: Device,
+    scale: ActionScale,
+    actor: GaussianActor,
+    critic: TwinCritic,
+    /// On the inner device; never trained directly.
+    critic_target: TwinCritic,
+    log_alpha: LogAlpha,
+    actor_opt: ModuleOptimizer,
+    critic_opt: ModuleOptimizer,
+    alpha_opt: ModuleOptimizer,
+    target_entropy: f64,
+    updates: u64,
+    /// The actor on the inner device for rollouts, refreshed after each actor update.
+    actor_infer: Option<GaussianActor>,
+}
+
+impl Sac {
+    pub fn new(cfg: &AgentConfig, obs_dim: usize, scale: ActionScale, device: &Device) -> Sac {
+        let device = device.clone().autodiff();
+        let inner = device.clone().inner();
+        let act_dim = scale.scale.len();
+        let actor = GaussianActor::new(obs_dim, act_dim, &cfg.hidden, &device);
+        let critic = TwinCritic::new(obs_dim, act_dim, &cfg.hidden, &device);
+        let critic_target = critic.valid();
+        let log_alpha = LogAlpha {
+            value: Param::from_tensor(Tensor::from_floats([cfg.alpha.ln() as f32], &device)),
+        };
+        Sac {
+            cfg: cfg.clone(),
+            scale,
+            actor,
+            critic,
+            critic_target,
+            log_alpha,
+            actor_opt: AdamConfig::new().with_epsilon(1e-8).init(),
+            critic_opt: AdamConfig::new().with_epsilon(1e-8).init(),
+            alpha_opt: AdamConfig::new().with_epsilon(1e-8).init(),
+            target_entropy: cfg.target_entropy.unwrap_or(-(act_dim as f64)),
+            updates: 0,
+            actor_infer: None,
+            device,
+            inner,
+        }
+    }
+
+    pub fn alpha(&self) -> f32 {
+        if self.cfg.autotune {
+            self.log_alpha.value.val().exp().into_scalar::<f32>()
+        } else {
+            self.cfg.alpha as f32
+        }
+    }
+
+    fn infer_actor(&mut self) -> &GaussianActor {
+        if self.actor_infer.is_none() {
+            self.actor_infer = Some(self.actor.valid());
+        }
+        self.actor_infer.as_ref().unwrap()
+    }
+
+    pub fn act(&mut self, obs: &[f32], n: usize, explore: bool, rng: &mut Rng) -> Vec<f32> {
+        let inner = self.inner.clone();
+        let (scale, bias) = self.scale.tensors(&inner);
+        let act_dim = self.scale.scale.len();
+        let noise = explore.then(|| normal_noise(rng, n, act_dim, &inner));
+        let actor = self.infer_actor();
+        let obs = matrix(obs, n, &inner);
+        let a = match noise {
+            Some(noise) => actor.sample(obs, noise, &scale, &bias).0,
+            None => actor.mean_action(obs, &scale, &bias),
+        };
+        to_vec(a)
+    }
+
+    /// The clipped double-Q soft target y = r + gamma (1 - d) (min Q'(s', a') - alpha log pi(a'|s')),
+    /// computed on the inner device.
+    fn target(&mut self, b: &Batch, rng: &mut Rng) -> Tensor<2> {
+        let inner = self.inner.clone();
+        let n = b.reward.len();
+        let t = Tensors::new(b, &vec![1.0; n], &inner);
+        let (scale, bias) = self.scale.tensors(&inner);
+        let noise = normal_noise(rng, n, self.scale.scale.len(), &inner);
+        let alpha = self.alpha() as f64;
+        let gamma = self.cfg.gamma;
+        let actor = self.infer_actor();
+        let (next_a, next_logp) = actor.sample(t.next_obs.clone(), noise, &scale, &bias);
+        let (q1, q2) = self.critic_target.forward(t.next_obs, next_a);
+        let v = q1.min_pair(q2) - next_logp.mul_scalar(alpha);
+        t.reward + t.not_done * v.mul_scalar(gamma)
+    }
+
+    pub fn update(&mut self, batches: &[TrainBatch], data: &[Batch], rng: &mut Rng) -> Result<UpdateStats> {
+        let mut stats = UpdateStats {
+            abs_td: vec![Vec::new(); batches.len()],
+            ..UpdateStats::default()
+        };
+        let delayed = self.updates % self.cfg.policy_frequency as u64 == 0;
+        for (k, (tb, b)) in batches.iter().zip(data).enumerate() {
+            let n = b.reward.len();
+            if let Some(rule) = tb.critic_loss {
+                let y = self.target(b, rng).autodiff();
+                let t = Tensors::new(b, &tb.sample.weights, &self.device);
+                let (q1, q2) = self.critic.forward(t.obs, t.action);
+                let (x1, x2) = (q1.clone() - y.clone(), q2 - y);
+                stats.abs_td[k] = to_vec(
+                    x1.clone()
+                        .detach()
+                        .abs()
+                        .max_pair(x2.clone().detach().abs())
+                        .inner(),
+                );
+                stats.mean_q = q1.detach().mean().into_scalar::<f32>();
+                let loss = critic_loss(rule, x1, x2, t.weight);
+                stats.critic_loss = loss.clone().detach().into_scalar::<f32>();
+                let grads = GradientsParams::from_grads(loss.backward(), &self.critic);
+                self.critic = self
+                    .critic_opt
+                    .step(self.cfg.critic_lr, self.critic.clone(), grads);
+            }
+            if tb.train_actor && delayed {
+                for _ in 0..self.cfg.policy_frequency {
+                    stats.actor_loss = Some(self.actor_step(b, n, rng));
+                }
+            }
+        }
+        self.updates += 1;
+        if self.updates % self.cfg.target_network_frequency as u64 == 0 {
+            self.critic_target = soft_update(self.critic_target.clone(), &self.critic, self.cfg.tau);
+        }
+        stats.alpha = self.alpha();
+        Ok(stats)
+    }
+
+    /// actor loss mean(alpha log pi(a|s) - min Q(s, a)), then (autotune) the temperature loss
+    /// mean(-exp(log_alpha) (log pi + target_entropy)) with log pi from the updated actor.
+    fn actor_step(&mut self, b: &Batch, n: usize, rng: &mut Rng) -> f32 {
+        let act_dim = self.scale.scale.len();
+        let (scale, bias) = self.scale.tensors(&self.device);
+        let obs = matrix(&b.obs, n, &self.device);
+        let noise = normal_noise(rng, n, act_dim, &self.device);
+        let alpha = self.alpha() as f64;
+        let (a, logp) = self.actor.sample(obs.clone(), noise, &scale, &bias);
+        let (q1, q2) = self.critic.forward(obs, a);
+        let loss = (logp.mul_scalar(alpha) - q1.min_pair(q2)).mean();
+        let value = loss.clone().detach().into_scalar::<f32>();
+        let grads = GradientsParams::from_grads(loss.backward(), &self.actor);
+        self.actor = self.actor_opt.step(self.cfg.actor_lr, self.actor.clone(), grads);
+        self.actor_infer = None;
+        if self.cfg.autotune {
+            let inner = self.inner.clone();
+            let (s, bb) = self.scale.tensors(&inner);
+            let noise = normal_noise(rng, n, act_dim, &inner);
+            let obs = matrix(&b.obs, n, &inner);
+            let (_, logp) = self.infer_actor().sample(obs, noise, &s, &bb);
+            let logp = logp.add_scalar(self.target_entropy).autodiff();
+            let alpha_loss = (self.log_alpha.value.val().exp().reshape([1, 1]).neg() * logp).mean();
+            let grads = GradientsParams::from_grads(alpha_loss.backward(), &self.log_alpha);
+            self.log_alpha = self
+                .alpha_opt
+                .step(self.cfg.alpha_lr, self.log_alpha.clone(), grads);
+        }
+        value
+    }
+
+    /// The online critics on the inner device.
+    pub fn critic(&self) -> TwinCritic {
+        self.critic.valid()
+    }
+
+    pub fn flat_params(&self) -> Vec<f32> {
+        let mut v = flat_params(&self.actor);
+        v.extend(flat_params(&self.critic));
+        v.extend(flat_params(&self.critic_target));
+        v.extend(flat_params(&self.log_alpha));
+        v
+    }
+}

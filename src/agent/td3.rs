@@ -1,0 +1,167 @@
+//! TD3 (Fujimoto et al.; CleanRL's `td3_continuous_action.py`): clipped double-Q, target policy
+//! smoothing, delayed actor and target updates.
+
+use anyhow::Result;
+use burn::module::Module;
+use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::prelude::*;
+
+use super::losses::critic_loss;
+use super::nets::{ActionScale, DetActor, TwinCritic};
+use super::params::{flat_params, soft_update};
+use super::{AgentConfig, Tensors, UpdateStats, matrix, normal_noise, to_vec};
+use crate::replay::{Batch, TrainBatch};
+use crate::rng::Rng;
+
+pub struct Td3 {
+    cfg: AgentConfig,
+    device: Device,
+    inner: Device,
+    scale: ActionScale,
+    actor: DetActor,
+    actor_target: DetActor,
+    critic: TwinCritic,
+    critic_target: TwinCritic,
+    actor_opt: ModuleOptimizer,
+    critic_opt: ModuleOptimizer,
+    updates: u64,
+    actor_infer: Option<DetActor>,
+}
+
+impl Td3 {
+    pub fn new(cfg: &AgentConfig, obs_dim: usize, scale: ActionScale, device: &Device) -> Td3 {
+        let device = device.clone().autodiff();
+        let inner = device.clone().inner();
+        let act_dim = scale.scale.len();
+        let actor = DetActor::new(obs_dim, act_dim, &cfg.hidden, &device);
+        let critic = TwinCritic::new(obs_dim, act_dim, &cfg.hidden, &device);
+        Td3 {
+            cfg: cfg.clone(),
+            scale,
+            actor_target: actor.valid(),
+            critic_target: critic.valid(),
+            actor,
+            critic,
+            actor_opt: AdamConfig::new().with_epsilon(1e-8).init(),
+            critic_opt: AdamConfig::new().with_epsilon(1e-8).init(),
+            updates: 0,
+            actor_infer: None,
+            device,
+            inner,
+        }
+    }
+
+    fn infer_actor(&mut self) -> &DetActor {
+        if self.actor_infer.is_none() {
+            self.actor_infer = Some(self.actor.valid());
+        }
+        self.actor_infer.as_ref().unwrap()
+    }
+
+    /// clamp each column into [low_i, high_i]
+    fn clamp_bounds(&self, a: Tensor<2>, device: &Device) -> Tensor<2> {
+        let n = self.scale.scale.len();
+        let lo = Tensor::from_data(TensorData::new(self.scale.low(), [1, n]), device);
+        let hi = Tensor::from_data(TensorData::new(self.scale.high(), [1, n]), device);
+        let rows = a.dims()[0];
+        a.max_pair(lo.repeat_dim(0, rows))
+            .min_pair(hi.repeat_dim(0, rows))
+    }
+
+    pub fn act(&mut self, obs: &[f32], n: usize, explore: bool, rng: &mut Rng) -> Vec<f32> {
+        let inner = self.inner.clone();
+        let (scale, bias) = self.scale.tensors(&inner);
+        let act_dim = self.scale.scale.len();
+        let noise = explore.then(|| normal_noise(rng, n, act_dim, &inner));
+        let obs = matrix(obs, n, &inner);
+        let a = self.infer_actor().forward(obs, &scale, &bias);
+        let a = match noise {
+            Some(z) => self.clamp_bounds(a + z * scale.mul_scalar(self.cfg.exploration_noise), &inner),
+            None => a,
+        };
+        to_vec(a)
+    }
+
+    /// y = r + gamma (1 - d) min Q'(s', clip(pi'(s') + clip(noise, -c, c) scale, low, high)).
+    fn target(&self, b: &Batch, rng: &mut Rng) -> Tensor<2> {
+        let inner = &self.inner;
+        let n = b.reward.len();
+        let t = Tensors::new(b, &vec![1.0; n], inner);
+        let (scale, bias) = self.scale.tensors(inner);
+        let noise = normal_noise(rng, n, self.scale.scale.len(), inner)
+            .mul_scalar(self.cfg.policy_noise)
+            .clamp(-self.cfg.noise_clip, self.cfg.noise_clip)
+            * scale.clone();
+        let next_a = self.clamp_bounds(
+            self.actor_target.forward(t.next_obs.clone(), &scale, &bias) + noise,
+            inner,
+        );
+        let (q1, q2) = self.critic_target.forward(t.next_obs, next_a);
+        t.reward + t.not_done * q1.min_pair(q2).mul_scalar(self.cfg.gamma)
+    }
+
+    pub fn update(&mut self, batches: &[TrainBatch], data: &[Batch], rng: &mut Rng) -> Result<UpdateStats> {
+        let mut stats = UpdateStats {
+            abs_td: vec![Vec::new(); batches.len()],
+            alpha: 0.0,
+            ..UpdateStats::default()
+        };
+        let delayed = self.updates % self.cfg.policy_frequency as u64 == 0;
+        let mut actor_trained = false;
+        for (k, (tb, b)) in batches.iter().zip(data).enumerate() {
+            let n = b.reward.len();
+            if let Some(rule) = tb.critic_loss {
+                let y = self.target(b, rng).autodiff();
+                let t = Tensors::new(b, &tb.sample.weights, &self.device);
+                let (q1, q2) = self.critic.forward(t.obs, t.action);
+                let (x1, x2) = (q1.clone() - y.clone(), q2 - y);
+                stats.abs_td[k] = to_vec(
+                    x1.clone()
+                        .detach()
+                        .abs()
+                        .max_pair(x2.clone().detach().abs())
+                        .inner(),
+                );
+                stats.mean_q = q1.detach().mean().into_scalar::<f32>();
+                let loss = critic_loss(rule, x1, x2, t.weight);
+                stats.critic_loss = loss.clone().detach().into_scalar::<f32>();
+                let grads = GradientsParams::from_grads(loss.backward(), &self.critic);
+                self.critic = self
+                    .critic_opt
+                    .step(self.cfg.critic_lr, self.critic.clone(), grads);
+            }
+            if tb.train_actor && delayed {
+                // actor loss -mean Q1(s, pi(s))
+                let (scale, bias) = self.scale.tensors(&self.device);
+                let obs = matrix(&b.obs, n, &self.device);
+                let a = self.actor.forward(obs.clone(), &scale, &bias);
+                let (q1, _) = self.critic.forward(obs, a);
+                let loss = q1.mean().neg();
+                stats.actor_loss = Some(loss.clone().detach().into_scalar::<f32>());
+                let grads = GradientsParams::from_grads(loss.backward(), &self.actor);
+                self.actor = self.actor_opt.step(self.cfg.actor_lr, self.actor.clone(), grads);
+                self.actor_infer = None;
+                actor_trained = true;
+            }
+        }
+        if actor_trained {
+            self.actor_target = soft_update(self.actor_target.clone(), &self.actor, self.cfg.tau);
+            self.critic_target = soft_update(self.critic_target.clone(), &self.critic, self.cfg.tau);
+        }
+        self.updates += 1;
+        Ok(stats)
+    }
+
+    /// The online critics on the inner device.
+    pub fn critic(&self) -> TwinCritic {
+        self.critic.valid()
+    }
+
+    pub fn flat_params(&self) -> Vec<f32> {
+        let mut v = flat_params(&self.actor);
+        v.extend(flat_params(&self.actor_target));
+        v.extend(flat_params(&self.critic));
+        v.extend(flat_params(&self.critic_target));
+        v
+    }
+}

@@ -1,0 +1,81 @@
+//! Run logs: episodes.csv, metrics.csv, eval.csv, and the progress display (a bar on a terminal,
+//! plain lines otherwise).
+
+use std::fs::File;
+use std::io::{BufWriter, IsTerminal, Write};
+use std::path::Path;
+
+use anyhow::Result;
+
+pub struct Csv {
+    w: BufWriter<File>,
+}
+
+impl Csv {
+    pub fn create(path: &Path, header: &str) -> Result<Csv> {
+        let mut w = BufWriter::new(File::create(path)?);
+        writeln!(w, "{header}")?;
+        Ok(Csv { w })
+    }
+    pub fn row(&mut self, fields: &[String]) -> Result<()> {
+        writeln!(self.w, "{}", fields.join(","))?;
+        Ok(())
+    }
+    pub fn flush(&mut self) -> Result<()> {
+        self.w.flush()?;
+        Ok(())
+    }
+}
+
+/// Steps, SPS, ETA and the latest mean return: an indicatif bar on a terminal, else a log line
+/// every tenth of the run.
+pub struct Progress {
+    bar: Option<indicatif::ProgressBar>,
+    total: u64,
+    next_line: u64,
+}
+
+impl Progress {
+    pub fn new(total: u64) -> Progress {
+        let bar = std::io::stderr().is_terminal().then(|| {
+            let b = indicatif::ProgressBar::new(total);
+            b.set_style(
+                indicatif::ProgressStyle::with_template(
+                    "{bar:30} {pos}/{len} steps  {per_sec}  ETA {eta}  {msg}",
+                )
+                .expect("valid template"),
+            );
+            b
+        });
+        Progress {
+            bar,
+            total,
+            next_line: total / 10,
+        }
+    }
+
+    pub fn update(&mut self, step: u64, sps: f64, mean_return: Option<f64>, phase: u32) {
+        let ret = mean_return.map_or("-".to_string(), |r| format!("{r:.1}"));
+        match &self.bar {
+            Some(b) => {
+                b.set_position(step);
+                b.set_message(format!("return {ret}  phase {phase}"));
+            }
+            None if step >= self.next_line => {
+                let eta = (self.total.saturating_sub(step)) as f64 / sps.max(1e-9);
+                eprintln!(
+                    "step {step}/{}  SPS {sps:.0}  ETA {eta:.0}s  return {ret}  phase {phase}",
+                    self.total
+                );
+                self.next_line += (self.total / 10).max(1);
+            }
+            None => {}
+        }
+    }
+
+    pub fn finish(&self) {
+        if let Some(b) = &self.bar {
+            b.finish();
+        }
+    }
+}

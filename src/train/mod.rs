@@ -1,0 +1,4 @@
+//! `deer train`: the off-policy loop over the vector env, with run directories and logs.
+
+pub mod log;
+pub mod run;

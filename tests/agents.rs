@@ -1,0 +1,203 @@
+//! SAC and TD3 on probe problems with known answers (in the spirit of Stable-Baselines3's probe
+//! environments), the soft target update, and determinism. Batches are built directly, so each
+//! test isolates one part of the update.
+
+use burn::module::Module;
+use burn::prelude::*;
+use deer::agent::nets::Mlp;
+use deer::agent::params::{flat_params, soft_update};
+use deer::agent::{ActionScale, Agent, AgentConfig, Algo};
+use deer::replay::{Batch, CriticLoss, Sample, TrainBatch};
+use deer::rng::Rng;
+
+fn cfg(algo: Algo) -> AgentConfig {
+    AgentConfig {
+        algo,
+        hidden: vec![32, 32],
+        batch_size: 64,
+        // a near-zero, fixed temperature: SAC's soft values then equal the plain ones
+        alpha: 1e-4,
+        autotune: false,
+        ..AgentConfig::default()
+    }
+}
+
+fn agent(algo: Algo, obs_dim: usize, act_dim: usize, c: &AgentConfig) -> Agent {
+    let scale = ActionScale::from_bounds(&vec![[-1.0, 1.0]; act_dim]);
+    Agent::new(c, obs_dim, scale, &Device::flex(), 0).unwrap()
+}
+
+fn train_batch(n: usize) -> TrainBatch {
+    TrainBatch {
+        sample: Sample {
+            slots: (0..n).collect(),
+            ids: (0..n as u64).collect(),
+            weights: vec![1.0; n],
+        },
+        critic_loss: Some(CriticLoss::Mse),
+        train_actor: true,
+        update_priorities: false,
+    }
+}
+
+/// Train on batches from `make` for `steps` updates.
+fn train(a: &mut Agent, steps: usize, n: usize, mut make: impl FnMut(&mut Rng, &mut Agent) -> Batch) {
+    let mut rng = Rng::new(1, 1);
+    let tb = vec![train_batch(n)];
+    for _ in 0..steps {
+        let b = make(&mut rng, a);
+        a.update(&tb, &[b], &mut rng).unwrap();
+    }
+}
+
+fn batch(obs: Vec<f32>, action: Vec<f32>, reward: Vec<f32>, next_obs: Vec<f32>, done: Vec<f32>) -> Batch {
+    Batch {
+        obs,
+        action,
+        reward,
+        next_obs,
+        done,
+    }
+}
+
+#[test]
+fn constant_reward_terminal_gives_q_one() {
+    for algo in [Algo::Sac, Algo::Td3] {
+        let c = cfg(algo);
+        let mut a = agent(algo, 1, 1, &c);
+        train(&mut a, 400, 64, |rng, _| {
+            let o: Vec<f32> = (0..64).map(|_| rng.uniform_range(-1.0, 1.0) as f32).collect();
+            let act: Vec<f32> = (0..64).map(|_| rng.uniform_range(-1.0, 1.0) as f32).collect();
+            batch(o.clone(), act, vec![1.0; 64], o, vec![1.0; 64])
+        });
+        let (q1, q2) = a.q_values(&[0.3, -0.7], &[0.5, -0.2], 2);
+        for q in q1.iter().chain(&q2) {
+            assert!((q - 1.0).abs() < 0.05, "{algo:?}: Q = {q}, expected 1");
+        }
+    }
+}
+
+#[test]
+fn observation_dependent_reward_is_learned() {
+    for algo in [Algo::Sac, Algo::Td3] {
+        let c = cfg(algo);
+        let mut a = agent(algo, 1, 1, &c);
+        train(&mut a, 600, 64, |rng, _| {
+            let o: Vec<f32> = (0..64)
+                .map(|_| if rng.uniform() < 0.5 { -1.0 } else { 1.0 })
+                .collect();
+            let act: Vec<f32> = (0..64).map(|_| rng.uniform_range(-1.0, 1.0) as f32).collect();
+            batch(o.clone(), act, o.clone(), o, vec![1.0; 64])
+        });
+        let (q1, _) = a.q_values(&[-1.0, 1.0], &[0.0, 0.0], 2);
+        assert!(
+            (q1[0] + 1.0).abs() < 0.1 && (q1[1] - 1.0).abs() < 0.1,
+            "{algo:?}: Q = {q1:?}, expected [-1, 1]"
+        );
+    }
+}
+
+#[test]
+fn action_dependent_reward_finds_the_best_action() {
+    // r = -(a - 0.3)^2, one step: the best action is 0.3
+    for algo in [Algo::Sac, Algo::Td3] {
+        let c = cfg(algo);
+        let mut a = agent(algo, 1, 1, &c);
+        train(&mut a, 1500, 64, |rng, agent| {
+            let o = vec![0.0f32; 64];
+            // half the actions from the policy (so the critic is accurate near it), half uniform
+            let mut act = agent.act(&o[..32], 32, true, rng);
+            act.extend((0..32).map(|_| rng.uniform_range(-1.0, 1.0) as f32));
+            let r = act.iter().map(|x| -(x - 0.3) * (x - 0.3)).collect();
+            batch(o.clone(), act, r, o, vec![1.0; 64])
+        });
+        let mut rng = Rng::new(2, 2);
+        let best = a.act(&[0.0], 1, false, &mut rng)[0];
+        assert!(
+            (best - 0.3).abs() < 0.1,
+            "{algo:?}: deterministic action {best}, expected 0.3"
+        );
+    }
+}
+
+#[test]
+fn one_step_discounting() {
+    // s0 -> (r 0) -> s1 -> (r 1, terminal): Q(s1) = 1 and Q(s0) = gamma
+    for algo in [Algo::Sac, Algo::Td3] {
+        let c = cfg(algo);
+        let mut a = agent(algo, 1, 1, &c);
+        train(&mut a, 1500, 64, |rng, _| {
+            let first: Vec<bool> = (0..64).map(|_| rng.uniform() < 0.5).collect();
+            let o = first.iter().map(|&f| if f { 0.0 } else { 1.0 }).collect();
+            let act = (0..64).map(|_| rng.uniform_range(-1.0, 1.0) as f32).collect();
+            let r = first.iter().map(|&f| if f { 0.0 } else { 1.0 }).collect();
+            let next = vec![1.0; 64];
+            let d = first.iter().map(|&f| if f { 0.0 } else { 1.0 }).collect();
+            batch(o, act, r, next, d)
+        });
+        let (q1, _) = a.q_values(&[0.0, 1.0], &[0.0, 0.0], 2);
+        assert!((q1[1] - 1.0).abs() < 0.05, "{algo:?}: Q(s1) = {}", q1[1]);
+        assert!(
+            (q1[0] - 0.99).abs() < 0.05,
+            "{algo:?}: Q(s0) = {}, expected gamma",
+            q1[0]
+        );
+    }
+}
+
+#[test]
+fn soft_update_is_polyak_averaging() {
+    let dev = Device::flex();
+    dev.seed(3);
+    let online = Mlp::new(3, &[4], 2, &dev);
+    let target = Mlp::new(3, &[4], 2, &dev);
+    let (p, q) = (flat_params(&online), flat_params(&target));
+    assert_ne!(p, q);
+    let updated = flat_params(&soft_update(target, &online, 0.25));
+    for ((u, p), q) in updated.iter().zip(&p).zip(&q) {
+        let want = 0.25 * *p as f64 + 0.75 * *q as f64;
+        assert!((*u as f64 - want).abs() < 1e-6, "{u} vs {want}");
+    }
+    // tau = 1 copies
+    let copy = Mlp::new(3, &[4], 2, &dev);
+    assert_eq!(flat_params(&soft_update(copy, &online, 1.0)), p);
+    let _ = online.num_params();
+}
+
+#[test]
+fn same_seed_same_first_100_losses() {
+    for algo in [Algo::Sac, Algo::Td3] {
+        let run = || {
+            let c = cfg(algo);
+            let mut a = agent(algo, 3, 2, &c);
+            let mut rng = Rng::new(7, 7);
+            let tb = vec![train_batch(32)];
+            let mut losses = Vec::new();
+            for _ in 0..100 {
+                let v = |rng: &mut Rng, k| {
+                    (0..k)
+                        .map(|_| rng.uniform_range(-1.0, 1.0) as f32)
+                        .collect::<Vec<_>>()
+                };
+                let b = batch(
+                    v(&mut rng, 96),
+                    v(&mut rng, 64),
+                    v(&mut rng, 32),
+                    v(&mut rng, 96),
+                    vec![0.0; 32],
+                );
+                let s = a.update(&tb, &[b], &mut rng).unwrap();
+                losses.push((s.critic_loss, s.actor_loss));
+            }
+            (losses, a.flat_params())
+        };
+        let (l1, p1) = run();
+        let (l2, p2) = run();
+        assert_eq!(
+            l1, l2,
+            "{algo:?}: losses differ between two runs with the same seed"
+        );
+        assert_eq!(p1, p2);
+        assert!(l1.iter().all(|(c, _)| c.is_finite()));
+    }
+}
