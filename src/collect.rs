@@ -13,12 +13,13 @@ use crate::config::Config;
 use crate::env::{Env, StepBatch, VecEnv};
 use crate::rng::Rng;
 
-/// Create `out/<task>__<algo>__s<seed>__<unix time>/` and write the resolved config into it.
-pub fn make_run_dir(out: &Path, cfg: &Config, algo: &str) -> Result<PathBuf> {
+/// Create `out/<task>__<label>__s<seed>__<unix time>/` (label: `random`, or `<algo>__<sampler>`) and
+/// write the resolved config into it.
+pub fn make_run_dir(out: &Path, cfg: &Config, label: &str) -> Result<PathBuf> {
     let time = std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)?
         .as_secs();
-    let dir = out.join(format!("{}__{algo}__s{}__{time}", cfg.env.task, cfg.seed));
+    let dir = out.join(format!("{}__{label}__s{}__{time}", cfg.env.task, cfg.seed));
     std::fs::create_dir_all(&dir).with_context(|| format!("creating run directory {}", dir.display()))?;
     std::fs::write(dir.join("config.toml"), cfg.to_toml())?;
     Ok(dir)

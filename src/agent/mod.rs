@@ -187,6 +187,32 @@ pub fn normal_noise(rng: &mut Rng, rows: usize, cols: usize, device: &Device) ->
     matrix(&v, rows, device)
 }
 
+/// One critic gradient step towards the (constant) targets `y` on a batch, with the batch's loss
+/// rule; returns the stepped critic, max(|TD1|, |TD2|) per transition, mean Q1 and the loss.
+pub fn critic_step(
+    critic: nets::TwinCritic,
+    opt: &mut burn::optim::ModuleOptimizer,
+    lr: f64,
+    t: Tensors,
+    y: Tensor<2>,
+    rule: crate::replay::CriticLoss,
+) -> (nets::TwinCritic, Vec<f32>, f32, f32) {
+    let (q1, q2) = critic.forward(t.obs, t.action);
+    let (x1, x2) = (q1.clone() - y.clone(), q2 - y);
+    let abs_td = to_vec(
+        x1.clone()
+            .detach()
+            .abs()
+            .max_pair(x2.clone().detach().abs())
+            .inner(),
+    );
+    let mean_q = q1.detach().mean().into_scalar::<f32>();
+    let loss = losses::critic_loss(rule, x1, x2, t.weight);
+    let value = loss.clone().detach().into_scalar::<f32>();
+    let grads = burn::optim::GradientsParams::from_grads(loss.backward(), &critic);
+    (opt.step(lr, critic, grads), abs_td, mean_q, value)
+}
+
 pub enum Agent {
     Sac(Box<sac::Sac>),
     Td3(Box<td3::Td3>),

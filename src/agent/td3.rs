@@ -6,10 +6,9 @@ use burn::module::Module;
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::prelude::*;
 
-use super::losses::critic_loss;
 use super::nets::{ActionScale, DetActor, TwinCritic};
 use super::params::{flat_params, soft_update};
-use super::{AgentConfig, Tensors, UpdateStats, matrix, normal_noise, to_vec};
+use super::{AgentConfig, Tensors, UpdateStats, critic_step, matrix, normal_noise, to_vec};
 use crate::replay::{Batch, TrainBatch};
 use crate::rng::Rng;
 
@@ -113,22 +112,15 @@ impl Td3 {
             if let Some(rule) = tb.critic_loss {
                 let y = self.target(b, rng).autodiff();
                 let t = Tensors::new(b, &tb.sample.weights, &self.device);
-                let (q1, q2) = self.critic.forward(t.obs, t.action);
-                let (x1, x2) = (q1.clone() - y.clone(), q2 - y);
-                stats.abs_td[k] = to_vec(
-                    x1.clone()
-                        .detach()
-                        .abs()
-                        .max_pair(x2.clone().detach().abs())
-                        .inner(),
+                let (critic, td, q, loss) = critic_step(
+                    self.critic.clone(),
+                    &mut self.critic_opt,
+                    self.cfg.critic_lr,
+                    t,
+                    y,
+                    rule,
                 );
-                stats.mean_q = q1.detach().mean().into_scalar::<f32>();
-                let loss = critic_loss(rule, x1, x2, t.weight);
-                stats.critic_loss = loss.clone().detach().into_scalar::<f32>();
-                let grads = GradientsParams::from_grads(loss.backward(), &self.critic);
-                self.critic = self
-                    .critic_opt
-                    .step(self.cfg.critic_lr, self.critic.clone(), grads);
+                (self.critic, stats.abs_td[k], stats.mean_q, stats.critic_loss) = (critic, td, q, loss);
             }
             if tb.train_actor && delayed {
                 // actor loss -mean Q1(s, pi(s))

@@ -1,7 +1,7 @@
 //! The training loop: collect from the vector env, store, sample, update, feed priorities back.
 
 use std::collections::VecDeque;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
@@ -14,24 +14,6 @@ use crate::config::Config;
 use crate::env::{Env, PhysicsSchedule, StepBatch, VecEnv};
 use crate::replay::{Batch, ReplayBuffer, Sampler};
 use crate::rng::Rng;
-
-/// `DIR/<task>__<algo>__<replay>__s<seed>__<unix time>/` with the resolved config inside.
-pub fn run_dir(out: &Path, cfg: &Config) -> Result<PathBuf> {
-    let time = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)?
-        .as_secs();
-    let name = format!(
-        "{}__{}__{}__s{}__{time}",
-        cfg.env.task,
-        cfg.agent.algo.name(),
-        cfg.replay.sampler.name(),
-        cfg.seed
-    );
-    let dir = out.join(name);
-    std::fs::create_dir_all(&dir).with_context(|| format!("creating run directory {}", dir.display()))?;
-    std::fs::write(dir.join("config.toml"), cfg.to_toml())?;
-    Ok(dir)
-}
 
 /// Wall time spent in each part of the loop.
 #[derive(Default)]
@@ -77,7 +59,11 @@ fn evaluate(
 pub fn train(cfg: &Config, out: &Path) -> Result<serde_json::Value> {
     let chosen = device::choose(cfg.train.device)?;
     eprintln!("device: {} ({})", chosen.kind, chosen.reason);
-    let dir = run_dir(out, cfg)?;
+    let dir = crate::collect::make_run_dir(
+        out,
+        cfg,
+        &format!("{}__{}", cfg.agent.algo.name(), cfg.replay.sampler.name()),
+    )?;
     std::fs::write(
         dir.join("device.txt"),
         format!("{}\n{}\n", chosen.kind, chosen.reason),
