@@ -161,7 +161,11 @@ pub fn train(cfg: &Config, out: &Path) -> Result<serde_json::Value> {
                 }
                 timers.sample += ts.elapsed();
                 grad_steps += 1;
-                last = Some(stats);
+                // the actor trains every policy_frequency updates: keep its latest loss for the log
+                let actor_loss = stats.actor_loss.or(last
+                    .as_ref()
+                    .and_then(|l: &crate::agent::UpdateStats| l.actor_loss));
+                last = Some(crate::agent::UpdateStats { actor_loss, ..stats });
             }
         }
 
