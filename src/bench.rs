@@ -5,24 +5,9 @@ use std::time::{Duration, Instant};
 use anyhow::Result;
 use serde_json::json;
 
+pub use crate::env::random_actions;
 use crate::env::{Env, PhysicsSchedule, StepBatch, Task, VecEnv};
 use crate::rng::Rng;
-
-/// Uniform random actions within the task's bounds: `rows` vector steps of `envs * act_dim`.
-pub fn random_actions(env: &Env, envs: usize, rows: usize, rng: &mut Rng) -> Vec<Vec<f32>> {
-    let b = env.action_bounds();
-    (0..rows)
-        .map(|_| {
-            (0..envs)
-                .flat_map(|_| {
-                    b.iter()
-                        .map(|[l, h]| rng.uniform_range(*l, *h) as f32)
-                        .collect::<Vec<_>>()
-                })
-                .collect()
-        })
-        .collect()
-}
 
 /// Vector-env throughput against plain `mj_step` on the same model.
 ///

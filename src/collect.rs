@@ -8,9 +8,8 @@ use std::time::Instant;
 use anyhow::{Context, Result};
 use serde_json::json;
 
-use crate::bench::random_actions;
 use crate::config::Config;
-use crate::env::{Env, StepBatch, VecEnv};
+use crate::env::{Env, StepBatch, VecEnv, random_actions};
 use crate::rng::Rng;
 
 /// Create `out/<task>__<label>__s<seed>__<unix time>/` (label: `random`, or `<algo>__<sampler>`) and

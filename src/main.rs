@@ -24,34 +24,16 @@ enum Cmd {
     Tasks,
     /// Run the vector env under a config's physics schedule with a uniform random policy; log episodes.
     Collect {
-        /// Experiment config (TOML), e.g. configs/quick/hopper-random.toml
-        #[arg(long)]
-        config: PathBuf,
-        /// Override a config key, e.g. --set env.num_envs=8 (repeatable)
-        #[arg(long = "set", value_name = "KEY=VALUE")]
-        set: Vec<String>,
-        #[arg(long)]
-        seed: Option<u64>,
-        /// Parent folder of the run directory
-        #[arg(long, default_value = "runs")]
-        out: PathBuf,
+        #[command(flatten)]
+        run: RunArgs,
     },
     /// Train SAC or TD3 from a config; writes a run directory with config, episodes, metrics and evals.
     Train {
-        /// Experiment config (TOML), e.g. configs/quick/idp-sac.toml
-        #[arg(long)]
-        config: PathBuf,
-        /// Override a config key, e.g. --set agent.algo="td3" (repeatable)
-        #[arg(long = "set", value_name = "KEY=VALUE")]
-        set: Vec<String>,
-        #[arg(long)]
-        seed: Option<u64>,
+        #[command(flatten)]
+        run: RunArgs,
         /// auto (wgpu only on a real GPU adapter), cpu (burn's flex) or wgpu; overrides train.device
         #[arg(long, value_enum)]
         device: Option<deer::agent::device::DeviceChoice>,
-        /// Parent folder of the run directory
-        #[arg(long, default_value = "runs")]
-        out: PathBuf,
     },
     /// Run one episode from a given state with given actions and write every step (for parity checks).
     Rollout {
@@ -76,6 +58,33 @@ enum Cmd {
         #[command(subcommand)]
         what: BenchCmd,
     },
+}
+
+/// What `collect` and `train` share: the config, its overrides, the seed and the output folder.
+#[derive(clap::Args)]
+struct RunArgs {
+    /// Experiment config (TOML), e.g. configs/quick/default.toml
+    #[arg(long)]
+    config: PathBuf,
+    /// Override a config key, e.g. --set env.num_envs=8 or --set agent.algo="td3" (repeatable)
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    set: Vec<String>,
+    /// Experiment seed (overrides the config's)
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Parent folder of the run directory
+    #[arg(long, default_value = "runs")]
+    out: PathBuf,
+}
+
+impl RunArgs {
+    fn load(&self) -> Result<Config> {
+        let mut cfg = Config::load(&self.config, &self.set)?;
+        if let Some(s) = self.seed {
+            cfg.seed = s;
+        }
+        Ok(cfg)
+    }
 }
 
 #[derive(Subcommand)]
@@ -152,34 +161,16 @@ fn run(cli: Cli) -> Result<()> {
                 );
             }
         }
-        Cmd::Collect {
-            config,
-            set,
-            seed,
-            out,
-        } => {
-            let mut cfg = Config::load(&config, &set)?;
-            if let Some(s) = seed {
-                cfg.seed = s;
-            }
-            let summary = deer::collect::collect(&cfg, &out)?;
+        Cmd::Collect { run } => {
+            let summary = deer::collect::collect(&run.load()?, &run.out)?;
             println!("{}", serde_json::to_string_pretty(&summary)?);
         }
-        Cmd::Train {
-            config,
-            set,
-            seed,
-            device,
-            out,
-        } => {
-            let mut cfg = Config::load(&config, &set)?;
-            if let Some(s) = seed {
-                cfg.seed = s;
-            }
+        Cmd::Train { run, device } => {
+            let mut cfg = run.load()?;
             if let Some(d) = device {
                 cfg.train.device = d;
             }
-            let summary = deer::train::run::train(&cfg, &out)?;
+            let summary = deer::train::run::train(&cfg, &run.out)?;
             println!("{}", serde_json::to_string_pretty(&summary)?);
         }
         Cmd::Rollout {

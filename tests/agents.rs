@@ -2,7 +2,6 @@
 //! environments), the soft target update, and determinism. Batches are built directly, so each
 //! test isolates one part of the update.
 
-use burn::module::Module;
 use burn::prelude::*;
 use deer::agent::nets::Mlp;
 use deer::agent::params::{flat_params, soft_update};
@@ -161,7 +160,6 @@ fn soft_update_is_polyak_averaging() {
     // tau = 1 copies
     let copy = Mlp::new(3, &[4], 2, &dev);
     assert_eq!(flat_params(&soft_update(copy, &online, 1.0)), p);
-    let _ = online.num_params();
 }
 
 #[test]

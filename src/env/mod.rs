@@ -211,3 +211,19 @@ impl Env {
         }
     }
 }
+
+/// Uniform random actions within the task's bounds: `rows` vector steps of `envs * act_dim`.
+pub fn random_actions(env: &Env, envs: usize, rows: usize, rng: &mut Rng) -> Vec<Vec<f32>> {
+    let b = env.action_bounds();
+    (0..rows)
+        .map(|_| {
+            (0..envs)
+                .flat_map(|_| {
+                    b.iter()
+                        .map(|[l, h]| rng.uniform_range(*l, *h) as f32)
+                        .collect::<Vec<_>>()
+                })
+                .collect()
+        })
+        .collect()
+}

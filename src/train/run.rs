@@ -9,9 +9,8 @@ use serde_json::json;
 
 use super::log::{Csv, Progress};
 use crate::agent::{ActionScale, Agent, device};
-use crate::bench::random_actions;
 use crate::config::Config;
-use crate::env::{Env, PhysicsSchedule, StepBatch, VecEnv};
+use crate::env::{Env, PhysicsSchedule, StepBatch, VecEnv, random_actions};
 use crate::replay::{Batch, ReplayBuffer, Sampler};
 use crate::rng::Rng;
 
