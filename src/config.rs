@@ -43,6 +43,8 @@ pub struct TrainConfig {
     /// Deterministic evaluation every this many env steps (0 = never), over eval_episodes episodes.
     pub eval_every: u64,
     pub eval_episodes: usize,
+    /// Write the checkpoint every this many env steps (0 = only on Ctrl-C and at the end).
+    pub checkpoint_every: u64,
 }
 
 impl Default for TrainConfig {
@@ -54,6 +56,7 @@ impl Default for TrainConfig {
             log_every: 1000,
             eval_every: 0,
             eval_episodes: 5,
+            checkpoint_every: 50_000,
         }
     }
 }

@@ -5,6 +5,7 @@
 
 pub mod agent;
 pub mod bench;
+pub mod checkpoint;
 pub mod collect;
 pub mod config;
 pub mod csvio;

@@ -27,10 +27,17 @@ enum Cmd {
         #[command(flatten)]
         run: RunArgs,
     },
-    /// Train SAC or TD3 from a config; writes a run directory with config, episodes, metrics and evals.
+    /// Train SAC or TD3 from a config; writes a run directory with config, episodes, metrics, evals
+    /// and a checkpoint (Ctrl-C stops with a checkpoint; --resume continues).
     Train {
+        /// Experiment config (TOML), e.g. configs/quick/default.toml
+        #[arg(long, required_unless_present = "resume", conflicts_with = "resume")]
+        config: Option<PathBuf>,
+        /// Continue this run directory from its checkpoint (--set may then change total_steps and train.*)
+        #[arg(long, value_name = "RUN_DIR", conflicts_with = "seed")]
+        resume: Option<PathBuf>,
         #[command(flatten)]
-        run: RunArgs,
+        opts: RunOpts,
         /// auto (wgpu only on a real GPU adapter), cpu (burn's flex) or wgpu; overrides train.device
         #[arg(long, value_enum)]
         device: Option<deer::agent::device::DeviceChoice>,
@@ -60,12 +67,19 @@ enum Cmd {
     },
 }
 
-/// What `collect` and `train` share: the config, its overrides, the seed and the output folder.
+/// `collect`'s arguments: the config and the options it shares with `train`.
 #[derive(clap::Args)]
 struct RunArgs {
-    /// Experiment config (TOML), e.g. configs/quick/default.toml
+    /// Experiment config (TOML), e.g. configs/quick/hopper-random.toml
     #[arg(long)]
     config: PathBuf,
+    #[command(flatten)]
+    opts: RunOpts,
+}
+
+/// What `collect` and `train` share: config overrides, the seed and the output folder.
+#[derive(clap::Args)]
+struct RunOpts {
     /// Override a config key, e.g. --set env.num_envs=8 or --set agent.algo="td3" (repeatable)
     #[arg(long = "set", value_name = "KEY=VALUE")]
     set: Vec<String>,
@@ -77,9 +91,9 @@ struct RunArgs {
     out: PathBuf,
 }
 
-impl RunArgs {
-    fn load(&self) -> Result<Config> {
-        let mut cfg = Config::load(&self.config, &self.set)?;
+impl RunOpts {
+    fn load(&self, config: &std::path::Path) -> Result<Config> {
+        let mut cfg = Config::load(config, &self.set)?;
         if let Some(s) = self.seed {
             cfg.seed = s;
         }
@@ -141,7 +155,7 @@ enum AlgoArg {
     Td3,
 }
 
-fn run(cli: Cli) -> Result<()> {
+fn run(cli: Cli) -> Result<ExitCode> {
     match cli.cmd {
         Cmd::Tasks => {
             println!(
@@ -162,16 +176,31 @@ fn run(cli: Cli) -> Result<()> {
             }
         }
         Cmd::Collect { run } => {
-            let summary = deer::collect::collect(&run.load()?, &run.out)?;
+            let summary = deer::collect::collect(&run.opts.load(&run.config)?, &run.opts.out)?;
             println!("{}", serde_json::to_string_pretty(&summary)?);
         }
-        Cmd::Train { run, device } => {
-            let mut cfg = run.load()?;
-            if let Some(d) = device {
-                cfg.train.device = d;
+        Cmd::Train {
+            config,
+            resume,
+            opts,
+            device,
+        } => {
+            deer::train::run::install_interrupt_handler();
+            let outcome = match (&config, &resume) {
+                (_, Some(dir)) => deer::train::run::resume(dir, &opts.set, device)?,
+                (Some(config), None) => {
+                    let mut cfg = opts.load(config)?;
+                    if let Some(d) = device {
+                        cfg.train.device = d;
+                    }
+                    deer::train::run::train(&cfg, &opts.out)?
+                }
+                (None, None) => unreachable!("clap requires --config or --resume"),
+            };
+            println!("{}", serde_json::to_string_pretty(&outcome.summary)?);
+            if outcome.interrupted {
+                return Ok(ExitCode::from(130));
             }
-            let summary = deer::train::run::train(&cfg, &run.out)?;
-            println!("{}", serde_json::to_string_pretty(&summary)?);
         }
         Cmd::Rollout {
             task,
@@ -241,7 +270,7 @@ fn run(cli: Cli) -> Result<()> {
             println!("{}", serde_json::to_string(&r)?);
         }
     }
-    Ok(())
+    Ok(ExitCode::SUCCESS)
 }
 
 fn main() -> ExitCode {
@@ -250,7 +279,7 @@ fn main() -> ExitCode {
     // SAFETY: no other thread uses MuJoCo yet.
     unsafe { mujoco_rs::prelude::install_logging_hook() };
     match run(Cli::parse()) {
-        Ok(()) => ExitCode::SUCCESS,
+        Ok(code) => code,
         Err(e) => {
             eprintln!("error: {e:#}");
             ExitCode::FAILURE

@@ -32,6 +32,14 @@ impl Rng {
         Rng { s }
     }
 
+    /// The generator's whole state (for checkpoints).
+    pub fn state(&self) -> [u64; 4] {
+        self.s
+    }
+    pub fn from_state(s: [u64; 4]) -> Rng {
+        Rng { s }
+    }
+
     /// Next 64 random bits (xoshiro256++).
     pub fn next_u64(&mut self) -> u64 {
         let s = &mut self.s;

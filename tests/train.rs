@@ -33,6 +33,7 @@ fn smoke_every_task_algorithm_and_sampler() {
             for sampler in ["uniform", "per", "cer", "la3p"] {
                 let cfg = quick(task, algo, sampler);
                 let s = deer::train::run::train(&cfg, &out)
+                    .map(|o| o.summary)
                     .unwrap_or_else(|e| panic!("{task} {algo} {sampler}: {e:#}"));
                 assert_eq!(s["env_steps"], 300, "{task} {algo} {sampler}");
                 // 200 learning steps x replay ratio 1

@@ -271,6 +271,22 @@ impl Agent {
         (to_vec(q1), to_vec(q2))
     }
 
+    /// Store the whole learner state (networks, targets, optimizers, counters) for a checkpoint.
+    pub fn save(&self, w: &mut crate::checkpoint::Writer) -> Result<()> {
+        match self {
+            Agent::Sac(a) => a.save(w),
+            Agent::Td3(a) => a.save(w),
+        }
+    }
+
+    /// Restore what `save` stored into an agent built from the same config.
+    pub fn load(&mut self, r: &crate::checkpoint::Reader) -> Result<()> {
+        match self {
+            Agent::Sac(a) => a.load(r),
+            Agent::Td3(a) => a.load(r),
+        }
+    }
+
     /// Every parameter of every network (online and target), for determinism checks.
     pub fn flat_params(&self) -> Vec<f32> {
         match self {

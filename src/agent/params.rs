@@ -1,7 +1,12 @@
-//! Whole-module parameter operations: Polyak (soft) target updates and flat f32 views of the weights.
+//! Whole-module parameter operations: Polyak (soft) target updates, flat f32 views of the weights,
+//! and saving/loading modules and optimizers for checkpoints.
 
+use anyhow::{Result, bail};
 use burn::module::{Module, ModuleMapper, ModuleVisitor, Param};
+use burn::optim::{ModuleOptimizer, OptimizerRecord};
 use burn::prelude::*;
+
+use crate::checkpoint::{Reader, Writer};
 
 /// Collects a module's float parameters (detached), in visiting order.
 struct Collect {
@@ -55,4 +60,90 @@ pub fn flat_params<M: Module>(m: &M) -> Vec<f32> {
         .into_iter()
         .flat_map(|t| t.into_data().try_into_vec::<f32>().expect("f32 parameters"))
         .collect()
+}
+
+/// Collects each float parameter's id and element count, in visiting order.
+struct Ids {
+    ids: Vec<u64>,
+    lens: Vec<u64>,
+}
+
+impl ModuleVisitor for Ids {
+    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+        self.ids.push(param.id.val());
+        self.lens.push(param.val().shape().num_elements() as u64);
+    }
+}
+
+/// Replaces each parameter's values and id with the stored ones, keeping device and autodiff state.
+struct Restore {
+    values: Vec<f32>,
+    at: usize,
+    ids: std::vec::IntoIter<u64>,
+}
+
+impl ModuleMapper for Restore {
+    fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+        let shape = param.val().shape();
+        let device = param.val().device();
+        let n = shape.num_elements();
+        let data = TensorData::new(self.values[self.at..self.at + n].to_vec(), shape);
+        self.at += n;
+        let id = self.ids.next().expect("ids checked against the module");
+        param.transform_for_load(Tensor::from_data(data, &device), burn::module::ParamId::from(id))
+    }
+}
+
+/// Store a module's parameters with their ids under `prefix` (the ids key the optimizer's state).
+pub fn save_module<M: Module>(m: &M, w: &mut Writer, prefix: &str) {
+    let mut ids = Ids {
+        ids: Vec::new(),
+        lens: Vec::new(),
+    };
+    m.visit(&mut ids);
+    w.array(&format!("{prefix}.ids"), &ids.ids);
+    w.array(&format!("{prefix}.lens"), &ids.lens);
+    w.array(&format!("{prefix}.values"), &flat_params(m));
+}
+
+/// Load what `save_module` stored into a module of the same architecture.
+pub fn load_module<M: Module>(m: M, r: &Reader, prefix: &str) -> Result<M> {
+    let mut have = Ids {
+        ids: Vec::new(),
+        lens: Vec::new(),
+    };
+    m.visit(&mut have);
+    let lens = r.array::<u64>(&format!("{prefix}.lens"))?;
+    let ids = r.array::<u64>(&format!("{prefix}.ids"))?;
+    let values = r.array::<f32>(&format!("{prefix}.values"))?;
+    if lens != have.lens || ids.len() != lens.len() || values.len() as u64 != lens.iter().sum::<u64>() {
+        bail!(
+            "{prefix}: the checkpoint's network has parameter sizes {lens:?}, this config builds {:?} \
+             (was agent.hidden changed?)",
+            have.lens
+        );
+    }
+    let mut restore = Restore {
+        values,
+        at: 0,
+        ids: ids.into_iter(),
+    };
+    Ok(m.map(&mut restore))
+}
+
+/// Store an optimizer's state (Adam moments and step counts, keyed by parameter id).
+pub fn save_optimizer(opt: &ModuleOptimizer, w: &mut Writer, name: &str) -> Result<()> {
+    let bytes = opt
+        .to_record()
+        .into_bytes()
+        .map_err(|e| anyhow::anyhow!("serialising optimizer {name}: {e:?}"))?;
+    w.bytes(name, bytes.to_vec());
+    Ok(())
+}
+
+pub fn load_optimizer(opt: ModuleOptimizer, r: &Reader, name: &str) -> Result<ModuleOptimizer> {
+    let bytes = burn::tensor::Bytes::from_bytes_vec(r.bytes(name)?.to_vec());
+    let record = OptimizerRecord::from_bytes(bytes)
+        .map_err(|e| anyhow::anyhow!("checkpoint optimizer {name}: {e:?}"))?;
+    Ok(opt.load_record(record))
 }

@@ -2,13 +2,14 @@
 //! twin critics with clipped double-Q targets, a tanh-squashed Gaussian actor, automatic entropy
 //! tuning, delayed actor updates (policy_frequency updates every policy_frequency steps).
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 use burn::module::{Module, Param};
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::prelude::*;
 
 use super::nets::{ActionScale, GaussianActor, TwinCritic};
-use super::params::{flat_params, soft_update};
+use super::params::{flat_params, load_module, load_optimizer, save_module, save_optimizer, soft_update};
+use crate::checkpoint::{Reader, Writer};
 use super::{AgentConfig, Tensors, UpdateStats, critic_step, matrix, normal_noise, to_vec};
 use crate::replay::{Batch, TrainBatch};
 use crate::rng::Rng;
@@ -176,6 +177,32 @@ impl Sac {
                 .step(self.cfg.alpha_lr, self.log_alpha.clone(), grads);
         }
         value
+    }
+
+    /// Store networks, target, temperature, optimizers and the update count (checkpoints).
+    pub fn save(&self, w: &mut Writer) -> Result<()> {
+        save_module(&self.actor, w, "sac.actor");
+        save_module(&self.critic, w, "sac.critic");
+        save_module(&self.critic_target, w, "sac.critic_target");
+        save_module(&self.log_alpha, w, "sac.log_alpha");
+        save_optimizer(&self.actor_opt, w, "sac.actor_opt")?;
+        save_optimizer(&self.critic_opt, w, "sac.critic_opt")?;
+        save_optimizer(&self.alpha_opt, w, "sac.alpha_opt")?;
+        w.array("sac.updates", &[self.updates]);
+        Ok(())
+    }
+
+    pub fn load(&mut self, r: &Reader) -> Result<()> {
+        self.actor = load_module(self.actor.clone(), r, "sac.actor")?;
+        self.critic = load_module(self.critic.clone(), r, "sac.critic")?;
+        self.critic_target = load_module(self.critic_target.clone(), r, "sac.critic_target")?;
+        self.log_alpha = load_module(self.log_alpha.clone(), r, "sac.log_alpha")?;
+        self.actor_opt = load_optimizer(self.actor_opt.clone(), r, "sac.actor_opt")?;
+        self.critic_opt = load_optimizer(self.critic_opt.clone(), r, "sac.critic_opt")?;
+        self.alpha_opt = load_optimizer(self.alpha_opt.clone(), r, "sac.alpha_opt")?;
+        self.updates = *r.array::<u64>("sac.updates")?.first().context("sac.updates")?;
+        self.actor_infer = None;
+        Ok(())
     }
 
     /// The online critics on the inner device.

@@ -1,13 +1,14 @@
 //! TD3 (Fujimoto et al.; CleanRL's `td3_continuous_action.py`): clipped double-Q, target policy
 //! smoothing, delayed actor and target updates.
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 use burn::module::Module;
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::prelude::*;
 
 use super::nets::{ActionScale, DetActor, TwinCritic};
-use super::params::{flat_params, soft_update};
+use super::params::{flat_params, load_module, load_optimizer, save_module, save_optimizer, soft_update};
+use crate::checkpoint::{Reader, Writer};
 use super::{AgentConfig, Tensors, UpdateStats, critic_step, matrix, normal_noise, to_vec};
 use crate::replay::{Batch, TrainBatch};
 use crate::rng::Rng;
@@ -142,6 +143,30 @@ impl Td3 {
         }
         self.updates += 1;
         Ok(stats)
+    }
+
+    /// Store networks, targets, optimizers and the update count (checkpoints).
+    pub fn save(&self, w: &mut Writer) -> Result<()> {
+        save_module(&self.actor, w, "td3.actor");
+        save_module(&self.actor_target, w, "td3.actor_target");
+        save_module(&self.critic, w, "td3.critic");
+        save_module(&self.critic_target, w, "td3.critic_target");
+        save_optimizer(&self.actor_opt, w, "td3.actor_opt")?;
+        save_optimizer(&self.critic_opt, w, "td3.critic_opt")?;
+        w.array("td3.updates", &[self.updates]);
+        Ok(())
+    }
+
+    pub fn load(&mut self, r: &Reader) -> Result<()> {
+        self.actor = load_module(self.actor.clone(), r, "td3.actor")?;
+        self.actor_target = load_module(self.actor_target.clone(), r, "td3.actor_target")?;
+        self.critic = load_module(self.critic.clone(), r, "td3.critic")?;
+        self.critic_target = load_module(self.critic_target.clone(), r, "td3.critic_target")?;
+        self.actor_opt = load_optimizer(self.actor_opt.clone(), r, "td3.actor_opt")?;
+        self.critic_opt = load_optimizer(self.critic_opt.clone(), r, "td3.critic_opt")?;
+        self.updates = *r.array::<u64>("td3.updates")?.first().context("td3.updates")?;
+        self.actor_infer = None;
+        Ok(())
     }
 
     /// The online critics on the inner device.

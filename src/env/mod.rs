@@ -104,6 +104,16 @@ impl Env {
         self.sim.set_physics(scale);
     }
 
+    /// The simulator state and the episode's step count (for checkpoints; see `Sim::snapshot`).
+    pub fn snapshot(&self) -> (Vec<f64>, u32) {
+        (self.sim.snapshot(), self.elapsed)
+    }
+    pub fn restore(&mut self, snap: &[f64], elapsed: u32) -> Result<()> {
+        self.sim.restore(snap)?;
+        self.elapsed = elapsed;
+        Ok(())
+    }
+
     /// Start an episode from an exact state (`reset` then `set_state(qpos, qvel)` in Gymnasium).
     pub fn reset_to(&mut self, qpos: &[f64], qvel: &[f64]) -> Result<()> {
         self.sim.reset_to(qpos, qvel)?;

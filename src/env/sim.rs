@@ -152,6 +152,41 @@ impl Sim {
         )
     }
 
+    /// Everything the next step depends on, for checkpoints: MuJoCo's full integration state
+    /// (`mj_getState(mjSTATE_INTEGRATION)`: time, qpos, qvel, act, warm start, controls, ...) and
+    /// the derived positions a reward reads before the next forward pass (body COMs, sites).
+    pub fn snapshot(&self) -> Vec<f64> {
+        let mut v = self.data.state(MjtState::mjSTATE_INTEGRATION as u32).into_vec();
+        v.extend(self.data.xipos().iter().flatten());
+        v.extend(self.data.site_xpos().iter().flatten());
+        v
+    }
+
+    /// Restore a `snapshot` of a copy of the same model (physics scaling is the caller's).
+    pub fn restore(&mut self, snap: &[f64]) -> Result<()> {
+        let spec = MjtState::mjSTATE_INTEGRATION as u32;
+        let n = self.data.model().state_size(spec);
+        let (nb, ns) = (self.data.xipos().len(), self.data.site_xpos().len());
+        if snap.len() != n + 3 * (nb + ns) {
+            bail!(
+                "stored simulator state has {} values, this model needs {}",
+                snap.len(),
+                n + 3 * (nb + ns)
+            );
+        }
+        self.data
+            .set_state(&snap[..n], spec)
+            .map_err(|e| anyhow::anyhow!("restoring the simulator state: {e:?}"))?;
+        for (d, s) in self.data.xipos_mut().iter_mut().zip(snap[n..].chunks_exact(3)) {
+            d.copy_from_slice(s);
+        }
+        for (d, s) in self.data.site_xpos_mut().iter_mut().zip(snap[n + 3 * nb..].chunks_exact(3)) {
+            d.copy_from_slice(s);
+        }
+        self.bad_qacc_seen = self.bad_qacc_count();
+        Ok(())
+    }
+
     /// Scale every geom's sliding friction and every dof's damping relative to the model's defaults.
     pub fn set_physics(&mut self, scale: PhysicsScale) {
         // SAFETY: friction and damping are real-valued model fields MuJoCo allows to change between steps.

@@ -220,6 +220,52 @@ impl VecEnv {
         &self.schedule
     }
 
+    /// Store every copy's simulator, episode counters, phase, random stream and observation, and
+    /// the global step (checkpoints). Physics scaling is restored from the phase.
+    pub fn save(&self, w: &mut crate::checkpoint::Writer, prefix: &str) {
+        w.array(&format!("{prefix}.global_step"), &[self.global_step]);
+        for (i, s) in self.slots.iter().enumerate() {
+            let (sim, elapsed) = s.env.snapshot();
+            w.array(&format!("{prefix}.{i}.sim"), &sim);
+            w.array(&format!("{prefix}.{i}.obs"), &s.obs);
+            w.array(&format!("{prefix}.{i}.rng"), &s.rng.state());
+            w.array(&format!("{prefix}.{i}.ep_return"), &[s.ep_return]);
+            w.array(
+                &format!("{prefix}.{i}.counters"),
+                &[elapsed as u64, s.ep_len as u64, s.phase as u64],
+            );
+        }
+    }
+
+    /// Restore what `save` stored into a vector env of the same task, copies and schedule.
+    pub fn load(&mut self, r: &crate::checkpoint::Reader, prefix: &str) -> Result<()> {
+        let g = r.array::<u64>(&format!("{prefix}.global_step"))?;
+        self.global_step = *g.first().context("global_step")?;
+        let phases = self.schedule.changes.len() + 1;
+        for (i, s) in self.slots.iter_mut().enumerate() {
+            let c = r.array::<u64>(&format!("{prefix}.{i}.counters"))?;
+            let [elapsed, ep_len, phase] = <[u64; 3]>::try_from(c)
+                .map_err(|_| anyhow::anyhow!("{prefix}.{i}.counters: expected 3 values"))?;
+            if phase as usize >= phases {
+                bail!("env {i}: stored physics phase {phase}, but the schedule has {phases} phases");
+            }
+            s.phase = phase as usize;
+            s.env.set_physics(self.schedule.scale(s.phase));
+            s.env
+                .restore(&r.array::<f64>(&format!("{prefix}.{i}.sim"))?, elapsed as u32)
+                .with_context(|| format!("env {i}"))?;
+            r.array_into(&format!("{prefix}.{i}.obs"), &mut s.obs)?;
+            let st = r.array::<u64>(&format!("{prefix}.{i}.rng"))?;
+            s.rng = Rng::from_state(
+                <[u64; 4]>::try_from(st).map_err(|_| anyhow::anyhow!("env {i}: bad rng state"))?,
+            );
+            s.ep_return = *r.array::<f64>(&format!("{prefix}.{i}.ep_return"))?.first().context("ep_return")?;
+            s.ep_len = ep_len as u32;
+        }
+        self.gather_obs();
+        Ok(())
+    }
+
     fn gather_obs(&mut self) {
         self.obs.clear();
         for s in &self.slots {

@@ -6,7 +6,7 @@
 
 use std::ops::Range;
 
-use anyhow::{Result, bail};
+use anyhow::{Context, Result, bail};
 use serde::{Deserialize, Serialize};
 
 use super::storage::ReplayBuffer;
@@ -257,6 +257,29 @@ impl Sampler {
             inverse,
             seen_at_last_sample: 0,
         })
+    }
+
+    /// Store the priority trees and counters under `prefix` (checkpoints).
+    pub fn save(&self, w: &mut crate::checkpoint::Writer, prefix: &str) {
+        if let Some(t) = &self.tree {
+            t.save(w, &format!("{prefix}.tree"));
+        }
+        if let Some(t) = &self.inverse {
+            t.save(w, &format!("{prefix}.inverse"));
+        }
+        w.array(&format!("{prefix}.seen_at_last_sample"), &[self.seen_at_last_sample]);
+    }
+
+    pub fn load(&mut self, r: &crate::checkpoint::Reader, prefix: &str) -> Result<()> {
+        if let Some(t) = self.tree.as_mut() {
+            t.load(r, &format!("{prefix}.tree"))?;
+        }
+        if let Some(t) = self.inverse.as_mut() {
+            t.load(r, &format!("{prefix}.inverse"))?;
+        }
+        let seen = r.array::<u64>(&format!("{prefix}.seen_at_last_sample"))?;
+        self.seen_at_last_sample = *seen.first().context("seen_at_last_sample")?;
+        Ok(())
     }
 
     pub fn kind(&self) -> SamplerKind {

@@ -49,6 +49,39 @@ impl ReplayBuffer {
         })
     }
 
+    /// Store every array and the insertion count under `prefix` (checkpoints).
+    pub fn save(&self, w: &mut crate::checkpoint::Writer, prefix: &str) {
+        let n = self.len();
+        let (o, a) = (self.obs_dim, self.act_dim);
+        w.array(&format!("{prefix}.obs"), &self.obs[..n * o]);
+        w.array(&format!("{prefix}.action"), &self.action[..n * a]);
+        w.array(&format!("{prefix}.reward"), &self.reward[..n]);
+        w.array(&format!("{prefix}.next_obs"), &self.next_obs[..n * o]);
+        w.array(&format!("{prefix}.terminated"), &self.terminated[..n]);
+        w.array(&format!("{prefix}.step"), &self.step[..n]);
+        w.array(&format!("{prefix}.phase"), &self.phase[..n]);
+        w.array(&format!("{prefix}.env_id"), &self.env_id[..n]);
+        w.array(&format!("{prefix}.inserted"), &[self.inserted]);
+    }
+
+    /// Restore what `save` stored into a buffer of the same shape.
+    pub fn load(&mut self, r: &crate::checkpoint::Reader, prefix: &str) -> Result<()> {
+        let [inserted] = <[u64; 1]>::try_from(r.array::<u64>(&format!("{prefix}.inserted"))?)
+            .map_err(|_| anyhow::anyhow!("{prefix}.inserted: expected one value"))?;
+        self.inserted = inserted;
+        let n = self.len();
+        let (o, a) = (self.obs_dim, self.act_dim);
+        r.array_into(&format!("{prefix}.obs"), &mut self.obs[..n * o])?;
+        r.array_into(&format!("{prefix}.action"), &mut self.action[..n * a])?;
+        r.array_into(&format!("{prefix}.reward"), &mut self.reward[..n])?;
+        r.array_into(&format!("{prefix}.next_obs"), &mut self.next_obs[..n * o])?;
+        r.array_into(&format!("{prefix}.terminated"), &mut self.terminated[..n])?;
+        r.array_into(&format!("{prefix}.step"), &mut self.step[..n])?;
+        r.array_into(&format!("{prefix}.phase"), &mut self.phase[..n])?;
+        r.array_into(&format!("{prefix}.env_id"), &mut self.env_id[..n])?;
+        Ok(())
+    }
+
     /// Bytes the arrays need for `capacity` transitions (what `new` allocates).
     pub fn bytes_for(capacity: usize, obs_dim: usize, act_dim: usize) -> usize {
         capacity * (4 * (2 * obs_dim + act_dim + 1) + 1 + 8 + 4 + 4)

@@ -137,6 +137,27 @@ impl SumTree {
             + self.minmax.iter().map(|l| l.len() * 16).sum::<usize>()
     }
 
+    /// Store the leaves and the used count (the inner levels are rebuilt on load, exactly: every
+    /// node is a function of its children).
+    pub fn save(&self, w: &mut crate::checkpoint::Writer, prefix: &str) {
+        w.array(&format!("{prefix}.leaves"), &self.sum[0][..self.capacity]);
+        w.array(&format!("{prefix}.used"), &[self.used as u64]);
+    }
+
+    pub fn load(&mut self, r: &crate::checkpoint::Reader, prefix: &str) -> Result<()> {
+        let leaves = r.array::<f64>(&format!("{prefix}.leaves"))?;
+        let used = r.array::<u64>(&format!("{prefix}.used"))?;
+        if leaves.len() != self.capacity || used.len() != 1 || used[0] as usize > self.capacity {
+            bail!(
+                "{prefix}: stored tree has {} leaves, this one {}",
+                leaves.len(),
+                self.capacity
+            );
+        }
+        self.used = used[0] as usize;
+        self.rebuild(&leaves)
+    }
+
     /// Mark leaves [0, used) as holding data (they enter the minimum even at priority 0).
     pub fn set_used(&mut self, used: usize) {
         assert!(used <= self.capacity);

@@ -1,18 +1,52 @@
-//! The training loop: collect from the vector env, store, sample, update, feed priorities back.
+//! The training loop: collect from the vector env, store, sample, update, feed priorities back;
+//! checkpoints every `train.checkpoint_every` steps, on Ctrl-C and at the end; `resume` continues a
+//! run directory from its checkpoint exactly where it stopped.
 
 use std::collections::VecDeque;
-use std::path::Path;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-use anyhow::{Context, Result};
+use anyhow::{Context, Result, bail};
+use serde::{Deserialize, Serialize};
 use serde_json::json;
 
 use super::log::{Csv, Progress};
-use crate::agent::{ActionScale, Agent, device};
+use crate::agent::{ActionScale, Agent, UpdateStats, device};
+use crate::checkpoint;
 use crate::config::Config;
 use crate::env::{Env, PhysicsSchedule, StepBatch, VecEnv, random_actions};
 use crate::replay::{Batch, ReplayBuffer, Sampler};
 use crate::rng::Rng;
+
+/// The checkpoint's file name inside a run directory.
+pub const CHECKPOINT: &str = "checkpoint.bin";
+
+static INTERRUPTED: AtomicBool = AtomicBool::new(false);
+
+extern "C" fn on_sigint(_: libc::c_int) {
+    INTERRUPTED.store(true, Ordering::SeqCst);
+    // a second Ctrl-C kills at once
+    // SAFETY: signal() is async-signal-safe.
+    unsafe {
+        libc::signal(libc::SIGINT, libc::SIG_DFL);
+    }
+}
+
+/// Make Ctrl-C (SIGINT) stop training at the end of the current step with a checkpoint.
+pub fn install_interrupt_handler() {
+    // SAFETY: the handler only stores an atomic and resets the disposition.
+    unsafe {
+        libc::signal(libc::SIGINT, on_sigint as *const () as libc::sighandler_t);
+    }
+}
+
+/// What a training call ends with.
+pub struct Outcome {
+    pub summary: serde_json::Value,
+    /// Stopped by Ctrl-C (after writing a checkpoint).
+    pub interrupted: bool,
+}
 
 /// Wall time spent in each part of the loop.
 #[derive(Default)]
@@ -21,6 +55,46 @@ struct Timers {
     sample: Duration,
     update: Duration,
 }
+
+/// The latest update's figures, as logged in metrics.csv.
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+struct LastStats {
+    critic_loss: f32,
+    actor_loss: Option<f32>,
+    alpha: f32,
+    mean_q: f32,
+}
+
+/// The loop's counters and small state, stored as JSON in the checkpoint.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+struct Counters {
+    episodes: u64,
+    grad_steps: u64,
+    /// Gradient steps owed (fractional replay ratios accumulate).
+    owed: f64,
+    next_log: u64,
+    next_eval: u64,
+    next_checkpoint: u64,
+    /// The last 20 episode returns.
+    recent: VecDeque<f64>,
+    last: Option<LastStats>,
+    /// Wall seconds of the earlier segments of this run (before a resume).
+    elapsed_s: f64,
+    /// Lengths of episodes.csv, metrics.csv and eval.csv at the checkpoint.
+    csv_bytes: [u64; 3],
+    /// act, sample and update streams.
+    rngs: [[u64; 4]; 3],
+}
+
+struct Logs {
+    episodes: Csv,
+    metrics: Csv,
+    evals: Csv,
+}
+
+const EPISODES_HEADER: &str = "global_step,env_id,return,length,phase";
+const METRICS_HEADER: &str = "global_step,critic_loss,actor_loss,alpha,mean_q,env_steps_per_s,grad_steps_per_s";
+const EVAL_HEADER: &str = "global_step,mean_return,episodes,phase";
 
 /// Mean deterministic return over `episodes` episodes of a fresh copy (same physics schedule phase
 /// as now, its own seed stream).
@@ -55,7 +129,325 @@ fn evaluate(
     Ok(total / episodes as f64)
 }
 
-pub fn train(cfg: &Config, out: &Path) -> Result<serde_json::Value> {
+/// Everything a run holds; a checkpoint stores all of it but the logs' open files.
+struct Trainer {
+    cfg: Config,
+    dir: PathBuf,
+    device_kind: String,
+    schedule: PhysicsSchedule,
+    vec: VecEnv,
+    probe: Env,
+    agent: Agent,
+    buffer: ReplayBuffer,
+    sampler: Sampler,
+    act_rng: Rng,
+    sample_rng: Rng,
+    update_rng: Rng,
+    c: Counters,
+    logs: Logs,
+}
+
+impl Trainer {
+    /// Build a fresh run's state (the logs are the caller's: created or resumed).
+    fn build(cfg: &Config, dir: &Path, chosen: &device::Chosen, logs: Logs) -> Result<Trainer> {
+        let schedule = cfg.env.schedule()?;
+        let vec = VecEnv::new(
+            cfg.env.task,
+            cfg.env.num_envs,
+            cfg.seed,
+            cfg.env.threads,
+            schedule.clone(),
+        )?;
+        let spec = vec.spec();
+        let probe = Env::new(cfg.env.task)?;
+        let scale = ActionScale::from_bounds(&probe.action_bounds());
+        let agent = Agent::new(&cfg.agent, spec.obs_dim, scale, &chosen.device, cfg.seed)?;
+        let buffer = ReplayBuffer::new(cfg.replay.capacity, spec.obs_dim, spec.act_dim)?;
+        let sampler = Sampler::new(&cfg.replay)?;
+        let t = &cfg.train;
+        Ok(Trainer {
+            cfg: cfg.clone(),
+            dir: dir.to_path_buf(),
+            device_kind: chosen.kind.to_string(),
+            schedule,
+            vec,
+            probe,
+            agent,
+            buffer,
+            sampler,
+            act_rng: Rng::new(cfg.seed, 3),
+            sample_rng: Rng::new(cfg.seed, 4),
+            update_rng: Rng::new(cfg.seed, 5),
+            c: Counters {
+                episodes: 0,
+                grad_steps: 0,
+                owed: 0.0,
+                next_log: t.log_every,
+                next_eval: t.eval_every,
+                next_checkpoint: if t.checkpoint_every > 0 { t.checkpoint_every } else { u64::MAX },
+                recent: VecDeque::new(),
+                last: None,
+                elapsed_s: 0.0,
+                csv_bytes: [0; 3],
+                rngs: [[0; 4]; 3],
+            },
+            logs,
+        })
+    }
+
+    /// Write the checkpoint atomically (logs flushed first, their lengths recorded).
+    fn checkpoint(&mut self, elapsed_s: f64) -> Result<u64> {
+        for l in [&mut self.logs.episodes, &mut self.logs.metrics, &mut self.logs.evals] {
+            l.flush()?;
+        }
+        let mut c = self.c.clone();
+        c.elapsed_s = elapsed_s;
+        c.csv_bytes = [
+            self.logs.episodes.bytes(),
+            self.logs.metrics.bytes(),
+            self.logs.evals.bytes(),
+        ];
+        c.rngs = [
+            self.act_rng.state(),
+            self.sample_rng.state(),
+            self.update_rng.state(),
+        ];
+        let mut w = checkpoint::Writer::new();
+        w.json("config", &self.cfg)?;
+        w.json("counters", &c)?;
+        self.vec.save(&mut w, "env");
+        self.buffer.save(&mut w, "buffer");
+        self.sampler.save(&mut w, "sampler");
+        self.agent.save(&mut w)?;
+        w.save(&self.dir.join(CHECKPOINT))
+    }
+
+    /// Restore everything from the run directory's checkpoint (logs are opened by the caller from
+    /// the returned counters).
+    fn restore(&mut self, r: &checkpoint::Reader) -> Result<()> {
+        let stored: Config = r.json("config")?;
+        if stored.env != self.cfg.env
+            || stored.agent != self.cfg.agent
+            || stored.replay != self.cfg.replay
+            || stored.seed != self.cfg.seed
+        {
+            bail!(
+                "the checkpoint was written under another config (env, agent, replay or seed differ from \
+                 config.toml)"
+            );
+        }
+        self.c = r.json("counters")?;
+        self.vec.load(r, "env")?;
+        self.buffer.load(r, "buffer")?;
+        self.sampler.load(r, "sampler")?;
+        self.agent.load(r)?;
+        let [a, s, u] = self.c.rngs;
+        (self.act_rng, self.sample_rng, self.update_rng) =
+            (Rng::from_state(a), Rng::from_state(s), Rng::from_state(u));
+        Ok(())
+    }
+
+    fn mean_return(&self) -> Option<f64> {
+        let r = &self.c.recent;
+        (!r.is_empty()).then(|| r.iter().sum::<f64>() / r.len() as f64)
+    }
+
+    /// Run from the current state to total_steps (or Ctrl-C).
+    fn run(&mut self) -> Result<Outcome> {
+        let cfg = self.cfg.clone();
+        let mut progress = Progress::new(cfg.total_steps, self.vec.global_step());
+        let mut timers = Timers::default();
+        let mut step_batch = StepBatch::default();
+        let mut data: Vec<Batch> = Vec::new();
+        let t0 = Instant::now();
+        let start_step = self.vec.global_step();
+        let (start_grad, before) = (self.c.grad_steps, self.c.elapsed_s);
+        let elapsed = |t0: &Instant| before + t0.elapsed().as_secs_f64();
+        let n = self.vec.num_envs();
+        let mut interrupted = false;
+
+        while self.vec.global_step() < cfg.total_steps {
+            let obs = self.vec.obs().to_vec();
+            let actions = if self.vec.global_step() < cfg.train.learning_starts {
+                random_actions(&self.probe, n, 1, &mut self.act_rng).remove(0)
+            } else {
+                self.agent.act(&obs, n, true, &mut self.act_rng)
+            };
+            let te = Instant::now();
+            self.vec.step(&actions, &mut step_batch)?;
+            timers.env += te.elapsed();
+            let step = self.vec.global_step();
+            let ids = self.buffer.push_step(&obs, &actions, &step_batch, step)?;
+            self.sampler.on_insert(&self.buffer, ids)?;
+            for e in &step_batch.episodes {
+                self.logs.episodes.row(&[
+                    step.to_string(),
+                    e.env_id.to_string(),
+                    e.ret.to_string(),
+                    e.len.to_string(),
+                    e.phase.to_string(),
+                ])?;
+                self.c.recent.push_back(e.ret);
+                if self.c.recent.len() > 20 {
+                    self.c.recent.pop_front();
+                }
+                self.c.episodes += 1;
+            }
+
+            if step > cfg.train.learning_starts {
+                self.c.owed += cfg.train.replay_ratio * n as f64;
+                let progress_frac = step as f64 / cfg.total_steps as f64;
+                while self.c.owed >= 1.0 {
+                    self.c.owed -= 1.0;
+                    let ts = Instant::now();
+                    let batches = self.sampler.sample(
+                        &self.buffer,
+                        cfg.agent.batch_size,
+                        progress_frac,
+                        &mut self.sample_rng,
+                    )?;
+                    data.resize_with(batches.len(), Batch::default);
+                    for (b, d) in batches.iter().zip(data.iter_mut()) {
+                        self.buffer.gather(&b.sample.slots, d);
+                    }
+                    timers.sample += ts.elapsed();
+                    let tu = Instant::now();
+                    let stats: UpdateStats = self
+                        .agent
+                        .update(&batches, &data[..batches.len()], &mut self.update_rng)
+                        .with_context(|| {
+                            format!(
+                                "update at global step {step}; the last good checkpoint ({}) is left as it was",
+                                self.dir.join(CHECKPOINT).display()
+                            )
+                        })?;
+                    timers.update += tu.elapsed();
+                    let ts = Instant::now();
+                    for (b, td) in batches.iter().zip(&stats.abs_td) {
+                        if b.update_priorities && !td.is_empty() {
+                            self.sampler.update(&self.buffer, &b.sample.ids, td)?;
+                        }
+                    }
+                    timers.sample += ts.elapsed();
+                    self.c.grad_steps += 1;
+                    // the actor trains every policy_frequency updates: keep its latest loss for the log
+                    let actor_loss = stats
+                        .actor_loss
+                        .or(self.c.last.as_ref().and_then(|l| l.actor_loss));
+                    self.c.last = Some(LastStats {
+                        critic_loss: stats.critic_loss,
+                        actor_loss,
+                        alpha: stats.alpha,
+                        mean_q: stats.mean_q,
+                    });
+                }
+            }
+
+            let secs = elapsed(&t0);
+            if step >= self.c.next_log {
+                self.c.next_log += cfg.train.log_every;
+                let (cl, al, alpha, q) = match &self.c.last {
+                    Some(s) => (
+                        s.critic_loss.to_string(),
+                        s.actor_loss.map_or(String::new(), |a| a.to_string()),
+                        s.alpha.to_string(),
+                        s.mean_q.to_string(),
+                    ),
+                    None => Default::default(),
+                };
+                let seg = t0.elapsed().as_secs_f64().max(1e-9);
+                self.logs.metrics.row(&[
+                    step.to_string(),
+                    cl,
+                    al,
+                    alpha,
+                    q,
+                    format!("{:.1}", (step - start_step) as f64 / seg),
+                    format!("{:.1}", (self.c.grad_steps - start_grad) as f64 / seg),
+                ])?;
+                self.logs.episodes.flush()?;
+                self.logs.metrics.flush()?;
+            }
+            if cfg.train.eval_every > 0 && step >= self.c.next_eval {
+                self.c.next_eval += cfg.train.eval_every;
+                let phase = *self.vec.phases().iter().max().unwrap_or(&0) as usize;
+                let r = evaluate(
+                    &cfg,
+                    &mut self.agent,
+                    &self.schedule,
+                    phase,
+                    cfg.train.eval_episodes,
+                    cfg.seed ^ step,
+                )?;
+                self.logs.evals.row(&[
+                    step.to_string(),
+                    r.to_string(),
+                    cfg.train.eval_episodes.to_string(),
+                    phase.to_string(),
+                ])?;
+                self.logs.evals.flush()?;
+            }
+            progress.update(
+                step,
+                (step - start_step) as f64 / t0.elapsed().as_secs_f64().max(1e-9),
+                self.mean_return(),
+                *self.vec.phases().iter().max().unwrap_or(&0),
+            );
+            if step >= self.c.next_checkpoint {
+                while self.c.next_checkpoint <= step {
+                    self.c.next_checkpoint += cfg.train.checkpoint_every;
+                }
+                self.checkpoint(secs)?;
+            }
+            if INTERRUPTED.swap(false, Ordering::SeqCst) {
+                interrupted = true;
+                break;
+            }
+        }
+        progress.finish();
+        let secs = elapsed(&t0);
+        let bytes = self.checkpoint(secs)?;
+        let seg = t0.elapsed().as_secs_f64().max(1e-9);
+        let step = self.vec.global_step();
+        if interrupted {
+            eprintln!(
+                "interrupted at step {step}: checkpoint written; continue with `deer train --resume {}`",
+                self.dir.display()
+            );
+        }
+        Ok(Outcome {
+            interrupted,
+            summary: json!({
+                "run_dir": self.dir.display().to_string(),
+                "task": cfg.env.task.name(),
+                "algo": cfg.agent.algo.name(),
+                "sampler": cfg.replay.sampler.name(),
+                "device": self.device_kind,
+                "env_steps": step,
+                "grad_steps": self.c.grad_steps,
+                "episodes": self.c.episodes,
+                "mean_return_last_20": self.mean_return(),
+                "wall_s": secs,
+                "env_steps_per_s": (step - start_step) as f64 / seg,
+                "grad_steps_per_s": (self.c.grad_steps - start_grad) as f64 / seg,
+                "checkpoint_bytes": bytes,
+                "interrupted": interrupted,
+                "time_s": {"env": timers.env.as_secs_f64(), "sample_and_priorities": timers.sample.as_secs_f64(), "update": timers.update.as_secs_f64()},
+            }),
+        })
+    }
+}
+
+fn record_device(dir: &Path, chosen: &device::Chosen) -> Result<()> {
+    std::fs::write(
+        dir.join("device.txt"),
+        format!("{}\n{}\n", chosen.kind, chosen.reason),
+    )?;
+    Ok(())
+}
+
+/// Train from a config into a new run directory under `out`.
+pub fn train(cfg: &Config, out: &Path) -> Result<Outcome> {
     let chosen = device::choose(cfg.train.device)?;
     eprintln!("device: {} ({})", chosen.kind, chosen.reason);
     let dir = crate::collect::make_run_dir(
@@ -63,181 +455,58 @@ pub fn train(cfg: &Config, out: &Path) -> Result<serde_json::Value> {
         cfg,
         &format!("{}__{}", cfg.agent.algo.name(), cfg.replay.sampler.name()),
     )?;
-    std::fs::write(
-        dir.join("device.txt"),
-        format!("{}\n{}\n", chosen.kind, chosen.reason),
-    )?;
-    let schedule = cfg.env.schedule()?;
-    let mut vec = VecEnv::new(
-        cfg.env.task,
-        cfg.env.num_envs,
-        cfg.seed,
-        cfg.env.threads,
-        schedule.clone(),
-    )?;
-    let spec = vec.spec();
-    let probe = Env::new(cfg.env.task)?;
-    let scale = ActionScale::from_bounds(&probe.action_bounds());
-    let mut agent = Agent::new(&cfg.agent, spec.obs_dim, scale, &chosen.device, cfg.seed)?;
-    let mut buffer = ReplayBuffer::new(cfg.replay.capacity, spec.obs_dim, spec.act_dim)?;
-    let mut sampler = Sampler::new(&cfg.replay)?;
-    let (mut act_rng, mut sample_rng, mut update_rng) = (
-        Rng::new(cfg.seed, 3),
-        Rng::new(cfg.seed, 4),
-        Rng::new(cfg.seed, 5),
-    );
+    record_device(&dir, &chosen)?;
+    let logs = Logs {
+        episodes: Csv::create(&dir.join("episodes.csv"), EPISODES_HEADER)?,
+        metrics: Csv::create(&dir.join("metrics.csv"), METRICS_HEADER)?,
+        evals: Csv::create(&dir.join("eval.csv"), EVAL_HEADER)?,
+    };
+    Trainer::build(cfg, &dir, &chosen, logs)?.run()
+}
 
-    let mut episodes = Csv::create(
-        &dir.join("episodes.csv"),
-        "global_step,env_id,return,length,phase",
-    )?;
-    let mut metrics = Csv::create(
-        &dir.join("metrics.csv"),
-        "global_step,critic_loss,actor_loss,alpha,mean_q,env_steps_per_s,grad_steps_per_s",
-    )?;
-    let mut evals = Csv::create(&dir.join("eval.csv"), "global_step,mean_return,episodes,phase")?;
-    let mut progress = Progress::new(cfg.total_steps);
-    let mut recent: VecDeque<f64> = VecDeque::new();
-    let (mut n_episodes, mut grad_steps, mut owed) = (0u64, 0u64, 0.0f64);
-    let mut timers = Timers::default();
-    let mut step_batch = StepBatch::default();
-    let mut data: Vec<Batch> = Vec::new();
-    let mut last = None;
-    let (mut next_log, mut next_eval) = (cfg.train.log_every, cfg.train.eval_every);
-    let t0 = Instant::now();
-    let n = vec.num_envs();
-
-    while vec.global_step() < cfg.total_steps {
-        let obs = vec.obs().to_vec();
-        let actions = if vec.global_step() < cfg.train.learning_starts {
-            random_actions(&probe, n, 1, &mut act_rng).remove(0)
-        } else {
-            agent.act(&obs, n, true, &mut act_rng)
-        };
-        let te = Instant::now();
-        vec.step(&actions, &mut step_batch)?;
-        timers.env += te.elapsed();
-        let ids = buffer.push_step(&obs, &actions, &step_batch, vec.global_step())?;
-        sampler.on_insert(&buffer, ids)?;
-        for e in &step_batch.episodes {
-            episodes.row(&[
-                vec.global_step().to_string(),
-                e.env_id.to_string(),
-                e.ret.to_string(),
-                e.len.to_string(),
-                e.phase.to_string(),
-            ])?;
-            recent.push_back(e.ret);
-            if recent.len() > 20 {
-                recent.pop_front();
-            }
-            n_episodes += 1;
-        }
-
-        if vec.global_step() > cfg.train.learning_starts {
-            owed += cfg.train.replay_ratio * n as f64;
-            let progress_frac = vec.global_step() as f64 / cfg.total_steps as f64;
-            while owed >= 1.0 {
-                owed -= 1.0;
-                let ts = Instant::now();
-                let batches =
-                    sampler.sample(&buffer, cfg.agent.batch_size, progress_frac, &mut sample_rng)?;
-                data.resize_with(batches.len(), Batch::default);
-                for (b, d) in batches.iter().zip(data.iter_mut()) {
-                    buffer.gather(&b.sample.slots, d);
-                }
-                timers.sample += ts.elapsed();
-                let tu = Instant::now();
-                let stats = agent
-                    .update(&batches, &data[..batches.len()], &mut update_rng)
-                    .with_context(|| format!("update at global step {}", vec.global_step()))?;
-                timers.update += tu.elapsed();
-                let ts = Instant::now();
-                for (b, td) in batches.iter().zip(&stats.abs_td) {
-                    if b.update_priorities && !td.is_empty() {
-                        sampler.update(&buffer, &b.sample.ids, td)?;
-                    }
-                }
-                timers.sample += ts.elapsed();
-                grad_steps += 1;
-                // the actor trains every policy_frequency updates: keep its latest loss for the log
-                let actor_loss = stats.actor_loss.or(last
-                    .as_ref()
-                    .and_then(|l: &crate::agent::UpdateStats| l.actor_loss));
-                last = Some(crate::agent::UpdateStats { actor_loss, ..stats });
-            }
-        }
-
-        let step = vec.global_step();
-        let secs = t0.elapsed().as_secs_f64();
-        let mean_return = (!recent.is_empty()).then(|| recent.iter().sum::<f64>() / recent.len() as f64);
-        if step >= next_log {
-            next_log += cfg.train.log_every;
-            let (cl, al, alpha, q) = match &last {
-                Some(s) => (
-                    s.critic_loss.to_string(),
-                    s.actor_loss.map_or(String::new(), |a| a.to_string()),
-                    s.alpha.to_string(),
-                    s.mean_q.to_string(),
-                ),
-                None => Default::default(),
-            };
-            metrics.row(&[
-                step.to_string(),
-                cl,
-                al,
-                alpha,
-                q,
-                format!("{:.1}", step as f64 / secs),
-                format!("{:.1}", grad_steps as f64 / secs),
-            ])?;
-            episodes.flush()?;
-            metrics.flush()?;
-        }
-        if cfg.train.eval_every > 0 && step >= next_eval {
-            next_eval += cfg.train.eval_every;
-            let phase = *vec.phases().iter().max().unwrap_or(&0) as usize;
-            let r = evaluate(
-                cfg,
-                &mut agent,
-                &schedule,
-                phase,
-                cfg.train.eval_episodes,
-                cfg.seed ^ step,
-            )?;
-            evals.row(&[
-                step.to_string(),
-                r.to_string(),
-                cfg.train.eval_episodes.to_string(),
-                phase.to_string(),
-            ])?;
-            evals.flush()?;
-        }
-        progress.update(
-            step,
-            step as f64 / secs,
-            mean_return,
-            *vec.phases().iter().max().unwrap_or(&0),
+/// Continue the run in `dir` from its checkpoint. `overrides` (`key=value`) may change only
+/// `total_steps` and `train.*` (e.g. to extend a finished run or move to another device).
+pub fn resume(dir: &Path, overrides: &[String], device: Option<device::DeviceChoice>) -> Result<Outcome> {
+    if !dir.is_dir() {
+        bail!("--resume {}: no such run directory", dir.display());
+    }
+    let ckpt = dir.join(CHECKPOINT);
+    if !ckpt.is_file() {
+        bail!(
+            "--resume {}: no {CHECKPOINT} in it (checkpoints are written every train.checkpoint_every steps, \
+             on Ctrl-C and at the end)",
+            dir.display()
         );
     }
-    progress.finish();
-    episodes.flush()?;
-    metrics.flush()?;
-    let secs = t0.elapsed().as_secs_f64();
-    let mean_return = (!recent.is_empty()).then(|| recent.iter().sum::<f64>() / recent.len() as f64);
-    Ok(json!({
-        "run_dir": dir.display().to_string(),
-        "task": cfg.env.task.name(),
-        "algo": cfg.agent.algo.name(),
-        "sampler": cfg.replay.sampler.name(),
-        "device": chosen.kind,
-        "env_steps": vec.global_step(),
-        "grad_steps": grad_steps,
-        "episodes": n_episodes,
-        "mean_return_last_20": mean_return,
-        "wall_s": secs,
-        "env_steps_per_s": vec.global_step() as f64 / secs,
-        "grad_steps_per_s": grad_steps as f64 / secs,
-        "time_s": {"env": timers.env.as_secs_f64(), "sample_and_priorities": timers.sample.as_secs_f64(), "update": timers.update.as_secs_f64()},
-    }))
+    let stored = Config::load(&dir.join("config.toml"), &[])?;
+    let mut cfg = Config::load(&dir.join("config.toml"), overrides)?;
+    if let Some(d) = device {
+        cfg.train.device = d;
+    }
+    if cfg.env != stored.env || cfg.agent != stored.agent || cfg.replay != stored.replay || cfg.seed != stored.seed {
+        bail!("--set on --resume may change only total_steps and train.* keys");
+    }
+    let reader = checkpoint::Reader::open(&ckpt)?;
+    let chosen = device::choose(cfg.train.device)?;
+    eprintln!("device: {} ({})", chosen.kind, chosen.reason);
+    // cut each log back to its length at the checkpoint
+    let counters: Counters = reader.json("counters")?;
+    let [e, m, v] = counters.csv_bytes;
+    let logs = Logs {
+        episodes: Csv::resume(&dir.join("episodes.csv"), e)?,
+        metrics: Csv::resume(&dir.join("metrics.csv"), m)?,
+        evals: Csv::resume(&dir.join("eval.csv"), v)?,
+    };
+    let mut t = Trainer::build(&cfg, dir, &chosen, logs)?;
+    t.restore(&reader)?;
+    drop(reader);
+    if t.c.next_checkpoint == u64::MAX && cfg.train.checkpoint_every > 0 {
+        t.c.next_checkpoint = t.vec.global_step() + cfg.train.checkpoint_every;
+    }
+    if cfg != stored {
+        std::fs::write(dir.join("config.toml"), cfg.to_toml())?;
+    }
+    record_device(dir, &chosen)?;
+    eprintln!("resuming {} at step {}", dir.display(), t.vec.global_step());
+    t.run()
 }

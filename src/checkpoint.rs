@@ -1,0 +1,214 @@
+//! The checkpoint file: named sections of raw little-endian arrays and JSON, written to a temporary
+//! file, fsynced, then renamed over the old one, so a crash mid-write never corrupts the last good
+//! checkpoint.
+//!
+//! Layout: `DEERCKPT` + u32 version, then sections `(u32 name length, name, u64 payload length,
+//! payload)`, then the section count as a u64 trailer (a truncated file is refused).
+
+use std::collections::HashMap;
+use std::fs::File;
+use std::io::{BufWriter, Read, Write};
+use std::path::Path;
+
+use anyhow::{Context, Result, bail};
+
+const MAGIC: &[u8; 8] = b"DEERCKPT";
+const VERSION: u32 = 1;
+
+/// Collects sections in memory order; `save` writes them atomically.
+#[derive(Default)]
+pub struct Writer {
+    sections: Vec<(String, Vec<u8>)>,
+}
+
+/// Plain numbers that are stored as their little-endian bytes.
+pub trait Pod: Copy + Default {
+    const SIZE: usize;
+    fn put(self, out: &mut Vec<u8>);
+    fn get(b: &[u8]) -> Self;
+}
+
+macro_rules! pod {
+    ($($t:ty),*) => {$(
+        impl Pod for $t {
+            const SIZE: usize = std::mem::size_of::<$t>();
+            fn put(self, out: &mut Vec<u8>) {
+                out.extend_from_slice(&self.to_le_bytes());
+            }
+            fn get(b: &[u8]) -> Self {
+                <$t>::from_le_bytes(b.try_into().expect("slice of the type's size"))
+            }
+        }
+    )*};
+}
+pod!(f32, f64, u8, u32, u64);
+
+impl Writer {
+    pub fn new() -> Writer {
+        Writer::default()
+    }
+
+    pub fn bytes(&mut self, name: &str, data: Vec<u8>) {
+        debug_assert!(
+            self.sections.iter().all(|(n, _)| n != name),
+            "section {name} written twice"
+        );
+        self.sections.push((name.to_string(), data));
+    }
+
+    pub fn array<T: Pod>(&mut self, name: &str, data: &[T]) {
+        let mut out = Vec::with_capacity(data.len() * T::SIZE);
+        for &x in data {
+            x.put(&mut out);
+        }
+        self.bytes(name, out);
+    }
+
+    pub fn json<S: serde::Serialize>(&mut self, name: &str, value: &S) -> Result<()> {
+        let data = serde_json::to_vec(value).with_context(|| format!("serialising {name}"))?;
+        self.bytes(name, data);
+        Ok(())
+    }
+
+    /// Write to `path` atomically: `path.tmp`, fsync, rename, fsync the folder.
+    pub fn save(&self, path: &Path) -> Result<u64> {
+        let tmp = path.with_extension("tmp");
+        let write = || -> Result<u64> {
+            let f = File::create(&tmp)?;
+            let mut w = BufWriter::with_capacity(1 << 20, f);
+            w.write_all(MAGIC)?;
+            w.write_all(&VERSION.to_le_bytes())?;
+            let mut total = 12u64;
+            for (name, data) in &self.sections {
+                w.write_all(&(name.len() as u32).to_le_bytes())?;
+                w.write_all(name.as_bytes())?;
+                w.write_all(&(data.len() as u64).to_le_bytes())?;
+                w.write_all(data)?;
+                total += 12 + name.len() as u64 + data.len() as u64;
+            }
+            w.write_all(&(self.sections.len() as u64).to_le_bytes())?;
+            let f = w.into_inner().map_err(|e| e.into_error())?;
+            f.sync_all()?;
+            Ok(total + 8)
+        };
+        let bytes = write().with_context(|| format!("writing checkpoint {}", tmp.display()))?;
+        std::fs::rename(&tmp, path)
+            .with_context(|| format!("renaming {} to {}", tmp.display(), path.display()))?;
+        if let Some(dir) = path.parent()
+            && let Ok(d) = File::open(dir)
+        {
+            let _ = d.sync_all();
+        }
+        Ok(bytes)
+    }
+}
+
+/// A loaded checkpoint: its sections by name.
+pub struct Reader {
+    path: String,
+    sections: HashMap<String, Vec<u8>>,
+}
+
+impl Reader {
+    pub fn open(path: &Path) -> Result<Reader> {
+        let mut raw = Vec::new();
+        File::open(path)
+            .and_then(|mut f| f.read_to_end(&mut raw))
+            .with_context(|| format!("reading checkpoint {}", path.display()))?;
+        let name = path.display().to_string();
+        let bad = |why: &str| anyhow::anyhow!("checkpoint {name} is not usable: {why}");
+        if raw.len() < 20 || &raw[..8] != MAGIC {
+            return Err(bad("not a deer checkpoint (bad header)"));
+        }
+        let version = u32::from_le_bytes(raw[8..12].try_into().unwrap());
+        if version != VERSION {
+            return Err(bad(&format!("version {version}, this deer reads {VERSION}")));
+        }
+        let mut at = 12usize;
+        let mut sections = HashMap::new();
+        let take = |at: &mut usize, n: usize| -> Result<&[u8]> {
+            let end = at.checked_add(n).filter(|&e| e <= raw.len()).ok_or_else(|| bad("truncated"))?;
+            let s = &raw[*at..end];
+            *at = end;
+            Ok(s)
+        };
+        while raw.len() - at > 8 {
+            let n = u32::from_le_bytes(take(&mut at, 4)?.try_into().unwrap()) as usize;
+            let key = String::from_utf8(take(&mut at, n)?.to_vec()).map_err(|_| bad("bad section name"))?;
+            let len = u64::from_le_bytes(take(&mut at, 8)?.try_into().unwrap()) as usize;
+            let data = take(&mut at, len)?.to_vec();
+            sections.insert(key, data);
+        }
+        let count = u64::from_le_bytes(take(&mut at, 8)?.try_into().unwrap());
+        if count as usize != sections.len() || at != raw.len() {
+            return Err(bad("truncated or corrupt (section count does not match)"));
+        }
+        Ok(Reader { path: name, sections })
+    }
+
+    pub fn bytes(&self, name: &str) -> Result<&[u8]> {
+        self.sections
+            .get(name)
+            .map(|v| v.as_slice())
+            .with_context(|| format!("checkpoint {} has no section {name}", self.path))
+    }
+
+    pub fn array<T: Pod>(&self, name: &str) -> Result<Vec<T>> {
+        let b = self.bytes(name)?;
+        if b.len() % T::SIZE != 0 {
+            bail!("checkpoint {}: section {name} has a partial element", self.path);
+        }
+        Ok(b.chunks_exact(T::SIZE).map(T::get).collect())
+    }
+
+    /// Read an array into `out`, which must have the stored length.
+    pub fn array_into<T: Pod>(&self, name: &str, out: &mut [T]) -> Result<()> {
+        let b = self.bytes(name)?;
+        if b.len() != out.len() * T::SIZE {
+            bail!(
+                "checkpoint {}: section {name} holds {} values, expected {}",
+                self.path,
+                b.len() / T::SIZE,
+                out.len()
+            );
+        }
+        for (o, c) in out.iter_mut().zip(b.chunks_exact(T::SIZE)) {
+            *o = T::get(c);
+        }
+        Ok(())
+    }
+
+    pub fn json<T: serde::de::DeserializeOwned>(&self, name: &str) -> Result<T> {
+        serde_json::from_slice(self.bytes(name)?)
+            .with_context(|| format!("checkpoint {}: section {name}", self.path))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn round_trip_and_truncation() {
+        let dir = std::env::temp_dir().join(format!("deer-ckpt-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("c.bin");
+        let mut w = Writer::new();
+        w.array("a", &[1.5f32, -2.0, f32::MIN_POSITIVE]);
+        w.array("b", &[u64::MAX, 3]);
+        w.json("c", &serde_json::json!({"x": 1})).unwrap();
+        w.save(&path).unwrap();
+        let r = Reader::open(&path).unwrap();
+        assert_eq!(r.array::<f32>("a").unwrap(), vec![1.5, -2.0, f32::MIN_POSITIVE]);
+        assert_eq!(r.array::<u64>("b").unwrap(), vec![u64::MAX, 3]);
+        assert_eq!(r.json::<serde_json::Value>("c").unwrap()["x"], 1);
+        assert!(format!("{:#}", r.bytes("d").unwrap_err()).contains("no section d"));
+        let mut short = vec![0f32; 2];
+        assert!(r.array_into("a", &mut short).is_err());
+        let raw = std::fs::read(&path).unwrap();
+        std::fs::write(&path, &raw[..raw.len() - 3]).unwrap();
+        let e = format!("{:#}", Reader::open(&path).err().unwrap());
+        assert!(e.contains("truncated") || e.contains("corrupt"), "{e}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}

@@ -1,0 +1,208 @@
+//! Checkpoints and `deer train --resume`: a run stopped by Ctrl-C (or killed outright) and resumed
+//! writes the same episodes.csv as one that ran straight through; bad resume requests are refused.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output};
+use std::time::{Duration, Instant};
+
+fn deer() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_deer"))
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("deer-resume-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn config(dir: &Path, task: &str, algo: &str, sampler: &str, total: u64) -> PathBuf {
+    let body = format!(
+        "seed = 11\ntotal_steps = {total}\n[env]\ntask = \"{task}\"\nnum_envs = 2\n\
+         [[env.changes]]\nat_step = {half}\nfriction_scale = 1.5\ndamping_scale = 2.0\n\
+         [agent]\nalgo = \"{algo}\"\nhidden = [32, 32]\nbatch_size = 32\n\
+         [replay]\ncapacity = 1500\nsampler = \"{sampler}\"\n\
+         [train]\nlearning_starts = 300\ndevice = \"cpu\"\nlog_every = 200\ncheckpoint_every = 600\n\
+         eval_every = 1000\neval_episodes = 1\n",
+        half = total / 2
+    );
+    let p = dir.join("c.toml");
+    std::fs::write(&p, body).unwrap();
+    p
+}
+
+fn only_run_dir(out: &Path) -> PathBuf {
+    let dirs: Vec<PathBuf> = std::fs::read_dir(out)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.is_dir())
+        .collect();
+    assert_eq!(dirs.len(), 1, "{dirs:?}");
+    dirs[0].clone()
+}
+
+fn finished(o: Output) -> Output {
+    assert!(
+        o.status.success(),
+        "deer failed: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    o
+}
+
+/// Start a training run and stop it with `signal` once its first periodic checkpoint exists.
+fn start_and_stop(cfg: &Path, out: &Path, signal: libc::c_int) -> (PathBuf, Output) {
+    let child: Child = deer()
+        .args(["train", "--config"])
+        .arg(cfg)
+        .arg("--out")
+        .arg(out)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let t = Instant::now();
+    let dir = loop {
+        if let Ok(mut rd) = std::fs::read_dir(out)
+            && let Some(Ok(e)) = rd.next()
+            && e.path().join("checkpoint.bin").is_file()
+        {
+            break e.path();
+        }
+        assert!(t.elapsed() < Duration::from_secs(300), "no checkpoint appeared");
+        std::thread::sleep(Duration::from_millis(5));
+    };
+    // SAFETY: plain kill(2) on our own child.
+    unsafe {
+        libc::kill(child.id() as libc::pid_t, signal);
+    }
+    (dir, child.wait_with_output().unwrap())
+}
+
+fn episodes(dir: &Path) -> String {
+    std::fs::read_to_string(dir.join("episodes.csv")).unwrap()
+}
+
+fn interrupted_equals_uninterrupted(task: &str, algo: &str, sampler: &str, signal: libc::c_int) {
+    let root = tmp(&format!("{task}-{algo}-{sampler}-{signal}"));
+    let cfg = config(&root, task, algo, sampler, 3000);
+    let straight = root.join("straight");
+    finished(
+        deer()
+            .args(["train", "--config"])
+            .arg(&cfg)
+            .arg("--out")
+            .arg(&straight)
+            .output()
+            .unwrap(),
+    );
+    let reference = episodes(&only_run_dir(&straight));
+    assert!(reference.lines().count() >= 3, "{reference}");
+
+    let stopped = root.join("stopped");
+    let (dir, out) = start_and_stop(&cfg, &stopped, signal);
+    let err = String::from_utf8_lossy(&out.stderr).to_string();
+    if signal == libc::SIGINT {
+        assert_eq!(out.status.code(), Some(130), "{err}");
+        assert!(err.contains("--resume"), "{err}");
+    } else {
+        assert!(!out.status.success());
+    }
+    let partial = episodes(&dir);
+    assert!(
+        partial.len() < reference.len(),
+        "{task} {algo} {sampler}: the run was not stopped early"
+    );
+    let resumed = finished(deer().args(["train", "--resume"]).arg(&dir).output().unwrap());
+    let summary: serde_json::Value = serde_json::from_slice(&resumed.stdout).unwrap();
+    assert_eq!(summary["env_steps"], 3000);
+    assert_eq!(
+        episodes(&dir),
+        reference,
+        "{task} {algo} {sampler}: resumed episodes differ"
+    );
+    std::fs::remove_dir_all(&root).unwrap();
+}
+
+#[test]
+fn ctrl_c_then_resume_matches_sac_per_hopper() {
+    interrupted_equals_uninterrupted("hopper-v4", "sac", "per", libc::SIGINT);
+}
+
+#[test]
+fn ctrl_c_then_resume_matches_td3_la3p_ant() {
+    interrupted_equals_uninterrupted("ant-v4", "td3", "la3p", libc::SIGINT);
+}
+
+#[test]
+fn kill_then_resume_from_periodic_checkpoint_matches_sac_cer_pendulum() {
+    interrupted_equals_uninterrupted("inverted-double-pendulum-v4", "sac", "cer", libc::SIGKILL);
+}
+
+#[test]
+fn kill_then_resume_matches_td3_uniform_half_cheetah() {
+    interrupted_equals_uninterrupted("half-cheetah-v4", "td3", "uniform", libc::SIGKILL);
+}
+
+#[test]
+fn bad_resume_requests_are_refused_before_training() {
+    let root = tmp("bad");
+    let stderr = |o: Output| {
+        assert!(!o.status.success());
+        String::from_utf8_lossy(&o.stderr).to_string()
+    };
+    let e = stderr(deer().args(["train", "--resume"]).arg(root.join("nope")).output().unwrap());
+    assert!(e.contains("no such run directory"), "{e}");
+    let e = stderr(deer().args(["train", "--resume"]).arg(&root).output().unwrap());
+    assert!(e.contains("no checkpoint.bin"), "{e}");
+
+    // a finished run: changing the agent on resume is refused; a corrupt checkpoint is named
+    let cfg = config(&root, "hopper-v4", "sac", "uniform", 400);
+    let out = root.join("runs");
+    finished(
+        deer()
+            .args(["train", "--config"])
+            .arg(&cfg)
+            .arg("--out")
+            .arg(&out)
+            .output()
+            .unwrap(),
+    );
+    let dir = only_run_dir(&out);
+    let e = stderr(
+        deer()
+            .args(["train", "--resume"])
+            .arg(&dir)
+            .args(["--set", "agent.gamma=0.9"])
+            .output()
+            .unwrap(),
+    );
+    assert!(e.contains("total_steps and train."), "{e}");
+    // extending a finished run is allowed
+    let more = finished(
+        deer()
+            .args(["train", "--resume"])
+            .arg(&dir)
+            .args(["--set", "total_steps=600"])
+            .output()
+            .unwrap(),
+    );
+    let s: serde_json::Value = serde_json::from_slice(&more.stdout).unwrap();
+    assert_eq!(s["env_steps"], 600);
+    let ck = dir.join("checkpoint.bin");
+    let raw = std::fs::read(&ck).unwrap();
+    std::fs::write(&ck, &raw[..raw.len() / 2]).unwrap();
+    let e = stderr(deer().args(["train", "--resume"]).arg(&dir).output().unwrap());
+    assert!(e.contains("truncated") || e.contains("corrupt"), "{e}");
+    let e = stderr(
+        deer()
+            .args(["train", "--resume"])
+            .arg(&dir)
+            .args(["--config"])
+            .arg(&cfg)
+            .output()
+            .unwrap(),
+    );
+    assert!(e.contains("cannot be used with"), "{e}");
+    std::fs::remove_dir_all(&root).unwrap();
+}
