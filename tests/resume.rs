@@ -79,6 +79,10 @@ fn start_and_stop(cfg: &Path, out: &Path, signal: libc::c_int) -> (PathBuf, Outp
     (dir, child.wait_with_output().unwrap())
 }
 
+fn count_occurrences(hay: &[u8], needle: &[u8]) -> usize {
+    hay.windows(needle.len()).filter(|w| *w == needle).count()
+}
+
 fn episodes(dir: &Path) -> String {
     std::fs::read_to_string(dir.join("episodes.csv")).unwrap()
 }
@@ -121,6 +125,14 @@ fn interrupted_equals_uninterrupted(task: &str, algo: &str, sampler: &str, signa
         reference,
         "{task} {algo} {sampler}: resumed episodes differ"
     );
+    // the TensorBoard file was cut back too: one episodic_return point per episode, none repeated
+    let tb = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .find(|p| p.to_str().unwrap().contains("tfevents"))
+        .unwrap();
+    let points = count_occurrences(&std::fs::read(tb).unwrap(), b"charts/episodic_return");
+    assert_eq!(points, reference.lines().count() - 1);
     std::fs::remove_dir_all(&root).unwrap();
 }
 

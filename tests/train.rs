@@ -82,3 +82,60 @@ fn bad_training_configs_are_refused() {
     let e = err("[agent]\nbatchsize = 3\n");
     assert!(e.contains("batchsize") && e.contains("batch_size"), "{e}");
 }
+
+/// Every scalar of a run directory, read with TensorBoard's own event reader.
+fn tensorboard_scalars(dir: &std::path::Path) -> serde_json::Value {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let out = std::process::Command::new(root.join(".deps/venv/bin/python"))
+        .arg(root.join("tests/reference/tb_scalars.py"))
+        .arg(dir)
+        .output()
+        .expect("run scripts/setup: the venv's python");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    serde_json::from_slice(&out.stdout).unwrap()
+}
+
+#[test]
+fn tensorboard_reads_the_same_scalars_as_the_csv_logs() {
+    let out = tmp("tb");
+    let cfg = quick("hopper-v4", "sac", "uniform");
+    let s = deer::train::run::train(&cfg, &out).unwrap().summary;
+    let dir = PathBuf::from(s["run_dir"].as_str().unwrap());
+    let tb = tensorboard_scalars(&dir);
+    // charts/episodic_return: one point per episodes.csv row, same step, same return (as f32)
+    let csv = std::fs::read_to_string(dir.join("episodes.csv")).unwrap();
+    let rows: Vec<(u64, f64)> = csv
+        .lines()
+        .skip(1)
+        .map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            (f[0].parse().unwrap(), f[2].parse().unwrap())
+        })
+        .collect();
+    let ret = tb["charts/episodic_return"].as_array().unwrap();
+    assert!(!rows.is_empty());
+    assert_eq!(ret.len(), rows.len());
+    for (p, (step, r)) in ret.iter().zip(&rows) {
+        assert_eq!(p[0].as_u64().unwrap(), *step);
+        assert_eq!(p[1].as_f64().unwrap() as f32, *r as f32);
+    }
+    // losses/qf_loss: the metrics.csv critic losses from the first row that has one
+    let m = std::fs::read_to_string(dir.join("metrics.csv")).unwrap();
+    let losses: Vec<(u64, f32)> = m
+        .lines()
+        .skip(1)
+        .filter_map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            f[1].parse::<f32>().ok().map(|x| (f[0].parse().unwrap(), x))
+        })
+        .collect();
+    let qf = tb["losses/qf_loss"].as_array().unwrap();
+    assert_eq!(qf.len(), losses.len());
+    for (p, (step, l)) in qf.iter().zip(&losses) {
+        assert_eq!(p[0].as_u64().unwrap(), *step);
+        assert_eq!(p[1].as_f64().unwrap() as f32, *l);
+    }
+    for tag in ["charts/SPS", "losses/actor_loss", "losses/alpha", "losses/qf1_values", "eval/mean_return"] {
+        assert!(tb[tag].as_array().is_some_and(|a| !a.is_empty()), "{tag} missing: {tb}");
+    }
+}

@@ -57,6 +57,11 @@ impl TwinCritic {
         let x = Tensor::cat(vec![obs, act], 1);
         (self.q1.forward(x.clone()), self.q2.forward(x))
     }
+
+    /// Q1(s, a) alone (TD3's actor loss).
+    pub fn q1(&self, obs: Tensor<2>, act: Tensor<2>) -> Tensor<2> {
+        self.q1.forward(Tensor::cat(vec![obs, act], 1))
+    }
 }
 
 /// The affine map from tanh's (-1, 1) to the action bounds.

@@ -157,7 +157,8 @@ impl Sac {
         let noise = normal_noise(rng, n, act_dim, &self.device);
         let alpha = self.alpha() as f64;
         let (a, logp) = self.actor.sample(obs.clone(), noise, &scale, &bias);
-        let (q1, q2) = self.critic.forward(obs, a);
+        // the critic's weights are constants here: no weight gradients, only the action's
+        let (q1, q2) = self.critic.clone().no_grad().forward(obs, a);
         let loss = (logp.mul_scalar(alpha) - q1.min_pair(q2)).mean();
         let value = loss.clone().detach().into_scalar::<f32>();
         let grads = GradientsParams::from_grads(loss.backward(), &self.actor);

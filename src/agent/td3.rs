@@ -128,7 +128,8 @@ impl Td3 {
                 let (scale, bias) = self.scale.tensors(&self.device);
                 let obs = matrix(&b.obs, n, &self.device);
                 let a = self.actor.forward(obs.clone(), &scale, &bias);
-                let (q1, _) = self.critic.forward(obs, a);
+                // the critic's weights are constants here: no weight gradients, only the action's
+                let q1 = self.critic.clone().no_grad().q1(obs, a);
                 let loss = q1.mean().neg();
                 stats.actor_loss = Some(loss.clone().detach().into_scalar::<f32>());
                 let grads = GradientsParams::from_grads(loss.backward(), &self.actor);

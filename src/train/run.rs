@@ -12,6 +12,7 @@ use serde::{Deserialize, Serialize};
 use serde_json::json;
 
 use super::log::{Csv, Progress};
+use super::tensorboard::EventWriter;
 use crate::agent::{ActionScale, Agent, UpdateStats, device};
 use crate::checkpoint;
 use crate::config::Config;
@@ -80,8 +81,8 @@ struct Counters {
     last: Option<LastStats>,
     /// Wall seconds of the earlier segments of this run (before a resume).
     elapsed_s: f64,
-    /// Lengths of episodes.csv, metrics.csv and eval.csv at the checkpoint.
-    csv_bytes: [u64; 3],
+    /// Lengths of episodes.csv, metrics.csv, eval.csv and the TensorBoard event file at the checkpoint.
+    log_bytes: [u64; 4],
     /// act, sample and update streams.
     rngs: [[u64; 4]; 3],
 }
@@ -90,6 +91,8 @@ struct Logs {
     episodes: Csv,
     metrics: Csv,
     evals: Csv,
+    /// The same figures as TensorBoard scalars under CleanRL's tags.
+    tb: EventWriter,
 }
 
 const EPISODES_HEADER: &str = "global_step,env_id,return,length,phase";
@@ -188,7 +191,7 @@ impl Trainer {
                 recent: VecDeque::new(),
                 last: None,
                 elapsed_s: 0.0,
-                csv_bytes: [0; 3],
+                log_bytes: [0; 4],
                 rngs: [[0; 4]; 3],
             },
             logs,
@@ -200,12 +203,14 @@ impl Trainer {
         for l in [&mut self.logs.episodes, &mut self.logs.metrics, &mut self.logs.evals] {
             l.flush()?;
         }
+        self.logs.tb.flush()?;
         let mut c = self.c.clone();
         c.elapsed_s = elapsed_s;
-        c.csv_bytes = [
+        c.log_bytes = [
             self.logs.episodes.bytes(),
             self.logs.metrics.bytes(),
             self.logs.evals.bytes(),
+            self.logs.tb.bytes(),
         ];
         c.rngs = [
             self.act_rng.state(),
@@ -287,6 +292,8 @@ impl Trainer {
                     e.len.to_string(),
                     e.phase.to_string(),
                 ])?;
+                self.logs.tb.scalar("charts/episodic_return", e.ret, step)?;
+                self.logs.tb.scalar("charts/episodic_length", e.len as f64, step)?;
                 self.c.recent.push_back(e.ret);
                 if self.c.recent.len() > 20 {
                     self.c.recent.pop_front();
@@ -356,15 +363,31 @@ impl Trainer {
                     None => Default::default(),
                 };
                 let seg = t0.elapsed().as_secs_f64().max(1e-9);
+                let sps = (step - start_step) as f64 / seg;
+                let gps = (self.c.grad_steps - start_grad) as f64 / seg;
                 self.logs.metrics.row(&[
                     step.to_string(),
                     cl,
                     al,
                     alpha,
                     q,
-                    format!("{:.1}", (step - start_step) as f64 / seg),
-                    format!("{:.1}", (self.c.grad_steps - start_grad) as f64 / seg),
+                    format!("{sps:.1}"),
+                    format!("{gps:.1}"),
                 ])?;
+                let tb = &mut self.logs.tb;
+                if let Some(s) = &self.c.last {
+                    tb.scalar("losses/qf_loss", s.critic_loss as f64, step)?;
+                    if let Some(a) = s.actor_loss {
+                        tb.scalar("losses/actor_loss", a as f64, step)?;
+                    }
+                    if cfg.agent.algo == crate::agent::Algo::Sac {
+                        tb.scalar("losses/alpha", s.alpha as f64, step)?;
+                    }
+                    tb.scalar("losses/qf1_values", s.mean_q as f64, step)?;
+                }
+                tb.scalar("charts/SPS", sps, step)?;
+                tb.scalar("charts/grad_steps_per_s", gps, step)?;
+                tb.flush()?;
                 self.logs.episodes.flush()?;
                 self.logs.metrics.flush()?;
             }
@@ -386,6 +409,7 @@ impl Trainer {
                     phase.to_string(),
                 ])?;
                 self.logs.evals.flush()?;
+                self.logs.tb.scalar("eval/mean_return", r, step)?;
             }
             progress.update(
                 step,
@@ -460,6 +484,7 @@ pub fn train(cfg: &Config, out: &Path) -> Result<Outcome> {
         episodes: Csv::create(&dir.join("episodes.csv"), EPISODES_HEADER)?,
         metrics: Csv::create(&dir.join("metrics.csv"), METRICS_HEADER)?,
         evals: Csv::create(&dir.join("eval.csv"), EVAL_HEADER)?,
+        tb: EventWriter::create(&dir)?,
     };
     Trainer::build(cfg, &dir, &chosen, logs)?.run()
 }
@@ -491,11 +516,12 @@ pub fn resume(dir: &Path, overrides: &[String], device: Option<device::DeviceCho
     eprintln!("device: {} ({})", chosen.kind, chosen.reason);
     // cut each log back to its length at the checkpoint
     let counters: Counters = reader.json("counters")?;
-    let [e, m, v] = counters.csv_bytes;
+    let [e, m, v, tb] = counters.log_bytes;
     let logs = Logs {
         episodes: Csv::resume(&dir.join("episodes.csv"), e)?,
         metrics: Csv::resume(&dir.join("metrics.csv"), m)?,
         evals: Csv::resume(&dir.join("eval.csv"), v)?,
+        tb: EventWriter::resume(dir, tb)?,
     };
     let mut t = Trainer::build(&cfg, dir, &chosen, logs)?;
     t.restore(&reader)?;

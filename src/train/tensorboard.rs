@@ -1,0 +1,172 @@
+//! TensorBoard scalars, written natively: an `events.out.tfevents.*` file of TFRecord records, each
+//! a serialised `tensorflow.Event` protobuf holding one `Summary.Value { tag, simple_value }`.
+//!
+//! The format (tensorflow/core/lib/io/record_writer.cc, tensorflow/core/util/event.proto):
+//! record = u64 length (LE), masked CRC-32C of the length, payload, masked CRC-32C of the payload.
+//! Tags follow CleanRL (`charts/episodic_return`, `charts/SPS`, `losses/qf_loss`, ...).
+
+use std::fs::File;
+use std::io::{BufWriter, Seek, Write};
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result};
+
+/// CRC-32C (Castagnoli, reflected polynomial 0x82F63B78), bytewise table.
+pub fn crc32c(data: &[u8]) -> u32 {
+    static TABLE: std::sync::OnceLock<[u32; 256]> = std::sync::OnceLock::new();
+    let t = TABLE.get_or_init(|| {
+        let mut t = [0u32; 256];
+        for (i, e) in t.iter_mut().enumerate() {
+            let mut c = i as u32;
+            for _ in 0..8 {
+                c = if c & 1 != 0 { 0x82F6_3B78 ^ (c >> 1) } else { c >> 1 };
+            }
+            *e = c;
+        }
+        t
+    });
+    !data
+        .iter()
+        .fold(!0u32, |c, &b| t[((c ^ b as u32) & 0xFF) as usize] ^ (c >> 8))
+}
+
+/// TFRecord's masked CRC: rotate right by 15, add a constant.
+fn masked_crc(data: &[u8]) -> u32 {
+    crc32c(data).rotate_right(15).wrapping_add(0xA282_EAD8)
+}
+
+fn varint(mut v: u64, out: &mut Vec<u8>) {
+    while v >= 0x80 {
+        out.push((v as u8) | 0x80);
+        v >>= 7;
+    }
+    out.push(v as u8);
+}
+
+fn length_delimited(field: u32, bytes: &[u8], out: &mut Vec<u8>) {
+    varint(((field << 3) | 2) as u64, out);
+    varint(bytes.len() as u64, out);
+    out.extend_from_slice(bytes);
+}
+
+/// `Event { wall_time = 1 (double), step = 2 (int64), file_version = 3 | summary = 5 }`.
+fn event(wall_time: f64, step: i64, body: impl FnOnce(&mut Vec<u8>)) -> Vec<u8> {
+    let mut e = Vec::new();
+    e.push(0x09); // field 1, 64-bit
+    e.extend_from_slice(&wall_time.to_le_bytes());
+    e.push(0x10); // field 2, varint
+    varint(step as u64, &mut e);
+    body(&mut e);
+    e
+}
+
+/// `Summary { repeated Value value = 1 }`, `Value { string tag = 1; float simple_value = 2 }`.
+fn scalar_summary(tag: &str, value: f32) -> Vec<u8> {
+    let mut v = Vec::new();
+    length_delimited(1, tag.as_bytes(), &mut v);
+    v.push(0x15); // field 2, 32-bit
+    v.extend_from_slice(&value.to_le_bytes());
+    let mut s = Vec::new();
+    length_delimited(1, &v, &mut s);
+    s
+}
+
+pub struct EventWriter {
+    path: PathBuf,
+    w: BufWriter<File>,
+    bytes: u64,
+}
+
+fn now() -> f64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0.0, |d| d.as_secs_f64())
+}
+
+impl EventWriter {
+    /// A new event file in `dir` (TensorBoard's naming: `events.out.tfevents.<time>.<host>`).
+    pub fn create(dir: &Path) -> Result<EventWriter> {
+        let host = std::fs::read_to_string("/etc/hostname").unwrap_or_else(|_| "deer".into());
+        let path = dir.join(format!(
+            "events.out.tfevents.{}.{}",
+            now() as u64,
+            host.trim()
+        ));
+        let f = File::create(&path).with_context(|| format!("creating {}", path.display()))?;
+        let mut w = EventWriter {
+            path,
+            w: BufWriter::new(f),
+            bytes: 0,
+        };
+        let first = event(now(), 0, |e| length_delimited(3, b"brain.Event:2", e));
+        w.record(&first)?;
+        Ok(w)
+    }
+
+    /// Reopen the event file in `dir` after cutting it back to `bytes` (see `Csv::resume`).
+    pub fn resume(dir: &Path, bytes: u64) -> Result<EventWriter> {
+        let path = std::fs::read_dir(dir)?
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .find(|p| {
+                p.file_name()
+                    .and_then(|n| n.to_str())
+                    .is_some_and(|n| n.starts_with("events.out.tfevents."))
+            })
+            .with_context(|| format!("{}: no TensorBoard event file to resume", dir.display()))?;
+        let f = std::fs::OpenOptions::new().write(true).open(&path)?;
+        if f.metadata()?.len() < bytes {
+            anyhow::bail!("{} is shorter than the checkpoint recorded", path.display());
+        }
+        f.set_len(bytes)?;
+        let mut w = BufWriter::new(f);
+        w.seek(std::io::SeekFrom::End(0))?;
+        Ok(EventWriter { path, w, bytes })
+    }
+
+    fn record(&mut self, payload: &[u8]) -> Result<()> {
+        let len = (payload.len() as u64).to_le_bytes();
+        self.w.write_all(&len)?;
+        self.w.write_all(&masked_crc(&len).to_le_bytes())?;
+        self.w.write_all(payload)?;
+        self.w.write_all(&masked_crc(payload).to_le_bytes())?;
+        self.bytes += 16 + payload.len() as u64;
+        Ok(())
+    }
+
+    pub fn scalar(&mut self, tag: &str, value: f64, step: u64) -> Result<()> {
+        if !value.is_finite() {
+            return Ok(());
+        }
+        let s = scalar_summary(tag, value as f32);
+        let e = event(now(), step as i64, |e| length_delimited(5, &s, e));
+        self.record(&e)
+            .with_context(|| format!("writing {}", self.path.display()))
+    }
+
+    pub fn flush(&mut self) -> Result<()> {
+        self.w.flush()?;
+        Ok(())
+    }
+    pub fn bytes(&self) -> u64 {
+        self.bytes
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn crc32c_matches_the_rfc_3720_check_values() {
+        assert_eq!(crc32c(b"123456789"), 0xE306_9283);
+        assert_eq!(crc32c(&[0u8; 32]), 0x8A91_36AA);
+        assert_eq!(crc32c(&[0xFFu8; 32]), 0x62A8_AB43);
+    }
+
+    #[test]
+    fn varints_follow_protobuf() {
+        let mut v = Vec::new();
+        varint(300, &mut v);
+        assert_eq!(v, [0xAC, 0x02]);
+    }
+}

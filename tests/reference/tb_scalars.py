@@ -1,0 +1,10 @@
+"""Print every scalar of a TensorBoard run directory as JSON {tag: [[step, value], ...]}, read with
+TensorBoard's own event reader (the reference for deer's native event writer)."""
+import json
+import sys
+
+from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+acc = EventAccumulator(sys.argv[1], size_guidance={"scalars": 0})
+acc.Reload()
+print(json.dumps({t: [[e.step, e.value] for e in acc.Scalars(t)] for t in acc.Tags()["scalars"]}))
