@@ -212,3 +212,30 @@ mod tests {
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }
+
+/// Serde helpers that store f64 values as their bit patterns, so JSON sections round-trip them
+/// exactly (serde_json's default float parsing may be one ulp off).
+pub mod bits {
+    use serde::{Deserialize, Deserializer, Serializer};
+
+    pub fn serialize<S: Serializer>(x: &f64, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_u64(x.to_bits())
+    }
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+        Ok(f64::from_bits(u64::deserialize(d)?))
+    }
+
+    /// The same for a sequence of f64.
+    pub mod seq {
+        use std::collections::VecDeque;
+
+        use serde::{Deserialize, Deserializer, Serializer};
+
+        pub fn serialize<S: Serializer>(x: &VecDeque<f64>, s: S) -> Result<S::Ok, S::Error> {
+            s.collect_seq(x.iter().map(|v| v.to_bits()))
+        }
+        pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<VecDeque<f64>, D::Error> {
+            Ok(Vec::<u64>::deserialize(d)?.into_iter().map(f64::from_bits).collect())
+        }
+    }
+}

@@ -45,6 +45,9 @@ pub struct TrainConfig {
     pub eval_episodes: usize,
     /// Write the checkpoint every this many env steps (0 = only on Ctrl-C and at the end).
     pub checkpoint_every: u64,
+    /// Write rewards.csv: each vector step's mean reward over the copies (the stream DEER's
+    /// detector watches), for `deer detect`.
+    pub log_rewards: bool,
 }
 
 impl Default for TrainConfig {
@@ -57,6 +60,7 @@ impl Default for TrainConfig {
             eval_every: 0,
             eval_episodes: 5,
             checkpoint_every: 50_000,
+            log_rewards: false,
         }
     }
 }

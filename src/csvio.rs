@@ -86,3 +86,31 @@ mod tests {
         );
     }
 }
+
+/// A reward stream: one number per line, or the `reward` column of a CSV with a header.
+pub fn read_rewards(path: &Path) -> Result<Vec<f64>> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("reading rewards file {}", path.display()))?;
+    let what = format!("rewards file {}", path.display());
+    let mut lines = text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty()).peekable();
+    let Some(&(_, first)) = lines.peek() else {
+        bail!("{what} is empty");
+    };
+    let fields: Vec<&str> = first.split(',').map(str::trim).collect();
+    let column = if fields.len() == 1 && fields[0].parse::<f64>().is_ok() {
+        0
+    } else {
+        lines.next();
+        fields.iter().position(|f| *f == "reward").with_context(|| {
+            format!("{what}: no 'reward' column in the header (columns: {})", fields.join(", "))
+        })?
+    };
+    let mut out = Vec::new();
+    for (i, line) in lines {
+        let f = line.split(',').map(str::trim).nth(column).unwrap_or("");
+        match f.parse::<f64>() {
+            Ok(v) if v.is_finite() => out.push(v),
+            _ => bail!("{what}, line {}: '{f}' is not a finite number", i + 1),
+        }
+    }
+    Ok(out)
+}

@@ -9,6 +9,7 @@ pub mod checkpoint;
 pub mod collect;
 pub mod config;
 pub mod csvio;
+pub mod deer;
 pub mod env;
 pub mod mem;
 pub mod replay;

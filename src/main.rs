@@ -60,6 +60,37 @@ enum Cmd {
         #[arg(long)]
         out: PathBuf,
     },
+    /// Run DEER's change detector over a logged reward stream; prints the change points as JSON.
+    Detect {
+        /// One reward per line, or a CSV with a `reward` column
+        #[arg(long)]
+        rewards: PathBuf,
+        /// Window size m (reference and test windows of m rewards each)
+        #[arg(long, default_value_t = 500)]
+        window: usize,
+        /// Segments (samples) per window
+        #[arg(long, default_value_t = 10)]
+        segments: usize,
+        /// Detection threshold mu on the score (0 < mu < ln 2)
+        #[arg(long, default_value_t = deer::deer::detector::DetectorConfig::default().threshold)]
+        threshold: f64,
+        /// Score every this many rewards
+        #[arg(long, default_value_t = 50)]
+        score_every: usize,
+        /// Classifier learning rate (Adam) and L2 penalty
+        #[arg(long, default_value_t = deer::deer::detector::DetectorConfig::default().lr)]
+        lr: f64,
+        #[arg(long, default_value_t = deer::deer::detector::DetectorConfig::default().l2)]
+        l2: f64,
+        /// Features per segment: this many empirical quantiles (0 = the raw rewards in time order)
+        #[arg(long, default_value_t = deer::deer::detector::DetectorConfig::default().quantiles)]
+        quantiles: usize,
+        /// Write the score trace (step,score) here
+        #[arg(long)]
+        out: Option<PathBuf>,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+    },
     /// Benchmarks; each prints one JSON object.
     Bench {
         #[command(subcommand)]
@@ -235,6 +266,60 @@ fn run(cli: Cli) -> Result<ExitCode> {
                 last.is_some_and(|r| r.terminated),
                 last.is_some_and(|r| r.truncated),
                 out.display()
+            );
+        }
+        Cmd::Detect {
+            rewards,
+            window,
+            segments,
+            threshold,
+            score_every,
+            lr,
+            l2,
+            quantiles,
+            out,
+            seed,
+        } => {
+            let cfg = deer::deer::detector::DetectorConfig {
+                window,
+                segments,
+                threshold,
+                score_every,
+                lr,
+                l2,
+                quantiles,
+                ..Default::default()
+            };
+            cfg.validate("--window/--segments/--threshold")
+                .map_err(|e| anyhow::anyhow!("{}", e.to_string().replace("--window/--segments/--threshold.", "--")))?;
+            let r = deer::csvio::read_rewards(&rewards)?;
+            let t = std::time::Instant::now();
+            let points = deer::deer::detector::scan(&r, &cfg, seed)?;
+            let secs = t.elapsed().as_secs_f64();
+            if let Some(path) = &out {
+                let mut w = std::io::BufWriter::new(
+                    std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?,
+                );
+                use std::io::Write;
+                writeln!(w, "step,score")?;
+                for p in &points {
+                    writeln!(w, "{},{}", p.t, p.score)?;
+                }
+            }
+            let change_points: Vec<u64> = points.iter().filter_map(|p| p.change_at).collect();
+            let max = points.iter().map(|p| p.score).fold(f64::NEG_INFINITY, f64::max);
+            println!(
+                "{}",
+                serde_json::json!({
+                    "rewards": r.len(),
+                    "window": window,
+                    "segments": segments,
+                    "threshold": threshold,
+                    "scores": points.len(),
+                    "max_score": max,
+                    "change_points": change_points,
+                    "ms_per_score": 1e3 * secs / points.len().max(1) as f64,
+                })
             );
         }
         Cmd::Bench { what } => {

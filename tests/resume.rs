@@ -23,7 +23,9 @@ fn config(dir: &Path, task: &str, algo: &str, sampler: &str, total: u64) -> Path
          [agent]\nalgo = \"{algo}\"\nhidden = [32, 32]\nbatch_size = 32\n\
          [replay]\ncapacity = 1500\nsampler = \"{sampler}\"\n\
          [train]\nlearning_starts = 300\ndevice = \"cpu\"\nlog_every = 200\ncheckpoint_every = 600\n\
-         eval_every = 1000\neval_episodes = 1\n",
+         eval_every = 1000\neval_episodes = 1\n\
+         [replay.deer]\npriority_refresh_every = 400\n\
+         [replay.deer.detector]\nwindow = 100\nscore_every = 10\nthreshold = 0.1\n",
         half = total / 2
     );
     let p = dir.join("c.toml");
@@ -113,6 +115,7 @@ fn interrupted_equals_uninterrupted(task: &str, algo: &str, sampler: &str, signa
         assert!(!out.status.success());
     }
     let partial = episodes(&dir);
+    let detector_before = std::fs::read_to_string(dir.join("detector.csv")).ok();
     assert!(
         partial.len() < reference.len(),
         "{task} {algo} {sampler}: the run was not stopped early"
@@ -125,6 +128,13 @@ fn interrupted_equals_uninterrupted(task: &str, algo: &str, sampler: &str, signa
         reference,
         "{task} {algo} {sampler}: resumed episodes differ"
     );
+    if sampler.starts_with("deer") {
+        let straight_dir = only_run_dir(&straight);
+        let want = std::fs::read_to_string(straight_dir.join("detector.csv")).unwrap();
+        assert!(want.lines().filter(|l| l.contains(",1,")).count() >= 1, "no detection: {want}");
+        assert!(detector_before.is_some_and(|d| d.len() < want.len()));
+        assert_eq!(std::fs::read_to_string(dir.join("detector.csv")).unwrap(), want);
+    }
     // the TensorBoard file was cut back too: one episodic_return point per episode, none repeated
     let tb = std::fs::read_dir(&dir)
         .unwrap()
@@ -154,6 +164,11 @@ fn kill_then_resume_from_periodic_checkpoint_matches_sac_cer_pendulum() {
 #[test]
 fn kill_then_resume_matches_td3_uniform_half_cheetah() {
     interrupted_equals_uninterrupted("half-cheetah-v4", "td3", "uniform", libc::SIGKILL);
+}
+
+#[test]
+fn ctrl_c_then_resume_matches_sac_deer_hopper() {
+    interrupted_equals_uninterrupted("hopper-v4", "sac", "deer", libc::SIGINT);
 }
 
 #[test]

@@ -145,6 +145,8 @@ pub struct UpdateStats {
     /// Per batch of the update: max(|TD1|, |TD2|) of each transition (empty for batches that do not
     /// train the critic): the priority signal for PER and LA3P.
     pub abs_td: Vec<Vec<f32>>,
+    /// Per batch: min(Q1, Q2)(s, a) of the online critics before the step (DEER's DoE).
+    pub q_min: Vec<Vec<f32>>,
 }
 
 /// A batch as tensors on one device.
@@ -188,7 +190,7 @@ pub fn normal_noise(rng: &mut Rng, rows: usize, cols: usize, device: &Device) ->
 }
 
 /// One critic gradient step towards the (constant) targets `y` on a batch, with the batch's loss
-/// rule; returns the stepped critic, max(|TD1|, |TD2|) per transition, mean Q1 and the loss.
+/// rule.
 pub fn critic_step(
     critic: nets::TwinCritic,
     opt: &mut burn::optim::ModuleOptimizer,
@@ -196,8 +198,9 @@ pub fn critic_step(
     t: Tensors,
     y: Tensor<2>,
     rule: crate::replay::CriticLoss,
-) -> (nets::TwinCritic, Vec<f32>, f32, f32) {
+) -> CriticStep {
     let (q1, q2) = critic.forward(t.obs, t.action);
+    let q_min = to_vec(q1.clone().detach().min_pair(q2.clone().detach()).inner());
     let (x1, x2) = (q1.clone() - y.clone(), q2 - y);
     let abs_td = to_vec(
         x1.clone()
@@ -210,7 +213,25 @@ pub fn critic_step(
     let loss = losses::critic_loss(rule, x1, x2, t.weight);
     let value = loss.clone().detach().into_scalar::<f32>();
     let grads = burn::optim::GradientsParams::from_grads(loss.backward(), &critic);
-    (opt.step(lr, critic, grads), abs_td, mean_q, value)
+    CriticStep {
+        critic: opt.step(lr, critic, grads),
+        abs_td,
+        q_min,
+        mean_q,
+        loss: value,
+    }
+}
+
+/// What one critic step gives back.
+pub struct CriticStep {
+    pub critic: nets::TwinCritic,
+    /// max(|TD1|, |TD2|) per transition.
+    pub abs_td: Vec<f32>,
+    /// min(Q1, Q2) per transition, before the step.
+    pub q_min: Vec<f32>,
+    /// Mean Q1 and the loss.
+    pub mean_q: f32,
+    pub loss: f32,
 }
 
 pub enum Agent {
@@ -260,12 +281,33 @@ impl Agent {
         Ok(s)
     }
 
-    /// (Q1(s, a), Q2(s, a)) of the online critics for `n` rows, on the inner device.
-    pub fn q_values(&self, obs: &[f32], act: &[f32], n: usize) -> (Vec<f32>, Vec<f32>) {
-        let critic = match self {
+    /// A copy of the online critics on the inner device (DEER's snapshot Q_{i-1}).
+    pub fn critic(&self) -> nets::TwinCritic {
+        match self {
             Agent::Sac(a) => a.critic(),
             Agent::Td3(a) => a.critic(),
+        }
+    }
+
+    /// The networks a priority sweep needs, as plain data: online and target critics, the policy
+    /// that picks a' (SAC: the actor's mean; TD3: the target actor), and the snapshot if any.
+    pub fn sweep_nets(&self, snapshot: Option<&nets::TwinCritic>, gamma: f64) -> crate::deer::sweep::SweepNets {
+        let (critic, target, actor) = match self {
+            Agent::Sac(a) => a.sweep_parts(),
+            Agent::Td3(a) => a.sweep_parts(),
         };
+        crate::deer::sweep::SweepNets {
+            critic,
+            target,
+            snapshot: snapshot.map(|s| s.weights()),
+            actor,
+            gamma: gamma as f32,
+        }
+    }
+
+    /// (Q1(s, a), Q2(s, a)) of the online critics for `n` rows, on the inner device.
+    pub fn q_values(&self, obs: &[f32], act: &[f32], n: usize) -> (Vec<f32>, Vec<f32>) {
+        let critic = self.critic();
         let inner = critic.devices()[0].clone();
         let (q1, q2) = critic.forward(matrix(obs, n, &inner), matrix(act, n, &inner));
         (to_vec(q1), to_vec(q2))

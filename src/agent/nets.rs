@@ -6,6 +6,8 @@ use burn::nn::{Linear, LinearConfig};
 use burn::prelude::*;
 use burn::tensor::activation::{relu, tanh};
 
+use crate::deer::sweep::{ActorWeights, Dense, MlpWeights, TwinWeights};
+
 /// SAC's log-std range (CleanRL).
 pub const LOG_STD_MIN: f64 = -5.0;
 pub const LOG_STD_MAX: f64 = 2.0;
@@ -13,6 +15,27 @@ pub const LOG_STD_MAX: f64 = 2.0;
 #[derive(Module, Debug)]
 pub struct Mlp {
     layers: Vec<Linear>,
+}
+
+/// A linear layer's weights as plain data (`[fan_in, fan_out]`, burn's layout).
+pub fn dense(l: &Linear) -> Dense {
+    let w = l.weight.val();
+    let [fan_in, fan_out] = w.dims();
+    let w = if w.is_autodiff() { w.inner() } else { w };
+    let b = match &l.bias {
+        Some(b) => {
+            let b = b.val();
+            let b = if b.is_autodiff() { b.inner() } else { b };
+            b.into_data().try_into_vec::<f32>().expect("f32 bias")
+        }
+        None => vec![0.0; fan_out],
+    };
+    Dense {
+        w: w.into_data().try_into_vec::<f32>().expect("f32 weights"),
+        b,
+        fan_in,
+        fan_out,
+    }
 }
 
 impl Mlp {
@@ -26,6 +49,12 @@ impl Mlp {
             .map(|w| LinearConfig::new(w[0], w[1]).init(device))
             .collect();
         Mlp { layers }
+    }
+
+    pub fn weights(&self) -> MlpWeights {
+        MlpWeights {
+            layers: self.layers.iter().map(dense).collect(),
+        }
     }
 
     pub fn forward(&self, x: Tensor<2>) -> Tensor<2> {
@@ -56,6 +85,13 @@ impl TwinCritic {
     pub fn forward(&self, obs: Tensor<2>, act: Tensor<2>) -> (Tensor<2>, Tensor<2>) {
         let x = Tensor::cat(vec![obs, act], 1);
         (self.q1.forward(x.clone()), self.q2.forward(x))
+    }
+
+    pub fn weights(&self) -> TwinWeights {
+        TwinWeights {
+            q1: self.q1.weights(),
+            q2: self.q2.weights(),
+        }
     }
 
     /// Q1(s, a) alone (TD3's actor loss).
@@ -109,6 +145,16 @@ impl GaussianActor {
             trunk: Mlp::new(obs_dim, rest, *last, device),
             mean: LinearConfig::new(*last, act_dim).init(device),
             log_std: LinearConfig::new(*last, act_dim).init(device),
+        }
+    }
+
+    /// The deterministic policy tanh(mean) as plain data (for priority sweeps).
+    pub fn weights(&self, scale: &ActionScale) -> ActorWeights {
+        ActorWeights {
+            trunk: self.trunk.weights(),
+            head: Some(dense(&self.mean)),
+            scale: scale.scale.clone(),
+            bias: scale.bias.clone(),
         }
     }
 
@@ -169,5 +215,15 @@ impl DetActor {
     }
     pub fn forward(&self, obs: Tensor<2>, scale: &Tensor<2>, bias: &Tensor<2>) -> Tensor<2> {
         tanh(self.net.forward(obs)) * scale.clone() + bias.clone()
+    }
+
+    /// The policy as plain data (for priority sweeps).
+    pub fn weights(&self, scale: &ActionScale) -> ActorWeights {
+        ActorWeights {
+            trunk: self.net.weights(),
+            head: None,
+            scale: scale.scale.clone(),
+            bias: scale.bias.clone(),
+        }
     }
 }

@@ -10,6 +10,7 @@ use burn::prelude::*;
 use super::nets::{ActionScale, GaussianActor, TwinCritic};
 use super::params::{flat_params, load_module, load_optimizer, save_module, save_optimizer, soft_update};
 use crate::checkpoint::{Reader, Writer};
+use crate::deer::sweep::{ActorWeights, TwinWeights};
 use super::{AgentConfig, Tensors, UpdateStats, critic_step, matrix, normal_noise, to_vec};
 use crate::replay::{Batch, TrainBatch};
 use crate::rng::Rng;
@@ -116,6 +117,7 @@ impl Sac {
     pub fn update(&mut self, batches: &[TrainBatch], data: &[Batch], rng: &mut Rng) -> Result<UpdateStats> {
         let mut stats = UpdateStats {
             abs_td: vec![Vec::new(); batches.len()],
+            q_min: vec![Vec::new(); batches.len()],
             ..UpdateStats::default()
         };
         let delayed = self.updates % self.cfg.policy_frequency as u64 == 0;
@@ -124,7 +126,7 @@ impl Sac {
             if let Some(rule) = tb.critic_loss {
                 let y = self.target(b, rng).autodiff();
                 let t = Tensors::new(b, &tb.sample.weights, &self.device);
-                let (critic, td, q, loss) = critic_step(
+                let c = critic_step(
                     self.critic.clone(),
                     &mut self.critic_opt,
                     self.cfg.critic_lr,
@@ -132,7 +134,9 @@ impl Sac {
                     y,
                     rule,
                 );
-                (self.critic, stats.abs_td[k], stats.mean_q, stats.critic_loss) = (critic, td, q, loss);
+                self.critic = c.critic;
+                (stats.abs_td[k], stats.q_min[k]) = (c.abs_td, c.q_min);
+                (stats.mean_q, stats.critic_loss) = (c.mean_q, c.loss);
             }
             if tb.train_actor && delayed {
                 for _ in 0..self.cfg.policy_frequency {
@@ -204,6 +208,11 @@ impl Sac {
         self.updates = *r.array::<u64>("sac.updates")?.first().context("sac.updates")?;
         self.actor_infer = None;
         Ok(())
+    }
+
+    /// Online critic, target critic and the sweep's policy as plain data.
+    pub fn sweep_parts(&self) -> (TwinWeights, TwinWeights, ActorWeights) {
+        (self.critic.weights(), self.critic_target.weights(), self.actor.weights(&self.scale))
     }
 
     /// The online critics on the inner device.

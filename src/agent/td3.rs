@@ -9,6 +9,7 @@ use burn::prelude::*;
 use super::nets::{ActionScale, DetActor, TwinCritic};
 use super::params::{flat_params, load_module, load_optimizer, save_module, save_optimizer, soft_update};
 use crate::checkpoint::{Reader, Writer};
+use crate::deer::sweep::{ActorWeights, TwinWeights};
 use super::{AgentConfig, Tensors, UpdateStats, critic_step, matrix, normal_noise, to_vec};
 use crate::replay::{Batch, TrainBatch};
 use crate::rng::Rng;
@@ -103,6 +104,7 @@ impl Td3 {
     pub fn update(&mut self, batches: &[TrainBatch], data: &[Batch], rng: &mut Rng) -> Result<UpdateStats> {
         let mut stats = UpdateStats {
             abs_td: vec![Vec::new(); batches.len()],
+            q_min: vec![Vec::new(); batches.len()],
             alpha: 0.0,
             ..UpdateStats::default()
         };
@@ -113,7 +115,7 @@ impl Td3 {
             if let Some(rule) = tb.critic_loss {
                 let y = self.target(b, rng).autodiff();
                 let t = Tensors::new(b, &tb.sample.weights, &self.device);
-                let (critic, td, q, loss) = critic_step(
+                let c = critic_step(
                     self.critic.clone(),
                     &mut self.critic_opt,
                     self.cfg.critic_lr,
@@ -121,7 +123,9 @@ impl Td3 {
                     y,
                     rule,
                 );
-                (self.critic, stats.abs_td[k], stats.mean_q, stats.critic_loss) = (critic, td, q, loss);
+                self.critic = c.critic;
+                (stats.abs_td[k], stats.q_min[k]) = (c.abs_td, c.q_min);
+                (stats.mean_q, stats.critic_loss) = (c.mean_q, c.loss);
             }
             if tb.train_actor && delayed {
                 // actor loss -mean Q1(s, pi(s))
@@ -168,6 +172,11 @@ impl Td3 {
         self.updates = *r.array::<u64>("td3.updates")?.first().context("td3.updates")?;
         self.actor_infer = None;
         Ok(())
+    }
+
+    /// Online critic, target critic and the sweep's policy as plain data.
+    pub fn sweep_parts(&self) -> (TwinWeights, TwinWeights, ActorWeights) {
+        (self.critic.weights(), self.critic_target.weights(), self.actor_target.weights(&self.scale))
     }
 
     /// The online critics on the inner device.

@@ -14,13 +14,18 @@ use super::sum_tree::SumTree;
 use crate::rng::Rng;
 
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
+#[serde(rename_all = "kebab-case")]
 pub enum SamplerKind {
     #[default]
     Uniform,
     Per,
     Cer,
     La3p,
+    /// DEER (Eq. 16 with the live score) and its section 3.5 ablations.
+    Deer,
+    DeerNoDw,
+    DeerTdOnly,
+    DeerDoeOnly,
 }
 
 impl SamplerKind {
@@ -30,6 +35,22 @@ impl SamplerKind {
             SamplerKind::Per => "per",
             SamplerKind::Cer => "cer",
             SamplerKind::La3p => "la3p",
+            SamplerKind::Deer => "deer",
+            SamplerKind::DeerNoDw => "deer-no-dw",
+            SamplerKind::DeerTdOnly => "deer-td-only",
+            SamplerKind::DeerDoeOnly => "deer-doe-only",
+        }
+    }
+
+    /// The DEER rule of a DEER sampler (None for the others).
+    pub fn deer_variant(self) -> Option<crate::deer::Variant> {
+        use crate::deer::Variant;
+        match self {
+            SamplerKind::Deer => Some(Variant::Full),
+            SamplerKind::DeerNoDw => Some(Variant::NoDw),
+            SamplerKind::DeerTdOnly => Some(Variant::TdOnly),
+            SamplerKind::DeerDoeOnly => Some(Variant::DoeOnly),
+            _ => None,
         }
     }
 }
@@ -95,6 +116,8 @@ pub struct ReplayConfig {
     pub per: PerConfig,
     #[serde(default)]
     pub la3p: La3pConfig,
+    #[serde(default)]
+    pub deer: crate::deer::DeerConfig,
 }
 
 fn default_capacity() -> usize {
@@ -108,6 +131,7 @@ impl Default for ReplayConfig {
             sampler: SamplerKind::Uniform,
             per: PerConfig::default(),
             la3p: La3pConfig::default(),
+            deer: crate::deer::DeerConfig::default(),
         }
     }
 }
@@ -144,6 +168,7 @@ impl ReplayConfig {
         if !(l.inverse_eps > 0.0 && l.inverse_eps.is_finite()) {
             bail!("replay.la3p.inverse_eps = {} must be > 0", l.inverse_eps);
         }
+        self.deer.validate()?;
         Ok(())
     }
 }
@@ -243,8 +268,8 @@ impl Sampler {
     pub fn new(cfg: &ReplayConfig) -> Result<Sampler> {
         cfg.validate()?;
         let tree = match cfg.sampler {
-            SamplerKind::Per | SamplerKind::La3p => Some(SumTree::new(cfg.capacity)?),
-            _ => None,
+            SamplerKind::Uniform | SamplerKind::Cer => None,
+            _ => Some(SumTree::new(cfg.capacity)?),
         };
         let inverse = match cfg.sampler {
             SamplerKind::La3p => Some(SumTree::new(cfg.capacity)?),
@@ -354,8 +379,12 @@ impl Sampler {
                 self.seen_at_last_sample = buffer.inserted();
                 one(s, false)
             }
-            SamplerKind::Per => {
-                let tree = self.tree.as_ref().expect("PER has a tree");
+            SamplerKind::Per
+            | SamplerKind::Deer
+            | SamplerKind::DeerNoDw
+            | SamplerKind::DeerTdOnly
+            | SamplerKind::DeerDoeOnly => {
+                let tree = self.tree.as_ref().expect("PER and DEER have a tree");
                 let (slots, ids) = stratified(tree, buffer, batch, rng);
                 let beta = self.beta(progress);
                 let p_min = tree.min();

@@ -109,6 +109,14 @@ impl Progress {
         }
     }
 
+    /// A message that must not be lost in the bar (a change point, say).
+    pub fn note(&self, msg: &str) {
+        match &self.bar {
+            Some(b) => b.println(msg),
+            None => eprintln!("{msg}"),
+        }
+    }
+
     pub fn finish(&self) {
         if let Some(b) = &self.bar {
             b.finish();

@@ -13,7 +13,11 @@ use serde_json::json;
 
 use super::log::{Csv, Progress};
 use super::tensorboard::EventWriter;
+use crate::agent::nets::TwinCritic;
+use crate::agent::params::{load_module, save_module};
 use crate::agent::{ActionScale, Agent, UpdateStats, device};
+use crate::deer::DeerState;
+use crate::deer::sweep::{Transitions, sweep_cpu};
 use crate::checkpoint;
 use crate::config::Config;
 use crate::env::{Env, PhysicsSchedule, StepBatch, VecEnv, random_actions};
@@ -55,6 +59,10 @@ struct Timers {
     env: Duration,
     sample: Duration,
     update: Duration,
+    /// DEER: the detector, per-batch DoE + priorities, and full sweeps.
+    detector: Duration,
+    deer_batch: Duration,
+    sweep: Duration,
 }
 
 /// The latest update's figures, as logged in metrics.csv.
@@ -72,17 +80,21 @@ struct Counters {
     episodes: u64,
     grad_steps: u64,
     /// Gradient steps owed (fractional replay ratios accumulate).
+    #[serde(with = "checkpoint::bits")]
     owed: f64,
     next_log: u64,
     next_eval: u64,
     next_checkpoint: u64,
     /// The last 20 episode returns.
+    #[serde(with = "checkpoint::bits::seq")]
     recent: VecDeque<f64>,
     last: Option<LastStats>,
     /// Wall seconds of the earlier segments of this run (before a resume).
+    #[serde(with = "checkpoint::bits")]
     elapsed_s: f64,
     /// Lengths of episodes.csv, metrics.csv, eval.csv and the TensorBoard event file at the checkpoint.
-    log_bytes: [u64; 4],
+    /// (and detector.csv, rewards.csv when written; 0 when not).
+    log_bytes: [u64; 6],
     /// act, sample and update streams.
     rngs: [[u64; 4]; 3],
 }
@@ -93,6 +105,25 @@ struct Logs {
     evals: Csv,
     /// The same figures as TensorBoard scalars under CleanRL's tags.
     tb: EventWriter,
+    /// DEER samplers: every score of the change detector.
+    detector: Option<Csv>,
+    /// `train.log_rewards`: the per-vector-step mean reward (the detector's input stream).
+    rewards: Option<Csv>,
+}
+
+const DETECTOR_HEADER: &str = "global_step,stream_t,score,weight,detected,change_step";
+const REWARDS_HEADER: &str = "global_step,reward";
+
+impl Logs {
+    fn all(&mut self) -> [Option<&mut Csv>; 5] {
+        [
+            Some(&mut self.episodes),
+            Some(&mut self.metrics),
+            Some(&mut self.evals),
+            self.detector.as_mut(),
+            self.rewards.as_mut(),
+        ]
+    }
 }
 
 const EPISODES_HEADER: &str = "global_step,env_id,return,length,phase";
@@ -148,6 +179,9 @@ struct Trainer {
     update_rng: Rng,
     c: Counters,
     logs: Logs,
+    /// DEER samplers: the detector and priority state, and the critic snapshot Q_{i-1}.
+    deer: Option<DeerState>,
+    snapshot: Option<TwinCritic>,
 }
 
 impl Trainer {
@@ -191,16 +225,21 @@ impl Trainer {
                 recent: VecDeque::new(),
                 last: None,
                 elapsed_s: 0.0,
-                log_bytes: [0; 4],
+                log_bytes: [0; 6],
                 rngs: [[0; 4]; 3],
             },
             logs,
+            deer: match cfg.replay.sampler.deer_variant() {
+                Some(v) => Some(DeerState::new(&cfg.replay.deer, v, cfg.seed)?),
+                None => None,
+            },
+            snapshot: None,
         })
     }
 
     /// Write the checkpoint atomically (logs flushed first, their lengths recorded).
     fn checkpoint(&mut self, elapsed_s: f64) -> Result<u64> {
-        for l in [&mut self.logs.episodes, &mut self.logs.metrics, &mut self.logs.evals] {
+        for l in self.logs.all().into_iter().flatten() {
             l.flush()?;
         }
         self.logs.tb.flush()?;
@@ -211,6 +250,8 @@ impl Trainer {
             self.logs.metrics.bytes(),
             self.logs.evals.bytes(),
             self.logs.tb.bytes(),
+            self.logs.detector.as_ref().map_or(0, |l| l.bytes()),
+            self.logs.rewards.as_ref().map_or(0, |l| l.bytes()),
         ];
         c.rngs = [
             self.act_rng.state(),
@@ -218,19 +259,29 @@ impl Trainer {
             self.update_rng.state(),
         ];
         let mut w = checkpoint::Writer::new();
-        w.json("config", &self.cfg)?;
+        w.bytes("config.toml", self.cfg.to_toml().into_bytes());
         w.json("counters", &c)?;
         self.vec.save(&mut w, "env");
         self.buffer.save(&mut w, "buffer");
         self.sampler.save(&mut w, "sampler");
         self.agent.save(&mut w)?;
+        if let Some(d) = &self.deer {
+            w.json("deer", d)?;
+        }
+        if let Some(snap) = &self.snapshot {
+            save_module(snap, &mut w, "deer.snapshot");
+        }
         w.save(&self.dir.join(CHECKPOINT))
     }
 
     /// Restore everything from the run directory's checkpoint (logs are opened by the caller from
     /// the returned counters).
     fn restore(&mut self, r: &checkpoint::Reader) -> Result<()> {
-        let stored: Config = r.json("config")?;
+        let stored = Config::parse(
+            std::str::from_utf8(r.bytes("config.toml")?).context("checkpoint config is not UTF-8")?,
+            &[],
+        )
+        .context("the checkpoint's config")?;
         if stored.env != self.cfg.env
             || stored.agent != self.cfg.agent
             || stored.replay != self.cfg.replay
@@ -246,9 +297,68 @@ impl Trainer {
         self.buffer.load(r, "buffer")?;
         self.sampler.load(r, "sampler")?;
         self.agent.load(r)?;
+        if self.deer.is_some() {
+            let mut d: DeerState = r.json("deer")?;
+            // the settings come from this run's config, not from their JSON copy
+            d.set_config(&self.cfg.replay.deer);
+            if d.boundary.is_some() {
+                self.snapshot = Some(load_module(self.agent.critic(), r, "deer.snapshot")?);
+            }
+            self.deer = Some(d);
+        }
         let [a, s, u] = self.c.rngs;
         (self.act_rng, self.sample_rng, self.update_rng) =
             (Rng::from_state(a), Rng::from_state(s), Rng::from_state(u));
+        Ok(())
+    }
+
+    /// DEER's full refresh: |TD| and DoE for every stored transition (one sweep), then every
+    /// priority from them and a tree rebuild; writes the priority log when one is due.
+    fn sweep(&mut self, step: u64) -> Result<()> {
+        let d = self.deer.as_mut().expect("sweeps are DEER's");
+        let nets = self.agent.sweep_nets(self.snapshot.as_ref(), self.cfg.agent.gamma);
+        let b = &self.buffer;
+        let (len, od, ad) = (b.len(), b.obs_dim(), b.act_dim());
+        let t = Transitions {
+            obs: &b.obs[..len * od],
+            action: &b.action[..len * ad],
+            reward: &b.reward[..len],
+            next_obs: &b.next_obs[..len * od],
+            terminated: &b.terminated[..len],
+            obs_dim: od,
+            act_dim: ad,
+        };
+        let out = sweep_cpu(&t, &nets, d.cfg.sweep_chunk);
+        let p = d.priorities(&out.abs_td, &out.doe, &b.step[..len]);
+        let alpha = self.cfg.replay.per.alpha;
+        let leaves: Vec<f64> = p.iter().map(|p| p.powf(alpha)).collect();
+        self.sampler.rebuild(b, &leaves)?;
+        d.next_refresh = step + d.cfg.priority_refresh_every;
+        if d.priority_log_due(step) {
+            let steps = &d.cfg.priority_log_steps;
+            while d.logged < steps.len() && step >= steps[d.logged] {
+                d.logged += 1;
+            }
+            let dir = self.dir.join("priorities");
+            std::fs::create_dir_all(&dir)?;
+            let mut w = Csv::create(
+                &dir.join(format!("step_{step}.csv")),
+                "slot,inserted_step,phase,pre_change,abs_td,doe,priority",
+            )?;
+            for k in 0..len {
+                let pre = d.boundary.is_some_and(|bd| b.step[k] <= bd);
+                w.row(&[
+                    k.to_string(),
+                    b.step[k].to_string(),
+                    b.phase[k].to_string(),
+                    (pre as u8).to_string(),
+                    out.abs_td[k].to_string(),
+                    out.doe[k].to_string(),
+                    p[k].to_string(),
+                ])?;
+            }
+            w.flush()?;
+        }
         Ok(())
     }
 
@@ -284,6 +394,35 @@ impl Trainer {
             let step = self.vec.global_step();
             let ids = self.buffer.push_step(&obs, &actions, &step_batch, step)?;
             self.sampler.on_insert(&self.buffer, ids)?;
+            if let Some(l) = self.logs.rewards.as_mut() {
+                let mean = step_batch.reward.iter().map(|&r| r as f64).sum::<f64>() / n as f64;
+                l.row(&[step.to_string(), mean.to_string()])?;
+            }
+            if let Some(d) = self.deer.as_mut()
+                && step > cfg.train.learning_starts
+            {
+                let t = Instant::now();
+                if let Some(det) = d.on_rewards(&step_batch.reward, step) {
+                    let log = self.logs.detector.as_mut().expect("DEER runs log detector.csv");
+                    log.row(&[
+                        step.to_string(),
+                        det.point.t.to_string(),
+                        det.point.score.to_string(),
+                        d.score_weight().to_string(),
+                        (det.change_step.is_some() as u8).to_string(),
+                        det.change_step.map_or(String::new(), |c| c.to_string()),
+                    ])?;
+                    self.logs.tb.scalar("deer/score", det.point.score, step)?;
+                    if let Some(c) = det.change_step {
+                        // Q_{i-1}: the critic as it is when the change is declared
+                        self.snapshot = Some(self.agent.critic());
+                        d.next_refresh = step;
+                        self.logs.tb.scalar("deer/change_point", c as f64, step)?;
+                        progress.note(&format!("change point at step {c} (declared at {step})"));
+                    }
+                }
+                timers.detector += t.elapsed();
+            }
             for e in &step_batch.episodes {
                 self.logs.episodes.row(&[
                     step.to_string(),
@@ -330,9 +469,33 @@ impl Trainer {
                         })?;
                     timers.update += tu.elapsed();
                     let ts = Instant::now();
-                    for (b, td) in batches.iter().zip(&stats.abs_td) {
-                        if b.update_priorities && !td.is_empty() {
-                            self.sampler.update(&self.buffer, &b.sample.ids, td)?;
+                    for (k, (b, td)) in batches.iter().zip(&stats.abs_td).enumerate() {
+                        if !b.update_priorities || td.is_empty() {
+                            continue;
+                        }
+                        match &self.deer {
+                            Some(d) => {
+                                let doe = match &self.snapshot {
+                                    Some(snap) => crate::deer::batch_doe(snap, &data[k], &stats.q_min[k]),
+                                    None => vec![0.0; td.len()],
+                                };
+                                let at: Vec<u64> = b.sample.slots.iter().map(|&s| self.buffer.step[s]).collect();
+                                let p = d.priorities(td, &doe, &at);
+                                let alpha = cfg.replay.per.alpha;
+                                let (slots, leaves): (Vec<usize>, Vec<f64>) = b
+                                    .sample
+                                    .ids
+                                    .iter()
+                                    .zip(&p)
+                                    .filter(|(id, _)| self.buffer.holds(**id))
+                                    .map(|(&id, &p)| (self.buffer.slot_of(id), p.powf(alpha)))
+                                    .unzip();
+                                self.sampler.set_leaves(&slots, &leaves)?;
+                                timers.deer_batch += ts.elapsed();
+                            }
+                            None => {
+                                self.sampler.update(&self.buffer, &b.sample.ids, td)?;
+                            }
                         }
                     }
                     timers.sample += ts.elapsed();
@@ -348,6 +511,15 @@ impl Trainer {
                         mean_q: stats.mean_q,
                     });
                 }
+            }
+
+            if step > cfg.train.learning_starts
+                && let Some(d) = &self.deer
+                && (step >= d.next_refresh || d.priority_log_due(step))
+            {
+                let t = Instant::now();
+                self.sweep(step)?;
+                timers.sweep += t.elapsed();
             }
 
             let secs = elapsed(&t0);
@@ -456,7 +628,15 @@ impl Trainer {
                 "grad_steps_per_s": (self.c.grad_steps - start_grad) as f64 / seg,
                 "checkpoint_bytes": bytes,
                 "interrupted": interrupted,
-                "time_s": {"env": timers.env.as_secs_f64(), "sample_and_priorities": timers.sample.as_secs_f64(), "update": timers.update.as_secs_f64()},
+                "time_s": {
+                    "env": timers.env.as_secs_f64(),
+                    "sample_and_priorities": timers.sample.as_secs_f64(),
+                    "update": timers.update.as_secs_f64(),
+                    "deer_detector": timers.detector.as_secs_f64(),
+                    "deer_batch_priorities": timers.deer_batch.as_secs_f64(),
+                    "deer_sweeps": timers.sweep.as_secs_f64(),
+                },
+                "change_points": self.deer.as_ref().map(|d| d.changes.clone()),
             }),
         })
     }
@@ -485,6 +665,14 @@ pub fn train(cfg: &Config, out: &Path) -> Result<Outcome> {
         metrics: Csv::create(&dir.join("metrics.csv"), METRICS_HEADER)?,
         evals: Csv::create(&dir.join("eval.csv"), EVAL_HEADER)?,
         tb: EventWriter::create(&dir)?,
+        detector: match cfg.replay.sampler.deer_variant() {
+            Some(_) => Some(Csv::create(&dir.join("detector.csv"), DETECTOR_HEADER)?),
+            None => None,
+        },
+        rewards: match cfg.train.log_rewards {
+            true => Some(Csv::create(&dir.join("rewards.csv"), REWARDS_HEADER)?),
+            false => None,
+        },
     };
     Trainer::build(cfg, &dir, &chosen, logs)?.run()
 }
@@ -516,12 +704,20 @@ pub fn resume(dir: &Path, overrides: &[String], device: Option<device::DeviceCho
     eprintln!("device: {} ({})", chosen.kind, chosen.reason);
     // cut each log back to its length at the checkpoint
     let counters: Counters = reader.json("counters")?;
-    let [e, m, v, tb] = counters.log_bytes;
+    let [e, m, v, tb, det, rw] = counters.log_bytes;
     let logs = Logs {
         episodes: Csv::resume(&dir.join("episodes.csv"), e)?,
         metrics: Csv::resume(&dir.join("metrics.csv"), m)?,
         evals: Csv::resume(&dir.join("eval.csv"), v)?,
         tb: EventWriter::resume(dir, tb)?,
+        detector: match cfg.replay.sampler.deer_variant() {
+            Some(_) => Some(Csv::resume(&dir.join("detector.csv"), det)?),
+            None => None,
+        },
+        rewards: match cfg.train.log_rewards {
+            true => Some(Csv::resume(&dir.join("rewards.csv"), rw)?),
+            false => None,
+        },
     };
     let mut t = Trainer::build(&cfg, dir, &chosen, logs)?;
     t.restore(&reader)?;

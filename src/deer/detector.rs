@@ -1,0 +1,475 @@
+//! DEER's change detector (paper section 2.3, Eqs. 12-14): density-ratio estimation with a binary
+//! classifier on two adjacent windows of the reward stream.
+//!
+//! Each window of `m` rewards is cut into `segments` equal segments; each segment is one sample (a
+//! vector of m / segments rewards), labelled 0 (reference window, steps t-2m+1..t-m) or 1 (test
+//! window, t-m+1..t). The samples are standard-scaled; an MLP [100, 100] (ReLU, logistic output,
+//! Adam lr 0.1, L2 1.0, at most 50 full-batch iterations: roerich's `ChangePointDetectionClassifier`
+//! settings) is fitted on a stratified half and predicts the other half, then the halves swap, so
+//! every sample gets an out-of-sample probability. The Jensen-Shannon score of Eq. 14 follows.
+
+use std::collections::VecDeque;
+
+use anyhow::{Result, bail};
+use serde::{Deserialize, Serialize};
+
+use crate::rng::Rng;
+
+/// The detector's settings (`[replay.deer]` in a config).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DetectorConfig {
+    /// Window size m (reference and test windows each hold m rewards).
+    pub window: usize,
+    /// Segments per window (samples per class); m must be a multiple of it.
+    pub segments: usize,
+    /// Detection threshold mu on the score S (S <= ln 2 = 0.693).
+    pub threshold: f64,
+    /// Compute the score every this many rewards (the classifier is refitted each time).
+    pub score_every: usize,
+    /// Classifier hidden layers, learning rate, L2 penalty and iteration cap.
+    pub hidden: Vec<usize>,
+    pub lr: f64,
+    pub l2: f64,
+    pub max_iter: usize,
+    /// Each sample is `quantiles` evenly spaced empirical quantiles of its segment's rewards (0: the
+    /// raw rewards in time order): the classifier then compares reward distributions, not gait
+    /// phases, over few features it can learn from a handful of samples.
+    pub quantiles: usize,
+}
+
+impl Default for DetectorConfig {
+    fn default() -> Self {
+        DetectorConfig {
+            window: 500,
+            segments: 10,
+            threshold: 0.25,
+            score_every: 50,
+            hidden: vec![100, 100],
+            lr: 1e-3,
+            l2: 1.0,
+            max_iter: 50,
+            quantiles: 5,
+        }
+    }
+}
+
+impl DetectorConfig {
+    pub fn validate(&self, what: &str) -> Result<()> {
+        if self.segments < 2 {
+            bail!("{what}.segments = {} must be at least 2 (each half needs one sample per window)", self.segments);
+        }
+        if self.window < self.segments || self.window % self.segments != 0 {
+            bail!(
+                "{what}.window = {} must be a positive multiple of {what}.segments = {}",
+                self.window,
+                self.segments
+            );
+        }
+        let max = std::f64::consts::LN_2;
+        if !(self.threshold > 0.0 && self.threshold < max) {
+            bail!(
+                "{what}.threshold = {} is outside the score's range: choose mu in (0, ln 2 = {max:.4})",
+                self.threshold
+            );
+        }
+        if self.score_every == 0 {
+            bail!("{what}.score_every must be at least 1");
+        }
+        if self.hidden.is_empty() || self.hidden.contains(&0) {
+            bail!("{what}.hidden = {:?}: need at least one layer, every width >= 1", self.hidden);
+        }
+        if !(self.lr > 0.0 && self.lr.is_finite()) || !(self.l2 >= 0.0 && self.l2.is_finite()) {
+            bail!("{what}.lr must be > 0 and {what}.l2 >= 0");
+        }
+        if self.max_iter == 0 {
+            bail!("{what}.max_iter must be at least 1");
+        }
+        if self.quantiles > self.window / self.segments {
+            bail!(
+                "{what}.quantiles = {} is more than a segment's {} rewards",
+                self.quantiles,
+                self.window / self.segments
+            );
+        }
+        Ok(())
+    }
+}
+
+/// A small dense MLP classifier in f64 with hand-written backprop and Adam (the detector's data are
+/// tens of samples: a framework would cost more than the arithmetic).
+struct Mlp {
+    /// Per layer: weights `[fan_in * fan_out]` (row-major by input), biases `[fan_out]`.
+    w: Vec<Vec<f64>>,
+    b: Vec<Vec<f64>>,
+    dims: Vec<usize>,
+}
+
+impl Mlp {
+    /// Glorot-uniform initialisation as scikit-learn's (factor 2 for the logistic output layer).
+    fn new(dims: &[usize], rng: &mut Rng) -> Mlp {
+        let (mut w, mut b) = (Vec::new(), Vec::new());
+        for (k, d) in dims.windows(2).enumerate() {
+            let factor = if k + 2 == dims.len() { 2.0 } else { 6.0 };
+            let bound = (factor / (d[0] + d[1]) as f64).sqrt();
+            w.push((0..d[0] * d[1]).map(|_| rng.uniform_range(-bound, bound)).collect());
+            b.push((0..d[1]).map(|_| rng.uniform_range(-bound, bound)).collect());
+        }
+        Mlp {
+            w,
+            b,
+            dims: dims.to_vec(),
+        }
+    }
+
+    /// Activations of every layer for `n` samples (row-major); the last holds the logits.
+    fn forward(&self, x: &[f64], n: usize) -> Vec<Vec<f64>> {
+        let mut acts = vec![x.to_vec()];
+        let layers = self.w.len();
+        for k in 0..layers {
+            let (fi, fo) = (self.dims[k], self.dims[k + 1]);
+            let a = &acts[k];
+            let mut z = vec![0.0; n * fo];
+            for i in 0..n {
+                let zi = &mut z[i * fo..(i + 1) * fo];
+                zi.copy_from_slice(&self.b[k]);
+                for (j, &aij) in a[i * fi..(i + 1) * fi].iter().enumerate() {
+                    if aij != 0.0 {
+                        for (zo, &wv) in zi.iter_mut().zip(&self.w[k][j * fo..(j + 1) * fo]) {
+                            *zo += aij * wv;
+                        }
+                    }
+                }
+                if k + 1 < layers {
+                    for v in zi.iter_mut() {
+                        *v = v.max(0.0);
+                    }
+                }
+            }
+            acts.push(z);
+        }
+        acts
+    }
+
+    fn predict(&self, x: &[f64], n: usize) -> Vec<f64> {
+        self.forward(x, n).pop().unwrap().iter().map(|&z| sigmoid(z)).collect()
+    }
+
+    /// Full-batch Adam on mean binary cross-entropy + l2 / (2 n) * sum(W^2) (scikit-learn's loss),
+    /// stopping early when the loss improves by less than 1e-4 for 10 iterations in a row.
+    fn fit(&mut self, x: &[f64], y: &[f64], cfg: &DetectorConfig) {
+        let n = y.len();
+        let layers = self.w.len();
+        let (b1, b2, eps): (f64, f64, f64) = (0.9, 0.999, 1e-8);
+        let mut m_w: Vec<Vec<f64>> = self.w.iter().map(|w| vec![0.0; w.len()]).collect();
+        let mut v_w = m_w.clone();
+        let mut m_b: Vec<Vec<f64>> = self.b.iter().map(|b| vec![0.0; b.len()]).collect();
+        let mut v_b = m_b.clone();
+        let (mut best, mut stall) = (f64::INFINITY, 0);
+        for it in 1..=cfg.max_iter {
+            let acts = self.forward(x, n);
+            let out = &acts[layers];
+            // loss, and d loss / d logit = (p - y) / n
+            let mut loss = 0.0;
+            let mut delta: Vec<f64> = out
+                .iter()
+                .zip(y)
+                .map(|(&z, &t)| {
+                    let p = sigmoid(z).clamp(1e-10, 1.0 - 1e-10);
+                    loss -= t * p.ln() + (1.0 - t) * (1.0 - p).ln();
+                    (p - t) / n as f64
+                })
+                .collect();
+            loss /= n as f64;
+            loss += 0.5 * cfg.l2 * self.w.iter().flatten().map(|w| w * w).sum::<f64>() / n as f64;
+            for k in (0..layers).rev() {
+                let (fi, fo) = (self.dims[k], self.dims[k + 1]);
+                let a = &acts[k];
+                let mut gw = vec![0.0; fi * fo];
+                let mut gb = vec![0.0; fo];
+                for i in 0..n {
+                    let d = &delta[i * fo..(i + 1) * fo];
+                    for (g, &dv) in gb.iter_mut().zip(d) {
+                        *g += dv;
+                    }
+                    for (j, &aij) in a[i * fi..(i + 1) * fi].iter().enumerate() {
+                        if aij != 0.0 {
+                            for (g, &dv) in gw[j * fo..(j + 1) * fo].iter_mut().zip(d) {
+                                *g += aij * dv;
+                            }
+                        }
+                    }
+                }
+                for (g, &w) in gw.iter_mut().zip(&self.w[k]) {
+                    *g += cfg.l2 * w / n as f64;
+                }
+                if k > 0 {
+                    // back through this layer's weights (transposed, so the inner loop is a
+                    // contiguous axpy) and the ReLU of its input
+                    let w = &self.w[k];
+                    let mut wt = vec![0.0; fi * fo];
+                    for j in 0..fi {
+                        for o in 0..fo {
+                            wt[o * fi + j] = w[j * fo + o];
+                        }
+                    }
+                    let mut prev = vec![0.0; n * fi];
+                    for i in 0..n {
+                        let pi = &mut prev[i * fi..(i + 1) * fi];
+                        for (o, &dv) in delta[i * fo..(i + 1) * fo].iter().enumerate() {
+                            if dv != 0.0 {
+                                for (p, &wv) in pi.iter_mut().zip(&wt[o * fi..(o + 1) * fi]) {
+                                    *p += dv * wv;
+                                }
+                            }
+                        }
+                        for (p, &av) in pi.iter_mut().zip(&a[i * fi..(i + 1) * fi]) {
+                            if av <= 0.0 {
+                                *p = 0.0;
+                            }
+                        }
+                    }
+                    delta = prev;
+                }
+                let (c1, c2) = (1.0 - b1.powi(it as i32), 1.0 - b2.powi(it as i32));
+                let step = |p: &mut [f64], g: &[f64], m: &mut [f64], v: &mut [f64]| {
+                    for (((p, &g), m), v) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
+                        *m = b1 * *m + (1.0 - b1) * g;
+                        *v = b2 * *v + (1.0 - b2) * g * g;
+                        *p -= cfg.lr * (*m / c1) / ((*v / c2).sqrt() + eps);
+                    }
+                };
+                step(&mut self.w[k], &gw, &mut m_w[k], &mut v_w[k]);
+                step(&mut self.b[k], &gb, &mut m_b[k], &mut v_b[k]);
+            }
+            if loss > best - 1e-4 {
+                stall += 1;
+                if stall >= 10 {
+                    break;
+                }
+            } else {
+                stall = 0;
+            }
+            best = best.min(loss);
+        }
+    }
+}
+
+pub fn sigmoid(x: f64) -> f64 {
+    1.0 / (1.0 + (-x).exp())
+}
+
+/// Eq. 14: `S = ln 2 + 1/(2 n_te) sum_te log f(r) + 1/(2 n_rf) sum_rf log(1 - f(r))`, with f the
+/// classifier's out-of-sample probability of "test window" and log(p + 1e-3) for safety (roerich).
+pub fn js_score(p_test: &[f64], p_ref: &[f64]) -> f64 {
+    let te: f64 = p_test.iter().map(|p| (p + 1e-3).ln()).sum::<f64>() / (2.0 * p_test.len() as f64);
+    let rf: f64 = p_ref.iter().map(|p| (1.0 - p + 1e-3).ln()).sum::<f64>() / (2.0 * p_ref.len() as f64);
+    std::f64::consts::LN_2 + te + rf
+}
+
+/// `q` evenly spaced empirical quantiles (levels (i + 0.5) / q, linear interpolation) of a segment.
+pub fn segment_quantiles(seg: &[f64], q: usize) -> Vec<f64> {
+    let mut s = seg.to_vec();
+    s.sort_unstable_by(f64::total_cmp);
+    let last = (s.len() - 1) as f64;
+    (0..q)
+        .map(|i| {
+            let pos = (i as f64 + 0.5) / q as f64 * last;
+            let (lo, frac) = (pos.floor() as usize, pos.fract());
+            let hi = (lo + 1).min(s.len() - 1);
+            s[lo] + frac * (s[hi] - s[lo])
+        })
+        .collect()
+}
+
+/// The score S of a reference window and the test window after it (each `m` rewards, in time order).
+pub fn window_score(reference: &[f64], test: &[f64], cfg: &DetectorConfig, rng: &mut Rng) -> f64 {
+    let k = cfg.segments;
+    let d = reference.len() / k;
+    // samples: k reference segments (label 0), then k test segments (label 1), standard-scaled per feature
+    let raw: Vec<f64> = reference[..k * d].iter().chain(&test[..k * d]).copied().collect();
+    let n = 2 * k;
+    let (mut x, d) = match cfg.quantiles {
+        0 => (raw, d),
+        q => {
+            let mut x = Vec::with_capacity(n * q);
+            for seg in raw.chunks_exact(d) {
+                x.extend(segment_quantiles(seg, q));
+            }
+            (x, q)
+        }
+    };
+    for j in 0..d {
+        let mean = (0..n).map(|i| x[i * d + j]).sum::<f64>() / n as f64;
+        let var = (0..n).map(|i| (x[i * d + j] - mean).powi(2)).sum::<f64>() / n as f64;
+        let sd = if var > 0.0 { var.sqrt() } else { 1.0 };
+        for i in 0..n {
+            x[i * d + j] = (x[i * d + j] - mean) / sd;
+        }
+    }
+    // a stratified random split of each class into two halves
+    let mut halves = [Vec::new(), Vec::new()];
+    for class in 0..2 {
+        let mut idx: Vec<usize> = (class * k..(class + 1) * k).collect();
+        for i in (1..idx.len()).rev() {
+            idx.swap(i, rng.below(i as u64 + 1) as usize);
+        }
+        let (a, b) = idx.split_at(k / 2);
+        halves[0].extend_from_slice(a);
+        halves[1].extend_from_slice(b);
+    }
+    let mut dims = vec![d];
+    dims.extend_from_slice(&cfg.hidden);
+    dims.push(1);
+    let (mut p_test, mut p_ref) = (Vec::new(), Vec::new());
+    for fold in 0..2 {
+        let (train, eval) = (&halves[fold], &halves[1 - fold]);
+        let gather = |ids: &[usize]| -> Vec<f64> {
+            ids.iter().flat_map(|&i| x[i * d..(i + 1) * d].iter().copied()).collect()
+        };
+        let labels: Vec<f64> = train.iter().map(|&i| (i >= k) as u8 as f64).collect();
+        let mut mlp = Mlp::new(&dims, rng);
+        mlp.fit(&gather(train), &labels, cfg);
+        for (&i, p) in eval.iter().zip(mlp.predict(&gather(eval), eval.len())) {
+            if i >= k { p_test.push(p) } else { p_ref.push(p) }
+        }
+    }
+    js_score(&p_test, &p_ref)
+}
+
+/// One score of the stream, as logged in detector.csv.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ScorePoint {
+    /// Rewards seen so far (the stream index t).
+    pub t: u64,
+    pub score: f64,
+    /// A change point declared now, at stream index t - m.
+    pub change_at: Option<u64>,
+}
+
+/// The online detector over one reward stream.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct Detector {
+    cfg: DetectorConfig,
+    /// The last 2m rewards.
+    #[serde(with = "crate::checkpoint::bits::seq")]
+    recent: VecDeque<f64>,
+    /// Rewards pushed so far.
+    t: u64,
+    /// After a declaration at t_d, no new one before t_d + 2m: by then both windows hold only rewards
+    /// from after the declaration, so one change gives one declaration.
+    armed_at: u64,
+    /// The latest score (0 before the first).
+    #[serde(with = "crate::checkpoint::bits")]
+    last_score: f64,
+    rng: Rng,
+}
+
+impl Detector {
+    pub fn new(cfg: &DetectorConfig, seed: u64) -> Result<Detector> {
+        cfg.validate("replay.deer")?;
+        Ok(Detector {
+            cfg: cfg.clone(),
+            recent: VecDeque::with_capacity(2 * cfg.window + 1),
+            t: 0,
+            armed_at: 0,
+            last_score: 0.0,
+            rng: Rng::new(seed, 0xDE7E),
+        })
+    }
+
+    /// Replace the settings (after loading a checkpoint: the config file is the source of truth).
+    pub fn set_config(&mut self, cfg: &DetectorConfig) {
+        self.cfg = cfg.clone();
+    }
+
+    pub fn config(&self) -> &DetectorConfig {
+        &self.cfg
+    }
+    pub fn last_score(&self) -> f64 {
+        self.last_score
+    }
+    pub fn len(&self) -> u64 {
+        self.t
+    }
+    pub fn is_empty(&self) -> bool {
+        self.t == 0
+    }
+
+    /// Push one reward; on the scoring cadence (with 2m rewards seen) returns the new score and,
+    /// when S >= mu and the detector is armed, the change point t - m.
+    pub fn push(&mut self, reward: f64) -> Option<ScorePoint> {
+        let m = self.cfg.window;
+        self.recent.push_back(reward);
+        if self.recent.len() > 2 * m {
+            self.recent.pop_front();
+        }
+        self.t += 1;
+        if self.recent.len() < 2 * m || !self.t.is_multiple_of(self.cfg.score_every as u64) {
+            return None;
+        }
+        let (a, b) = self.recent.as_slices();
+        let all: Vec<f64> = a.iter().chain(b).copied().collect();
+        let score = window_score(&all[..m], &all[m..], &self.cfg, &mut self.rng);
+        self.last_score = score;
+        let change_at = (score >= self.cfg.threshold && self.t >= self.armed_at).then(|| {
+            self.armed_at = self.t + 2 * m as u64;
+            self.t - m as u64
+        });
+        Some(ScorePoint {
+            t: self.t,
+            score,
+            change_at,
+        })
+    }
+}
+
+/// Run a detector over a whole stream: every score computed (for `deer detect` and the tests).
+pub fn scan(rewards: &[f64], cfg: &DetectorConfig, seed: u64) -> Result<Vec<ScorePoint>> {
+    if rewards.len() < 2 * cfg.window {
+        bail!(
+            "{} rewards are fewer than two windows of {} (2m = {}): nothing to score",
+            rewards.len(),
+            cfg.window,
+            2 * cfg.window
+        );
+    }
+    let mut d = Detector::new(cfg, seed)?;
+    Ok(rewards.iter().filter_map(|&r| d.push(r)).collect())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn js_score_of_perfect_and_useless_classifiers() {
+        // perfect: f = 1 on test, 0 on reference -> ln 2 + ln(1.001) (the 1e-3 guard)
+        let s = js_score(&[1.0; 5], &[0.0; 5]);
+        assert!((s - (std::f64::consts::LN_2 + 1.001f64.ln())).abs() < 1e-12);
+        // chance: f = 1/2 everywhere -> ln 2 + ln(0.501) ~ 0.002
+        let s = js_score(&[0.5; 5], &[0.5; 5]);
+        assert!((s - (std::f64::consts::LN_2 + 0.501f64.ln())).abs() < 1e-12);
+    }
+
+    #[test]
+    fn classifier_learns_a_separable_problem() {
+        let cfg = DetectorConfig::default();
+        let mut rng = Rng::new(1, 2);
+        let x: Vec<f64> = (0..20).flat_map(|i| vec![if i < 10 { -1.0 } else { 1.0 }; 4]).collect();
+        let y: Vec<f64> = (0..20).map(|i| (i >= 10) as u8 as f64).collect();
+        let mut m = Mlp::new(&[4, 100, 100, 1], &mut rng);
+        m.fit(&x, &y, &cfg);
+        let p = m.predict(&x, 20);
+        assert!(p[..10].iter().all(|&p| p < 0.5) && p[10..].iter().all(|&p| p > 0.5), "{p:?}");
+    }
+
+    #[test]
+    fn bad_settings_are_named() {
+        let e = |c: DetectorConfig| format!("{:#}", c.validate("replay.deer").unwrap_err());
+        let base = DetectorConfig::default();
+        assert!(e(DetectorConfig { segments: 0, ..base.clone() }).contains("segments"));
+        assert!(e(DetectorConfig { window: 505, ..base.clone() }).contains("multiple"));
+        assert!(e(DetectorConfig { threshold: 0.9, ..base.clone() }).contains("ln 2"));
+    }
+}

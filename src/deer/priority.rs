@@ -1,0 +1,68 @@
+//! DEER's priorities (paper section 2.4, Eqs. 10, 15-16, and the section 3.5 ablations).
+//!
+//! Twin critics: Q is min(Q1, Q2), the clipped double-Q value both SAC and TD3 act on, for the live
+//! critic and the snapshot alike; |TD| is max(|y - Q1|, |y - Q2|) as for PER/LAP.
+
+use serde::{Deserialize, Serialize};
+
+use super::detector::sigmoid;
+
+/// Which post-change rule a DEER sampler uses (section 3.5).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Variant {
+    /// Eq. 16 with the live score S as the weight.
+    Full,
+    /// "w/o DW": Eq. 16 with fixed weights 0.5 / 0.5.
+    NoDw,
+    /// "TD-only": 2 sig(|TD|) - 1.
+    TdOnly,
+    /// "DoE-only": 2 sig(DoE) - 1.
+    DoeOnly,
+}
+
+/// Eq. 10: DoE(s, a) = |Q_i(s, a) - Q_{i-1}(s, a)|, live critic against the snapshot.
+pub fn doe(q_live: f64, q_snapshot: f64) -> f64 {
+    (q_live - q_snapshot).abs()
+}
+
+/// Eq. 15: a pre-change transition's priority 2 sig(-|DoE|), in (0, 1]: low DoE, high priority.
+pub fn pre_change_priority(doe: f64) -> f64 {
+    2.0 * sigmoid(-doe.abs())
+}
+
+/// Eq. 16: a post-change transition's priority S (2 sig(DoE) - 1) + (1 - S) (2 sig(|TD|) - 1), with
+/// S the detector's score mapped into [0, 1] (see `score_weight`).
+pub fn post_change_priority(s: f64, doe: f64, abs_td: f64) -> f64 {
+    s * (2.0 * sigmoid(doe) - 1.0) + (1.0 - s) * (2.0 * sigmoid(abs_td.abs()) - 1.0)
+}
+
+/// The live score S of Eq. 14 (at most ln 2, possibly slightly negative) as Eq. 16's weight:
+/// S / ln 2 clamped into [0, 1], so a perfect separation weighs DoE fully and chance weighs TD.
+pub fn score_weight(score: f64) -> f64 {
+    (score / std::f64::consts::LN_2).clamp(0.0, 1.0)
+}
+
+/// A transition's DEER priority p_k (before the alpha of Eq. 17): |TD| before any change point;
+/// Eq. 15 for transitions inserted at or before the boundary; the variant's rule after it.
+/// `eps` keeps every priority positive (Eq. 16 can be 0).
+pub fn deer_priority(
+    variant: Variant,
+    boundary: Option<u64>,
+    inserted_at: u64,
+    s_weight: f64,
+    doe: f64,
+    abs_td: f64,
+    eps: f64,
+) -> f64 {
+    let p = match boundary {
+        None => abs_td.abs(),
+        Some(b) if inserted_at <= b => pre_change_priority(doe),
+        Some(_) => match variant {
+            Variant::Full => post_change_priority(s_weight, doe, abs_td),
+            Variant::NoDw => post_change_priority(0.5, doe, abs_td),
+            Variant::TdOnly => 2.0 * sigmoid(abs_td.abs()) - 1.0,
+            Variant::DoeOnly => 2.0 * sigmoid(doe) - 1.0,
+        },
+    };
+    p + eps
+}
