@@ -242,3 +242,86 @@ pub fn bench_update(
         "ms_per_step": secs * 1e3 / steps as f64,
     }))
 }
+
+/// Time DEER's score computation (classifier fits on both halves + Eq. 14) at window `m`, on
+/// Gaussian rewards; `ms_per_step` spreads one score over the default cadence.
+pub fn bench_detector(window: usize, segments: usize, scores: usize) -> Result<serde_json::Value> {
+    use crate::deer::detector::{DetectorConfig, window_score};
+    let cfg = DetectorConfig {
+        window,
+        segments,
+        ..DetectorConfig::default()
+    };
+    cfg.validate("bench detector")?;
+    if scores == 0 {
+        anyhow::bail!("--scores must be at least 1");
+    }
+    let mut rng = Rng::new(0, 77);
+    let stream: Vec<f64> = (0..2 * window + scores).map(|_| rng.normal()).collect();
+    let t = Instant::now();
+    let mut sum = 0.0;
+    for k in 0..scores {
+        sum += window_score(&stream[k..k + window], &stream[k + window..k + 2 * window], &cfg, &mut rng);
+    }
+    let ms = 1e3 * t.elapsed().as_secs_f64() / scores as f64;
+    Ok(serde_json::json!({
+        "bench": "detector",
+        "window": window,
+        "segments": segments,
+        "quantiles": cfg.quantiles,
+        "scores": scores,
+        "ms_per_score": ms,
+        "score_every": cfg.score_every,
+        "ms_per_step": ms / cfg.score_every as f64,
+        "mean_score": sum / scores as f64,
+    }))
+}
+
+/// Time one DEER priority sweep (|TD| and DoE for `rows` transitions, twin critics + targets +
+/// snapshot + the actor) on the CPU path, at a task's dimensions and the paper's networks.
+pub fn bench_sweep(task: Task, rows: usize, chunk: usize) -> Result<serde_json::Value> {
+    use crate::agent::{ActionScale, Agent, AgentConfig};
+    use crate::deer::sweep::{Transitions, sweep_cpu};
+    if rows == 0 || chunk == 0 {
+        anyhow::bail!("--rows and --chunk must be at least 1");
+    }
+    let env = Env::new(task)?;
+    let spec = task.spec();
+    let (od, ad) = (spec.obs_dim, spec.act_dim);
+    let agent = Agent::new(
+        &AgentConfig::default(),
+        od,
+        ActionScale::from_bounds(&env.action_bounds()),
+        &burn::prelude::Device::flex(),
+        0,
+    )?;
+    let snapshot = agent.critic();
+    let nets = agent.sweep_nets(Some(&snapshot), 0.99);
+    let mut rng = Rng::new(0, 5);
+    let mut f = |k: usize| -> Vec<f32> { (0..k).map(|_| rng.normal() as f32).collect() };
+    let (obs, action, reward, next_obs) = (f(rows * od), f(rows * ad), f(rows), f(rows * od));
+    let terminated = vec![0u8; rows];
+    let t = Transitions {
+        obs: &obs,
+        action: &action,
+        reward: &reward,
+        next_obs: &next_obs,
+        terminated: &terminated,
+        obs_dim: od,
+        act_dim: ad,
+    };
+    let _ = sweep_cpu(&Transitions { reward: &reward[..chunk.min(rows)], ..t }, &nets, chunk);
+    let t0 = Instant::now();
+    let out = sweep_cpu(&t, &nets, chunk);
+    let secs = t0.elapsed().as_secs_f64();
+    Ok(json!({
+        "bench": "sweep",
+        "path": "cpu (burn flex)",
+        "task": task.name(),
+        "rows": rows,
+        "chunk": chunk,
+        "ms": secs * 1e3,
+        "transitions_per_s": rows as f64 / secs,
+        "mean_abs_td": out.abs_td.iter().map(|&x| x as f64).sum::<f64>() / rows as f64,
+    }))
+}

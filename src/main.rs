@@ -163,6 +163,25 @@ enum BenchCmd {
         #[arg(long, default_value_t = 200)]
         steps: usize,
     },
+    /// DEER's change detector: time per score (classifier fit + Eq. 14) at a window size.
+    Detector {
+        #[arg(long, default_value_t = 500)]
+        window: usize,
+        #[arg(long, default_value_t = 10)]
+        segments: usize,
+        /// Scores to time
+        #[arg(long, default_value_t = 200)]
+        scores: usize,
+    },
+    /// DEER's priority sweep on the CPU path: |TD| and DoE for N transitions (paper networks).
+    Sweep {
+        #[arg(long, default_value = "hopper-v4")]
+        task: Task,
+        #[arg(long, default_value_t = 100_000)]
+        rows: usize,
+        #[arg(long, default_value_t = 4096)]
+        chunk: usize,
+    },
     /// Prioritised replay: sample, update and rebuild times at a given capacity.
     Replay {
         #[arg(long, default_value_t = 1_000_000)]
@@ -344,6 +363,12 @@ fn run(cli: Cli) -> Result<ExitCode> {
                     };
                     deer::bench::bench_update(algo, task, device, batch, steps)?
                 }
+                BenchCmd::Detector {
+                    window,
+                    segments,
+                    scores,
+                } => deer::bench::bench_detector(window, segments, scores)?,
+                BenchCmd::Sweep { task, rows, chunk } => deer::bench::bench_sweep(task, rows, chunk)?,
                 BenchCmd::Replay {
                     capacity,
                     batch,

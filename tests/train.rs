@@ -1,4 +1,5 @@
-//! `deer train` end to end: a smoke run of a few hundred steps for every task x algorithm x sampler,
+//! `deer train` end to end: a smoke run of a few hundred steps for every task x algorithm x sampler
+//! (DEER's four included),
 //! the run directory's files, and bad configs refused before any training.
 
 use std::path::PathBuf;
@@ -30,7 +31,16 @@ fn smoke_every_task_algorithm_and_sampler() {
         "inverted-double-pendulum-v4",
     ] {
         for algo in ["sac", "td3"] {
-            for sampler in ["uniform", "per", "cer", "la3p"] {
+            for sampler in [
+                "uniform",
+                "per",
+                "cer",
+                "la3p",
+                "deer",
+                "deer-no-dw",
+                "deer-td-only",
+                "deer-doe-only",
+            ] {
                 let cfg = quick(task, algo, sampler);
                 let s = deer::train::run::train(&cfg, &out)
                     .map(|o| o.summary)
@@ -79,6 +89,11 @@ fn bad_training_configs_are_refused() {
     assert!(err("[agent]\nalgo = \"ppo\"\n").contains("td3"));
     assert!(err("[replay]\nsampler = \"rank\"\n").contains("la3p"));
     assert!(err("[replay]\ncapacity = 1\n").contains("replay.capacity"));
+    assert!(err("[replay.deer.detector]\nthreshold = 0.8\n").contains("replay.deer.detector.threshold"));
+    assert!(err("[replay.deer.detector]\nsegments = 0\n").contains("replay.deer.detector.segments"));
+    assert!(err("[replay.deer.detector]\nwindow = 0\n").contains("replay.deer.detector.window"));
+    assert!(err("[replay.deer]\npriority_refresh_every = 0\n").contains("replay.deer.priority_refresh_every"));
+    assert!(err("[replay]\nsampler = \"deer-typo\"\n").contains("deer-doe-only"));
     let e = err("[agent]\nbatchsize = 3\n");
     assert!(e.contains("batchsize") && e.contains("batch_size"), "{e}");
 }

@@ -39,7 +39,7 @@ impl Default for DeerConfig {
     fn default() -> Self {
         DeerConfig {
             detector: DetectorConfig::default(),
-            priority_refresh_every: 10_000,
+            priority_refresh_every: 20_000,
             sweep_chunk: 4096,
             eps: 1e-6,
             priority_log_steps: Vec::new(),
