@@ -24,9 +24,11 @@ fn config(dir: &Path, task: &str, algo: &str, sampler: &str, total: u64) -> Path
          [replay]\ncapacity = 1500\nsampler = \"{sampler}\"\n\
          [train]\nlearning_starts = 300\ndevice = \"cpu\"\nlog_every = 200\ncheckpoint_every = 600\n\
          eval_every = 1000\neval_episodes = 1\n\
-         [replay.deer]\npriority_refresh_every = 400\n\
+         [replay.deer]\npriority_refresh_every = 400\nbatch_doe = {batch_doe}\n\
          [replay.deer.detector]\nwindow = 100\nscore_every = 10\nthreshold = 0.1\n",
-        half = total / 2
+        half = total / 2,
+        // the ablation runs take DoE from the latest sweep (its per-slot cache is checkpointed)
+        batch_doe = sampler == "deer",
     );
     let p = dir.join("c.toml");
     std::fs::write(&p, body).unwrap();
@@ -169,6 +171,11 @@ fn kill_then_resume_matches_td3_uniform_half_cheetah() {
 #[test]
 fn ctrl_c_then_resume_matches_sac_deer_hopper() {
     interrupted_equals_uninterrupted("hopper-v4", "sac", "deer", libc::SIGINT);
+}
+
+#[test]
+fn kill_then_resume_matches_td3_deer_doe_only_hopper_with_cached_doe() {
+    interrupted_equals_uninterrupted("hopper-v4", "td3", "deer-doe-only", libc::SIGKILL);
 }
 
 #[test]

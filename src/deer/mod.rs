@@ -30,6 +30,10 @@ pub struct DeerConfig {
     pub sweep_chunk: usize,
     /// Added to every priority so none is 0.
     pub eps: f64,
+    /// After each gradient step, compute the sampled transitions' DoE afresh (one snapshot forward
+    /// pass on the batch); false: use each transition's DoE from the latest sweep (cheaper; |TD| is
+    /// fresh either way).
+    pub batch_doe: bool,
     /// At the first vector step at or after each of these env steps, sweep and write every
     /// transition's priority (`priorities/step_<N>.csv`, for the paper's Fig. 7 histograms).
     pub priority_log_steps: Vec<u64>,
@@ -42,6 +46,7 @@ impl Default for DeerConfig {
             priority_refresh_every: 20_000,
             sweep_chunk: 4096,
             eps: 1e-6,
+            batch_doe: true,
             priority_log_steps: Vec::new(),
         }
     }
@@ -86,6 +91,9 @@ pub struct DeerState {
     pub origin: Option<u64>,
     /// Indices into `cfg.priority_log_steps` already written.
     pub logged: usize,
+    /// Each slot's DoE at the latest sweep (for `batch_doe = false`; checkpointed as a binary section).
+    #[serde(skip)]
+    pub doe_cache: Vec<f32>,
 }
 
 impl DeerState {
@@ -102,6 +110,7 @@ impl DeerState {
             next_refresh: 0,
             origin: None,
             logged: 0,
+            doe_cache: Vec::new(),
         })
     }
 

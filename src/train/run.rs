@@ -115,6 +115,32 @@ const DETECTOR_HEADER: &str = "global_step,stream_t,score,weight,detected,change
 const REWARDS_HEADER: &str = "global_step,reward";
 
 impl Logs {
+    /// Create a run's logs in `dir`, or, given their lengths at a checkpoint, reopen them cut back
+    /// to those lengths (a log the checkpoint did not know, length 0, starts afresh).
+    fn open(dir: &Path, cfg: &Config, at: Option<[u64; 6]>) -> Result<Logs> {
+        let csv = |name: &str, header: &str, k: usize| match at {
+            Some(b) if b[k] > 0 => Csv::resume(&dir.join(name), b[k]),
+            _ => Csv::create(&dir.join(name), header),
+        };
+        Ok(Logs {
+            episodes: csv("episodes.csv", EPISODES_HEADER, 0)?,
+            metrics: csv("metrics.csv", METRICS_HEADER, 1)?,
+            evals: csv("eval.csv", EVAL_HEADER, 2)?,
+            tb: match at {
+                Some(b) => EventWriter::resume(dir, b[3])?,
+                None => EventWriter::create(dir)?,
+            },
+            detector: match cfg.replay.sampler.deer_variant() {
+                Some(_) => Some(csv("detector.csv", DETECTOR_HEADER, 4)?),
+                None => None,
+            },
+            rewards: match cfg.train.log_rewards {
+                true => Some(csv("rewards.csv", REWARDS_HEADER, 5)?),
+                false => None,
+            },
+        })
+    }
+
     fn all(&mut self) -> [Option<&mut Csv>; 5] {
         [
             Some(&mut self.episodes),
@@ -267,6 +293,7 @@ impl Trainer {
         self.agent.save(&mut w)?;
         if let Some(d) = &self.deer {
             w.json("deer", d)?;
+            w.array("deer.doe_cache", &d.doe_cache);
         }
         if let Some(snap) = &self.snapshot {
             save_module(snap, &mut w, "deer.snapshot");
@@ -301,6 +328,7 @@ impl Trainer {
             let mut d: DeerState = r.json("deer")?;
             // the settings come from this run's config, not from their JSON copy
             d.set_config(&self.cfg.replay.deer);
+            d.doe_cache = r.array("deer.doe_cache")?;
             if d.boundary.is_some() {
                 self.snapshot = Some(load_module(self.agent.critic(), r, "deer.snapshot")?);
             }
@@ -334,6 +362,9 @@ impl Trainer {
         let leaves: Vec<f64> = p.iter().map(|p| p.powf(alpha)).collect();
         self.sampler.rebuild(b, &leaves)?;
         d.next_refresh = step + d.cfg.priority_refresh_every;
+        if !d.cfg.batch_doe {
+            d.doe_cache.clone_from(&out.doe);
+        }
         if d.priority_log_due(step) {
             let steps = &d.cfg.priority_log_steps;
             while d.logged < steps.len() && step >= steps[d.logged] {
@@ -476,7 +507,15 @@ impl Trainer {
                         match &self.deer {
                             Some(d) => {
                                 let doe = match &self.snapshot {
-                                    Some(snap) => crate::deer::batch_doe(snap, &data[k], &stats.q_min[k]),
+                                    Some(snap) if d.cfg.batch_doe => {
+                                        crate::deer::batch_doe(snap, &data[k], &stats.q_min[k])
+                                    }
+                                    Some(_) => b
+                                        .sample
+                                        .slots
+                                        .iter()
+                                        .map(|&s| d.doe_cache.get(s).copied().unwrap_or(0.0))
+                                        .collect(),
                                     None => vec![0.0; td.len()],
                                 };
                                 let at: Vec<u64> = b.sample.slots.iter().map(|&s| self.buffer.step[s]).collect();
@@ -660,20 +699,7 @@ pub fn train(cfg: &Config, out: &Path) -> Result<Outcome> {
         &format!("{}__{}", cfg.agent.algo.name(), cfg.replay.sampler.name()),
     )?;
     record_device(&dir, &chosen)?;
-    let logs = Logs {
-        episodes: Csv::create(&dir.join("episodes.csv"), EPISODES_HEADER)?,
-        metrics: Csv::create(&dir.join("metrics.csv"), METRICS_HEADER)?,
-        evals: Csv::create(&dir.join("eval.csv"), EVAL_HEADER)?,
-        tb: EventWriter::create(&dir)?,
-        detector: match cfg.replay.sampler.deer_variant() {
-            Some(_) => Some(Csv::create(&dir.join("detector.csv"), DETECTOR_HEADER)?),
-            None => None,
-        },
-        rewards: match cfg.train.log_rewards {
-            true => Some(Csv::create(&dir.join("rewards.csv"), REWARDS_HEADER)?),
-            false => None,
-        },
-    };
+    let logs = Logs::open(&dir, cfg, None)?;
     Trainer::build(cfg, &dir, &chosen, logs)?.run()
 }
 
@@ -704,21 +730,7 @@ pub fn resume(dir: &Path, overrides: &[String], device: Option<device::DeviceCho
     eprintln!("device: {} ({})", chosen.kind, chosen.reason);
     // cut each log back to its length at the checkpoint
     let counters: Counters = reader.json("counters")?;
-    let [e, m, v, tb, det, rw] = counters.log_bytes;
-    let logs = Logs {
-        episodes: Csv::resume(&dir.join("episodes.csv"), e)?,
-        metrics: Csv::resume(&dir.join("metrics.csv"), m)?,
-        evals: Csv::resume(&dir.join("eval.csv"), v)?,
-        tb: EventWriter::resume(dir, tb)?,
-        detector: match cfg.replay.sampler.deer_variant() {
-            Some(_) => Some(Csv::resume(&dir.join("detector.csv"), det)?),
-            None => None,
-        },
-        rewards: match cfg.train.log_rewards {
-            true => Some(Csv::resume(&dir.join("rewards.csv"), rw)?),
-            false => None,
-        },
-    };
+    let logs = Logs::open(dir, &cfg, Some(counters.log_bytes))?;
     let mut t = Trainer::build(&cfg, dir, &chosen, logs)?;
     t.restore(&reader)?;
     drop(reader);
