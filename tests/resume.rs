@@ -27,7 +27,8 @@ fn config(dir: &Path, task: &str, algo: &str, sampler: &str, total: u64) -> Path
          [replay.deer]\npriority_refresh_every = 400\nbatch_doe = {batch_doe}\n\
          [replay.deer.detector]\nwindow = 100\nscore_every = 10\nthreshold = 0.1\n",
         half = total / 2,
-        // the ablation runs take DoE from the latest sweep (its per-slot cache is checkpointed)
+        // "deer" computes each batch's DoE afresh; the ablation runs take it from the latest sweep
+        // (whose per-slot cache is checkpointed)
         batch_doe = sampler == "deer",
     );
     let p = dir.join("c.toml");

@@ -31,8 +31,8 @@ pub struct DeerConfig {
     /// Added to every priority so none is 0.
     pub eps: f64,
     /// After each gradient step, compute the sampled transitions' DoE afresh (one snapshot forward
-    /// pass on the batch); false: use each transition's DoE from the latest sweep (cheaper; |TD| is
-    /// fresh either way).
+    /// pass on the batch, about 4 % of a training step on CPU); false (default): use each
+    /// transition's DoE from the latest sweep (|TD| is fresh either way).
     pub batch_doe: bool,
     /// At the first vector step at or after each of these env steps, sweep and write every
     /// transition's priority (`priorities/step_<N>.csv`, for the paper's Fig. 7 histograms).
@@ -46,7 +46,7 @@ impl Default for DeerConfig {
             priority_refresh_every: 20_000,
             sweep_chunk: 4096,
             eps: 1e-6,
-            batch_doe: true,
+            batch_doe: false,
             priority_log_steps: Vec::new(),
         }
     }
