@@ -213,12 +213,12 @@ fn bad_resume_requests_are_refused_before_training() {
             .unwrap(),
     );
     assert!(e.contains("total_steps and train."), "{e}");
-    // extending a finished run is allowed
+    // extending a finished run is allowed, with other train.* settings too
     let more = finished(
         deer()
             .args(["train", "--resume"])
             .arg(&dir)
-            .args(["--set", "total_steps=600"])
+            .args(["--set", "total_steps=600", "--set", "train.checkpoint_every=0"])
             .output()
             .unwrap(),
     );

@@ -629,9 +629,8 @@ impl Trainer {
                 *self.vec.phases().iter().max().unwrap_or(&0),
             );
             if step >= self.c.next_checkpoint {
-                while self.c.next_checkpoint <= step {
-                    self.c.next_checkpoint += cfg.train.checkpoint_every;
-                }
+                let every = cfg.train.checkpoint_every.max(1);
+                self.c.next_checkpoint += (step - self.c.next_checkpoint) / every * every + every;
                 self.checkpoint(secs)?;
             }
             if INTERRUPTED.swap(false, Ordering::SeqCst) {
@@ -734,9 +733,12 @@ pub fn resume(dir: &Path, overrides: &[String], device: Option<device::DeviceCho
     let mut t = Trainer::build(&cfg, dir, &chosen, logs)?;
     t.restore(&reader)?;
     drop(reader);
-    if t.c.next_checkpoint == u64::MAX && cfg.train.checkpoint_every > 0 {
-        t.c.next_checkpoint = t.vec.global_step() + cfg.train.checkpoint_every;
-    }
+    // train.checkpoint_every may have changed with --set
+    t.c.next_checkpoint = match cfg.train.checkpoint_every {
+        0 => u64::MAX,
+        every if t.c.next_checkpoint == u64::MAX => t.vec.global_step() + every,
+        _ => t.c.next_checkpoint,
+    };
     if cfg != stored {
         std::fs::write(dir.join("config.toml"), cfg.to_toml())?;
     }
