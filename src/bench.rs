@@ -261,7 +261,12 @@ pub fn bench_detector(window: usize, segments: usize, scores: usize) -> Result<s
     let t = Instant::now();
     let mut sum = 0.0;
     for k in 0..scores {
-        sum += window_score(&stream[k..k + window], &stream[k + window..k + 2 * window], &cfg, &mut rng);
+        sum += window_score(
+            &stream[k..k + window],
+            &stream[k + window..k + 2 * window],
+            &cfg,
+            &mut rng,
+        );
     }
     let ms = 1e3 * t.elapsed().as_secs_f64() / scores as f64;
     Ok(serde_json::json!({
@@ -310,7 +315,14 @@ pub fn bench_sweep(task: Task, rows: usize, chunk: usize) -> Result<serde_json::
         obs_dim: od,
         act_dim: ad,
     };
-    let _ = sweep_cpu(&Transitions { reward: &reward[..chunk.min(rows)], ..t }, &nets, chunk);
+    let _ = sweep_cpu(
+        &Transitions {
+            reward: &reward[..chunk.min(rows)],
+            ..t
+        },
+        &nets,
+        chunk,
+    );
     let t0 = Instant::now();
     let out = sweep_cpu(&t, &nets, chunk);
     let secs = t0.elapsed().as_secs_f64();

@@ -127,7 +127,10 @@ impl Reader {
         let mut at = 12usize;
         let mut sections = HashMap::new();
         let take = |at: &mut usize, n: usize| -> Result<&[u8]> {
-            let end = at.checked_add(n).filter(|&e| e <= raw.len()).ok_or_else(|| bad("truncated"))?;
+            let end = at
+                .checked_add(n)
+                .filter(|&e| e <= raw.len())
+                .ok_or_else(|| bad("truncated"))?;
             let s = &raw[*at..end];
             *at = end;
             Ok(s)
@@ -235,7 +238,10 @@ pub mod bits {
             s.collect_seq(x.iter().map(|v| v.to_bits()))
         }
         pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<VecDeque<f64>, D::Error> {
-            Ok(Vec::<u64>::deserialize(d)?.into_iter().map(f64::from_bits).collect())
+            Ok(Vec::<u64>::deserialize(d)?
+                .into_iter()
+                .map(f64::from_bits)
+                .collect())
         }
     }
 }

@@ -89,9 +89,14 @@ mod tests {
 
 /// A reward stream: one number per line, or the `reward` column of a CSV with a header.
 pub fn read_rewards(path: &Path) -> Result<Vec<f64>> {
-    let text = std::fs::read_to_string(path).with_context(|| format!("reading rewards file {}", path.display()))?;
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading rewards file {}", path.display()))?;
     let what = format!("rewards file {}", path.display());
-    let mut lines = text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty()).peekable();
+    let mut lines = text
+        .lines()
+        .enumerate()
+        .filter(|(_, l)| !l.trim().is_empty())
+        .peekable();
     let Some(&(_, first)) = lines.peek() else {
         bail!("{what} is empty");
     };
@@ -101,7 +106,10 @@ pub fn read_rewards(path: &Path) -> Result<Vec<f64>> {
     } else {
         lines.next();
         fields.iter().position(|f| *f == "reward").with_context(|| {
-            format!("{what}: no 'reward' column in the header (columns: {})", fields.join(", "))
+            format!(
+                "{what}: no 'reward' column in the header (columns: {})",
+                fields.join(", ")
+            )
         })?
     };
     let mut out = Vec::new();

@@ -6,7 +6,9 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use deer::deer::detector::{DetectorConfig, js_score, scan};
-use deer::deer::priority::{Variant, deer_priority, doe, post_change_priority, pre_change_priority, score_weight};
+use deer::deer::priority::{
+    Variant, deer_priority, doe, post_change_priority, pre_change_priority, score_weight,
+};
 use deer::rng::Rng;
 
 fn sig(x: f64) -> f64 {
@@ -40,11 +42,23 @@ fn priority_equations_match_hand_computations() {
     let eps = 1e-6;
     let p = |v, b, at, s, d, td| deer_priority(v, b, at, s, d, td, eps);
     assert_eq!(p(Variant::Full, None, 5, 0.9, 3.0, 0.4), 0.4 + eps);
-    assert_eq!(p(Variant::Full, Some(10), 10, 0.9, 3.0, 0.4), pre_change_priority(3.0) + eps);
-    assert_eq!(p(Variant::TdOnly, Some(10), 3, 0.9, 3.0, 0.4), pre_change_priority(3.0) + eps);
+    assert_eq!(
+        p(Variant::Full, Some(10), 10, 0.9, 3.0, 0.4),
+        pre_change_priority(3.0) + eps
+    );
+    assert_eq!(
+        p(Variant::TdOnly, Some(10), 3, 0.9, 3.0, 0.4),
+        pre_change_priority(3.0) + eps
+    );
     let post = |v| p(v, Some(10), 11, 0.9, 3.0, 0.4);
-    assert!((post(Variant::Full) - (0.9 * (2.0 * sig(3.0) - 1.0) + 0.1 * (2.0 * sig(0.4) - 1.0) + eps)).abs() < 1e-15);
-    assert!((post(Variant::NoDw) - (0.5 * (2.0 * sig(3.0) - 1.0) + 0.5 * (2.0 * sig(0.4) - 1.0) + eps)).abs() < 1e-15);
+    assert!(
+        (post(Variant::Full) - (0.9 * (2.0 * sig(3.0) - 1.0) + 0.1 * (2.0 * sig(0.4) - 1.0) + eps)).abs()
+            < 1e-15
+    );
+    assert!(
+        (post(Variant::NoDw) - (0.5 * (2.0 * sig(3.0) - 1.0) + 0.5 * (2.0 * sig(0.4) - 1.0) + eps)).abs()
+            < 1e-15
+    );
     assert!((post(Variant::TdOnly) - (2.0 * sig(0.4) - 1.0 + eps)).abs() < 1e-15);
     assert!((post(Variant::DoeOnly) - (2.0 * sig(3.0) - 1.0 + eps)).abs() < 1e-15);
     // Eq. 14 for given probabilities, in float64 by hand
@@ -128,8 +142,14 @@ fn sweep_matches_a_float64_reference_and_doe_is_zero_after_a_snapshot() {
     let (td64, doe64) = deer::deer::sweep::sweep_f64(&t, &nets);
     assert!(doe64.iter().any(|&d| d > 1e-3));
     for k in 0..300 {
-        assert!((out.doe[k] as f64 - doe64[k]).abs() <= 1e-4 * (1.0 + doe64[k]), "doe {k}");
-        assert!((out.abs_td[k] as f64 - td64[k]).abs() <= 1e-4 * (1.0 + td64[k]), "td {k}");
+        assert!(
+            (out.doe[k] as f64 - doe64[k]).abs() <= 1e-4 * (1.0 + doe64[k]),
+            "doe {k}"
+        );
+        assert!(
+            (out.abs_td[k] as f64 - td64[k]).abs() <= 1e-4 * (1.0 + td64[k]),
+            "td {k}"
+        );
     }
 }
 
@@ -161,20 +181,35 @@ fn mean_and_variance_shifts_are_detected_within_a_window() {
     let m = cfg.window as u64;
     let t0 = 20_000u64;
     for (what, stream) in [
-        ("mean +1 sd", gaussian(30_000, 2, |i| (if i < t0 as usize { 0.0 } else { 1.0 }, 1.0))),
-        ("sd x2", gaussian(30_000, 3, |i| (0.0, if i < t0 as usize { 1.0 } else { 2.0 }))),
+        (
+            "mean +1 sd",
+            gaussian(30_000, 2, |i| (if i < t0 as usize { 0.0 } else { 1.0 }, 1.0)),
+        ),
+        (
+            "sd x2",
+            gaussian(30_000, 3, |i| (0.0, if i < t0 as usize { 1.0 } else { 2.0 })),
+        ),
     ] {
         let points = scan(&stream, &cfg, 0).unwrap();
-        let found: Vec<(u64, u64)> = points.iter().filter_map(|p| p.change_at.map(|c| (p.t, c))).collect();
+        let found: Vec<(u64, u64)> = points
+            .iter()
+            .filter_map(|p| p.change_at.map(|c| (p.t, c)))
+            .collect();
         assert_eq!(found.len(), 1, "{what}: one change, one declaration: {found:?}");
         let (declared, at) = found[0];
-        assert!(declared > t0 && declared - t0 <= m, "{what}: declared at {declared}");
+        assert!(
+            declared > t0 && declared - t0 <= m,
+            "{what}: declared at {declared}"
+        );
         assert!(at.abs_diff(t0) <= m, "{what}: change point {at}");
     }
 }
 
 fn deer_cli(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_deer")).args(args).output().unwrap()
+    Command::new(env!("CARGO_BIN_EXE_deer"))
+        .args(args)
+        .output()
+        .unwrap()
 }
 
 #[test]
@@ -187,7 +222,13 @@ fn detect_cli_reports_change_points_and_refuses_bad_input() {
         .collect();
     std::fs::write(&rewards, text).unwrap();
     let trace = dir.join("trace.csv");
-    let o = deer_cli(&["detect", "--rewards", rewards.to_str().unwrap(), "--out", trace.to_str().unwrap()]);
+    let o = deer_cli(&[
+        "detect",
+        "--rewards",
+        rewards.to_str().unwrap(),
+        "--out",
+        trace.to_str().unwrap(),
+    ]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     let cps = v["change_points"].as_array().unwrap();
@@ -239,12 +280,27 @@ fn end_to_end_hopper_physics_change_is_detected_and_switches_regimes() {
         [train]\nlearning_starts = 1000\ndevice = \"cpu\"\nlog_every = 500\ncheckpoint_every = 0\n";
     let path = dir.join("c.toml");
     std::fs::write(&path, cfg).unwrap();
-    let o = deer_cli(&["train", "--config", path.to_str().unwrap(), "--out", dir.join("runs").to_str().unwrap()]);
+    let o = deer_cli(&[
+        "train",
+        "--config",
+        path.to_str().unwrap(),
+        "--out",
+        dir.join("runs").to_str().unwrap(),
+    ]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let s: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     let run = PathBuf::from(s["run_dir"].as_str().unwrap());
-    let changes: Vec<u64> = s["change_points"].as_array().unwrap().iter().map(|c| c.as_u64().unwrap()).collect();
-    let near: Vec<u64> = changes.iter().copied().filter(|c| c.abs_diff(5000) <= 500).collect();
+    let changes: Vec<u64> = s["change_points"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|c| c.as_u64().unwrap())
+        .collect();
+    let near: Vec<u64> = changes
+        .iter()
+        .copied()
+        .filter(|c| c.abs_diff(5000) <= 500)
+        .collect();
     assert_eq!(near.len(), 1, "change points {changes:?}");
     // later declarations (while the agent re-adapts) may move the boundary on; the newest rules
     let boundary = *changes.last().unwrap();
@@ -252,7 +308,11 @@ fn end_to_end_hopper_physics_change_is_detected_and_switches_regimes() {
 
     // detector.csv: one detected row per change point, scores every 25 stream steps
     let det = read_csv(&run.join("detector.csv"));
-    let detected: Vec<u64> = det.iter().filter(|r| r[4] == "1").map(|r| r[5].parse().unwrap()).collect();
+    let detected: Vec<u64> = det
+        .iter()
+        .filter(|r| r[4] == "1")
+        .map(|r| r[5].parse().unwrap())
+        .collect();
     assert_eq!(detected, changes);
 
     // after the change: pre-change transitions follow Eq. 15, post-change ones Eq. 16's range

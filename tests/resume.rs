@@ -134,7 +134,10 @@ fn interrupted_equals_uninterrupted(task: &str, algo: &str, sampler: &str, signa
     if sampler.starts_with("deer") {
         let straight_dir = only_run_dir(&straight);
         let want = std::fs::read_to_string(straight_dir.join("detector.csv")).unwrap();
-        assert!(want.lines().filter(|l| l.contains(",1,")).count() >= 1, "no detection: {want}");
+        assert!(
+            want.lines().filter(|l| l.contains(",1,")).count() >= 1,
+            "no detection: {want}"
+        );
         assert!(detector_before.is_some_and(|d| d.len() < want.len()));
         assert_eq!(std::fs::read_to_string(dir.join("detector.csv")).unwrap(), want);
     }
@@ -186,7 +189,13 @@ fn bad_resume_requests_are_refused_before_training() {
         assert!(!o.status.success());
         String::from_utf8_lossy(&o.stderr).to_string()
     };
-    let e = stderr(deer().args(["train", "--resume"]).arg(root.join("nope")).output().unwrap());
+    let e = stderr(
+        deer()
+            .args(["train", "--resume"])
+            .arg(root.join("nope"))
+            .output()
+            .unwrap(),
+    );
     assert!(e.contains("no such run directory"), "{e}");
     let e = stderr(deer().args(["train", "--resume"]).arg(&root).output().unwrap());
     assert!(e.contains("no checkpoint.bin"), "{e}");

@@ -92,7 +92,9 @@ fn bad_training_configs_are_refused() {
     assert!(err("[replay.deer.detector]\nthreshold = 0.8\n").contains("replay.deer.detector.threshold"));
     assert!(err("[replay.deer.detector]\nsegments = 0\n").contains("replay.deer.detector.segments"));
     assert!(err("[replay.deer.detector]\nwindow = 0\n").contains("replay.deer.detector.window"));
-    assert!(err("[replay.deer]\npriority_refresh_every = 0\n").contains("replay.deer.priority_refresh_every"));
+    assert!(
+        err("[replay.deer]\npriority_refresh_every = 0\n").contains("replay.deer.priority_refresh_every")
+    );
     assert!(err("[replay]\nsampler = \"deer-typo\"\n").contains("deer-doe-only"));
     let e = err("[agent]\nbatchsize = 3\n");
     assert!(e.contains("batchsize") && e.contains("batch_size"), "{e}");
@@ -150,7 +152,16 @@ fn tensorboard_reads_the_same_scalars_as_the_csv_logs() {
         assert_eq!(p[0].as_u64().unwrap(), *step);
         assert_eq!(p[1].as_f64().unwrap() as f32, *l);
     }
-    for tag in ["charts/SPS", "losses/actor_loss", "losses/alpha", "losses/qf1_values", "eval/mean_return"] {
-        assert!(tb[tag].as_array().is_some_and(|a| !a.is_empty()), "{tag} missing: {tb}");
+    for tag in [
+        "charts/SPS",
+        "losses/actor_loss",
+        "losses/alpha",
+        "losses/qf1_values",
+        "eval/mean_return",
+    ] {
+        assert!(
+            tb[tag].as_array().is_some_and(|a| !a.is_empty()),
+            "{tag} missing: {tb}"
+        );
     }
 }

@@ -291,7 +291,11 @@ impl Agent {
 
     /// The networks a priority sweep needs, as plain data: online and target critics, the policy
     /// that picks a' (SAC: the actor's mean; TD3: the target actor), and the snapshot if any.
-    pub fn sweep_nets(&self, snapshot: Option<&nets::TwinCritic>, gamma: f64) -> crate::deer::sweep::SweepNets {
+    pub fn sweep_nets(
+        &self,
+        snapshot: Option<&nets::TwinCritic>,
+        gamma: f64,
+    ) -> crate::deer::sweep::SweepNets {
         let (critic, target, actor) = match self {
             Agent::Sac(a) => a.sweep_parts(),
             Agent::Td3(a) => a.sweep_parts(),

@@ -8,9 +8,9 @@ use burn::prelude::*;
 
 use super::nets::{ActionScale, DetActor, TwinCritic};
 use super::params::{flat_params, load_module, load_optimizer, save_module, save_optimizer, soft_update};
+use super::{AgentConfig, Tensors, UpdateStats, critic_step, matrix, normal_noise, to_vec};
 use crate::checkpoint::{Reader, Writer};
 use crate::deer::sweep::{ActorWeights, TwinWeights};
-use super::{AgentConfig, Tensors, UpdateStats, critic_step, matrix, normal_noise, to_vec};
 use crate::replay::{Batch, TrainBatch};
 use crate::rng::Rng;
 
@@ -176,7 +176,11 @@ impl Td3 {
 
     /// Online critic, target critic and the sweep's policy as plain data.
     pub fn sweep_parts(&self) -> (TwinWeights, TwinWeights, ActorWeights) {
-        (self.critic.weights(), self.critic_target.weights(), self.actor_target.weights(&self.scale))
+        (
+            self.critic.weights(),
+            self.critic_target.weights(),
+            self.actor_target.weights(&self.scale),
+        )
     }
 
     /// The online critics on the inner device.

@@ -57,7 +57,10 @@ impl Default for DetectorConfig {
 impl DetectorConfig {
     pub fn validate(&self, what: &str) -> Result<()> {
         if self.segments < 2 {
-            bail!("{what}.segments = {} must be at least 2 (each half needs one sample per window)", self.segments);
+            bail!(
+                "{what}.segments = {} must be at least 2 (each half needs one sample per window)",
+                self.segments
+            );
         }
         if self.window < self.segments || self.window % self.segments != 0 {
             bail!(
@@ -77,7 +80,10 @@ impl DetectorConfig {
             bail!("{what}.score_every must be at least 1");
         }
         if self.hidden.is_empty() || self.hidden.contains(&0) {
-            bail!("{what}.hidden = {:?}: need at least one layer, every width >= 1", self.hidden);
+            bail!(
+                "{what}.hidden = {:?}: need at least one layer, every width >= 1",
+                self.hidden
+            );
         }
         if !(self.lr > 0.0 && self.lr.is_finite()) || !(self.l2 >= 0.0 && self.l2.is_finite()) {
             bail!("{what}.lr must be > 0 and {what}.l2 >= 0");
@@ -112,7 +118,11 @@ impl Mlp {
         for (k, d) in dims.windows(2).enumerate() {
             let factor = if k + 2 == dims.len() { 2.0 } else { 6.0 };
             let bound = (factor / (d[0] + d[1]) as f64).sqrt();
-            w.push((0..d[0] * d[1]).map(|_| rng.uniform_range(-bound, bound)).collect());
+            w.push(
+                (0..d[0] * d[1])
+                    .map(|_| rng.uniform_range(-bound, bound))
+                    .collect(),
+            );
             b.push((0..d[1]).map(|_| rng.uniform_range(-bound, bound)).collect());
         }
         Mlp {
@@ -152,7 +162,12 @@ impl Mlp {
     }
 
     fn predict(&self, x: &[f64], n: usize) -> Vec<f64> {
-        self.forward(x, n).pop().unwrap().iter().map(|&z| sigmoid(z)).collect()
+        self.forward(x, n)
+            .pop()
+            .unwrap()
+            .iter()
+            .map(|&z| sigmoid(z))
+            .collect()
     }
 
     /// Full-batch Adam on mean binary cross-entropy + l2 / (2 n) * sum(W^2) (scikit-learn's loss),
@@ -325,7 +340,9 @@ pub fn window_score(reference: &[f64], test: &[f64], cfg: &DetectorConfig, rng: 
     for fold in 0..2 {
         let (train, eval) = (&halves[fold], &halves[1 - fold]);
         let gather = |ids: &[usize]| -> Vec<f64> {
-            ids.iter().flat_map(|&i| x[i * d..(i + 1) * d].iter().copied()).collect()
+            ids.iter()
+                .flat_map(|&i| x[i * d..(i + 1) * d].iter().copied())
+                .collect()
         };
         let labels: Vec<f64> = train.iter().map(|&i| (i >= k) as u8 as f64).collect();
         let mut mlp = Mlp::new(&dims, rng);
@@ -456,20 +473,43 @@ mod tests {
     fn classifier_learns_a_separable_problem() {
         let cfg = DetectorConfig::default();
         let mut rng = Rng::new(1, 2);
-        let x: Vec<f64> = (0..20).flat_map(|i| vec![if i < 10 { -1.0 } else { 1.0 }; 4]).collect();
+        let x: Vec<f64> = (0..20)
+            .flat_map(|i| vec![if i < 10 { -1.0 } else { 1.0 }; 4])
+            .collect();
         let y: Vec<f64> = (0..20).map(|i| (i >= 10) as u8 as f64).collect();
         let mut m = Mlp::new(&[4, 100, 100, 1], &mut rng);
         m.fit(&x, &y, &cfg);
         let p = m.predict(&x, 20);
-        assert!(p[..10].iter().all(|&p| p < 0.5) && p[10..].iter().all(|&p| p > 0.5), "{p:?}");
+        assert!(
+            p[..10].iter().all(|&p| p < 0.5) && p[10..].iter().all(|&p| p > 0.5),
+            "{p:?}"
+        );
     }
 
     #[test]
     fn bad_settings_are_named() {
         let e = |c: DetectorConfig| format!("{:#}", c.validate("replay.deer").unwrap_err());
         let base = DetectorConfig::default();
-        assert!(e(DetectorConfig { segments: 0, ..base.clone() }).contains("segments"));
-        assert!(e(DetectorConfig { window: 505, ..base.clone() }).contains("multiple"));
-        assert!(e(DetectorConfig { threshold: 0.9, ..base.clone() }).contains("ln 2"));
+        assert!(
+            e(DetectorConfig {
+                segments: 0,
+                ..base.clone()
+            })
+            .contains("segments")
+        );
+        assert!(
+            e(DetectorConfig {
+                window: 505,
+                ..base.clone()
+            })
+            .contains("multiple")
+        );
+        assert!(
+            e(DetectorConfig {
+                threshold: 0.9,
+                ..base.clone()
+            })
+            .contains("ln 2")
+        );
     }
 }

@@ -157,7 +157,15 @@ impl DeerState {
             .zip(doe)
             .zip(inserted_at)
             .map(|((&td, &d), &at)| {
-                priority::deer_priority(self.variant, self.boundary, at, s, d as f64, td as f64, self.cfg.eps)
+                priority::deer_priority(
+                    self.variant,
+                    self.boundary,
+                    at,
+                    s,
+                    d as f64,
+                    td as f64,
+                    self.cfg.eps,
+                )
             })
             .collect()
     }
@@ -165,7 +173,11 @@ impl DeerState {
 
 /// Eq. 10 for a trained batch: |min(Q1, Q2) - min(Q1s, Q2s)| with the live values from the critic
 /// step (`q_min`, before the step, as the batch's |TD|) and the snapshot's on the same rows.
-pub fn batch_doe(snapshot: &crate::agent::nets::TwinCritic, batch: &crate::replay::Batch, q_min: &[f32]) -> Vec<f32> {
+pub fn batch_doe(
+    snapshot: &crate::agent::nets::TwinCritic,
+    batch: &crate::replay::Batch,
+    q_min: &[f32],
+) -> Vec<f32> {
     use burn::module::Module;
     let n = batch.reward.len();
     let device = snapshot.devices()[0].clone();

@@ -127,7 +127,13 @@ pub fn sweep_cpu(t: &Transitions, nets: &SweepNets, chunk: usize) -> SweepOutput
     let critic = twin(&nets.critic, &device);
     let target = twin(&nets.target, &device);
     let snapshot = nets.snapshot.as_ref().map(|s| twin(s, &device));
-    let trunk: Vec<DenseT> = nets.actor.trunk.layers.iter().map(|d| upload(d, &device)).collect();
+    let trunk: Vec<DenseT> = nets
+        .actor
+        .trunk
+        .layers
+        .iter()
+        .map(|d| upload(d, &device))
+        .collect();
     let head = nets.actor.head.as_ref().map(|d| upload(d, &device));
     let scale = matrix(&nets.actor.scale, 1, &device);
     let bias = matrix(&nets.actor.bias, 1, &device);
@@ -175,14 +181,23 @@ pub fn sweep_cpu(t: &Transitions, nets: &SweepNets, chunk: usize) -> SweepOutput
 pub fn sweep_f64(t: &Transitions, nets: &SweepNets) -> (Vec<f64>, Vec<f64>) {
     fn dense(d: &Dense, x: &[f64]) -> Vec<f64> {
         (0..d.fan_out)
-            .map(|o| d.b[o] as f64 + (0..d.fan_in).map(|i| x[i] * d.w[i * d.fan_out + o] as f64).sum::<f64>())
+            .map(|o| {
+                d.b[o] as f64
+                    + (0..d.fan_in)
+                        .map(|i| x[i] * d.w[i * d.fan_out + o] as f64)
+                        .sum::<f64>()
+            })
             .collect()
     }
     fn run(m: &MlpWeights, x: &[f64], relu_last: bool) -> Vec<f64> {
         let last = m.layers.len() - 1;
         m.layers.iter().enumerate().fold(x.to_vec(), |x, (i, l)| {
             let y = dense(l, &x);
-            if i < last || relu_last { y.into_iter().map(|v| v.max(0.0)).collect() } else { y }
+            if i < last || relu_last {
+                y.into_iter().map(|v| v.max(0.0)).collect()
+            } else {
+                y
+            }
         })
     }
     let q = |tw: &TwinWeights, sa: &[f64]| (run(&tw.q1, sa, false)[0], run(&tw.q2, sa, false)[0]);
@@ -191,7 +206,10 @@ pub fn sweep_f64(t: &Transitions, nets: &SweepNets) -> (Vec<f64>, Vec<f64>) {
     for k in 0..t.len() {
         let s: Vec<f64> = t.obs[k * od..(k + 1) * od].iter().map(|&v| v as f64).collect();
         let a: Vec<f64> = t.action[k * ad..(k + 1) * ad].iter().map(|&v| v as f64).collect();
-        let s2: Vec<f64> = t.next_obs[k * od..(k + 1) * od].iter().map(|&v| v as f64).collect();
+        let s2: Vec<f64> = t.next_obs[k * od..(k + 1) * od]
+            .iter()
+            .map(|&v| v as f64)
+            .collect();
         let pre = match &nets.actor.head {
             Some(h) => dense(h, &run(&nets.actor.trunk, &s2, true)),
             None => run(&nets.actor.trunk, &s2, false),

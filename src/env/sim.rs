@@ -180,7 +180,12 @@ impl Sim {
         for (d, s) in self.data.xipos_mut().iter_mut().zip(snap[n..].chunks_exact(3)) {
             d.copy_from_slice(s);
         }
-        for (d, s) in self.data.site_xpos_mut().iter_mut().zip(snap[n + 3 * nb..].chunks_exact(3)) {
+        for (d, s) in self
+            .data
+            .site_xpos_mut()
+            .iter_mut()
+            .zip(snap[n + 3 * nb..].chunks_exact(3))
+        {
             d.copy_from_slice(s);
         }
         self.bad_qacc_seen = self.bad_qacc_count();

@@ -259,7 +259,10 @@ impl VecEnv {
             s.rng = Rng::from_state(
                 <[u64; 4]>::try_from(st).map_err(|_| anyhow::anyhow!("env {i}: bad rng state"))?,
             );
-            s.ep_return = *r.array::<f64>(&format!("{prefix}.{i}.ep_return"))?.first().context("ep_return")?;
+            s.ep_return = *r
+                .array::<f64>(&format!("{prefix}.{i}.ep_return"))?
+                .first()
+                .context("ep_return")?;
             s.ep_len = ep_len as u32;
         }
         self.gather_obs();

@@ -292,7 +292,10 @@ impl Sampler {
         if let Some(t) = &self.inverse {
             t.save(w, &format!("{prefix}.inverse"));
         }
-        w.array(&format!("{prefix}.seen_at_last_sample"), &[self.seen_at_last_sample]);
+        w.array(
+            &format!("{prefix}.seen_at_last_sample"),
+            &[self.seen_at_last_sample],
+        );
     }
 
     pub fn load(&mut self, r: &crate::checkpoint::Reader, prefix: &str) -> Result<()> {

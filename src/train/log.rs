@@ -16,7 +16,8 @@ pub struct Csv {
 
 impl Csv {
     pub fn create(path: &Path, header: &str) -> Result<Csv> {
-        let mut w = BufWriter::new(File::create(path).with_context(|| format!("creating {}", path.display()))?);
+        let mut w =
+            BufWriter::new(File::create(path).with_context(|| format!("creating {}", path.display()))?);
         writeln!(w, "{header}")?;
         Ok(Csv {
             w,

@@ -16,10 +16,10 @@ use super::tensorboard::EventWriter;
 use crate::agent::nets::TwinCritic;
 use crate::agent::params::{load_module, save_module};
 use crate::agent::{ActionScale, Agent, UpdateStats, device};
-use crate::deer::DeerState;
-use crate::deer::sweep::{Transitions, sweep_cpu};
 use crate::checkpoint;
 use crate::config::Config;
+use crate::deer::DeerState;
+use crate::deer::sweep::{Transitions, sweep_cpu};
 use crate::env::{Env, PhysicsSchedule, StepBatch, VecEnv, random_actions};
 use crate::replay::{Batch, ReplayBuffer, Sampler};
 use crate::rng::Rng;
@@ -153,7 +153,8 @@ impl Logs {
 }
 
 const EPISODES_HEADER: &str = "global_step,env_id,return,length,phase";
-const METRICS_HEADER: &str = "global_step,critic_loss,actor_loss,alpha,mean_q,env_steps_per_s,grad_steps_per_s";
+const METRICS_HEADER: &str =
+    "global_step,critic_loss,actor_loss,alpha,mean_q,env_steps_per_s,grad_steps_per_s";
 const EVAL_HEADER: &str = "global_step,mean_return,episodes,phase";
 
 /// Mean deterministic return over `episodes` episodes of a fresh copy (same physics schedule phase
@@ -247,7 +248,11 @@ impl Trainer {
                 owed: 0.0,
                 next_log: t.log_every,
                 next_eval: t.eval_every,
-                next_checkpoint: if t.checkpoint_every > 0 { t.checkpoint_every } else { u64::MAX },
+                next_checkpoint: if t.checkpoint_every > 0 {
+                    t.checkpoint_every
+                } else {
+                    u64::MAX
+                },
                 recent: VecDeque::new(),
                 last: None,
                 elapsed_s: 0.0,
@@ -344,7 +349,9 @@ impl Trainer {
     /// priority from them and a tree rebuild; writes the priority log when one is due.
     fn sweep(&mut self, step: u64) -> Result<()> {
         let d = self.deer.as_mut().expect("sweeps are DEER's");
-        let nets = self.agent.sweep_nets(self.snapshot.as_ref(), self.cfg.agent.gamma);
+        let nets = self
+            .agent
+            .sweep_nets(self.snapshot.as_ref(), self.cfg.agent.gamma);
         let b = &self.buffer;
         let (len, od, ad) = (b.len(), b.obs_dim(), b.act_dim());
         let t = Transitions {
@@ -463,7 +470,9 @@ impl Trainer {
                     e.phase.to_string(),
                 ])?;
                 self.logs.tb.scalar("charts/episodic_return", e.ret, step)?;
-                self.logs.tb.scalar("charts/episodic_length", e.len as f64, step)?;
+                self.logs
+                    .tb
+                    .scalar("charts/episodic_length", e.len as f64, step)?;
                 self.c.recent.push_back(e.ret);
                 if self.c.recent.len() > 20 {
                     self.c.recent.pop_front();
@@ -518,7 +527,8 @@ impl Trainer {
                                         .collect(),
                                     None => vec![0.0; td.len()],
                                 };
-                                let at: Vec<u64> = b.sample.slots.iter().map(|&s| self.buffer.step[s]).collect();
+                                let at: Vec<u64> =
+                                    b.sample.slots.iter().map(|&s| self.buffer.step[s]).collect();
                                 let p = d.priorities(td, &doe, &at);
                                 let alpha = cfg.replay.per.alpha;
                                 let (slots, leaves): (Vec<usize>, Vec<f64>) = b
@@ -721,7 +731,11 @@ pub fn resume(dir: &Path, overrides: &[String], device: Option<device::DeviceCho
     if let Some(d) = device {
         cfg.train.device = d;
     }
-    if cfg.env != stored.env || cfg.agent != stored.agent || cfg.replay != stored.replay || cfg.seed != stored.seed {
+    if cfg.env != stored.env
+        || cfg.agent != stored.agent
+        || cfg.replay != stored.replay
+        || cfg.seed != stored.seed
+    {
         bail!("--set on --resume may change only total_steps and train.* keys");
     }
     let reader = checkpoint::Reader::open(&ckpt)?;

@@ -19,7 +19,11 @@ pub fn crc32c(data: &[u8]) -> u32 {
         for (i, e) in t.iter_mut().enumerate() {
             let mut c = i as u32;
             for _ in 0..8 {
-                c = if c & 1 != 0 { 0x82F6_3B78 ^ (c >> 1) } else { c >> 1 };
+                c = if c & 1 != 0 {
+                    0x82F6_3B78 ^ (c >> 1)
+                } else {
+                    c >> 1
+                };
             }
             *e = c;
         }
@@ -87,11 +91,7 @@ impl EventWriter {
     /// A new event file in `dir` (TensorBoard's naming: `events.out.tfevents.<time>.<host>`).
     pub fn create(dir: &Path) -> Result<EventWriter> {
         let host = std::fs::read_to_string("/etc/hostname").unwrap_or_else(|_| "deer".into());
-        let path = dir.join(format!(
-            "events.out.tfevents.{}.{}",
-            now() as u64,
-            host.trim()
-        ));
+        let path = dir.join(format!("events.out.tfevents.{}.{}", now() as u64, host.trim()));
         let f = File::create(&path).with_context(|| format!("creating {}", path.display()))?;
         let mut w = EventWriter {
             path,
