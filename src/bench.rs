@@ -182,7 +182,7 @@ pub fn bench_update(
     steps: usize,
 ) -> Result<serde_json::Value> {
     use crate::agent::{ActionScale, Agent, AgentConfig};
-    use crate::replay::{Batch, CriticLoss, Sample, TrainBatch};
+    use crate::replay::{Batch, TrainBatch};
     let chosen = crate::agent::device::choose(device)?;
     let spec = task.spec();
     let env = Env::new(task)?;
@@ -211,16 +211,7 @@ pub fn bench_update(
         next_obs: v(batch * spec.obs_dim),
         done: vec![0.0; batch],
     }];
-    let tb = vec![TrainBatch {
-        sample: Sample {
-            slots: (0..batch).collect(),
-            ids: (0..batch as u64).collect(),
-            weights: vec![1.0; batch],
-        },
-        critic_loss: Some(CriticLoss::Mse),
-        train_actor: true,
-        update_priorities: false,
-    }];
+    let tb = vec![TrainBatch::whole(batch)];
     let mut urng = Rng::new(0, 10);
     for _ in 0..10 {
         agent.update(&tb, &data, &mut urng)?;
@@ -252,7 +243,7 @@ pub fn bench_detector(window: usize, segments: usize, scores: usize) -> Result<s
         segments,
         ..DetectorConfig::default()
     };
-    cfg.validate("bench detector")?;
+    cfg.validate("--")?;
     if scores == 0 {
         anyhow::bail!("--scores must be at least 1");
     }

@@ -164,6 +164,18 @@ impl Reader {
         Ok(b.chunks_exact(T::SIZE).map(T::get).collect())
     }
 
+    /// A section of exactly `N` values (counters, RNG states).
+    pub fn fixed<T: Pod, const N: usize>(&self, name: &str) -> Result<[T; N]> {
+        let v = self.array::<T>(name)?;
+        let n = v.len();
+        <[T; N]>::try_from(v).map_err(|_| {
+            anyhow::anyhow!(
+                "checkpoint {}: section {name} holds {n} values, expected {N}",
+                self.path
+            )
+        })
+    }
+
     /// Read an array into `out`, which must have the stored length.
     pub fn array_into<T: Pod>(&self, name: &str, out: &mut [T]) -> Result<()> {
         let b = self.bytes(name)?;

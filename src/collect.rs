@@ -64,7 +64,7 @@ pub fn collect(cfg: &Config, out: &Path) -> Result<serde_json::Value> {
             println!(
                 "step {:>9}/{total}  phase {:?}  episodes {}  SPS {sps:.0}",
                 vec.global_step(),
-                vec.phases().iter().max().unwrap(),
+                vec.max_phase(),
                 counts.iter().sum::<u64>()
             );
             next_report += (total / 10).max(1);

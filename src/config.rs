@@ -162,6 +162,15 @@ impl Config {
         Ok(())
     }
 
+    /// Whether two configs describe the same experiment: the same seed, env, agent and replay
+    /// (`total_steps` and `train.*` may differ: a resumed run may extend or move).
+    pub fn same_experiment(&self, other: &Config) -> bool {
+        self.seed == other.seed
+            && self.env == other.env
+            && self.agent == other.agent
+            && self.replay == other.replay
+    }
+
     pub fn to_toml(&self) -> String {
         toml::to_string(self).expect("a config always serialises")
     }

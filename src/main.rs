@@ -309,12 +309,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
                 quantiles,
                 ..Default::default()
             };
-            cfg.validate("--window/--segments/--threshold").map_err(|e| {
-                anyhow::anyhow!(
-                    "{}",
-                    e.to_string().replace("--window/--segments/--threshold.", "--")
-                )
-            })?;
+            cfg.validate("--")?;
             let r = deer::csvio::read_rewards(&rewards)?;
             let t = std::time::Instant::now();
             let points = deer::deer::detector::scan(&r, &cfg, seed)?;

@@ -6,7 +6,7 @@ use burn::prelude::*;
 use deer::agent::nets::Mlp;
 use deer::agent::params::{flat_params, soft_update};
 use deer::agent::{ActionScale, Agent, AgentConfig, Algo};
-use deer::replay::{Batch, CriticLoss, Sample, TrainBatch};
+use deer::replay::{Batch, TrainBatch};
 use deer::rng::Rng;
 
 fn cfg(algo: Algo) -> AgentConfig {
@@ -21,28 +21,15 @@ fn cfg(algo: Algo) -> AgentConfig {
     }
 }
 
-fn agent(algo: Algo, obs_dim: usize, act_dim: usize, c: &AgentConfig) -> Agent {
+fn agent(obs_dim: usize, act_dim: usize, c: &AgentConfig) -> Agent {
     let scale = ActionScale::from_bounds(&vec![[-1.0, 1.0]; act_dim]);
     Agent::new(c, obs_dim, scale, &Device::flex(), 0).unwrap()
-}
-
-fn train_batch(n: usize) -> TrainBatch {
-    TrainBatch {
-        sample: Sample {
-            slots: (0..n).collect(),
-            ids: (0..n as u64).collect(),
-            weights: vec![1.0; n],
-        },
-        critic_loss: Some(CriticLoss::Mse),
-        train_actor: true,
-        update_priorities: false,
-    }
 }
 
 /// Train on batches from `make` for `steps` updates.
 fn train(a: &mut Agent, steps: usize, n: usize, mut make: impl FnMut(&mut Rng, &mut Agent) -> Batch) {
     let mut rng = Rng::new(1, 1);
-    let tb = vec![train_batch(n)];
+    let tb = vec![TrainBatch::whole(n)];
     for _ in 0..steps {
         let b = make(&mut rng, a);
         a.update(&tb, &[b], &mut rng).unwrap();
@@ -63,7 +50,7 @@ fn batch(obs: Vec<f32>, action: Vec<f32>, reward: Vec<f32>, next_obs: Vec<f32>, 
 fn constant_reward_terminal_gives_q_one() {
     for algo in [Algo::Sac, Algo::Td3] {
         let c = cfg(algo);
-        let mut a = agent(algo, 1, 1, &c);
+        let mut a = agent(1, 1, &c);
         train(&mut a, 400, 64, |rng, _| {
             let o: Vec<f32> = (0..64).map(|_| rng.uniform_range(-1.0, 1.0) as f32).collect();
             let act: Vec<f32> = (0..64).map(|_| rng.uniform_range(-1.0, 1.0) as f32).collect();
@@ -80,7 +67,7 @@ fn constant_reward_terminal_gives_q_one() {
 fn observation_dependent_reward_is_learned() {
     for algo in [Algo::Sac, Algo::Td3] {
         let c = cfg(algo);
-        let mut a = agent(algo, 1, 1, &c);
+        let mut a = agent(1, 1, &c);
         train(&mut a, 600, 64, |rng, _| {
             let o: Vec<f32> = (0..64)
                 .map(|_| if rng.uniform() < 0.5 { -1.0 } else { 1.0 })
@@ -101,7 +88,7 @@ fn action_dependent_reward_finds_the_best_action() {
     // r = -(a - 0.3)^2, one step: the best action is 0.3
     for algo in [Algo::Sac, Algo::Td3] {
         let c = cfg(algo);
-        let mut a = agent(algo, 1, 1, &c);
+        let mut a = agent(1, 1, &c);
         train(&mut a, 1500, 64, |rng, agent| {
             let o = vec![0.0f32; 64];
             // half the actions from the policy (so the critic is accurate near it), half uniform
@@ -124,7 +111,7 @@ fn one_step_discounting() {
     // s0 -> (r 0) -> s1 -> (r 1, terminal): Q(s1) = 1 and Q(s0) = gamma
     for algo in [Algo::Sac, Algo::Td3] {
         let c = cfg(algo);
-        let mut a = agent(algo, 1, 1, &c);
+        let mut a = agent(1, 1, &c);
         train(&mut a, 1500, 64, |rng, _| {
             let first: Vec<bool> = (0..64).map(|_| rng.uniform() < 0.5).collect();
             let o = first.iter().map(|&f| if f { 0.0 } else { 1.0 }).collect();
@@ -167,9 +154,9 @@ fn same_seed_same_first_100_losses() {
     for algo in [Algo::Sac, Algo::Td3] {
         let run = || {
             let c = cfg(algo);
-            let mut a = agent(algo, 3, 2, &c);
+            let mut a = agent(3, 2, &c);
             let mut rng = Rng::new(7, 7);
-            let tb = vec![train_batch(32)];
+            let tb = vec![TrainBatch::whole(32)];
             let mut losses = Vec::new();
             for _ in 0..100 {
                 let v = |rng: &mut Rng, k| {

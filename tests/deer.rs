@@ -90,19 +90,6 @@ fn agent_and_buffer() -> (deer::agent::Agent, deer::replay::ReplayBuffer) {
     (agent, buf)
 }
 
-fn transitions(buf: &deer::replay::ReplayBuffer) -> deer::deer::sweep::Transitions<'_> {
-    let n = buf.len();
-    deer::deer::sweep::Transitions {
-        obs: &buf.obs[..n * 5],
-        action: &buf.action[..n * 2],
-        reward: &buf.reward[..n],
-        next_obs: &buf.next_obs[..n * 5],
-        terminated: &buf.terminated[..n],
-        obs_dim: 5,
-        act_dim: 2,
-    }
-}
-
 #[test]
 fn sweep_matches_a_float64_reference_and_doe_is_zero_after_a_snapshot() {
     let (mut agent, buf) = agent_and_buffer();
@@ -116,7 +103,7 @@ fn sweep_matches_a_float64_reference_and_doe_is_zero_after_a_snapshot() {
         agent.update(&b, &data, &mut rng).unwrap();
     }
     let snapshot = agent.critic();
-    let t = transitions(&buf);
+    let t = buf.transitions();
     let nets = agent.sweep_nets(Some(&snapshot), 0.99);
     let out = deer::deer::sweep::sweep_cpu(&t, &nets, 128);
     assert_eq!(out.abs_td.len(), 300);

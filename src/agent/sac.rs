@@ -2,7 +2,7 @@
 //! twin critics with clipped double-Q targets, a tanh-squashed Gaussian actor, automatic entropy
 //! tuning, delayed actor updates (policy_frequency updates every policy_frequency steps).
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 use burn::module::{Module, Param};
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::prelude::*;
@@ -205,7 +205,7 @@ impl Sac {
         self.actor_opt = load_optimizer(self.actor_opt.clone(), r, "sac.actor_opt")?;
         self.critic_opt = load_optimizer(self.critic_opt.clone(), r, "sac.critic_opt")?;
         self.alpha_opt = load_optimizer(self.alpha_opt.clone(), r, "sac.alpha_opt")?;
-        self.updates = *r.array::<u64>("sac.updates")?.first().context("sac.updates")?;
+        [self.updates] = r.fixed("sac.updates")?;
         self.actor_infer = None;
         Ok(())
     }

@@ -1,7 +1,7 @@
 //! TD3 (Fujimoto et al.; CleanRL's `td3_continuous_action.py`): clipped double-Q, target policy
 //! smoothing, delayed actor and target updates.
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 use burn::module::Module;
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::prelude::*;
@@ -169,7 +169,7 @@ impl Td3 {
         self.critic_target = load_module(self.critic_target.clone(), r, "td3.critic_target")?;
         self.actor_opt = load_optimizer(self.actor_opt.clone(), r, "td3.actor_opt")?;
         self.critic_opt = load_optimizer(self.critic_opt.clone(), r, "td3.critic_opt")?;
-        self.updates = *r.array::<u64>("td3.updates")?.first().context("td3.updates")?;
+        [self.updates] = r.fixed("td3.updates")?;
         self.actor_infer = None;
         Ok(())
     }

@@ -55,16 +55,18 @@ impl Default for DetectorConfig {
 }
 
 impl DetectorConfig {
+    /// Check the settings; errors name each field as `{what}<field>` (`what` = "replay.deer.detector."
+    /// in a config, "--" on the command line).
     pub fn validate(&self, what: &str) -> Result<()> {
         if self.segments < 2 {
             bail!(
-                "{what}.segments = {} must be at least 2 (each half needs one sample per window)",
+                "{what}segments = {} must be at least 2 (each half needs one sample per window)",
                 self.segments
             );
         }
         if self.window < self.segments || self.window % self.segments != 0 {
             bail!(
-                "{what}.window = {} must be a positive multiple of {what}.segments = {}",
+                "{what}window = {} must be a positive multiple of {what}segments = {}",
                 self.window,
                 self.segments
             );
@@ -72,28 +74,28 @@ impl DetectorConfig {
         let max = std::f64::consts::LN_2;
         if !(self.threshold > 0.0 && self.threshold < max) {
             bail!(
-                "{what}.threshold = {} is outside the score's range: choose mu in (0, ln 2 = {max:.4})",
+                "{what}threshold = {} is outside the score's range: choose mu in (0, ln 2 = {max:.4})",
                 self.threshold
             );
         }
         if self.score_every == 0 {
-            bail!("{what}.score_every must be at least 1");
+            bail!("{what}score_every must be at least 1");
         }
         if self.hidden.is_empty() || self.hidden.contains(&0) {
             bail!(
-                "{what}.hidden = {:?}: need at least one layer, every width >= 1",
+                "{what}hidden = {:?}: need at least one layer, every width >= 1",
                 self.hidden
             );
         }
         if !(self.lr > 0.0 && self.lr.is_finite()) || !(self.l2 >= 0.0 && self.l2.is_finite()) {
-            bail!("{what}.lr must be > 0 and {what}.l2 >= 0");
+            bail!("{what}lr must be > 0 and {what}l2 >= 0");
         }
         if self.max_iter == 0 {
-            bail!("{what}.max_iter must be at least 1");
+            bail!("{what}max_iter must be at least 1");
         }
         if self.quantiles > self.window / self.segments {
             bail!(
-                "{what}.quantiles = {} is more than a segment's {} rewards",
+                "{what}quantiles = {} is more than a segment's {} rewards",
                 self.quantiles,
                 self.window / self.segments
             );
@@ -384,7 +386,7 @@ pub struct Detector {
 
 impl Detector {
     pub fn new(cfg: &DetectorConfig, seed: u64) -> Result<Detector> {
-        cfg.validate("replay.deer")?;
+        cfg.validate("replay.deer.detector.")?;
         Ok(Detector {
             cfg: cfg.clone(),
             recent: VecDeque::with_capacity(2 * cfg.window + 1),
@@ -488,7 +490,7 @@ mod tests {
 
     #[test]
     fn bad_settings_are_named() {
-        let e = |c: DetectorConfig| format!("{:#}", c.validate("replay.deer").unwrap_err());
+        let e = |c: DetectorConfig| format!("{:#}", c.validate("replay.deer.detector.").unwrap_err());
         let base = DetectorConfig::default();
         assert!(
             e(DetectorConfig {

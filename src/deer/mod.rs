@@ -54,7 +54,7 @@ impl Default for DeerConfig {
 
 impl DeerConfig {
     pub fn validate(&self) -> Result<()> {
-        self.detector.validate("replay.deer.detector")?;
+        self.detector.validate("replay.deer.detector.")?;
         if self.priority_refresh_every == 0 {
             bail!("replay.deer.priority_refresh_every must be at least 1");
         }
@@ -114,12 +114,11 @@ impl DeerState {
         })
     }
 
-    /// Feed one vector step's rewards (one per copy; their mean enters the stream); `global_step`
-    /// counts the env steps including this vector step's.
-    pub fn on_rewards(&mut self, rewards: &[f32], global_step: u64) -> Option<Detection> {
-        let n = rewards.len().max(1) as u64;
+    /// Feed one vector step's mean reward over its `copies`; `global_step` counts the env steps
+    /// including this vector step's.
+    pub fn on_reward(&mut self, mean: f64, copies: usize, global_step: u64) -> Option<Detection> {
+        let n = copies.max(1) as u64;
         let origin = *self.origin.get_or_insert(global_step.saturating_sub(n));
-        let mean = rewards.iter().map(|&r| r as f64).sum::<f64>() / n as f64;
         let point = self.detector.push(mean)?;
         let change_step = point.change_at.map(|t| origin + t * n);
         if let Some(c) = change_step {
@@ -168,6 +167,29 @@ impl DeerState {
                 )
             })
             .collect()
+    }
+
+    /// p_k for a trained batch: its |TD| from the step, its insertion steps, and its DoE (afresh
+    /// against the snapshot with `batch_doe`, else from the latest sweep; 0 before any snapshot).
+    pub fn batch_priorities(
+        &self,
+        snapshot: Option<&crate::agent::nets::TwinCritic>,
+        buffer: &crate::replay::ReplayBuffer,
+        slots: &[usize],
+        batch: &crate::replay::Batch,
+        abs_td: &[f32],
+        q_min: &[f32],
+    ) -> Vec<f64> {
+        let doe = match snapshot {
+            Some(snap) if self.cfg.batch_doe => batch_doe(snap, batch, q_min),
+            Some(_) => slots
+                .iter()
+                .map(|&s| self.doe_cache.get(s).copied().unwrap_or(0.0))
+                .collect(),
+            None => vec![0.0; abs_td.len()],
+        };
+        let at: Vec<u64> = slots.iter().map(|&s| buffer.step[s]).collect();
+        self.priorities(abs_td, &doe, &at)
     }
 }
 

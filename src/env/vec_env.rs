@@ -208,6 +208,10 @@ impl VecEnv {
     pub fn phases(&self) -> Vec<u32> {
         self.slots.iter().map(|s| s.phase as u32).collect()
     }
+    /// The newest physics phase any copy runs now.
+    pub fn max_phase(&self) -> u32 {
+        self.slots.iter().map(|s| s.phase as u32).max().unwrap_or(0)
+    }
     /// The physics scale copy `i` runs under now.
     pub fn physics(&self, i: usize) -> super::PhysicsScale {
         self.slots[i].env.physics()
@@ -239,13 +243,10 @@ impl VecEnv {
 
     /// Restore what `save` stored into a vector env of the same task, copies and schedule.
     pub fn load(&mut self, r: &crate::checkpoint::Reader, prefix: &str) -> Result<()> {
-        let g = r.array::<u64>(&format!("{prefix}.global_step"))?;
-        self.global_step = *g.first().context("global_step")?;
+        [self.global_step] = r.fixed(&format!("{prefix}.global_step"))?;
         let phases = self.schedule.changes.len() + 1;
         for (i, s) in self.slots.iter_mut().enumerate() {
-            let c = r.array::<u64>(&format!("{prefix}.{i}.counters"))?;
-            let [elapsed, ep_len, phase] = <[u64; 3]>::try_from(c)
-                .map_err(|_| anyhow::anyhow!("{prefix}.{i}.counters: expected 3 values"))?;
+            let [elapsed, ep_len, phase]: [u64; 3] = r.fixed(&format!("{prefix}.{i}.counters"))?;
             if phase as usize >= phases {
                 bail!("env {i}: stored physics phase {phase}, but the schedule has {phases} phases");
             }
@@ -255,14 +256,8 @@ impl VecEnv {
                 .restore(&r.array::<f64>(&format!("{prefix}.{i}.sim"))?, elapsed as u32)
                 .with_context(|| format!("env {i}"))?;
             r.array_into(&format!("{prefix}.{i}.obs"), &mut s.obs)?;
-            let st = r.array::<u64>(&format!("{prefix}.{i}.rng"))?;
-            s.rng = Rng::from_state(
-                <[u64; 4]>::try_from(st).map_err(|_| anyhow::anyhow!("env {i}: bad rng state"))?,
-            );
-            s.ep_return = *r
-                .array::<f64>(&format!("{prefix}.{i}.ep_return"))?
-                .first()
-                .context("ep_return")?;
+            s.rng = Rng::from_state(r.fixed(&format!("{prefix}.{i}.rng"))?);
+            [s.ep_return] = r.fixed(&format!("{prefix}.{i}.ep_return"))?;
             s.ep_len = ep_len as u32;
         }
         self.gather_obs();

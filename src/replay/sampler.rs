@@ -6,7 +6,7 @@
 
 use std::ops::Range;
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Result, bail};
 use serde::{Deserialize, Serialize};
 
 use super::storage::ReplayBuffer;
@@ -212,6 +212,23 @@ pub struct TrainBatch {
     pub update_priorities: bool,
 }
 
+impl TrainBatch {
+    /// Slots 0..n with unit weights, MSE loss, the actor training, no priority feedback: a batch
+    /// laid out by hand (benchmarks, tests).
+    pub fn whole(n: usize) -> TrainBatch {
+        TrainBatch {
+            sample: Sample {
+                slots: (0..n).collect(),
+                ids: (0..n as u64).collect(),
+                weights: vec![1.0; n],
+            },
+            critic_loss: Some(CriticLoss::Mse),
+            train_actor: true,
+            update_priorities: false,
+        }
+    }
+}
+
 #[derive(Clone, Debug)]
 pub struct Sampler {
     kind: SamplerKind,
@@ -305,8 +322,7 @@ impl Sampler {
         if let Some(t) = self.inverse.as_mut() {
             t.load(r, &format!("{prefix}.inverse"))?;
         }
-        let seen = r.array::<u64>(&format!("{prefix}.seen_at_last_sample"))?;
-        self.seen_at_last_sample = *seen.first().context("seen_at_last_sample")?;
+        [self.seen_at_last_sample] = r.fixed(&format!("{prefix}.seen_at_last_sample"))?;
         Ok(())
     }
 
@@ -466,11 +482,35 @@ impl Sampler {
         if self.tree.is_none() {
             return Ok(0);
         }
+        let leaves: Vec<f64> = abs_td.iter().map(|&td| self.leaf_for(td as f64)).collect();
+        self.set_leaves_of_ids(buffer, ids, &leaves)
+    }
+
+    /// Set already computed priorities p_k (DEER's) for sampled ids: leaves p^alpha (Eq. 17).
+    /// Ids overwritten since they were sampled are dropped; returns how many were applied.
+    pub fn set_priorities(&mut self, buffer: &ReplayBuffer, ids: &[u64], p: &[f64]) -> Result<usize> {
+        let alpha = self.cfg.per.alpha;
+        let leaves: Vec<f64> = p.iter().map(|p| p.powf(alpha)).collect();
+        self.set_leaves_of_ids(buffer, ids, &leaves)
+    }
+
+    /// Replace every priority at once from p_k for slots [0, buffer.len()): leaves p^alpha.
+    pub fn rebuild_priorities(&mut self, buffer: &ReplayBuffer, p: &[f64]) -> Result<()> {
+        let alpha = self.cfg.per.alpha;
+        let leaves: Vec<f64> = p.iter().map(|p| p.powf(alpha)).collect();
+        self.rebuild(buffer, &leaves)
+    }
+
+    /// Set leaves for the ids still held (the others were overwritten since they were sampled).
+    fn set_leaves_of_ids(&mut self, buffer: &ReplayBuffer, ids: &[u64], leaves: &[f64]) -> Result<usize> {
+        if ids.len() != leaves.len() {
+            bail!("priority update: {} ids but {} values", ids.len(), leaves.len());
+        }
         let (slots, leaves): (Vec<usize>, Vec<f64>) = ids
             .iter()
-            .zip(abs_td)
+            .zip(leaves)
             .filter(|(id, _)| buffer.holds(**id))
-            .map(|(&id, &td)| (buffer.slot_of(id), self.leaf_for(td as f64)))
+            .map(|(&id, &leaf)| (buffer.slot_of(id), leaf))
             .unzip();
         self.set_leaves(&slots, &leaves)?;
         Ok(slots.len())

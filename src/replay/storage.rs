@@ -49,6 +49,20 @@ impl ReplayBuffer {
         })
     }
 
+    /// The held transitions as plain arrays (slots [0, len)), for priority sweeps.
+    pub fn transitions(&self) -> crate::deer::sweep::Transitions<'_> {
+        let (n, o, a) = (self.len(), self.obs_dim, self.act_dim);
+        crate::deer::sweep::Transitions {
+            obs: &self.obs[..n * o],
+            action: &self.action[..n * a],
+            reward: &self.reward[..n],
+            next_obs: &self.next_obs[..n * o],
+            terminated: &self.terminated[..n],
+            obs_dim: o,
+            act_dim: a,
+        }
+    }
+
     /// Store every array and the insertion count under `prefix` (checkpoints).
     pub fn save(&self, w: &mut crate::checkpoint::Writer, prefix: &str) {
         let n = self.len();
@@ -66,9 +80,7 @@ impl ReplayBuffer {
 
     /// Restore what `save` stored into a buffer of the same shape.
     pub fn load(&mut self, r: &crate::checkpoint::Reader, prefix: &str) -> Result<()> {
-        let [inserted] = <[u64; 1]>::try_from(r.array::<u64>(&format!("{prefix}.inserted"))?)
-            .map_err(|_| anyhow::anyhow!("{prefix}.inserted: expected one value"))?;
-        self.inserted = inserted;
+        [self.inserted] = r.fixed(&format!("{prefix}.inserted"))?;
         let n = self.len();
         let (o, a) = (self.obs_dim, self.act_dim);
         r.array_into(&format!("{prefix}.obs"), &mut self.obs[..n * o])?;

@@ -19,7 +19,7 @@ use crate::agent::{ActionScale, Agent, UpdateStats, device};
 use crate::checkpoint;
 use crate::config::Config;
 use crate::deer::DeerState;
-use crate::deer::sweep::{Transitions, sweep_cpu};
+use crate::deer::sweep::{SweepOutput, sweep_cpu};
 use crate::env::{Env, PhysicsSchedule, StepBatch, VecEnv, random_actions};
 use crate::replay::{Batch, ReplayBuffer, Sampler};
 use crate::rng::Rng;
@@ -306,19 +306,15 @@ impl Trainer {
         w.save(&self.dir.join(CHECKPOINT))
     }
 
-    /// Restore everything from the run directory's checkpoint (logs are opened by the caller from
-    /// the returned counters).
+    /// Restore everything from the run directory's checkpoint (the caller opens the logs, cut back
+    /// to the lengths the checkpoint's counters record).
     fn restore(&mut self, r: &checkpoint::Reader) -> Result<()> {
         let stored = Config::parse(
             std::str::from_utf8(r.bytes("config.toml")?).context("checkpoint config is not UTF-8")?,
             &[],
         )
         .context("the checkpoint's config")?;
-        if stored.env != self.cfg.env
-            || stored.agent != self.cfg.agent
-            || stored.replay != self.cfg.replay
-            || stored.seed != self.cfg.seed
-        {
+        if !stored.same_experiment(&self.cfg) {
             bail!(
                 "the checkpoint was written under another config (env, agent, replay or seed differ from \
                  config.toml)"
@@ -353,21 +349,9 @@ impl Trainer {
             .agent
             .sweep_nets(self.snapshot.as_ref(), self.cfg.agent.gamma);
         let b = &self.buffer;
-        let (len, od, ad) = (b.len(), b.obs_dim(), b.act_dim());
-        let t = Transitions {
-            obs: &b.obs[..len * od],
-            action: &b.action[..len * ad],
-            reward: &b.reward[..len],
-            next_obs: &b.next_obs[..len * od],
-            terminated: &b.terminated[..len],
-            obs_dim: od,
-            act_dim: ad,
-        };
-        let out = sweep_cpu(&t, &nets, d.cfg.sweep_chunk);
-        let p = d.priorities(&out.abs_td, &out.doe, &b.step[..len]);
-        let alpha = self.cfg.replay.per.alpha;
-        let leaves: Vec<f64> = p.iter().map(|p| p.powf(alpha)).collect();
-        self.sampler.rebuild(b, &leaves)?;
+        let out = sweep_cpu(&b.transitions(), &nets, d.cfg.sweep_chunk);
+        let p = d.priorities(&out.abs_td, &out.doe, &b.step[..b.len()]);
+        self.sampler.rebuild_priorities(b, &p)?;
         d.next_refresh = step + d.cfg.priority_refresh_every;
         if !d.cfg.batch_doe {
             d.doe_cache.clone_from(&out.doe);
@@ -377,25 +361,7 @@ impl Trainer {
             while d.logged < steps.len() && step >= steps[d.logged] {
                 d.logged += 1;
             }
-            let dir = self.dir.join("priorities");
-            std::fs::create_dir_all(&dir)?;
-            let mut w = Csv::create(
-                &dir.join(format!("step_{step}.csv")),
-                "slot,inserted_step,phase,pre_change,abs_td,doe,priority",
-            )?;
-            for k in 0..len {
-                let pre = d.boundary.is_some_and(|bd| b.step[k] <= bd);
-                w.row(&[
-                    k.to_string(),
-                    b.step[k].to_string(),
-                    b.phase[k].to_string(),
-                    (pre as u8).to_string(),
-                    out.abs_td[k].to_string(),
-                    out.doe[k].to_string(),
-                    p[k].to_string(),
-                ])?;
-            }
-            w.flush()?;
+            write_priority_log(&self.dir, step, b, d.boundary, &out, &p)?;
         }
         Ok(())
     }
@@ -432,15 +398,15 @@ impl Trainer {
             let step = self.vec.global_step();
             let ids = self.buffer.push_step(&obs, &actions, &step_batch, step)?;
             self.sampler.on_insert(&self.buffer, ids)?;
+            let mean_reward = step_batch.reward.iter().map(|&r| r as f64).sum::<f64>() / n as f64;
             if let Some(l) = self.logs.rewards.as_mut() {
-                let mean = step_batch.reward.iter().map(|&r| r as f64).sum::<f64>() / n as f64;
-                l.row(&[step.to_string(), mean.to_string()])?;
+                l.row(&[step.to_string(), mean_reward.to_string()])?;
             }
             if let Some(d) = self.deer.as_mut()
                 && step > cfg.train.learning_starts
             {
                 let t = Instant::now();
-                if let Some(det) = d.on_rewards(&step_batch.reward, step) {
+                if let Some(det) = d.on_reward(mean_reward, n, step) {
                     let log = self.logs.detector.as_mut().expect("DEER runs log detector.csv");
                     log.row(&[
                         step.to_string(),
@@ -515,37 +481,23 @@ impl Trainer {
                         }
                         match &self.deer {
                             Some(d) => {
-                                let doe = match &self.snapshot {
-                                    Some(snap) if d.cfg.batch_doe => {
-                                        crate::deer::batch_doe(snap, &data[k], &stats.q_min[k])
-                                    }
-                                    Some(_) => b
-                                        .sample
-                                        .slots
-                                        .iter()
-                                        .map(|&s| d.doe_cache.get(s).copied().unwrap_or(0.0))
-                                        .collect(),
-                                    None => vec![0.0; td.len()],
-                                };
-                                let at: Vec<u64> =
-                                    b.sample.slots.iter().map(|&s| self.buffer.step[s]).collect();
-                                let p = d.priorities(td, &doe, &at);
-                                let alpha = cfg.replay.per.alpha;
-                                let (slots, leaves): (Vec<usize>, Vec<f64>) = b
-                                    .sample
-                                    .ids
-                                    .iter()
-                                    .zip(&p)
-                                    .filter(|(id, _)| self.buffer.holds(**id))
-                                    .map(|(&id, &p)| (self.buffer.slot_of(id), p.powf(alpha)))
-                                    .unzip();
-                                self.sampler.set_leaves(&slots, &leaves)?;
-                                timers.deer_batch += ts.elapsed();
+                                let p = d.batch_priorities(
+                                    self.snapshot.as_ref(),
+                                    &self.buffer,
+                                    &b.sample.slots,
+                                    &data[k],
+                                    td,
+                                    &stats.q_min[k],
+                                );
+                                self.sampler.set_priorities(&self.buffer, &b.sample.ids, &p)?;
                             }
                             None => {
                                 self.sampler.update(&self.buffer, &b.sample.ids, td)?;
                             }
                         }
+                    }
+                    if self.deer.is_some() {
+                        timers.deer_batch += ts.elapsed();
                     }
                     timers.sample += ts.elapsed();
                     self.c.grad_steps += 1;
@@ -614,7 +566,7 @@ impl Trainer {
             }
             if cfg.train.eval_every > 0 && step >= self.c.next_eval {
                 self.c.next_eval += cfg.train.eval_every;
-                let phase = *self.vec.phases().iter().max().unwrap_or(&0) as usize;
+                let phase = self.vec.max_phase() as usize;
                 let r = evaluate(
                     &cfg,
                     &mut self.agent,
@@ -636,7 +588,7 @@ impl Trainer {
                 step,
                 (step - start_step) as f64 / t0.elapsed().as_secs_f64().max(1e-9),
                 self.mean_return(),
-                *self.vec.phases().iter().max().unwrap_or(&0),
+                self.vec.max_phase(),
             );
             if step >= self.c.next_checkpoint {
                 let every = cfg.train.checkpoint_every.max(1);
@@ -690,6 +642,36 @@ impl Trainer {
     }
 }
 
+/// `priorities/step_<step>.csv`: every held transition's sweep figures and priority (Fig. 7).
+fn write_priority_log(
+    dir: &Path,
+    step: u64,
+    b: &ReplayBuffer,
+    boundary: Option<u64>,
+    out: &SweepOutput,
+    p: &[f64],
+) -> Result<()> {
+    let dir = dir.join("priorities");
+    std::fs::create_dir_all(&dir)?;
+    let mut w = Csv::create(
+        &dir.join(format!("step_{step}.csv")),
+        "slot,inserted_step,phase,pre_change,abs_td,doe,priority",
+    )?;
+    for k in 0..b.len() {
+        let pre = boundary.is_some_and(|bd| b.step[k] <= bd);
+        w.row(&[
+            k.to_string(),
+            b.step[k].to_string(),
+            b.phase[k].to_string(),
+            (pre as u8).to_string(),
+            out.abs_td[k].to_string(),
+            out.doe[k].to_string(),
+            p[k].to_string(),
+        ])?;
+    }
+    w.flush()
+}
+
 fn record_device(dir: &Path, chosen: &device::Chosen) -> Result<()> {
     std::fs::write(
         dir.join("device.txt"),
@@ -726,16 +708,15 @@ pub fn resume(dir: &Path, overrides: &[String], device: Option<device::DeviceCho
             dir.display()
         );
     }
-    let stored = Config::load(&dir.join("config.toml"), &[])?;
-    let mut cfg = Config::load(&dir.join("config.toml"), overrides)?;
+    let path = dir.join("config.toml");
+    let text =
+        std::fs::read_to_string(&path).with_context(|| format!("reading config {}", path.display()))?;
+    let stored = Config::parse(&text, &[]).with_context(|| format!("config {}", path.display()))?;
+    let mut cfg = Config::parse(&text, overrides).with_context(|| format!("config {}", path.display()))?;
     if let Some(d) = device {
         cfg.train.device = d;
     }
-    if cfg.env != stored.env
-        || cfg.agent != stored.agent
-        || cfg.replay != stored.replay
-        || cfg.seed != stored.seed
-    {
+    if !cfg.same_experiment(&stored) {
         bail!("--set on --resume may change only total_steps and train.* keys");
     }
     let reader = checkpoint::Reader::open(&ckpt)?;
