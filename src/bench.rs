@@ -273,58 +273,245 @@ pub fn bench_detector(window: usize, segments: usize, scores: usize) -> Result<s
     }))
 }
 
-/// Time one DEER priority sweep (|TD| and DoE for `rows` transitions, twin critics + targets +
-/// snapshot + the actor) on the CPU path, at a task's dimensions and the paper's networks.
-pub fn bench_sweep(task: Task, rows: usize, chunk: usize) -> Result<serde_json::Value> {
-    use crate::agent::{ActionScale, Agent, AgentConfig};
-    use crate::deer::sweep::{Transitions, sweep_cpu};
-    if rows == 0 || chunk == 0 {
-        anyhow::bail!("--rows and --chunk must be at least 1");
+/// A buffer of random transitions at a task's widths, a fresh agent's networks (paper sizes) with
+/// another seed's critic as the snapshot, and a change point halfway (both regimes of Eqs. 15-16): the input
+/// of the priority benchmarks.
+pub struct SweepFixture {
+    pub nets: crate::deer::sweep::SweepNets,
+    pub rule: crate::deer::sweep::PriorityParams,
+    obs: Vec<f32>,
+    action: Vec<f32>,
+    reward: Vec<f32>,
+    next_obs: Vec<f32>,
+    terminated: Vec<u8>,
+    steps: Vec<u64>,
+    obs_dim: usize,
+    act_dim: usize,
+}
+
+impl SweepFixture {
+    pub fn new(task: Task, algo: crate::agent::Algo, capacity: usize) -> Result<SweepFixture> {
+        use crate::agent::{ActionScale, Agent, AgentConfig};
+        let env = Env::new(task)?;
+        let spec = task.spec();
+        let (od, ad) = (spec.obs_dim, spec.act_dim);
+        let agent = Agent::new(
+            &AgentConfig {
+                algo,
+                ..AgentConfig::default()
+            },
+            od,
+            ActionScale::from_bounds(&env.action_bounds()),
+            &burn::prelude::Device::flex(),
+            0,
+        )?;
+        // the snapshot: another initialisation's critic, so DoE is not 0
+        let other = Agent::new(
+            &AgentConfig {
+                algo,
+                ..AgentConfig::default()
+            },
+            od,
+            ActionScale::from_bounds(&env.action_bounds()),
+            &burn::prelude::Device::flex(),
+            1,
+        )?;
+        let snapshot = other.critic();
+        let mut rng = Rng::new(0, 5);
+        let mut f = |k: usize| -> Vec<f32> { (0..k).map(|_| rng.normal() as f32).collect() };
+        Ok(SweepFixture {
+            nets: agent.sweep_nets(Some(&snapshot), 0.99),
+            rule: crate::deer::sweep::PriorityParams {
+                variant: crate::deer::Variant::Full,
+                boundary: Some(capacity as u64 / 2),
+                s_weight: 0.5,
+                eps: 1e-6,
+                alpha: 0.6,
+            },
+            obs: f(capacity * od),
+            action: f(capacity * ad),
+            reward: f(capacity),
+            next_obs: f(capacity * od),
+            terminated: vec![0; capacity],
+            steps: (0..capacity as u64).collect(),
+            obs_dim: od,
+            act_dim: ad,
+        })
     }
-    let env = Env::new(task)?;
-    let spec = task.spec();
-    let (od, ad) = (spec.obs_dim, spec.act_dim);
-    let agent = Agent::new(
-        &AgentConfig::default(),
-        od,
-        ActionScale::from_bounds(&env.action_bounds()),
-        &burn::prelude::Device::flex(),
-        0,
-    )?;
-    let snapshot = agent.critic();
-    let nets = agent.sweep_nets(Some(&snapshot), 0.99);
-    let mut rng = Rng::new(0, 5);
-    let mut f = |k: usize| -> Vec<f32> { (0..k).map(|_| rng.normal() as f32).collect() };
-    let (obs, action, reward, next_obs) = (f(rows * od), f(rows * ad), f(rows), f(rows * od));
-    let terminated = vec![0u8; rows];
-    let t = Transitions {
-        obs: &obs,
-        action: &action,
-        reward: &reward,
-        next_obs: &next_obs,
-        terminated: &terminated,
-        obs_dim: od,
-        act_dim: ad,
+
+    pub fn transitions(&self) -> crate::deer::sweep::Transitions<'_> {
+        crate::deer::sweep::Transitions {
+            obs: &self.obs,
+            action: &self.action,
+            reward: &self.reward,
+            next_obs: &self.next_obs,
+            terminated: &self.terminated,
+            step: &self.steps,
+            obs_dim: self.obs_dim,
+            act_dim: self.act_dim,
+        }
+    }
+}
+
+/// Rows of a GPU benchmark's buffer checked against the CPU path.
+const CHECK_ROWS: usize = 8192;
+
+/// Time DEER's whole-buffer priority sweep (|TD|, DoE and the leaf p^alpha for `capacity`
+/// transitions: twin critics, targets and snapshot, and the actor) on the GPU (WGSL) or CPU path, at
+/// a task's dimensions and the paper's networks ([256, 256]). `sweep_ms` is the median of `repeats`
+/// sweeps after one warm-up, each with its weight upload and the results' readback (the buffer
+/// mirror is uploaded once before, as in training, where only new rows follow); `rebuild_ms` is
+/// the sum-tree rebuild from the leaves on the CPU, which follows every sweep. The GPU path is also
+/// checked: its first 8192 rows against the CPU path (`check_vs_cpu`).
+pub fn bench_priorities(
+    task: Task,
+    algo: crate::agent::Algo,
+    capacity: usize,
+    backend: crate::gpu::PriorityBackend,
+    repeats: usize,
+) -> Result<serde_json::Value> {
+    use crate::deer::sweep::{Transitions, sweep_cpu, sweep_flops};
+    use crate::gpu::{GpuContext, GpuSweep, GpuSweepOptions, PriorityBackend};
+    if capacity == 0 || repeats == 0 {
+        anyhow::bail!("--capacity and --repeats must be at least 1");
+    }
+    if backend == PriorityBackend::Auto {
+        anyhow::bail!("--backend must be gpu or cpu (the path to time)");
+    }
+    let fx = SweepFixture::new(task, algo, capacity)?;
+    let (nets, rule, t) = (&fx.nets, &fx.rule, fx.transitions());
+    let (od, ad) = (t.obs_dim, t.act_dim);
+    let flops = sweep_flops(nets) * capacity as f64;
+    let mut times = Vec::with_capacity(repeats);
+    let mut leaves: Vec<f64> = Vec::new();
+    let (adapter, extra) = match backend {
+        PriorityBackend::Gpu => {
+            let (ctx, _) = GpuContext::for_backend(PriorityBackend::Gpu)?;
+            let ctx = ctx.expect("for_backend(Gpu) gives a device or an error");
+            let adapter = json!({
+                "name": ctx.adapter.name,
+                "type": ctx.adapter.device_type,
+                "api": ctx.adapter.backend,
+                "software": ctx.adapter.software,
+            });
+            let mut g = GpuSweep::new(ctx, nets, od, ad, capacity, GpuSweepOptions::default())?;
+            let t0 = Instant::now();
+            g.sync(&t, capacity as u64)?;
+            g.run(nets, rule, capacity)?; // warm-up (pipeline compile, first touch)
+            let upload_ms = t0.elapsed().as_secs_f64() * 1e3;
+            let mut timing = Vec::new();
+            for _ in 0..repeats {
+                let t0 = Instant::now();
+                let (_, l) = g.run(nets, rule, capacity)?;
+                times.push(t0.elapsed().as_secs_f64());
+                timing.push(g.last_timing);
+                leaves = l.into_iter().map(f64::from).collect();
+            }
+            let med = |f: fn(&crate::gpu::SweepTiming) -> f64| {
+                let mut v: Vec<f64> = timing.iter().map(f).collect();
+                v.sort_by(f64::total_cmp);
+                v[v.len() / 2]
+            };
+            // the check: the same rows on the CPU path (the reference), error |g - c| / max(|c|, 1)
+            let k = capacity.min(CHECK_ROWS);
+            let (out, l) = g.run(nets, rule, capacity)?;
+            let part = Transitions {
+                obs: &t.obs[..k * od],
+                action: &t.action[..k * ad],
+                reward: &t.reward[..k],
+                next_obs: &t.next_obs[..k * od],
+                terminated: &t.terminated[..k],
+                step: &t.step[..k],
+                ..t
+            };
+            let cpu = sweep_cpu(&part, nets, 4096);
+            let cpu_leaves = rule.leaves(&cpu, part.step);
+            let err = |g: &[f32], c: &[f64]| {
+                g.iter()
+                    .zip(c)
+                    .map(|(&g, &c)| (g as f64 - c).abs() / c.abs().max(1.0))
+                    .fold(0.0, f64::max)
+            };
+            let as64 = |v: &[f32]| v.iter().map(|&x| x as f64).collect::<Vec<f64>>();
+            let errs = [
+                err(&out.abs_td[..k], &as64(&cpu.abs_td)),
+                err(&out.doe[..k], &as64(&cpu.doe)),
+                err(&l[..k], &cpu_leaves),
+            ];
+            if errs.iter().any(|e| !(*e <= 1e-4)) {
+                anyhow::bail!(
+                    "the GPU sweep on {} disagrees with the CPU path: max error |TD| {:.2e}, DoE {:.2e}, leaf {:.2e} (bound 1e-4)",
+                    g.adapter(),
+                    errs[0],
+                    errs[1],
+                    errs[2]
+                );
+            }
+            let check = json!({
+                "rows": k,
+                "max_err_abs_td": errs[0],
+                "max_err_doe": errs[1],
+                "max_err_leaf": errs[2],
+            });
+            let extra = json!({
+                "check_vs_cpu": check,
+                "first_sweep_with_upload_ms": upload_ms,
+                "weights_ms": med(|t| t.weights_ms),
+                "gpu_ms": med(|t| t.gpu_ms),
+                "readback_ms": med(|t| t.read_ms),
+                "tile": g.tile(),
+                "chunks": g.chunks(),
+                "dispatches_per_sweep": g.chunks(),
+            });
+            (adapter, extra)
+        }
+        _ => {
+            let chunk = crate::deer::DeerConfig::default().sweep_chunk;
+            let _ = sweep_cpu(
+                &Transitions {
+                    reward: &t.reward[..chunk.min(capacity)],
+                    ..t
+                },
+                nets,
+                chunk,
+            );
+            for _ in 0..repeats {
+                let t0 = Instant::now();
+                let out = sweep_cpu(&t, nets, chunk);
+                leaves = rule.leaves(&out, t.step);
+                times.push(t0.elapsed().as_secs_f64());
+            }
+            let adapter = json!({"name": "burn flex (CPU)", "type": "Cpu", "api": "none", "software": true});
+            (
+                adapter,
+                json!({"chunk": chunk, "threads": rayon::current_num_threads()}),
+            )
+        }
     };
-    let _ = sweep_cpu(
-        &Transitions {
-            reward: &reward[..chunk.min(rows)],
-            ..t
-        },
-        &nets,
-        chunk,
-    );
+    // the CPU sum-tree rebuild that follows every sweep
+    let mut tree = crate::replay::sum_tree::SumTree::new(capacity)?;
     let t0 = Instant::now();
-    let out = sweep_cpu(&t, &nets, chunk);
-    let secs = t0.elapsed().as_secs_f64();
-    Ok(json!({
-        "bench": "sweep",
-        "path": "cpu (burn flex)",
+    tree.rebuild(&leaves)?;
+    let rebuild_ms = t0.elapsed().as_secs_f64() * 1e3;
+    times.sort_by(f64::total_cmp);
+    let secs = times[times.len() / 2];
+    let mut r = json!({
+        "bench": "priorities",
         "task": task.name(),
-        "rows": rows,
-        "chunk": chunk,
-        "ms": secs * 1e3,
-        "transitions_per_s": rows as f64 / secs,
-        "mean_abs_td": out.abs_td.iter().map(|&x| x as f64).sum::<f64>() / rows as f64,
-    }))
+        "algo": algo.name(),
+        "capacity": capacity,
+        "backend": match backend { PriorityBackend::Gpu => "gpu", _ => "cpu" },
+        "adapter": adapter,
+        "repeats": repeats,
+        "sweep_ms": secs * 1e3,
+        "transitions_per_s": capacity as f64 / secs,
+        "flops_per_sweep": flops,
+        "gflops": flops / secs / 1e9,
+        "rebuild_ms": rebuild_ms,
+        "mean_leaf": leaves.iter().sum::<f64>() / capacity as f64,
+    });
+    if let (Some(r), serde_json::Value::Object(e)) = (r.as_object_mut(), extra) {
+        r.extend(e);
+    }
+    Ok(r)
 }

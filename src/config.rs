@@ -9,6 +9,7 @@ use serde::{Deserialize, Serialize};
 use crate::agent::AgentConfig;
 use crate::agent::device::DeviceChoice;
 use crate::env::{ApplyMode, PhysicsChange, PhysicsSchedule, Task};
+use crate::gpu::PriorityBackend;
 use crate::replay::ReplayConfig;
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -38,6 +39,10 @@ pub struct TrainConfig {
     pub replay_ratio: f64,
     /// "auto" (wgpu only on a real GPU adapter), "cpu" (burn's flex) or "wgpu".
     pub device: DeviceChoice,
+    /// DEER's whole-buffer priority sweeps: "auto" (the WGSL sweep on a real GPU adapter, else the
+    /// CPU path), "gpu" (the WGSL sweep on the best adapter, software ones such as lavapipe
+    /// included) or "cpu".
+    pub priority_backend: PriorityBackend,
     /// Write a metrics.csv row every this many env steps.
     pub log_every: u64,
     /// Deterministic evaluation every this many env steps (0 = never), over eval_episodes episodes.
@@ -56,6 +61,7 @@ impl Default for TrainConfig {
             learning_starts: 5000,
             replay_ratio: 1.0,
             device: DeviceChoice::Auto,
+            priority_backend: PriorityBackend::Auto,
             log_every: 1000,
             eval_every: 0,
             eval_episodes: 5,

@@ -11,6 +11,7 @@ pub mod config;
 pub mod csvio;
 pub mod deer;
 pub mod env;
+pub mod gpu;
 pub mod mem;
 pub mod replay;
 pub mod rng;

@@ -41,6 +41,10 @@ enum Cmd {
         /// auto (wgpu only on a real GPU adapter), cpu (burn's flex) or wgpu; overrides train.device
         #[arg(long, value_enum)]
         device: Option<deer::agent::device::DeviceChoice>,
+        /// Where DEER's priority sweeps run: auto (WGSL on a real GPU adapter, else CPU), gpu
+        /// (WGSL on the best adapter, lavapipe included) or cpu; overrides train.priority_backend
+        #[arg(long, value_enum)]
+        priority_backend: Option<deer::gpu::PriorityBackend>,
     },
     /// Run one episode from a given state with given actions and write every step (for parity checks).
     Rollout {
@@ -173,14 +177,22 @@ enum BenchCmd {
         #[arg(long, default_value_t = 200)]
         scores: usize,
     },
-    /// DEER's priority sweep on the CPU path: |TD| and DoE for N transitions (paper networks).
-    Sweep {
-        #[arg(long, default_value = "hopper-v4")]
+    /// DEER's whole-buffer priority sweep (|TD|, DoE, p^alpha for every transition, paper
+    /// networks) on the WGSL (gpu) or CPU path: sweep_ms, transitions_per_s, gflops, adapter.
+    Priorities {
+        #[arg(long, default_value = "ant-v4")]
         task: Task,
+        #[arg(long, value_enum, default_value = "sac")]
+        algo: AlgoArg,
+        /// Transitions in the buffer
         #[arg(long, default_value_t = 100_000)]
-        rows: usize,
-        #[arg(long, default_value_t = 4096)]
-        chunk: usize,
+        capacity: usize,
+        /// gpu (the WGSL sweep on the best adapter, software ones included) or cpu
+        #[arg(long, value_enum, default_value = "gpu")]
+        backend: deer::gpu::PriorityBackend,
+        /// Timed sweeps (the median is reported)
+        #[arg(long, default_value_t = 5)]
+        repeats: usize,
     },
     /// Prioritised replay: sample, update and rebuild times at a given capacity.
     Replay {
@@ -203,6 +215,15 @@ enum BenchCmd {
 enum AlgoArg {
     Sac,
     Td3,
+}
+
+impl From<AlgoArg> for deer::agent::Algo {
+    fn from(a: AlgoArg) -> Self {
+        match a {
+            AlgoArg::Sac => deer::agent::Algo::Sac,
+            AlgoArg::Td3 => deer::agent::Algo::Td3,
+        }
+    }
 }
 
 fn run(cli: Cli) -> Result<ExitCode> {
@@ -234,12 +255,16 @@ fn run(cli: Cli) -> Result<ExitCode> {
             resume,
             opts,
             device,
+            priority_backend,
         } => {
             deer::train::run::install_interrupt_handler();
             let outcome = match (&config, &resume) {
-                (_, Some(dir)) => deer::train::run::resume(dir, &opts.set, device)?,
+                (_, Some(dir)) => deer::train::run::resume(dir, &opts.set, device, priority_backend)?,
                 (Some(config), None) => {
                     let mut cfg = opts.load(config)?;
+                    if let Some(p) = priority_backend {
+                        cfg.train.priority_backend = p;
+                    }
                     if let Some(d) = device {
                         cfg.train.device = d;
                     }
@@ -355,19 +380,19 @@ fn run(cli: Cli) -> Result<ExitCode> {
                     device,
                     batch,
                     steps,
-                } => {
-                    let algo = match algo {
-                        AlgoArg::Sac => deer::agent::Algo::Sac,
-                        AlgoArg::Td3 => deer::agent::Algo::Td3,
-                    };
-                    deer::bench::bench_update(algo, task, device, batch, steps)?
-                }
+                } => deer::bench::bench_update(algo.into(), task, device, batch, steps)?,
                 BenchCmd::Detector {
                     window,
                     segments,
                     scores,
                 } => deer::bench::bench_detector(window, segments, scores)?,
-                BenchCmd::Sweep { task, rows, chunk } => deer::bench::bench_sweep(task, rows, chunk)?,
+                BenchCmd::Priorities {
+                    task,
+                    algo,
+                    capacity,
+                    backend,
+                    repeats,
+                } => deer::bench::bench_priorities(task, algo.into(), capacity, backend, repeats)?,
                 BenchCmd::Replay {
                     capacity,
                     batch,

@@ -96,6 +96,8 @@ fn bad_training_configs_are_refused() {
         err("[replay.deer]\npriority_refresh_every = 0\n").contains("replay.deer.priority_refresh_every")
     );
     assert!(err("[replay]\nsampler = \"deer-typo\"\n").contains("deer-doe-only"));
+    let e = err("[train]\npriority_backend = \"tpu\"\n");
+    assert!(e.contains("tpu") && e.contains("`auto`, `gpu`, `cpu`"), "{e}");
     let e = err("[agent]\nbatchsize = 3\n");
     assert!(e.contains("batchsize") && e.contains("batch_size"), "{e}");
 }

@@ -30,27 +30,27 @@ impl std::fmt::Display for AdapterSummary {
     }
 }
 
+/// The summary of one adapter: software implementations (a CPU device type or a known software
+/// rasteriser's name) are flagged.
+pub fn summarize(info: &wgpu::AdapterInfo) -> AdapterSummary {
+    let lower = info.name.to_lowercase();
+    let software = info.device_type == wgpu::DeviceType::Cpu
+        || ["llvmpipe", "lavapipe", "swiftshader", "software"]
+            .iter()
+            .any(|s| lower.contains(s));
+    AdapterSummary {
+        name: info.name.clone(),
+        device_type: format!("{:?}", info.device_type),
+        backend: format!("{:?}", info.backend),
+        software,
+    }
+}
+
 /// Every adapter on every backend wgpu was built with.
 pub fn list_adapters() -> Vec<AdapterSummary> {
     let instance = wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle());
-    let adapters = pollster::block_on(instance.enumerate_adapters(wgpu::Backends::all()));
-    adapters
-        .iter()
-        .map(|a| {
-            let info = a.get_info();
-            let lower = info.name.to_lowercase();
-            let software = info.device_type == wgpu::DeviceType::Cpu
-                || ["llvmpipe", "lavapipe", "swiftshader", "software"]
-                    .iter()
-                    .any(|s| lower.contains(s));
-            AdapterSummary {
-                name: info.name,
-                device_type: format!("{:?}", info.device_type),
-                backend: format!("{:?}", info.backend),
-                software,
-            }
-        })
-        .collect()
+    let adapters = pollster::block_on(instance.enumerate_adapters(wgpu::Backends::PRIMARY));
+    adapters.iter().map(|a| summarize(&a.get_info())).collect()
 }
 
 /// The chosen device and why.

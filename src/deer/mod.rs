@@ -148,24 +148,25 @@ impl DeerState {
         priority::score_weight(self.detector.last_score())
     }
 
+    /// The plain-data priority rule at this moment (boundary, live score), for sweeps.
+    pub fn priority_params(&self, alpha: f64) -> sweep::PriorityParams {
+        sweep::PriorityParams {
+            variant: self.variant,
+            boundary: self.boundary,
+            s_weight: self.score_weight(),
+            eps: self.cfg.eps,
+            alpha,
+        }
+    }
+
     /// p_k for transitions with these |TD|, DoE and insertion steps.
     pub fn priorities(&self, abs_td: &[f32], doe: &[f32], inserted_at: &[u64]) -> Vec<f64> {
-        let s = self.score_weight();
+        let rule = self.priority_params(1.0);
         abs_td
             .iter()
             .zip(doe)
             .zip(inserted_at)
-            .map(|((&td, &d), &at)| {
-                priority::deer_priority(
-                    self.variant,
-                    self.boundary,
-                    at,
-                    s,
-                    d as f64,
-                    td as f64,
-                    self.cfg.eps,
-                )
-            })
+            .map(|((&td, &d), &at)| rule.priority(at, d as f64, td as f64))
             .collect()
     }
 

@@ -54,6 +54,25 @@ pub struct SweepNets {
     pub gamma: f32,
 }
 
+/// Floating-point operations per transition of one sweep (2 per multiply-add): the actor at s', the
+/// two target and two live critics, and two snapshot critics when there is a snapshot.
+pub fn sweep_flops(nets: &SweepNets) -> f64 {
+    let f = |layers: &[Dense]| {
+        layers
+            .iter()
+            .map(|d| 2.0 * (d.fan_in * d.fan_out) as f64)
+            .sum::<f64>()
+    };
+    let actor = f(&nets.actor.trunk.layers)
+        + nets
+            .actor
+            .head
+            .as_ref()
+            .map_or(0.0, |h| f(std::slice::from_ref(h)));
+    let critic = f(&nets.critic.q1.layers) + f(&nets.critic.q2.layers);
+    actor + critic * if nets.snapshot.is_some() { 3.0 } else { 2.0 }
+}
+
 /// The transitions to score: rows of the replay buffer's arrays.
 #[derive(Clone, Copy, Debug)]
 pub struct Transitions<'a> {
@@ -62,6 +81,8 @@ pub struct Transitions<'a> {
     pub reward: &'a [f32],
     pub next_obs: &'a [f32],
     pub terminated: &'a [u8],
+    /// Global env step at insertion (DEER's pre/post-change split).
+    pub step: &'a [u64],
     pub obs_dim: usize,
     pub act_dim: usize,
 }
@@ -72,6 +93,50 @@ impl Transitions<'_> {
     }
     pub fn is_empty(&self) -> bool {
         self.reward.is_empty()
+    }
+}
+
+/// What turns a transition's |TD| and DoE into its sum-tree leaf (Eqs. 15-17), as plain data shared by
+/// the CPU path and the WGSL sweep.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PriorityParams {
+    pub variant: super::Variant,
+    /// The newest change point: transitions inserted at or before it are pre-change.
+    pub boundary: Option<u64>,
+    /// Eq. 16's weight, the live score mapped into [0, 1].
+    pub s_weight: f64,
+    pub eps: f64,
+    /// Eq. 17's exponent.
+    pub alpha: f64,
+}
+
+impl PriorityParams {
+    /// p_k before the exponent (`deer_priority`).
+    pub fn priority(&self, inserted_at: u64, doe: f64, abs_td: f64) -> f64 {
+        super::priority::deer_priority(
+            self.variant,
+            self.boundary,
+            inserted_at,
+            self.s_weight,
+            doe,
+            abs_td,
+            self.eps,
+        )
+    }
+
+    /// The sum-tree leaf p_k^alpha (Eq. 17's numerator).
+    pub fn leaf(&self, inserted_at: u64, doe: f64, abs_td: f64) -> f64 {
+        self.priority(inserted_at, doe, abs_td).powf(self.alpha)
+    }
+
+    /// Every transition's leaf from a sweep's |TD| and DoE (the CPU path).
+    pub fn leaves(&self, out: &SweepOutput, inserted_at: &[u64]) -> Vec<f64> {
+        out.abs_td
+            .iter()
+            .zip(&out.doe)
+            .zip(inserted_at)
+            .map(|((&td, &d), &at)| self.leaf(at, d as f64, td as f64))
+            .collect()
     }
 }
 

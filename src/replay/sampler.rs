@@ -494,13 +494,6 @@ impl Sampler {
         self.set_leaves_of_ids(buffer, ids, &leaves)
     }
 
-    /// Replace every priority at once from p_k for slots [0, buffer.len()): leaves p^alpha.
-    pub fn rebuild_priorities(&mut self, buffer: &ReplayBuffer, p: &[f64]) -> Result<()> {
-        let alpha = self.cfg.per.alpha;
-        let leaves: Vec<f64> = p.iter().map(|p| p.powf(alpha)).collect();
-        self.rebuild(buffer, &leaves)
-    }
-
     /// Set leaves for the ids still held (the others were overwritten since they were sampled).
     fn set_leaves_of_ids(&mut self, buffer: &ReplayBuffer, ids: &[u64], leaves: &[f64]) -> Result<usize> {
         if ids.len() != leaves.len() {

@@ -58,6 +58,7 @@ impl ReplayBuffer {
             reward: &self.reward[..n],
             next_obs: &self.next_obs[..n * o],
             terminated: &self.terminated[..n],
+            step: &self.step[..n],
             obs_dim: o,
             act_dim: a,
         }

@@ -21,6 +21,7 @@ use crate::config::Config;
 use crate::deer::DeerState;
 use crate::deer::sweep::{SweepOutput, sweep_cpu};
 use crate::env::{Env, PhysicsSchedule, StepBatch, VecEnv, random_actions};
+use crate::gpu::{GpuContext, GpuSweep, GpuSweepOptions, PriorityBackend};
 use crate::replay::{Batch, ReplayBuffer, Sampler};
 use crate::rng::Rng;
 
@@ -209,11 +210,21 @@ struct Trainer {
     /// DEER samplers: the detector and priority state, and the critic snapshot Q_{i-1}.
     deer: Option<DeerState>,
     snapshot: Option<TwinCritic>,
+    /// DEER's sweeps on the GPU (`train.priority_backend`); None: the CPU path.
+    gpu: Option<GpuSweep>,
+    /// Where the sweeps run, for the summary.
+    sweep_backend: String,
 }
 
 impl Trainer {
     /// Build a fresh run's state (the logs are the caller's: created or resumed).
-    fn build(cfg: &Config, dir: &Path, chosen: &device::Chosen, logs: Logs) -> Result<Trainer> {
+    fn build(
+        cfg: &Config,
+        dir: &Path,
+        chosen: &device::Chosen,
+        sweeps: SweepBackend,
+        logs: Logs,
+    ) -> Result<Trainer> {
         let schedule = cfg.env.schedule()?;
         let vec = VecEnv::new(
             cfg.env.task,
@@ -228,6 +239,22 @@ impl Trainer {
         let agent = Agent::new(&cfg.agent, spec.obs_dim, scale, &chosen.device, cfg.seed)?;
         let buffer = ReplayBuffer::new(cfg.replay.capacity, spec.obs_dim, spec.act_dim)?;
         let sampler = Sampler::new(&cfg.replay)?;
+        let (gpu, sweep_backend) = match sweeps.context {
+            Some(ctx) => {
+                let nets = agent.sweep_nets(None, cfg.agent.gamma);
+                let g = GpuSweep::new(
+                    ctx,
+                    &nets,
+                    spec.obs_dim,
+                    spec.act_dim,
+                    cfg.replay.capacity,
+                    GpuSweepOptions::default(),
+                )?;
+                let name = format!("gpu ({})", g.adapter());
+                (Some(g), name)
+            }
+            None => (None, "cpu".to_string()),
+        };
         let t = &cfg.train;
         Ok(Trainer {
             cfg: cfg.clone(),
@@ -265,6 +292,8 @@ impl Trainer {
                 None => None,
             },
             snapshot: None,
+            gpu,
+            sweep_backend,
         })
     }
 
@@ -349,9 +378,20 @@ impl Trainer {
             .agent
             .sweep_nets(self.snapshot.as_ref(), self.cfg.agent.gamma);
         let b = &self.buffer;
-        let out = sweep_cpu(&b.transitions(), &nets, d.cfg.sweep_chunk);
-        let p = d.priorities(&out.abs_td, &out.doe, &b.step[..b.len()]);
-        self.sampler.rebuild_priorities(b, &p)?;
+        let rule = d.priority_params(self.cfg.replay.per.alpha);
+        let (out, leaves) = match &mut self.gpu {
+            Some(g) => {
+                g.sync(&b.transitions(), b.inserted())?;
+                let (out, leaves) = g.run(&nets, &rule, b.len())?;
+                (out, leaves.into_iter().map(f64::from).collect())
+            }
+            None => {
+                let out = sweep_cpu(&b.transitions(), &nets, d.cfg.sweep_chunk);
+                let leaves = rule.leaves(&out, &b.step[..b.len()]);
+                (out, leaves)
+            }
+        };
+        self.sampler.rebuild(b, &leaves)?;
         d.next_refresh = step + d.cfg.priority_refresh_every;
         if !d.cfg.batch_doe {
             d.doe_cache.clone_from(&out.doe);
@@ -361,6 +401,7 @@ impl Trainer {
             while d.logged < steps.len() && step >= steps[d.logged] {
                 d.logged += 1;
             }
+            let p = d.priorities(&out.abs_td, &out.doe, &b.step[..b.len()]);
             write_priority_log(&self.dir, step, b, d.boundary, &out, &p)?;
         }
         Ok(())
@@ -619,6 +660,7 @@ impl Trainer {
                 "algo": cfg.agent.algo.name(),
                 "sampler": cfg.replay.sampler.name(),
                 "device": self.device_kind,
+                "priority_sweeps": self.deer.as_ref().map(|_| self.sweep_backend.clone()),
                 "env_steps": step,
                 "grad_steps": self.c.grad_steps,
                 "episodes": self.c.episodes,
@@ -672,10 +714,34 @@ fn write_priority_log(
     w.flush()
 }
 
-fn record_device(dir: &Path, chosen: &device::Chosen) -> Result<()> {
+/// Where DEER's sweeps run: a GPU context or the CPU path, and why.
+struct SweepBackend {
+    context: Option<GpuContext>,
+    reason: String,
+}
+
+impl SweepBackend {
+    /// Open a device only for DEER samplers (the others never sweep).
+    fn choose(cfg: &Config) -> Result<SweepBackend> {
+        if cfg.replay.sampler.deer_variant().is_none() {
+            return Ok(SweepBackend {
+                context: None,
+                reason: "no sweeps (not a DEER sampler)".into(),
+            });
+        }
+        let (context, reason) = GpuContext::for_backend(cfg.train.priority_backend)?;
+        eprintln!("priority sweeps: {reason}");
+        Ok(SweepBackend { context, reason })
+    }
+}
+
+fn record_device(dir: &Path, chosen: &device::Chosen, sweeps: &SweepBackend) -> Result<()> {
     std::fs::write(
         dir.join("device.txt"),
-        format!("{}\n{}\n", chosen.kind, chosen.reason),
+        format!(
+            "{}\n{}\npriority sweeps: {}\n",
+            chosen.kind, chosen.reason, sweeps.reason
+        ),
     )?;
     Ok(())
 }
@@ -689,14 +755,20 @@ pub fn train(cfg: &Config, out: &Path) -> Result<Outcome> {
         cfg,
         &format!("{}__{}", cfg.agent.algo.name(), cfg.replay.sampler.name()),
     )?;
-    record_device(&dir, &chosen)?;
+    let sweeps = SweepBackend::choose(cfg)?;
+    record_device(&dir, &chosen, &sweeps)?;
     let logs = Logs::open(&dir, cfg, None)?;
-    Trainer::build(cfg, &dir, &chosen, logs)?.run()
+    Trainer::build(cfg, &dir, &chosen, sweeps, logs)?.run()
 }
 
 /// Continue the run in `dir` from its checkpoint. `overrides` (`key=value`) may change only
 /// `total_steps` and `train.*` (e.g. to extend a finished run or move to another device).
-pub fn resume(dir: &Path, overrides: &[String], device: Option<device::DeviceChoice>) -> Result<Outcome> {
+pub fn resume(
+    dir: &Path,
+    overrides: &[String],
+    device: Option<device::DeviceChoice>,
+    priority_backend: Option<PriorityBackend>,
+) -> Result<Outcome> {
     if !dir.is_dir() {
         bail!("--resume {}: no such run directory", dir.display());
     }
@@ -716,6 +788,9 @@ pub fn resume(dir: &Path, overrides: &[String], device: Option<device::DeviceCho
     if let Some(d) = device {
         cfg.train.device = d;
     }
+    if let Some(p) = priority_backend {
+        cfg.train.priority_backend = p;
+    }
     if !cfg.same_experiment(&stored) {
         bail!("--set on --resume may change only total_steps and train.* keys");
     }
@@ -725,7 +800,9 @@ pub fn resume(dir: &Path, overrides: &[String], device: Option<device::DeviceCho
     // cut each log back to its length at the checkpoint
     let counters: Counters = reader.json("counters")?;
     let logs = Logs::open(dir, &cfg, Some(counters.log_bytes))?;
-    let mut t = Trainer::build(&cfg, dir, &chosen, logs)?;
+    let sweeps = SweepBackend::choose(&cfg)?;
+    let reason = sweeps.reason.clone();
+    let mut t = Trainer::build(&cfg, dir, &chosen, sweeps, logs)?;
     t.restore(&reader)?;
     drop(reader);
     // train.checkpoint_every may have changed with --set
@@ -737,7 +814,14 @@ pub fn resume(dir: &Path, overrides: &[String], device: Option<device::DeviceCho
     if cfg != stored {
         std::fs::write(dir.join("config.toml"), cfg.to_toml())?;
     }
-    record_device(dir, &chosen)?;
+    record_device(
+        dir,
+        &chosen,
+        &SweepBackend {
+            context: None,
+            reason,
+        },
+    )?;
     eprintln!("resuming {} at step {}", dir.display(), t.vec.global_step());
     t.run()
 }
