@@ -7,7 +7,7 @@
 
 use std::collections::HashMap;
 use std::fs::File;
-use std::io::{BufWriter, Read, Write};
+use std::io::{Read, Write};
 use std::path::Path;
 
 use anyhow::{Context, Result, bail};
@@ -72,35 +72,42 @@ impl Writer {
 
     /// Write to `path` atomically: `path.tmp`, fsync, rename, fsync the folder.
     pub fn save(&self, path: &Path) -> Result<u64> {
-        let tmp = path.with_extension("tmp");
-        let write = || -> Result<u64> {
-            let f = File::create(&tmp)?;
-            let mut w = BufWriter::with_capacity(1 << 20, f);
-            w.write_all(MAGIC)?;
-            w.write_all(&VERSION.to_le_bytes())?;
-            let mut total = 12u64;
-            for (name, data) in &self.sections {
-                w.write_all(&(name.len() as u32).to_le_bytes())?;
-                w.write_all(name.as_bytes())?;
-                w.write_all(&(data.len() as u64).to_le_bytes())?;
-                w.write_all(data)?;
-                total += 12 + name.len() as u64 + data.len() as u64;
-            }
-            w.write_all(&(self.sections.len() as u64).to_le_bytes())?;
-            let f = w.into_inner().map_err(|e| e.into_error())?;
-            f.sync_all()?;
-            Ok(total + 8)
-        };
-        let bytes = write().with_context(|| format!("writing checkpoint {}", tmp.display()))?;
-        std::fs::rename(&tmp, path)
-            .with_context(|| format!("renaming {} to {}", tmp.display(), path.display()))?;
-        if let Some(dir) = path.parent()
-            && let Ok(d) = File::open(dir)
-        {
-            let _ = d.sync_all();
+        let mut buf = Vec::with_capacity(
+            20 + self.sections.iter().map(|(n, d)| 12 + n.len() + d.len()).sum::<usize>(),
+        );
+        buf.extend_from_slice(MAGIC);
+        buf.extend_from_slice(&VERSION.to_le_bytes());
+        for (name, data) in &self.sections {
+            buf.extend_from_slice(&(name.len() as u32).to_le_bytes());
+            buf.extend_from_slice(name.as_bytes());
+            buf.extend_from_slice(&(data.len() as u64).to_le_bytes());
+            buf.extend_from_slice(data);
         }
-        Ok(bytes)
+        buf.extend_from_slice(&(self.sections.len() as u64).to_le_bytes());
+        write_atomic(path, &buf)?;
+        Ok(buf.len() as u64)
     }
+}
+
+/// Write `bytes` to `path` atomically: `path.tmp`, fsync, rename, fsync the folder; a crash leaves
+/// either the old file or the new one.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    let tmp = path.with_extension("tmp");
+    let write = || -> Result<()> {
+        let mut f = File::create(&tmp)?;
+        f.write_all(bytes)?;
+        f.sync_all()?;
+        Ok(())
+    };
+    write().with_context(|| format!("writing {}", tmp.display()))?;
+    std::fs::rename(&tmp, path)
+        .with_context(|| format!("renaming {} to {}", tmp.display(), path.display()))?;
+    if let Some(dir) = path.parent()
+        && let Ok(d) = File::open(dir)
+    {
+        let _ = d.sync_all();
+    }
+    Ok(())
 }
 
 /// A loaded checkpoint: its sections by name.

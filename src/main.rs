@@ -100,6 +100,51 @@ enum Cmd {
         #[command(subcommand)]
         what: BenchCmd,
     },
+    /// Run an experiment grid (configs x axes x seeds) into OUT/<grid name>/<run id>/, J runs at a
+    /// time; finished runs are skipped, interrupted ones resume from their checkpoints. With
+    /// --emit slurm, write an sbatch array script instead (one array task per run).
+    Sweep {
+        /// Grid file, e.g. configs/quick/grid.toml
+        grid: PathBuf,
+        /// Seeds, e.g. 0,1,2 or 0-4
+        #[arg(long, default_value = "0")]
+        seeds: String,
+        /// Runs at a time (local runs)
+        #[arg(long, default_value_t = 1)]
+        jobs: usize,
+        #[arg(long, default_value = "runs")]
+        out: PathBuf,
+        /// Write OUT/<grid name>/sweep.sbatch for Slurm instead of running
+        #[arg(long, value_enum)]
+        emit: Option<EmitArg>,
+        /// CPUs per Slurm array task
+        #[arg(long, default_value_t = 2)]
+        slurm_cpus: usize,
+        /// Time limit per Slurm array task ([days-]hours:minutes:seconds)
+        #[arg(long, default_value = "48:00:00")]
+        slurm_time: String,
+        /// Run only this run (its index in runs.tsv, as a Slurm array task does, or its id) in this
+        /// process
+        #[arg(long, conflicts_with = "emit")]
+        only: Option<String>,
+        /// List the runs and their state, run nothing
+        #[arg(long, conflicts_with_all = ["emit", "only"])]
+        list: bool,
+    },
+    /// Figures (PNG) and tables (Markdown, CSV) from run directories: learning curves, the
+    /// convergence table, ablations, detector traces, priority histograms, time per step.
+    Report {
+        /// Run directories, or folders holding them (searched recursively)
+        #[arg(required = true)]
+        runs: Vec<PathBuf>,
+        #[arg(long, default_value = "report")]
+        out: PathBuf,
+    },
+}
+
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum EmitArg {
+    Slurm,
 }
 
 /// `collect`'s arguments: the config and the options it shares with `train`.
@@ -364,6 +409,60 @@ fn run(cli: Cli) -> Result<ExitCode> {
                     "ms_per_score": 1e3 * secs / points.len().max(1) as f64,
                 })
             );
+        }
+        Cmd::Sweep {
+            grid,
+            seeds,
+            jobs,
+            out,
+            emit,
+            slurm_cpus,
+            slurm_time,
+            only,
+            list,
+        } => {
+            use deer::experiments::{grid::Grid, grid::parse_seeds, sweep};
+            let grid = Grid::load(&grid, &parse_seeds(&seeds)?)?;
+            if list {
+                for (i, r) in grid.runs.iter().enumerate() {
+                    let st = sweep::state(&sweep::run_dir(&out, &grid, r), r)?;
+                    println!("{i}\t{}\t{st:?}", r.id);
+                }
+                return Ok(ExitCode::SUCCESS);
+            }
+            if let Some(EmitArg::Slurm) = emit {
+                let path = sweep::slurm_script(&grid, &seeds, &out, slurm_cpus, &slurm_time)?;
+                eprintln!("{} runs; submit with: sbatch {}", grid.runs.len(), path.display());
+                println!("{}", path.display());
+                return Ok(ExitCode::SUCCESS);
+            }
+            deer::train::run::install_interrupt_handler();
+            if let Some(only) = only {
+                let spec = sweep::find(&grid, &only)?;
+                let (_, interrupted) = sweep::run_one(&out, &grid, spec)?;
+                return Ok(if interrupted { ExitCode::from(130) } else { ExitCode::SUCCESS });
+            }
+            let s = sweep::sweep_local(&grid, &seeds, &out, jobs)?;
+            println!(
+                "{}",
+                serde_json::to_string_pretty(&serde_json::json!({
+                    "grid": grid.name,
+                    "runs": grid.runs.len(),
+                    "skipped_finished": s.skipped.len(),
+                    "finished": s.finished,
+                    "resumed_and_finished": s.resumed,
+                    "failed": s.failed.iter().map(|(id, why)| format!("{id}: {why}")).collect::<Vec<_>>(),
+                    "interrupted": s.interrupted,
+                }))?
+            );
+            if !s.failed.is_empty() {
+                anyhow::bail!("{} of {} runs failed (their logs are next to their run directories)", s.failed.len(), grid.runs.len());
+            }
+            return Ok(if s.interrupted { ExitCode::from(130) } else { ExitCode::SUCCESS });
+        }
+        Cmd::Report { runs, out } => {
+            let r = deer::report::report(&runs, &out)?;
+            println!("{}", serde_json::to_string_pretty(&r)?);
         }
         Cmd::Bench { what } => {
             let r = match what {

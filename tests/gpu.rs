@@ -545,3 +545,20 @@ fn bench_priorities_prints_its_figures_and_refuses_bad_input() {
         "{e}"
     );
 }
+
+#[test]
+fn a_buffer_over_the_binding_limit_is_split_into_chunks() {
+    let Some(mut ctx) = context() else { return };
+    // pretend the adapter binds at most 40 KiB per storage buffer: Hopper rows are 29 floats, so
+    // 353 rows per chunk and 3 chunks for 1000 rows
+    ctx.limits.max_storage_buffer_binding_size = 40 * 1024;
+    let s = Task::Hopper.spec();
+    let n = nets(4, s.obs_dim, s.act_dim, &[64, 64], true, true);
+    let data = Data::new(4, 1000, s.obs_dim, s.act_dim, 0);
+    let rule = PriorityParams {
+        boundary: Some(600),
+        ..TD_ONLY
+    };
+    let g = check(ctx, "40 KiB bindings", &n, &data, 1000, &rule, GpuSweepOptions::default());
+    assert_eq!(g.chunks(), 3);
+}

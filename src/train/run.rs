@@ -30,22 +30,32 @@ pub const CHECKPOINT: &str = "checkpoint.bin";
 
 static INTERRUPTED: AtomicBool = AtomicBool::new(false);
 
-extern "C" fn on_sigint(_: libc::c_int) {
+extern "C" fn on_sigint(sig: libc::c_int) {
     INTERRUPTED.store(true, Ordering::SeqCst);
-    // a second Ctrl-C kills at once
+    // a second signal kills at once
     // SAFETY: signal() is async-signal-safe.
     unsafe {
-        libc::signal(libc::SIGINT, libc::SIG_DFL);
+        libc::signal(sig, libc::SIG_DFL);
     }
 }
 
-/// Make Ctrl-C (SIGINT) stop training at the end of the current step with a checkpoint.
+/// Make Ctrl-C (SIGINT) and SIGTERM (what Slurm sends before preempting or requeueing a job) stop
+/// training at the end of the current step with a checkpoint.
 pub fn install_interrupt_handler() {
     // SAFETY: the handler only stores an atomic and resets the disposition.
     unsafe {
         libc::signal(libc::SIGINT, on_sigint as *const () as libc::sighandler_t);
+        libc::signal(libc::SIGTERM, on_sigint as *const () as libc::sighandler_t);
     }
 }
+
+/// Whether SIGINT or SIGTERM has arrived since the handler was installed.
+pub fn interrupted() -> bool {
+    INTERRUPTED.load(Ordering::SeqCst)
+}
+
+/// The summary a finished (or interrupted) run writes into its directory.
+pub const SUMMARY: &str = "summary.json";
 
 /// What a training call ends with.
 pub struct Outcome {
@@ -652,9 +662,7 @@ impl Trainer {
                 self.dir.display()
             );
         }
-        Ok(Outcome {
-            interrupted,
-            summary: json!({
+        let summary = json!({
                 "run_dir": self.dir.display().to_string(),
                 "task": cfg.env.task.name(),
                 "algo": cfg.agent.algo.name(),
@@ -662,6 +670,8 @@ impl Trainer {
                 "device": self.device_kind,
                 "priority_sweeps": self.deer.as_ref().map(|_| self.sweep_backend.clone()),
                 "env_steps": step,
+                "total_steps": cfg.total_steps,
+                "segment_env_steps": step - start_step,
                 "grad_steps": self.c.grad_steps,
                 "episodes": self.c.episodes,
                 "mean_return_last_20": self.mean_return(),
@@ -679,7 +689,14 @@ impl Trainer {
                     "deer_sweeps": timers.sweep.as_secs_f64(),
                 },
                 "change_points": self.deer.as_ref().map(|d| d.changes.clone()),
-            }),
+        });
+        crate::checkpoint::write_atomic(
+            &self.dir.join(SUMMARY),
+            serde_json::to_string_pretty(&summary)?.as_bytes(),
+        )?;
+        Ok(Outcome {
+            interrupted,
+            summary,
         })
     }
 }
@@ -748,13 +765,21 @@ fn record_device(dir: &Path, chosen: &device::Chosen, sweeps: &SweepBackend) -> 
 
 /// Train from a config into a new run directory under `out`.
 pub fn train(cfg: &Config, out: &Path) -> Result<Outcome> {
-    let chosen = device::choose(cfg.train.device)?;
-    eprintln!("device: {} ({})", chosen.kind, chosen.reason);
     let dir = crate::collect::make_run_dir(
         out,
         cfg,
         &format!("{}__{}", cfg.agent.algo.name(), cfg.replay.sampler.name()),
     )?;
+    train_in(cfg, &dir)
+}
+
+/// Train from a config into the given (new or empty) run directory.
+pub fn train_in(cfg: &Config, dir: &Path) -> Result<Outcome> {
+    let chosen = device::choose(cfg.train.device)?;
+    eprintln!("device: {} ({})", chosen.kind, chosen.reason);
+    std::fs::create_dir_all(dir).with_context(|| format!("creating run directory {}", dir.display()))?;
+    std::fs::write(dir.join("config.toml"), cfg.to_toml())?;
+    let dir = dir.to_path_buf();
     let sweeps = SweepBackend::choose(cfg)?;
     record_device(&dir, &chosen, &sweeps)?;
     let logs = Logs::open(&dir, cfg, None)?;

@@ -1,0 +1,268 @@
+//! `deer sweep`: run a grid's runs into `OUT/<grid name>/<run id>/`, J at a time as child
+//! processes (`deer sweep ... --only I`, the same command a Slurm array task runs), skipping finished
+//! runs and resuming interrupted ones from their checkpoints.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::Duration;
+
+use anyhow::{Context, Result, bail};
+
+use super::grid::{Grid, RunSpec};
+use crate::train::run::{CHECKPOINT, SUMMARY};
+
+/// Where a run stands on disk.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum RunState {
+    /// summary.json says it reached total_steps without interruption.
+    Done,
+    /// A checkpoint to continue from.
+    Resumable,
+    /// Nothing usable (no directory, or one without a checkpoint).
+    Fresh,
+}
+
+pub fn run_dir(out: &Path, grid: &Grid, spec: &RunSpec) -> PathBuf {
+    out.join(&grid.name).join(&spec.id)
+}
+
+/// Read a run directory's state, refusing one that holds another experiment.
+pub fn state(dir: &Path, spec: &RunSpec) -> Result<RunState> {
+    let cfg_path = dir.join("config.toml");
+    if let Ok(text) = std::fs::read_to_string(&cfg_path) {
+        let stored = crate::config::Config::parse(&text, &[])
+            .with_context(|| format!("run {}: {}", spec.id, cfg_path.display()))?;
+        if !stored.same_experiment(&spec.config) {
+            bail!(
+                "run {}: {} holds another experiment than the grid now describes (env, agent, replay or \
+                 seed differ); move it away or rename the grid",
+                spec.id,
+                dir.display()
+            );
+        }
+    }
+    if let Ok(text) = std::fs::read_to_string(dir.join(SUMMARY))
+        && let Ok(s) = serde_json::from_str::<serde_json::Value>(&text)
+        && s["interrupted"] == false
+        && s["env_steps"].as_u64().is_some_and(|n| n >= spec.config.total_steps)
+    {
+        return Ok(RunState::Done);
+    }
+    Ok(if dir.join(CHECKPOINT).is_file() {
+        RunState::Resumable
+    } else {
+        RunState::Fresh
+    })
+}
+
+/// Run one grid run in this process: skip it if done, resume it if it has a checkpoint, else start
+/// it afresh (clearing a directory left without one). Returns the state it was found in.
+pub fn run_one(out: &Path, grid: &Grid, spec: &RunSpec) -> Result<(RunState, bool)> {
+    let dir = run_dir(out, grid, spec);
+    let st = state(&dir, spec)?;
+    let outcome = match st {
+        RunState::Done => {
+            eprintln!("{}: finished already, skipped", spec.id);
+            return Ok((st, false));
+        }
+        RunState::Resumable => {
+            eprintln!("{}: resuming from {}", spec.id, dir.join(CHECKPOINT).display());
+            let total = format!("total_steps={}", spec.config.total_steps);
+            crate::train::run::resume(&dir, &[total], None, None)?
+        }
+        RunState::Fresh => {
+            if dir.exists() {
+                std::fs::remove_dir_all(&dir)
+                    .with_context(|| format!("clearing {} (no checkpoint in it)", dir.display()))?;
+            }
+            crate::train::run::train_in(&spec.config, &dir)?
+        }
+    };
+    Ok((st, outcome.interrupted))
+}
+
+/// Pick a run by index (a Slurm array task id) or by id.
+pub fn find<'g>(grid: &'g Grid, only: &str) -> Result<&'g RunSpec> {
+    if let Ok(i) = only.parse::<usize>() {
+        return grid.runs.get(i).with_context(|| {
+            format!("--only {i}: the grid has {} runs (0-{})", grid.runs.len(), grid.runs.len().saturating_sub(1))
+        });
+    }
+    grid.runs.iter().find(|r| r.id == only).with_context(|| {
+        format!("--only {only:?}: no such run in grid {} (ids look like {})", grid.name, grid.runs[0].id)
+    })
+}
+
+/// Write `OUT/<name>/runs.tsv`: index, id, state (for people and for the Slurm array).
+fn write_manifest(out: &Path, grid: &Grid) -> Result<()> {
+    let dir = out.join(&grid.name);
+    std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+    let mut text = String::from("index\trun\n");
+    for (i, r) in grid.runs.iter().enumerate() {
+        text.push_str(&format!("{i}\t{}\n", r.id));
+    }
+    crate::checkpoint::write_atomic(&dir.join("runs.tsv"), text.as_bytes())
+}
+
+/// What a local sweep did.
+#[derive(Debug, Default)]
+pub struct SweepSummary {
+    pub skipped: Vec<String>,
+    pub finished: Vec<String>,
+    pub resumed: Vec<String>,
+    pub failed: Vec<(String, String)>,
+    pub interrupted: bool,
+}
+
+/// Run every unfinished run of the grid, `jobs` at a time, each as `deer sweep GRID --seeds S --out
+/// OUT --only I` with its output appended to `<run dir>/sweep.log`.
+pub fn sweep_local(grid: &Grid, seeds: &str, out: &Path, jobs: usize) -> Result<SweepSummary> {
+    if jobs == 0 {
+        bail!("--jobs must be at least 1");
+    }
+    write_manifest(out, grid)?;
+    let exe = std::env::current_exe().context("finding the deer executable")?;
+    let mut summary = SweepSummary::default();
+    let mut pending = Vec::new();
+    for (i, spec) in grid.runs.iter().enumerate() {
+        match state(&run_dir(out, grid, spec), spec)? {
+            RunState::Done => summary.skipped.push(spec.id.clone()),
+            st => pending.push((i, spec, st)),
+        }
+    }
+    eprintln!(
+        "sweep {}: {} runs, {} finished already, {} to run ({} to resume), {} at a time",
+        grid.name,
+        grid.runs.len(),
+        summary.skipped.len(),
+        pending.len(),
+        pending.iter().filter(|p| p.2 == RunState::Resumable).count(),
+        jobs
+    );
+    let bar = indicatif::ProgressBar::new(pending.len() as u64);
+    if std::io::IsTerminal::is_terminal(&std::io::stderr()) {
+        bar.set_style(
+            indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} runs  {elapsed_precise}  {msg}")
+                .expect("static template"),
+        );
+    } else {
+        bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+    }
+    let mut queue = pending.into_iter();
+    let mut running: Vec<(Child, &RunSpec, RunState)> = Vec::new();
+    loop {
+        while running.len() < jobs && !crate::train::run::interrupted() {
+            let Some((i, spec, st)) = queue.next() else { break };
+            std::fs::create_dir_all(out.join(&grid.name))?;
+            let log_path = out.join(&grid.name).join(format!("{}.log", spec.id));
+            let log = std::fs::OpenOptions::new()
+                .create(true)
+                .append(true)
+                .open(&log_path)
+                .with_context(|| format!("opening {}", log_path.display()))?;
+            let child = Command::new(&exe)
+                .arg("sweep")
+                .arg(&grid.path)
+                .args(["--seeds", seeds])
+                .arg("--out")
+                .arg(out)
+                .args(["--only", &i.to_string()])
+                .stdin(Stdio::null())
+                .stdout(log.try_clone()?)
+                .stderr(log)
+                .spawn()
+                .with_context(|| format!("starting run {}", spec.id))?;
+            eprintln!("{}: started ({}; log {})", spec.id, if st == RunState::Resumable { "resume" } else { "new" }, log_path.display());
+            running.push((child, spec, st));
+        }
+        if running.is_empty() {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(200));
+        if crate::train::run::interrupted() && !summary.interrupted {
+            summary.interrupted = true;
+            // children started from a terminal got the Ctrl-C themselves; a SIGTERM to this process
+            // (Slurm, kill) is passed on so that each writes its checkpoint
+            for (c, _, _) in &running {
+                // SAFETY: kill() with a child's pid.
+                unsafe {
+                    libc::kill(c.id() as libc::pid_t, libc::SIGTERM);
+                }
+            }
+            eprintln!("sweep: interrupted; waiting for {} runs to checkpoint", running.len());
+        }
+        let mut still = Vec::new();
+        for (mut c, spec, st) in running {
+            match c.try_wait()? {
+                None => still.push((c, spec, st)),
+                Some(status) => {
+                    bar.inc(1);
+                    bar.set_message(spec.id.clone());
+                    match status.code() {
+                        Some(0) if st == RunState::Resumable => summary.resumed.push(spec.id.clone()),
+                        Some(0) => summary.finished.push(spec.id.clone()),
+                        Some(130) => summary.interrupted = true,
+                        _ => {
+                            let log = out.join(&grid.name).join(format!("{}.log", spec.id));
+                            eprintln!("{}: FAILED ({status}); see {}", spec.id, log.display());
+                            summary.failed.push((spec.id.clone(), status.to_string()));
+                        }
+                    }
+                }
+            }
+        }
+        running = still;
+    }
+    bar.finish_and_clear();
+    Ok(summary)
+}
+
+/// An sbatch array script: one array task per run (`--only $SLURM_ARRAY_TASK_ID`); a requeued or
+/// restarted task resumes its run from the checkpoint, and Slurm's SIGTERM before the time limit
+/// makes the run write one.
+pub fn slurm_script(grid: &Grid, seeds: &str, out: &Path, cpus: usize, time: &str) -> Result<PathBuf> {
+    if cpus == 0 {
+        bail!("--slurm-cpus must be at least 1");
+    }
+    if time.is_empty() || !time.chars().all(|c| c.is_ascii_digit() || c == ':' || c == '-') {
+        bail!("--slurm-time {time:?}: expected Slurm's [days-]hours:minutes:seconds, e.g. 24:00:00");
+    }
+    write_manifest(out, grid)?;
+    let abs = |p: &Path| -> Result<PathBuf> {
+        std::path::absolute(p).with_context(|| format!("making {} absolute", p.display()))
+    };
+    let exe = std::env::current_exe().context("finding the deer executable")?;
+    let (out_abs, grid_abs) = (abs(out)?, abs(&grid.path)?);
+    let dir = out_abs.join(&grid.name);
+    let n = grid.runs.len();
+    let q = |p: &Path| format!("'{}'", p.display().to_string().replace('\'', "'\\''"));
+    let script = format!(
+        "#!/bin/bash\n\
+         # deer sweep {name}: {n} runs (index -> run: runs.tsv). Submit with: sbatch {sb}\n\
+         #SBATCH --job-name=deer-{name}\n\
+         #SBATCH --array=0-{last}\n\
+         #SBATCH --cpus-per-task={cpus}\n\
+         #SBATCH --time={time}\n\
+         #SBATCH --requeue\n\
+         #SBATCH --open-mode=append\n\
+         #SBATCH --output={dir}/slurm-%A_%a.out\n\
+         #SBATCH --signal=B:TERM@120\n\
+         export RAYON_NUM_THREADS=\"${{SLURM_CPUS_PER_TASK:-{cpus}}}\"\n\
+         exec {exe} sweep {grid} --seeds {seeds} --out {out} --only \"$SLURM_ARRAY_TASK_ID\"\n",
+        name = grid.name,
+        sb = dir.join("sweep.sbatch").display(),
+        last = n - 1,
+        dir = dir.display(),
+        exe = q(&exe),
+        grid = q(&grid_abs),
+        out = q(&out_abs),
+    );
+    let path = dir.join("sweep.sbatch");
+    crate::checkpoint::write_atomic(&path, script.as_bytes())?;
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o755))?;
+    }
+    Ok(path)
+}

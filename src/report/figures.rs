@@ -1,0 +1,492 @@
+//! The paper's figures as PNG (plotters): learning curves (Fig. 3), ablations (Fig. 4), the detector's
+//! score trace (Fig. 5), window sizes (Fig. 6) and pre/post-change priority histograms (Fig. 7).
+
+use std::path::Path;
+
+use anyhow::{Context, Result, anyhow, bail};
+use plotters::prelude::*;
+
+use super::tables::label_rank;
+use super::{GroupKey, Groups, RunData, mean_std};
+
+/// Learning-curve resolution: returns are averaged in this many equal bins of env steps.
+pub const BINS: usize = 40;
+
+/// What was drawn: (file, title, note), and what was not, with why.
+#[derive(Debug, Default)]
+pub struct Drawn {
+    pub drawn: Vec<(String, String, String)>,
+    pub not_drawn: Vec<String>,
+}
+
+/// Register a TrueType font for plotters (ab_glyph needs one): `DEER_FONT`, else DejaVu Sans from
+/// Debian's fonts-dejavu-core.
+fn font() -> Result<()> {
+    static DONE: std::sync::OnceLock<std::result::Result<(), String>> = std::sync::OnceLock::new();
+    DONE.get_or_init(|| {
+        let candidates: Vec<std::path::PathBuf> = std::env::var_os("DEER_FONT")
+            .map(Into::into)
+            .into_iter()
+            .chain(
+                [
+                    "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf",
+                    "/usr/share/fonts/TTF/DejaVuSans.ttf",
+                    "/usr/share/fonts/dejavu/DejaVuSans.ttf",
+                ]
+                .map(Into::into),
+            )
+            .collect();
+        let path = candidates.iter().find(|p| p.is_file()).ok_or_else(|| {
+            "no TrueType font for the figures: install Debian's fonts-dejavu-core or set DEER_FONT to a .ttf"
+                .to_string()
+        })?;
+        let bytes = std::fs::read(path).map_err(|e| format!("{}: {e}", path.display()))?;
+        plotters::style::register_font("sans-serif", FontStyle::Normal, Box::leak(bytes.into_boxed_slice()))
+            .map_err(|_| format!("{}: not a usable TrueType font", path.display()))
+    })
+    .clone()
+    .map_err(|e| anyhow!(e))
+}
+
+/// A sampler's colour (the same in every figure); windows of one sampler get lighter shades.
+fn colour(k: &GroupKey) -> RGBColor {
+    const C: [RGBColor; 9] = [
+        RGBColor(120, 120, 120), // uniform
+        RGBColor(31, 119, 180),  // per
+        RGBColor(44, 160, 44),   // cer
+        RGBColor(255, 127, 14),  // la3p
+        RGBColor(214, 39, 40),   // deer
+        RGBColor(148, 103, 189), // deer-no-dw
+        RGBColor(140, 86, 75),   // deer-td-only
+        RGBColor(227, 119, 194), // deer-doe-only
+        RGBColor(23, 190, 207),
+    ];
+    C[label_rank(k).0.min(8)]
+}
+
+/// Colours for a few series of one sampler (window sizes): dark to light.
+fn shade(base: RGBColor, i: usize) -> RGBColor {
+    let f = [0.0, 0.4, 0.65, 0.8][i.min(3)];
+    let mix = |c: u8| (c as f64 + (255.0 - c as f64) * f) as u8;
+    RGBColor(mix(base.0), mix(base.1), mix(base.2))
+}
+
+/// A group's learning curve: per seed, the mean return of the episodes ending in each of `BINS`
+/// equal step bins (an empty bin repeats the previous one); then mean and sample std over seeds.
+/// Points are (bin centre, mean, std).
+pub fn curve(runs: &[RunData], total_steps: u64) -> Vec<(f64, f64, f64)> {
+    let w = total_steps.max(1) as f64 / BINS as f64;
+    let per_seed: Vec<Vec<Option<f64>>> = runs
+        .iter()
+        .map(|r| {
+            let mut sums = vec![(0.0, 0usize); BINS];
+            for &(step, ret) in &r.episodes {
+                let b = ((step as f64 / w) as usize).min(BINS - 1);
+                sums[b].0 += ret;
+                sums[b].1 += 1;
+            }
+            let mut last = None;
+            sums.iter()
+                .map(|&(s, n)| {
+                    if n > 0 {
+                        last = Some(s / n as f64);
+                    }
+                    last
+                })
+                .collect()
+        })
+        .collect();
+    (0..BINS)
+        .filter_map(|b| {
+            let v: Vec<f64> = per_seed.iter().filter_map(|s| s[b]).collect();
+            (!v.is_empty()).then(|| {
+                let (m, s) = mean_std(&v);
+                ((b as f64 + 0.5) * w, m, s)
+            })
+        })
+        .collect()
+}
+
+/// (legend, colour, points (x, mean, std)).
+type Series = Vec<(String, RGBColor, Vec<(f64, f64, f64)>)>;
+
+/// One panel of lines with optional bands, vertical change lines and an optional horizontal line.
+struct Panel {
+    title: String,
+    x_max: f64,
+    y_desc: String,
+    series: Series,
+    /// Dashed red: the physics changes.
+    changes: Vec<u64>,
+    /// Dotted blue: declared change points.
+    declared: Vec<u64>,
+    /// A dashed black horizontal line (the detector threshold).
+    hline: Option<f64>,
+}
+
+fn panels_png(path: &Path, panels: &[Panel]) -> Result<()> {
+    font()?;
+    let cols = panels.len().clamp(1, 2);
+    let rows = panels.len().div_ceil(cols);
+    let root = BitMapBackend::new(path, (640 * cols as u32, 420 * rows as u32)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| anyhow!("{e:?}"))?;
+    let areas = root.split_evenly((rows, cols));
+    for (p, area) in panels.iter().zip(areas) {
+        let pts = p.series.iter().flat_map(|s| s.2.iter());
+        let (mut lo, mut hi) = pts.fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &(_, m, s)| {
+            (lo.min(m - s), hi.max(m + s))
+        });
+        if let Some(h) = p.hline {
+            (lo, hi) = (lo.min(h), hi.max(h));
+        }
+        if !lo.is_finite() {
+            (lo, hi) = (0.0, 1.0);
+        }
+        let pad = ((hi - lo) * 0.05).max(1e-6);
+        let (lo, hi) = (lo - pad, hi + pad);
+        let mut chart = ChartBuilder::on(&area)
+            .caption(&p.title, ("sans-serif", 18))
+            .margin(10)
+            .x_label_area_size(35)
+            .y_label_area_size(60)
+            .build_cartesian_2d(0.0..p.x_max, lo..hi)
+            .map_err(|e| anyhow!("{e:?}"))?;
+        chart
+            .configure_mesh()
+            .x_desc("env steps")
+            .y_desc(&p.y_desc)
+            .x_labels(6)
+            .x_label_formatter(&|x| {
+                if *x >= 1e6 {
+                    format!("{:.1}M", x / 1e6)
+                } else if *x >= 1e3 {
+                    format!("{:.0}k", x / 1e3)
+                } else {
+                    format!("{x:.0}")
+                }
+            })
+            .label_style(("sans-serif", 13))
+            .draw()
+            .map_err(|e| anyhow!("{e:?}"))?;
+        for (label, c, pts) in &p.series {
+            let c = *c;
+            if pts.iter().any(|p| p.2 > 0.0) {
+                let band: Vec<(f64, f64)> = pts
+                    .iter()
+                    .map(|p| (p.0, p.1 + p.2))
+                    .chain(pts.iter().rev().map(|p| (p.0, p.1 - p.2)))
+                    .collect();
+                chart
+                    .draw_series(std::iter::once(Polygon::new(band, c.mix(0.15).filled())))
+                    .map_err(|e| anyhow!("{e:?}"))?;
+            }
+            chart
+                .draw_series(LineSeries::new(pts.iter().map(|p| (p.0, p.1)), c.stroke_width(2)))
+                .map_err(|e| anyhow!("{e:?}"))?
+                .label(label.as_str())
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
+        }
+        for &s in &p.changes {
+            chart
+                .draw_series(DashedLineSeries::new(
+                    vec![(s as f64, lo), (s as f64, hi)],
+                    6,
+                    4,
+                    RED.stroke_width(1),
+                ))
+                .map_err(|e| anyhow!("{e:?}"))?;
+        }
+        for &s in &p.declared {
+            chart
+                .draw_series(DashedLineSeries::new(
+                    vec![(s as f64, lo), (s as f64, hi)],
+                    2,
+                    3,
+                    BLUE.stroke_width(1),
+                ))
+                .map_err(|e| anyhow!("{e:?}"))?;
+        }
+        if let Some(h) = p.hline {
+            chart
+                .draw_series(DashedLineSeries::new(vec![(0.0, h), (p.x_max, h)], 6, 4, BLACK.stroke_width(1)))
+                .map_err(|e| anyhow!("{e:?}"))?;
+        }
+        if !p.series.is_empty() {
+            chart
+                .configure_series_labels()
+                .position(SeriesLabelPosition::LowerRight)
+                .label_font(("sans-serif", 13))
+                .background_style(WHITE.mix(0.8))
+                .border_style(BLACK)
+                .draw()
+                .map_err(|e| anyhow!("{e:?}"))?;
+        }
+    }
+    root.present().with_context(|| format!("writing {}", path.display()))?;
+    Ok(())
+}
+
+/// Panels of learning curves, one per (task, algo, budget, schedule), for the groups `keep`
+/// accepts; only panels with at least `min_series` of them.
+fn curve_panels(groups: &Groups, keep: &dyn Fn(&GroupKey) -> bool, min_series: usize) -> Vec<Panel> {
+    let show = super::show_window(groups);
+    let mut panels: Vec<(GroupKey, Vec<(&GroupKey, &Vec<RunData>)>)> = Vec::new();
+    for (k, runs) in groups {
+        if !keep(k) {
+            continue;
+        }
+        match panels.iter_mut().find(|(p, _)| *p == k.setting()) {
+            Some(p) => p.1.push((k, runs)),
+            None => panels.push((k.setting(), vec![(k, runs)])),
+        }
+    }
+    panels
+        .into_iter()
+        .filter(|(_, g)| g.len() >= min_series)
+        .map(|(pk, mut g)| {
+            g.sort_by_key(|(k, _)| label_rank(k));
+            let mut series = Vec::new();
+            for (i, (k, runs)) in g.iter().enumerate() {
+                let same = g[..i].iter().filter(|(o, _)| o.sampler == k.sampler).count();
+                series.push((
+                    format!("{} (n={})", k.label(show), runs.len()),
+                    shade(colour(k), same),
+                    curve(runs, k.total_steps),
+                ));
+            }
+            Panel {
+                title: format!("{} / {}", pk.task, pk.algo),
+                x_max: pk.total_steps as f64,
+                y_desc: "episode return".into(),
+                series,
+                changes: pk.change_steps(),
+                declared: Vec::new(),
+                hline: None,
+            }
+        })
+        .collect()
+}
+
+/// Histograms of two samples on one axis (normalised to densities), as a PNG panel per entry.
+fn histograms_png(path: &Path, panels: &[(String, Vec<f64>, Vec<f64>)]) -> Result<()> {
+    font()?;
+    const NB: usize = 30;
+    let cols = panels.len().clamp(1, 2);
+    let rows = panels.len().div_ceil(cols);
+    let root = BitMapBackend::new(path, (640 * cols as u32, 420 * rows as u32)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| anyhow!("{e:?}"))?;
+    for ((title, pre, post), area) in panels.iter().zip(root.split_evenly((rows, cols))) {
+        let all = pre.iter().chain(post);
+        let (lo, hi) = all.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &v| (a.min(v), b.max(v)));
+        let hi = if hi > lo { hi } else { lo + 1.0 };
+        let w = (hi - lo) / NB as f64;
+        let dens = |v: &[f64]| -> Vec<f64> {
+            let mut c = vec![0.0; NB];
+            for &x in v {
+                c[(((x - lo) / w) as usize).min(NB - 1)] += 1.0;
+            }
+            c.iter().map(|n| n / (v.len().max(1) as f64 * w)).collect()
+        };
+        let (dp, dq) = (dens(pre), dens(post));
+        let top = dp.iter().chain(&dq).cloned().fold(0.0, f64::max) * 1.1;
+        let mut chart = ChartBuilder::on(&area)
+            .caption(title, ("sans-serif", 18))
+            .margin(10)
+            .x_label_area_size(35)
+            .y_label_area_size(60)
+            .build_cartesian_2d(lo..hi, 0.0..top.max(1e-9))
+            .map_err(|e| anyhow!("{e:?}"))?;
+        chart
+            .configure_mesh()
+            .x_desc("priority p (before alpha)")
+            .y_desc("density")
+            .label_style(("sans-serif", 13))
+            .draw()
+            .map_err(|e| anyhow!("{e:?}"))?;
+        for (d, c, name, n) in [(&dp, BLUE, "pre-change", pre.len()), (&dq, RED, "post-change", post.len())] {
+            chart
+                .draw_series(d.iter().enumerate().map(|(i, &h)| {
+                    let x0 = lo + i as f64 * w;
+                    Rectangle::new([(x0, 0.0), (x0 + w, h)], c.mix(0.4).filled())
+                }))
+                .map_err(|e| anyhow!("{e:?}"))?
+                .label(format!("{name} (n={n})"))
+                .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 15, y + 5)], c.mix(0.4).filled()));
+        }
+        chart
+            .configure_series_labels()
+            .label_font(("sans-serif", 13))
+            .background_style(WHITE.mix(0.8))
+            .border_style(BLACK)
+            .draw()
+            .map_err(|e| anyhow!("{e:?}"))?;
+    }
+    root.present().with_context(|| format!("writing {}", path.display()))?;
+    Ok(())
+}
+
+/// A priority log's (pre-change, post-change) priorities.
+fn read_priorities(path: &Path) -> Result<(Vec<f64>, Vec<f64>)> {
+    let rows = super::read_csv(path, "slot,inserted_step,phase,pre_change,abs_td,doe,priority")?;
+    let (mut pre, mut post) = (Vec::new(), Vec::new());
+    for (i, r) in rows.iter().enumerate() {
+        let p: f64 = super::num(path, i + 2, "priority", &r[6])?;
+        match r[3].as_str() {
+            "1" => pre.push(p),
+            "0" => post.push(p),
+            v => bail!("{}: line {}: pre_change {v:?} is not 0 or 1", path.display(), i + 2),
+        }
+    }
+    Ok((pre, post))
+}
+
+/// A run's detector trace as a series.
+fn trace(r: &RunData, colour: RGBColor) -> (String, RGBColor, Vec<(f64, f64, f64)>) {
+    (
+        format!("m={}", r.config.replay.deer.detector.window),
+        colour,
+        r.scores.iter().map(|&(s, v)| (s as f64, v, 0.0)).collect(),
+    )
+}
+
+pub fn draw_all(groups: &Groups, out: &Path) -> Result<Drawn> {
+    let mut d = Drawn::default();
+    // with several windows, Fig. 3 and Table 1 use DEER at the default (or the most common) window
+    let main_window = {
+        let mut counts = std::collections::BTreeMap::new();
+        for k in groups.keys().filter(|k| k.sampler == "deer") {
+            *counts.entry(k.window).or_insert(0) += 1;
+        }
+        let default = Some(crate::deer::detector::DetectorConfig::default().window);
+        if counts.contains_key(&default) {
+            default
+        } else {
+            counts.into_iter().max_by_key(|c| c.1).map(|c| c.0).flatten()
+        }
+    };
+    let main = |k: &GroupKey| label_rank(k).0 < 4 || (k.sampler == "deer" && k.window == main_window);
+    let p = curve_panels(groups, &main, 1);
+    if p.is_empty() {
+        d.not_drawn.push("Fig. 3: no runs with the uniform, per, cer, la3p or deer samplers".into());
+    } else {
+        panels_png(&out.join("fig3_learning_curves.png"), &p)?;
+        d.drawn.push((
+            "fig3_learning_curves.png".into(),
+            "Fig. 3: learning curves".into(),
+            format!(
+                "Episode return, mean (line) and sample std (band) over seeds of each seed's mean in {BINS} equal \
+                 step bins; dashed red: the physics change."
+            ),
+        ));
+    }
+    let ablation = |k: &GroupKey| (4..8).contains(&label_rank(k).0) && k.window == main_window;
+    let p = curve_panels(groups, &ablation, 2);
+    if p.is_empty() {
+        d.not_drawn.push("Fig. 4: no task with two or more of deer, deer-no-dw, deer-td-only, deer-doe-only".into());
+    } else {
+        panels_png(&out.join("fig4_ablation.png"), &p)?;
+        d.drawn.push((
+            "fig4_ablation.png".into(),
+            "Fig. 4: ablations".into(),
+            "DEER against its ablations (as Fig. 3).".into(),
+        ));
+    }
+    // Fig. 5: each DEER group's first seed at the main window
+    let mut traces = Vec::new();
+    for (k, runs) in groups {
+        if k.sampler == "deer" && k.window == main_window && !runs[0].scores.is_empty() {
+            let r = &runs[0];
+            traces.push(Panel {
+                title: format!("{} / {} (seed {})", k.task, k.algo, r.seed),
+                x_max: k.total_steps as f64,
+                y_desc: "score S".into(),
+                series: vec![trace(r, colour(k))],
+                changes: k.change_steps(),
+                declared: r.declared.clone(),
+                hline: Some(r.config.replay.deer.detector.threshold),
+            });
+        }
+    }
+    if traces.is_empty() {
+        d.not_drawn.push("Fig. 5: no deer runs with a detector trace".into());
+    } else {
+        panels_png(&out.join("fig5_score_trace.png"), &traces)?;
+        d.drawn.push((
+            "fig5_score_trace.png".into(),
+            "Fig. 5: detector score".into(),
+            "The score S of Eq. 14 at every scoring step; dashed black: the threshold mu; dashed red: the \
+             physics change; dotted blue: declared change points."
+                .into(),
+        ));
+    }
+    // Fig. 6: the deer sampler at several windows, per setting (first seed of each)
+    let mut by_setting: Vec<(GroupKey, Vec<&RunData>)> = Vec::new();
+    for (k, runs) in groups {
+        if k.sampler != "deer" || runs[0].scores.is_empty() {
+            continue;
+        }
+        match by_setting.iter_mut().find(|t| t.0 == k.setting()) {
+            Some(t) => t.1.push(&runs[0]),
+            None => by_setting.push((k.setting(), vec![&runs[0]])),
+        }
+    }
+    let p: Vec<Panel> = by_setting
+        .into_iter()
+        .filter(|t| t.1.len() >= 2)
+        .map(|(pk, mut rs)| {
+            rs.sort_by_key(|r| r.config.replay.deer.detector.window);
+            let base = colour(&GroupKey { sampler: "deer".into(), ..GroupKey::default() });
+            Panel {
+                title: format!("{} / {}", pk.task, pk.algo),
+                x_max: pk.total_steps as f64,
+                y_desc: "score S".into(),
+                series: rs.iter().enumerate().map(|(i, r)| trace(r, shade(base, i))).collect(),
+                changes: pk.change_steps(),
+                declared: Vec::new(),
+                hline: None,
+            }
+        })
+        .collect();
+    if p.is_empty() {
+        d.not_drawn.push("Fig. 6: no task with deer runs at two or more window sizes".into());
+    } else {
+        panels_png(&out.join("fig6_window_traces.png"), &p)?;
+        d.drawn.push((
+            "fig6_window_traces.png".into(),
+            "Fig. 6: window sizes".into(),
+            "The detector score at each window size m (first seed); dashed red: the physics change.".into(),
+        ));
+    }
+    // Fig. 7: the newest priority log with both regimes of each main DEER group's first such seed
+    let mut hists = Vec::new();
+    for (k, runs) in groups {
+        if k.sampler != "deer" || k.window != main_window {
+            continue;
+        }
+        'runs: for r in runs {
+            for (step, path) in r.priority_logs.iter().rev() {
+                let (pre, post) = read_priorities(path)?;
+                if !pre.is_empty() && !post.is_empty() {
+                    hists.push((format!("{} / {} (seed {}, step {step})", k.task, k.algo, r.seed), pre, post));
+                    break 'runs;
+                }
+            }
+        }
+    }
+    if hists.is_empty() {
+        d.not_drawn.push(
+            "Fig. 7: no deer run has a priority log after a declared change point (set replay.deer.priority_log_steps)"
+                .into(),
+        );
+    } else {
+        histograms_png(&out.join("fig7_priority_histograms.png"), &hists)?;
+        d.drawn.push((
+            "fig7_priority_histograms.png".into(),
+            "Fig. 7: priorities before and after the change point".into(),
+            "Every stored transition's priority at the newest log after a declared change point: Eq. 15 for \
+             transitions inserted before the boundary, Eq. 16 after."
+                .into(),
+        ));
+    }
+    Ok(d)
+}

@@ -1,0 +1,326 @@
+//! `deer report RUN_DIRS... --out DIR`: the paper's figures and tables from run directories.
+//!
+//! Runs are read strictly: a run whose config.toml or episodes.csv is missing, unparsable or
+//! truncated, or that has not finished (no summary.json, or an interrupted one), is left out and
+//! named in `skipped.txt` and in report.md, so no table mixes in partial data. Runs are grouped by
+//! task, algorithm, sampler (with DEER's window when it is not the default), budget and physics
+//! schedule; seeds are aggregated (mean and sample standard deviation).
+
+pub mod figures;
+pub mod tables;
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+
+use crate::config::Config;
+use crate::train::run::SUMMARY;
+
+/// One finished run, read back.
+#[derive(Clone, Debug)]
+pub struct RunData {
+    pub dir: PathBuf,
+    pub config: Config,
+    pub seed: u64,
+    /// (global step at the episode's end, return), in file order.
+    pub episodes: Vec<(u64, f64)>,
+    pub summary: serde_json::Value,
+    /// DEER runs: (global step, score) of every detector score.
+    pub scores: Vec<(u64, f64)>,
+    /// DEER runs: the change points declared (global steps).
+    pub declared: Vec<u64>,
+    /// DEER runs: the priority logs, (step, file).
+    pub priority_logs: Vec<(u64, PathBuf)>,
+}
+
+/// What groups runs: everything but the seed.
+#[derive(Clone, Debug, Default, PartialEq, Eq, PartialOrd, Ord)]
+pub struct GroupKey {
+    pub task: String,
+    pub algo: String,
+    pub sampler: String,
+    /// DEER samplers: the detector's window m.
+    pub window: Option<usize>,
+    pub total_steps: u64,
+    /// The physics changes, as text (`at_step:friction:damping;...`).
+    pub schedule: String,
+}
+
+impl GroupKey {
+    pub fn of(c: &Config) -> GroupKey {
+        GroupKey {
+            task: c.env.task.name().to_string(),
+            algo: c.agent.algo.name().to_string(),
+            sampler: c.replay.sampler.name().to_string(),
+            window: c.replay.sampler.deer_variant().map(|_| c.replay.deer.detector.window),
+            total_steps: c.total_steps,
+            schedule: c
+                .env
+                .changes
+                .iter()
+                .map(|ch| format!("{}:{}:{}", ch.at_step, ch.friction_scale, ch.damping_scale))
+                .collect::<Vec<_>>()
+                .join(";"),
+        }
+    }
+
+    /// The column or legend name: the sampler, with `m=<window>` when the report holds DEER runs at
+    /// several windows.
+    pub fn label(&self, show_window: bool) -> String {
+        match self.window {
+            Some(m) if show_window => format!("{} m={m}", self.sampler),
+            _ => self.sampler.clone(),
+        }
+    }
+
+    /// The same key without the sampler (a row of Table 1, a panel of a figure).
+    pub fn setting(&self) -> GroupKey {
+        GroupKey {
+            sampler: String::new(),
+            window: None,
+            ..self.clone()
+        }
+    }
+
+    /// The steps where the physics changes (for the vertical lines).
+    pub fn change_steps(&self) -> Vec<u64> {
+        self.schedule
+            .split(';')
+            .filter_map(|c| c.split(':').next()?.parse().ok())
+            .collect()
+    }
+}
+
+/// Whether DEER runs at more than one window are present (then labels name the window).
+pub fn show_window(groups: &Groups) -> bool {
+    groups
+        .keys()
+        .filter_map(|k| k.window)
+        .collect::<std::collections::BTreeSet<_>>()
+        .len()
+        > 1
+}
+
+/// Runs grouped by everything but the seed, each group's runs sorted by seed.
+pub type Groups = BTreeMap<GroupKey, Vec<RunData>>;
+
+/// Read a CSV with this exact header; every line must have the header's width. A file that does not
+/// end in a newline was cut off mid-write: an error naming the last line.
+fn read_csv(path: &Path, header: &str) -> Result<Vec<Vec<String>>> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("{}: missing or unreadable", path.display()))?;
+    let mut lines = text.lines();
+    let first = lines.next().unwrap_or("");
+    if first != header {
+        bail!("{}: header {first:?}, expected {header:?}", path.display());
+    }
+    if !text.ends_with('\n') {
+        bail!("{}: line {} is incomplete (the file was truncated)", path.display(), text.lines().count());
+    }
+    let width = header.split(',').count();
+    lines
+        .enumerate()
+        .map(|(i, l)| {
+            let f: Vec<String> = l.split(',').map(str::to_string).collect();
+            if f.len() != width {
+                bail!("{}: line {} has {} fields, expected {width}", path.display(), i + 2, f.len());
+            }
+            Ok(f)
+        })
+        .collect()
+}
+
+fn num<T: std::str::FromStr>(path: &Path, line: usize, field: &str, v: &str) -> Result<T> {
+    v.parse()
+        .map_err(|_| anyhow::anyhow!("{}: line {line}: {field} {v:?} is not a number", path.display()))
+}
+
+/// Read one run directory (an error says why it cannot be used).
+pub fn load_run(dir: &Path) -> Result<RunData> {
+    let cfg_path = dir.join("config.toml");
+    let text = std::fs::read_to_string(&cfg_path).with_context(|| format!("{}: missing", cfg_path.display()))?;
+    let config = Config::parse(&text, &[]).with_context(|| format!("{}", cfg_path.display()))?;
+    let sum_path = dir.join(SUMMARY);
+    let summary: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(&sum_path)
+            .with_context(|| format!("{}: missing (the run has not finished)", sum_path.display()))?,
+    )
+    .with_context(|| format!("{}: not JSON", sum_path.display()))?;
+    if summary["interrupted"] != false || summary["env_steps"].as_u64() < Some(config.total_steps) {
+        bail!(
+            "{}: the run stopped at step {} of {} (interrupted; resume it first)",
+            sum_path.display(),
+            summary["env_steps"],
+            config.total_steps
+        );
+    }
+    let ep_path = dir.join("episodes.csv");
+    let mut episodes = Vec::new();
+    for (i, r) in read_csv(&ep_path, "global_step,env_id,return,length,phase")?.iter().enumerate() {
+        episodes.push((num(&ep_path, i + 2, "global_step", &r[0])?, num(&ep_path, i + 2, "return", &r[2])?));
+    }
+    if episodes.is_empty() {
+        bail!("{}: no episodes", ep_path.display());
+    }
+    let (mut scores, mut declared, mut priority_logs) = (Vec::new(), Vec::new(), Vec::new());
+    if config.replay.sampler.deer_variant().is_some() {
+        let p = dir.join("detector.csv");
+        for (i, r) in read_csv(&p, "global_step,stream_t,score,weight,detected,change_step")?.iter().enumerate() {
+            scores.push((num(&p, i + 2, "global_step", &r[0])?, num(&p, i + 2, "score", &r[2])?));
+            if !r[5].is_empty() {
+                declared.push(num(&p, i + 2, "change_step", &r[5])?);
+            }
+        }
+        if let Ok(rd) = std::fs::read_dir(dir.join("priorities")) {
+            for e in rd.flatten() {
+                let name = e.file_name().to_string_lossy().to_string();
+                if let Some(step) = name.strip_prefix("step_").and_then(|s| s.strip_suffix(".csv"))
+                    && let Ok(step) = step.parse()
+                {
+                    priority_logs.push((step, e.path()));
+                }
+            }
+            priority_logs.sort();
+        }
+    }
+    Ok(RunData {
+        dir: dir.to_path_buf(),
+        seed: config.seed,
+        config,
+        episodes,
+        summary,
+        scores,
+        declared,
+        priority_logs,
+    })
+}
+
+/// Every run directory under the given paths (a folder with a config.toml and an episodes.csv or
+/// summary.json is a run; other folders are searched).
+fn find_runs(paths: &[PathBuf]) -> Result<Vec<PathBuf>> {
+    fn walk(p: &Path, out: &mut Vec<PathBuf>, depth: usize) -> Result<()> {
+        let is_run = p.join("config.toml").is_file() && (p.join("episodes.csv").exists() || p.join(SUMMARY).exists());
+        if is_run {
+            out.push(p.to_path_buf());
+            return Ok(());
+        }
+        if depth > 6 {
+            return Ok(());
+        }
+        let mut entries: Vec<PathBuf> = std::fs::read_dir(p)
+            .with_context(|| format!("reading {}", p.display()))?
+            .flatten()
+            .map(|e| e.path())
+            .filter(|p| p.is_dir())
+            .collect();
+        entries.sort();
+        for e in entries {
+            walk(&e, out, depth + 1)?;
+        }
+        Ok(())
+    }
+    let mut out = Vec::new();
+    for p in paths {
+        if !p.is_dir() {
+            bail!("{}: no such directory", p.display());
+        }
+        walk(p, &mut out, 0)?;
+    }
+    out.sort();
+    out.dedup();
+    Ok(out)
+}
+
+/// Load and group runs; the second list is (run dir, why it was skipped).
+pub fn load_groups(paths: &[PathBuf]) -> Result<(Groups, Vec<(PathBuf, String)>)> {
+    let dirs = find_runs(paths)?;
+    if dirs.is_empty() {
+        bail!(
+            "no run directories under {} (a run directory holds config.toml and episodes.csv)",
+            paths.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", ")
+        );
+    }
+    let mut groups = Groups::new();
+    let mut skipped = Vec::new();
+    for d in dirs {
+        match load_run(&d) {
+            Ok(r) => {
+                let g = groups.entry(GroupKey::of(&r.config)).or_default();
+                if let Some(other) = g.iter().find(|o| o.seed == r.seed) {
+                    skipped.push((d, format!("same experiment and seed as {}", other.dir.display())));
+                } else {
+                    g.push(r);
+                }
+            }
+            Err(e) => skipped.push((d, format!("{e:#}"))),
+        }
+    }
+    for g in groups.values_mut() {
+        g.sort_by_key(|r| r.seed);
+    }
+    Ok((groups, skipped))
+}
+
+/// Mean and sample standard deviation (n - 1; 0 for one value).
+pub fn mean_std(v: &[f64]) -> (f64, f64) {
+    let n = v.len() as f64;
+    let m = v.iter().sum::<f64>() / n;
+    let var = if v.len() > 1 {
+        v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (n - 1.0)
+    } else {
+        0.0
+    };
+    (m, var.sqrt())
+}
+
+/// Write the report: figures, tables, report.md and skipped.txt under `out`.
+pub fn report(paths: &[PathBuf], out: &Path) -> Result<serde_json::Value> {
+    let (groups, skipped) = load_groups(paths)?;
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    for (d, why) in &skipped {
+        eprintln!("skipped {}: {why}", d.display());
+    }
+    let t1 = tables::convergence(&groups);
+    let t2 = tables::time_per_step(&groups);
+    tables::write(out, "table1_convergence", &t1)?;
+    tables::write(out, "table2_time_per_step", &t2)?;
+    let drawn = figures::draw_all(&groups, out)?;
+    let mut md = String::from("# deer report\n\n");
+    md.push_str(&format!(
+        "{} runs in {} groups from {}.\n\n",
+        groups.values().map(Vec::len).sum::<usize>(),
+        groups.len(),
+        paths.iter().map(|p| format!("`{}`", p.display())).collect::<Vec<_>>().join(", ")
+    ));
+    md.push_str("## Table 1: average return of the last 100 training episodes (mean +- std over seeds)\n\n");
+    md.push_str(&t1.markdown());
+    md.push_str("\n## Table 2: wall time per env step, ms (mean over seeds)\n\n");
+    md.push_str(&t2.markdown());
+    for (file, title, note) in &drawn.drawn {
+        md.push_str(&format!("\n## {title}\n\n{note}\n\n![{title}]({file})\n"));
+    }
+    if !drawn.not_drawn.is_empty() {
+        md.push_str("\n## Not drawn\n\n");
+        for n in &drawn.not_drawn {
+            md.push_str(&format!("- {n}\n"));
+        }
+    }
+    let mut sk = String::new();
+    if !skipped.is_empty() {
+        md.push_str("\n## Skipped runs\n\n");
+        for (d, why) in &skipped {
+            md.push_str(&format!("- `{}`: {why}\n", d.display()));
+            sk.push_str(&format!("{}\t{why}\n", d.display()));
+        }
+    }
+    std::fs::write(out.join("report.md"), md)?;
+    std::fs::write(out.join("skipped.txt"), sk)?;
+    Ok(serde_json::json!({
+        "out": out.display().to_string(),
+        "runs": groups.values().map(Vec::len).sum::<usize>(),
+        "groups": groups.len(),
+        "figures": drawn.drawn.iter().map(|d| d.0.clone()).collect::<Vec<_>>(),
+        "not_drawn": drawn.not_drawn,
+        "skipped": skipped.iter().map(|(d, why)| format!("{}: {why}", d.display())).collect::<Vec<_>>(),
+    }))
+}

@@ -1,0 +1,183 @@
+//! `deer report` over synthetic run directories: Table 1's numbers against the test's own
+//! computation, Table 2 from the summaries, every figure drawn, and broken runs (missing or truncated
+//! CSV files, unfinished runs) skipped by name and kept out of the tables.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use deer::config::Config;
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("deer-report-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn config(task: &str, algo: &str, sampler: &str, seed: u64, window: usize) -> Config {
+    let text = format!(
+        "seed = {seed}\ntotal_steps = 20000\n[env]\ntask = \"{task}\"\n[[env.changes]]\nat_step = 10000\ndamping_scale = 3.0\n\
+         [agent]\nalgo = \"{algo}\"\n[replay]\nsampler = \"{sampler}\"\n[replay.deer.detector]\nwindow = {window}\n"
+    );
+    Config::parse(&text, &[]).unwrap()
+}
+
+/// A run directory with `n` episodes whose returns follow `ret(k)`, a finished summary, and for DEER
+/// a detector trace and a priority log with both regimes.
+fn write_run(root: &Path, name: &str, cfg: &Config, n: usize, ret: impl Fn(usize) -> f64) -> PathBuf {
+    let dir = root.join(name);
+    std::fs::create_dir_all(&dir).unwrap();
+    std::fs::write(dir.join("config.toml"), cfg.to_toml()).unwrap();
+    let mut ep = String::from("global_step,env_id,return,length,phase\n");
+    for k in 0..n {
+        let step = (k + 1) * 20000 / n;
+        ep.push_str(&format!("{step},0,{},100,{}\n", ret(k), u8::from(step > 10000)));
+    }
+    std::fs::write(dir.join("episodes.csv"), ep).unwrap();
+    let summary = serde_json::json!({
+        "env_steps": 20000, "total_steps": 20000, "segment_env_steps": 20000, "interrupted": false,
+        "wall_s": 40.0,
+        "time_s": {"env": 4.0, "sample_and_priorities": 2.0, "update": 30.0, "deer_detector": 1.0,
+                   "deer_batch_priorities": 0.5, "deer_sweeps": 0.25},
+    });
+    std::fs::write(dir.join("summary.json"), summary.to_string()).unwrap();
+    if cfg.replay.sampler.deer_variant().is_some() {
+        let mut d = String::from("global_step,stream_t,score,weight,detected,change_step\n");
+        for k in 0..200u64 {
+            let step = 2000 + k * 90;
+            let score = if (10_500..11_000).contains(&step) { 0.4 } else { 0.05 };
+            let change = if step == 10_640 { "10140" } else { "" };
+            d.push_str(&format!("{step},{k},{score},0.1,{},{change}\n", u8::from(!change.is_empty())));
+        }
+        std::fs::write(dir.join("detector.csv"), d).unwrap();
+        std::fs::create_dir_all(dir.join("priorities")).unwrap();
+        let mut p = String::from("slot,inserted_step,phase,pre_change,abs_td,doe,priority\n");
+        for k in 0..500 {
+            let pre = k < 300;
+            p.push_str(&format!("{k},{},0,{},0.5,0.1,{}\n", k * 30, u8::from(pre), if pre { 0.9 } else { 0.2 + k as f64 * 1e-3 }));
+        }
+        std::fs::write(dir.join("priorities/step_15000.csv"), p).unwrap();
+    }
+    dir
+}
+
+fn mean_std(v: &[f64]) -> (f64, f64) {
+    let m = v.iter().sum::<f64>() / v.len() as f64;
+    let var = v.iter().map(|x| (x - m) * (x - m)).sum::<f64>() / (v.len() - 1) as f64;
+    (m, var.sqrt())
+}
+
+#[test]
+fn report_tables_match_an_independent_computation_and_skip_broken_runs() {
+    let root = tmp("runs");
+    let out = root.join("report");
+    // returns: seed s, episode k -> 10 k + 100 s (+ 1000 for deer): last 100 of 150 episodes
+    let ret = |s: u64, bonus: f64| move |k: usize| 10.0 * k as f64 + 100.0 * s as f64 + bonus;
+    let mut want = std::collections::BTreeMap::new();
+    for (sampler, bonus) in [("per", 0.0), ("deer", 1000.0), ("deer-td-only", 500.0)] {
+        let mut per_seed = Vec::new();
+        for s in 0..3u64 {
+            let n = 150;
+            write_run(&root, &format!("hopper-{sampler}-s{s}"), &config("hopper-v4", "sac", sampler, s, 500), n, ret(s, bonus));
+            // the test's own figure: the mean of episodes 50..150
+            per_seed.push((50..150).map(|k| ret(s, bonus)(k)).sum::<f64>() / 100.0);
+        }
+        want.insert(sampler.to_string(), mean_std(&per_seed));
+    }
+    // DEER at another window (Fig. 6), one seed
+    write_run(&root, "hopper-deer-m250-s0", &config("hopper-v4", "sac", "deer", 0, 250), 150, ret(0, 0.0));
+    // broken runs: missing episodes.csv, truncated episodes.csv, unfinished, a bad number
+    let bad1 = write_run(&root, "bad-missing", &config("hopper-v4", "sac", "per", 7, 500), 150, ret(7, 0.0));
+    std::fs::remove_file(bad1.join("episodes.csv")).unwrap();
+    let bad2 = write_run(&root, "bad-truncated", &config("hopper-v4", "sac", "per", 8, 500), 150, ret(8, 0.0));
+    let text = std::fs::read_to_string(bad2.join("episodes.csv")).unwrap();
+    std::fs::write(bad2.join("episodes.csv"), &text[..text.len() - 7]).unwrap();
+    let bad3 = write_run(&root, "bad-unfinished", &config("hopper-v4", "sac", "per", 9, 500), 150, ret(9, 0.0));
+    std::fs::write(bad3.join("summary.json"), r#"{"env_steps": 12000, "interrupted": true}"#).unwrap();
+    let bad4 = write_run(&root, "bad-number", &config("hopper-v4", "sac", "per", 10, 500), 150, ret(10, 0.0));
+    let text = std::fs::read_to_string(bad4.join("episodes.csv")).unwrap();
+    let mut lines: Vec<String> = text.lines().map(str::to_string).collect();
+    let mut f: Vec<&str> = lines[5].split(',').collect();
+    f[2] = "abc";
+    lines[5] = f.join(",");
+    std::fs::write(bad4.join("episodes.csv"), lines.join("\n") + "\n").unwrap();
+
+    let o = Command::new(env!("CARGO_BIN_EXE_deer"))
+        .args(["report", root.to_str().unwrap(), "--out", out.to_str().unwrap()])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{err}");
+    let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(j["runs"], 10, "{j}");
+    // every broken run named with its reason
+    let skipped: Vec<String> = j["skipped"].as_array().unwrap().iter().map(|v| v.as_str().unwrap().to_string()).collect();
+    assert_eq!(skipped.len(), 4, "{skipped:?}");
+    for (name, why) in [
+        ("bad-missing", "episodes.csv: missing"),
+        ("bad-truncated", "incomplete (the file was truncated)"),
+        ("bad-unfinished", "stopped at step 12000 of 20000"),
+        ("bad-number", "return \"abc\" is not a number"),
+    ] {
+        assert!(skipped.iter().any(|s| s.contains(name) && s.contains(why)), "{name}: {skipped:?}");
+    }
+    let report_md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(report_md.contains("## Skipped runs") && report_md.contains("bad-truncated"));
+
+    // Table 1 (CSV): the same numbers as computed here; n = 3 (the broken per runs are left out)
+    let csv = std::fs::read_to_string(out.join("table1_convergence.csv")).unwrap();
+    let mut lines = csv.lines();
+    assert_eq!(lines.next().unwrap(), "task,algo,total_steps,changes,sampler,window,seeds,mean,std,per_seed");
+    let mut seen = 0;
+    for l in lines {
+        let f: Vec<&str> = l.split(',').collect();
+        let (sampler, window) = (f[4], f[5]);
+        if sampler == "deer" && window == "250" {
+            assert_eq!(f[6], "1");
+            continue;
+        }
+        let (m, s) = want[sampler];
+        assert_eq!(f[6], "3", "{l}");
+        let (gm, gs): (f64, f64) = (f[7].parse().unwrap(), f[8].parse().unwrap());
+        assert!((gm - m).abs() < 1e-9 && (gs - s).abs() < 1e-9, "{sampler}: {gm} {gs} vs {m} {s}");
+        seen += 1;
+    }
+    assert_eq!(seen, 3);
+    // the Markdown table: DEER (1000 more) is the row's best, in bold, and the window columns are named
+    let md = std::fs::read_to_string(out.join("table1_convergence.md")).unwrap();
+    let (m, s) = want["deer"];
+    assert!(md.contains(&format!("**{m:.1} ± {s:.1} (n=3)**")), "{md}");
+    assert!(md.contains("deer m=250") && md.contains("deer m=500"), "{md}");
+    // Table 2: 30 s of updates over 20000 steps = 1.5 ms per step; DEER's share (1.75 of 40 s)
+    let t2 = std::fs::read_to_string(out.join("table2_time_per_step.md")).unwrap();
+    assert!(t2.contains("| 1.500 |") && t2.contains("4.4 %"), "{t2}");
+    // every figure, as a PNG
+    for f in [
+        "fig3_learning_curves.png",
+        "fig4_ablation.png",
+        "fig5_score_trace.png",
+        "fig6_window_traces.png",
+        "fig7_priority_histograms.png",
+    ] {
+        let b = std::fs::read(out.join(f)).unwrap_or_else(|e| panic!("{f}: {e}"));
+        assert!(b.starts_with(b"\x89PNG") && b.len() > 10_000, "{f}: {} bytes", b.len());
+    }
+    std::fs::remove_dir_all(&root).unwrap();
+}
+
+#[test]
+fn report_with_nothing_usable_is_an_error() {
+    let root = tmp("empty");
+    let o = Command::new(env!("CARGO_BIN_EXE_deer"))
+        .args(["report", root.to_str().unwrap(), "--out", root.join("r").to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("no run directories"));
+    let o = Command::new(env!("CARGO_BIN_EXE_deer"))
+        .args(["report", "/nonexistent/runs"])
+        .output()
+        .unwrap();
+    assert!(String::from_utf8_lossy(&o.stderr).contains("no such directory"));
+    std::fs::remove_dir_all(&root).unwrap();
+}
