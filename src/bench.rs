@@ -295,27 +295,20 @@ impl SweepFixture {
         let env = Env::new(task)?;
         let spec = task.spec();
         let (od, ad) = (spec.obs_dim, spec.act_dim);
-        let agent = Agent::new(
-            &AgentConfig {
-                algo,
-                ..AgentConfig::default()
-            },
-            od,
-            ActionScale::from_bounds(&env.action_bounds()),
-            &burn::prelude::Device::flex(),
-            0,
-        )?;
+        let agent = |seed| {
+            Agent::new(
+                &AgentConfig {
+                    algo,
+                    ..AgentConfig::default()
+                },
+                od,
+                ActionScale::from_bounds(&env.action_bounds()),
+                &burn::prelude::Device::flex(),
+                seed,
+            )
+        };
         // the snapshot: another initialisation's critic, so DoE is not 0
-        let other = Agent::new(
-            &AgentConfig {
-                algo,
-                ..AgentConfig::default()
-            },
-            od,
-            ActionScale::from_bounds(&env.action_bounds()),
-            &burn::prelude::Device::flex(),
-            1,
-        )?;
+        let (agent, other) = (agent(0)?, agent(1)?);
         let snapshot = other.critic();
         let mut rng = Rng::new(0, 5);
         let mut f = |k: usize| -> Vec<f32> { (0..k).map(|_| rng.normal() as f32).collect() };

@@ -73,7 +73,11 @@ impl Writer {
     /// Write to `path` atomically: `path.tmp`, fsync, rename, fsync the folder.
     pub fn save(&self, path: &Path) -> Result<u64> {
         let mut buf = Vec::with_capacity(
-            20 + self.sections.iter().map(|(n, d)| 12 + n.len() + d.len()).sum::<usize>(),
+            20 + self
+                .sections
+                .iter()
+                .map(|(n, d)| 12 + n.len() + d.len())
+                .sum::<usize>(),
         );
         buf.extend_from_slice(MAGIC);
         buf.extend_from_slice(&VERSION.to_le_bytes());

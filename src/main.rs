@@ -104,7 +104,7 @@ enum Cmd {
     /// time; finished runs are skipped, interrupted ones resume from their checkpoints. With
     /// --emit slurm, write an sbatch array script instead (one array task per run).
     Sweep {
-        /// Grid file, e.g. configs/quick/grid.toml
+        /// Grid file, e.g. configs/quick/main.toml
         grid: PathBuf,
         /// Seeds, e.g. 0,1,2 or 0-4
         #[arg(long, default_value = "0")]
@@ -112,6 +112,7 @@ enum Cmd {
         /// Runs at a time (local runs)
         #[arg(long, default_value_t = 1)]
         jobs: usize,
+        /// Parent folder of the grid's folder of run directories
         #[arg(long, default_value = "runs")]
         out: PathBuf,
         /// Write OUT/<grid name>/sweep.sbatch for Slurm instead of running
@@ -137,6 +138,7 @@ enum Cmd {
         /// Run directories, or folders holding them (searched recursively)
         #[arg(required = true)]
         runs: Vec<PathBuf>,
+        /// Folder for the figures, tables and report.md
         #[arg(long, default_value = "report")]
         out: PathBuf,
     },
@@ -440,7 +442,11 @@ fn run(cli: Cli) -> Result<ExitCode> {
             if let Some(only) = only {
                 let spec = sweep::find(&grid, &only)?;
                 let (_, interrupted) = sweep::run_one(&out, &grid, spec)?;
-                return Ok(if interrupted { ExitCode::from(130) } else { ExitCode::SUCCESS });
+                return Ok(if interrupted {
+                    ExitCode::from(130)
+                } else {
+                    ExitCode::SUCCESS
+                });
             }
             let s = sweep::sweep_local(&grid, &seeds, &out, jobs)?;
             println!(
@@ -456,9 +462,17 @@ fn run(cli: Cli) -> Result<ExitCode> {
                 }))?
             );
             if !s.failed.is_empty() {
-                anyhow::bail!("{} of {} runs failed (their logs are next to their run directories)", s.failed.len(), grid.runs.len());
+                anyhow::bail!(
+                    "{} of {} runs failed (their logs are next to their run directories)",
+                    s.failed.len(),
+                    grid.runs.len()
+                );
             }
-            return Ok(if s.interrupted { ExitCode::from(130) } else { ExitCode::SUCCESS });
+            return Ok(if s.interrupted {
+                ExitCode::from(130)
+            } else {
+                ExitCode::SUCCESS
+            });
         }
         Cmd::Report { runs, out } => {
             let r = deer::report::report(&runs, &out)?;

@@ -559,6 +559,14 @@ fn a_buffer_over_the_binding_limit_is_split_into_chunks() {
         boundary: Some(600),
         ..TD_ONLY
     };
-    let g = check(ctx, "40 KiB bindings", &n, &data, 1000, &rule, GpuSweepOptions::default());
+    let g = check(
+        ctx,
+        "40 KiB bindings",
+        &n,
+        &data,
+        1000,
+        &rule,
+        GpuSweepOptions::default(),
+    );
     assert_eq!(g.chunks(), 3);
 }

@@ -45,16 +45,28 @@ fn write_run(root: &Path, name: &str, cfg: &Config, n: usize, ret: impl Fn(usize
         let mut d = String::from("global_step,stream_t,score,weight,detected,change_step\n");
         for k in 0..200u64 {
             let step = 2000 + k * 90;
-            let score = if (10_500..11_000).contains(&step) { 0.4 } else { 0.05 };
+            let score = if (10_500..11_000).contains(&step) {
+                0.4
+            } else {
+                0.05
+            };
             let change = if step == 10_640 { "10140" } else { "" };
-            d.push_str(&format!("{step},{k},{score},0.1,{},{change}\n", u8::from(!change.is_empty())));
+            d.push_str(&format!(
+                "{step},{k},{score},0.1,{},{change}\n",
+                u8::from(!change.is_empty())
+            ));
         }
         std::fs::write(dir.join("detector.csv"), d).unwrap();
         std::fs::create_dir_all(dir.join("priorities")).unwrap();
         let mut p = String::from("slot,inserted_step,phase,pre_change,abs_td,doe,priority\n");
         for k in 0..500 {
             let pre = k < 300;
-            p.push_str(&format!("{k},{},0,{},0.5,0.1,{}\n", k * 30, u8::from(pre), if pre { 0.9 } else { 0.2 + k as f64 * 1e-3 }));
+            p.push_str(&format!(
+                "{k},{},0,{},0.5,0.1,{}\n",
+                k * 30,
+                u8::from(pre),
+                if pre { 0.9 } else { 0.2 + k as f64 * 1e-3 }
+            ));
         }
         std::fs::write(dir.join("priorities/step_15000.csv"), p).unwrap();
     }
@@ -78,23 +90,63 @@ fn report_tables_match_an_independent_computation_and_skip_broken_runs() {
         let mut per_seed = Vec::new();
         for s in 0..3u64 {
             let n = 150;
-            write_run(&root, &format!("hopper-{sampler}-s{s}"), &config("hopper-v4", "sac", sampler, s, 500), n, ret(s, bonus));
+            write_run(
+                &root,
+                &format!("hopper-{sampler}-s{s}"),
+                &config("hopper-v4", "sac", sampler, s, 500),
+                n,
+                ret(s, bonus),
+            );
             // the test's own figure: the mean of episodes 50..150
             per_seed.push((50..150).map(|k| ret(s, bonus)(k)).sum::<f64>() / 100.0);
         }
         want.insert(sampler.to_string(), mean_std(&per_seed));
     }
     // DEER at another window (Fig. 6), one seed
-    write_run(&root, "hopper-deer-m250-s0", &config("hopper-v4", "sac", "deer", 0, 250), 150, ret(0, 0.0));
+    write_run(
+        &root,
+        "hopper-deer-m250-s0",
+        &config("hopper-v4", "sac", "deer", 0, 250),
+        150,
+        ret(0, 0.0),
+    );
     // broken runs: missing episodes.csv, truncated episodes.csv, unfinished, a bad number
-    let bad1 = write_run(&root, "bad-missing", &config("hopper-v4", "sac", "per", 7, 500), 150, ret(7, 0.0));
+    let bad1 = write_run(
+        &root,
+        "bad-missing",
+        &config("hopper-v4", "sac", "per", 7, 500),
+        150,
+        ret(7, 0.0),
+    );
     std::fs::remove_file(bad1.join("episodes.csv")).unwrap();
-    let bad2 = write_run(&root, "bad-truncated", &config("hopper-v4", "sac", "per", 8, 500), 150, ret(8, 0.0));
+    let bad2 = write_run(
+        &root,
+        "bad-truncated",
+        &config("hopper-v4", "sac", "per", 8, 500),
+        150,
+        ret(8, 0.0),
+    );
     let text = std::fs::read_to_string(bad2.join("episodes.csv")).unwrap();
     std::fs::write(bad2.join("episodes.csv"), &text[..text.len() - 7]).unwrap();
-    let bad3 = write_run(&root, "bad-unfinished", &config("hopper-v4", "sac", "per", 9, 500), 150, ret(9, 0.0));
-    std::fs::write(bad3.join("summary.json"), r#"{"env_steps": 12000, "interrupted": true}"#).unwrap();
-    let bad4 = write_run(&root, "bad-number", &config("hopper-v4", "sac", "per", 10, 500), 150, ret(10, 0.0));
+    let bad3 = write_run(
+        &root,
+        "bad-unfinished",
+        &config("hopper-v4", "sac", "per", 9, 500),
+        150,
+        ret(9, 0.0),
+    );
+    std::fs::write(
+        bad3.join("summary.json"),
+        r#"{"env_steps": 12000, "interrupted": true}"#,
+    )
+    .unwrap();
+    let bad4 = write_run(
+        &root,
+        "bad-number",
+        &config("hopper-v4", "sac", "per", 10, 500),
+        150,
+        ret(10, 0.0),
+    );
     let text = std::fs::read_to_string(bad4.join("episodes.csv")).unwrap();
     let mut lines: Vec<String> = text.lines().map(str::to_string).collect();
     let mut f: Vec<&str> = lines[5].split(',').collect();
@@ -111,7 +163,12 @@ fn report_tables_match_an_independent_computation_and_skip_broken_runs() {
     let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     assert_eq!(j["runs"], 10, "{j}");
     // every broken run named with its reason
-    let skipped: Vec<String> = j["skipped"].as_array().unwrap().iter().map(|v| v.as_str().unwrap().to_string()).collect();
+    let skipped: Vec<String> = j["skipped"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_str().unwrap().to_string())
+        .collect();
     assert_eq!(skipped.len(), 4, "{skipped:?}");
     for (name, why) in [
         ("bad-missing", "episodes.csv: missing"),
@@ -119,7 +176,10 @@ fn report_tables_match_an_independent_computation_and_skip_broken_runs() {
         ("bad-unfinished", "stopped at step 12000 of 20000"),
         ("bad-number", "return \"abc\" is not a number"),
     ] {
-        assert!(skipped.iter().any(|s| s.contains(name) && s.contains(why)), "{name}: {skipped:?}");
+        assert!(
+            skipped.iter().any(|s| s.contains(name) && s.contains(why)),
+            "{name}: {skipped:?}"
+        );
     }
     let report_md = std::fs::read_to_string(out.join("report.md")).unwrap();
     assert!(report_md.contains("## Skipped runs") && report_md.contains("bad-truncated"));
@@ -127,7 +187,10 @@ fn report_tables_match_an_independent_computation_and_skip_broken_runs() {
     // Table 1 (CSV): the same numbers as computed here; n = 3 (the broken per runs are left out)
     let csv = std::fs::read_to_string(out.join("table1_convergence.csv")).unwrap();
     let mut lines = csv.lines();
-    assert_eq!(lines.next().unwrap(), "task,algo,total_steps,changes,sampler,window,seeds,mean,std,per_seed");
+    assert_eq!(
+        lines.next().unwrap(),
+        "task,algo,total_steps,changes,sampler,window,seeds,mean,std,per_seed"
+    );
     let mut seen = 0;
     for l in lines {
         let f: Vec<&str> = l.split(',').collect();
@@ -139,7 +202,10 @@ fn report_tables_match_an_independent_computation_and_skip_broken_runs() {
         let (m, s) = want[sampler];
         assert_eq!(f[6], "3", "{l}");
         let (gm, gs): (f64, f64) = (f[7].parse().unwrap(), f[8].parse().unwrap());
-        assert!((gm - m).abs() < 1e-9 && (gs - s).abs() < 1e-9, "{sampler}: {gm} {gs} vs {m} {s}");
+        assert!(
+            (gm - m).abs() < 1e-9 && (gs - s).abs() < 1e-9,
+            "{sampler}: {gm} {gs} vs {m} {s}"
+        );
         seen += 1;
     }
     assert_eq!(seen, 3);
@@ -160,7 +226,11 @@ fn report_tables_match_an_independent_computation_and_skip_broken_runs() {
         "fig7_priority_histograms.png",
     ] {
         let b = std::fs::read(out.join(f)).unwrap_or_else(|e| panic!("{f}: {e}"));
-        assert!(b.starts_with(b"\x89PNG") && b.len() > 10_000, "{f}: {} bytes", b.len());
+        assert!(
+            b.starts_with(b"\x89PNG") && b.len() > 10_000,
+            "{f}: {} bytes",
+            b.len()
+        );
     }
     std::fs::remove_dir_all(&root).unwrap();
 }
@@ -169,7 +239,12 @@ fn report_tables_match_an_independent_computation_and_skip_broken_runs() {
 fn report_with_nothing_usable_is_an_error() {
     let root = tmp("empty");
     let o = Command::new(env!("CARGO_BIN_EXE_deer"))
-        .args(["report", root.to_str().unwrap(), "--out", root.join("r").to_str().unwrap()])
+        .args([
+            "report",
+            root.to_str().unwrap(),
+            "--out",
+            root.join("r").to_str().unwrap(),
+        ])
         .output()
         .unwrap();
     assert!(!o.status.success());

@@ -49,7 +49,10 @@ impl Drop for Cluster {
 }
 
 fn start_cluster(dir: &Path) -> Cluster {
-    let host = String::from_utf8(sh("hostname -s", &[]).stdout).unwrap().trim().to_string();
+    let host = String::from_utf8(sh("hostname -s", &[]).stdout)
+        .unwrap()
+        .trim()
+        .to_string();
     for d in ["state", "spool"] {
         std::fs::create_dir_all(dir.join(d)).unwrap();
     }
@@ -82,14 +85,22 @@ fn start_cluster(dir: &Path) -> Cluster {
          fi; munge -n </dev/null | unmunge",
         &[],
     );
-    assert!(munge.status.success(), "munge: {}", String::from_utf8_lossy(&munge.stderr));
+    assert!(
+        munge.status.success(),
+        "munge: {}",
+        String::from_utf8_lossy(&munge.stderr)
+    );
     let cluster = Cluster {
         dir: dir.to_path_buf(),
         conf: conf.clone(),
     };
     for daemon in ["slurmctld", "slurmd"] {
         let o = sh(&format!("/usr/sbin/{daemon} -f '{}'", conf.display()), &[]);
-        assert!(o.status.success(), "{daemon}: {}", String::from_utf8_lossy(&o.stderr));
+        assert!(
+            o.status.success(),
+            "{daemon}: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
     }
     // wait for the node to come up
     let t0 = Instant::now();
@@ -134,17 +145,35 @@ fn slurm_array_runs_the_grid_and_the_report_reads_it() {
     )
     .unwrap();
     let grid = root.join("grid.toml");
-    std::fs::write(&grid, "name = \"slurm\"\nconfigs = [\"hopper.toml\"]\n[axes]\n\"replay.sampler\" = [\"per\", \"deer\"]\n").unwrap();
+    std::fs::write(
+        &grid,
+        "name = \"slurm\"\nconfigs = [\"hopper.toml\"]\n[axes]\n\"replay.sampler\" = [\"per\", \"deer\"]\n",
+    )
+    .unwrap();
     let out = root.join("out");
     let o = Command::new(env!("CARGO_BIN_EXE_deer"))
-        .args(["sweep", grid.to_str().unwrap(), "--seeds", "0", "--out", out.to_str().unwrap()])
+        .args([
+            "sweep",
+            grid.to_str().unwrap(),
+            "--seeds",
+            "0",
+            "--out",
+            out.to_str().unwrap(),
+        ])
         .args(["--emit", "slurm", "--slurm-cpus", "1", "--slurm-time", "0:20:00"])
         .output()
         .unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let script = PathBuf::from(String::from_utf8(o.stdout).unwrap().trim());
-    let o = sh(&format!("sbatch --parsable '{}'", script.display()), &[("SLURM_CONF", &cluster.conf)]);
-    assert!(o.status.success(), "sbatch: {}", String::from_utf8_lossy(&o.stderr));
+    let o = sh(
+        &format!("sbatch --parsable '{}'", script.display()),
+        &[("SLURM_CONF", &cluster.conf)],
+    );
+    assert!(
+        o.status.success(),
+        "sbatch: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
     let job = String::from_utf8(o.stdout).unwrap().trim().to_string();
     let t0 = Instant::now();
     loop {
@@ -152,7 +181,10 @@ fn slurm_array_runs_the_grid_and_the_report_reads_it() {
         if String::from_utf8_lossy(&o.stdout).trim().is_empty() {
             break;
         }
-        assert!(t0.elapsed() < Duration::from_secs(600), "job {job} still queued or running after 10 minutes");
+        assert!(
+            t0.elapsed() < Duration::from_secs(600),
+            "job {job} still queued or running after 10 minutes"
+        );
         std::thread::sleep(Duration::from_secs(1));
     }
     for id in ["hopper__per__s0", "hopper__deer__s0"] {
@@ -163,7 +195,8 @@ fn slurm_array_runs_the_grid_and_the_report_reads_it() {
             .filter(|e| e.file_name().to_string_lossy().starts_with("slurm-"))
             .map(|e| std::fs::read_to_string(e.path()).unwrap_or_default())
             .collect();
-        let text = std::fs::read_to_string(&p).unwrap_or_else(|_| panic!("{id}: no summary.json; job output:\n{logs}"));
+        let text = std::fs::read_to_string(&p)
+            .unwrap_or_else(|_| panic!("{id}: no summary.json; job output:\n{logs}"));
         let s: serde_json::Value = serde_json::from_str(&text).unwrap();
         assert_eq!(s["env_steps"], 600, "{id}");
     }
@@ -175,7 +208,11 @@ fn slurm_array_runs_the_grid_and_the_report_reads_it() {
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     assert_eq!(j["runs"], 2, "{j}");
-    assert!(std::fs::read_to_string(rep.join("table1_convergence.md")).unwrap().contains("hopper-v4 / sac"));
+    assert!(
+        std::fs::read_to_string(rep.join("table1_convergence.md"))
+            .unwrap()
+            .contains("hopper-v4 / sac")
+    );
     drop(cluster);
     std::fs::remove_dir_all(&root).unwrap();
 }

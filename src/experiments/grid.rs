@@ -63,10 +63,17 @@ impl Grid {
             std::fs::read_to_string(path).with_context(|| format!("reading grid {}", path.display()))?;
         let g: GridFile = toml::from_str(&text).with_context(|| format!("grid {}", path.display()))?;
         if g.name.is_empty() || g.name.contains(['/', '\\']) || g.name.starts_with('.') {
-            bail!("grid {}: name = {:?} must be a plain folder name", path.display(), g.name);
+            bail!(
+                "grid {}: name = {:?} must be a plain folder name",
+                path.display(),
+                g.name
+            );
         }
         if g.configs.is_empty() {
-            bail!("grid {}: configs is empty (list at least one base config)", path.display());
+            bail!(
+                "grid {}: configs is empty (list at least one base config)",
+                path.display()
+            );
         }
         if seeds.is_empty() {
             bail!("--seeds: give at least one seed (e.g. --seeds 0,1,2)");
@@ -76,7 +83,10 @@ impl Grid {
                 bail!("grid {}: axis {k:?} has no values", path.display());
             }
             if k == "seed" {
-                bail!("grid {}: seeds come from --seeds, not from an axis", path.display());
+                bail!(
+                    "grid {}: seeds come from --seeds, not from an axis",
+                    path.display()
+                );
             }
         }
         let base_dir = path.parent().unwrap_or(Path::new("."));
@@ -113,7 +123,12 @@ impl Grid {
                     parts.push(format!("s{seed}"));
                     let id = parts.join("__");
                     let config = Config::parse(&text, &sets).with_context(|| {
-                        format!("grid {}: run {id} ({} with {})", path.display(), full.display(), sets.join(" "))
+                        format!(
+                            "grid {}: run {id} ({} with {})",
+                            path.display(),
+                            full.display(),
+                            sets.join(" ")
+                        )
                     })?;
                     runs.push(RunSpec { id, config });
                 }
@@ -122,7 +137,11 @@ impl Grid {
         let mut seen = std::collections::HashSet::new();
         for r in &runs {
             if !seen.insert(r.id.as_str()) {
-                bail!("grid {}: two runs are both named {} (two configs with one file name?)", path.display(), r.id);
+                bail!(
+                    "grid {}: two runs are both named {} (two configs with one file name?)",
+                    path.display(),
+                    r.id
+                );
             }
         }
         Ok(Grid {

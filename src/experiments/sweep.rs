@@ -44,7 +44,9 @@ pub fn state(dir: &Path, spec: &RunSpec) -> Result<RunState> {
     if let Ok(text) = std::fs::read_to_string(dir.join(SUMMARY))
         && let Ok(s) = serde_json::from_str::<serde_json::Value>(&text)
         && s["interrupted"] == false
-        && s["env_steps"].as_u64().is_some_and(|n| n >= spec.config.total_steps)
+        && s["env_steps"]
+            .as_u64()
+            .is_some_and(|n| n >= spec.config.total_steps)
     {
         return Ok(RunState::Done);
     }
@@ -85,11 +87,18 @@ pub fn run_one(out: &Path, grid: &Grid, spec: &RunSpec) -> Result<(RunState, boo
 pub fn find<'g>(grid: &'g Grid, only: &str) -> Result<&'g RunSpec> {
     if let Ok(i) = only.parse::<usize>() {
         return grid.runs.get(i).with_context(|| {
-            format!("--only {i}: the grid has {} runs (0-{})", grid.runs.len(), grid.runs.len().saturating_sub(1))
+            format!(
+                "--only {i}: the grid has {} runs (0-{})",
+                grid.runs.len(),
+                grid.runs.len().saturating_sub(1)
+            )
         });
     }
     grid.runs.iter().find(|r| r.id == only).with_context(|| {
-        format!("--only {only:?}: no such run in grid {} (ids look like {})", grid.name, grid.runs[0].id)
+        format!(
+            "--only {only:?}: no such run in grid {} (ids look like {})",
+            grid.name, grid.runs[0].id
+        )
     })
 }
 
@@ -172,7 +181,16 @@ pub fn sweep_local(grid: &Grid, seeds: &str, out: &Path, jobs: usize) -> Result<
                 .stderr(log)
                 .spawn()
                 .with_context(|| format!("starting run {}", spec.id))?;
-            eprintln!("{}: started ({}; log {})", spec.id, if st == RunState::Resumable { "resume" } else { "new" }, log_path.display());
+            eprintln!(
+                "{}: started ({}; log {})",
+                spec.id,
+                if st == RunState::Resumable {
+                    "resume"
+                } else {
+                    "new"
+                },
+                log_path.display()
+            );
             running.push((child, spec, st));
         }
         if running.is_empty() {
@@ -189,7 +207,10 @@ pub fn sweep_local(grid: &Grid, seeds: &str, out: &Path, jobs: usize) -> Result<
                     libc::kill(c.id() as libc::pid_t, libc::SIGTERM);
                 }
             }
-            eprintln!("sweep: interrupted; waiting for {} runs to checkpoint", running.len());
+            eprintln!(
+                "sweep: interrupted; waiting for {} runs to checkpoint",
+                running.len()
+            );
         }
         let mut still = Vec::new();
         for (mut c, spec, st) in running {

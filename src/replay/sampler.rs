@@ -29,6 +29,18 @@ pub enum SamplerKind {
 }
 
 impl SamplerKind {
+    /// Every sampler: the baselines, DEER, then its ablations (the report's column order).
+    pub const ALL: [SamplerKind; 8] = [
+        SamplerKind::Uniform,
+        SamplerKind::Per,
+        SamplerKind::Cer,
+        SamplerKind::La3p,
+        SamplerKind::Deer,
+        SamplerKind::DeerNoDw,
+        SamplerKind::DeerTdOnly,
+        SamplerKind::DeerDoeOnly,
+    ];
+
     pub fn name(self) -> &'static str {
         match self {
             SamplerKind::Uniform => "uniform",

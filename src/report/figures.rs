@@ -41,8 +41,12 @@ fn font() -> Result<()> {
                 .to_string()
         })?;
         let bytes = std::fs::read(path).map_err(|e| format!("{}: {e}", path.display()))?;
-        plotters::style::register_font("sans-serif", FontStyle::Normal, Box::leak(bytes.into_boxed_slice()))
-            .map_err(|_| format!("{}: not a usable TrueType font", path.display()))
+        plotters::style::register_font(
+            "sans-serif",
+            FontStyle::Normal,
+            Box::leak(bytes.into_boxed_slice()),
+        )
+        .map_err(|_| format!("{}: not a usable TrueType font", path.display()))
     })
     .clone()
     .map_err(|e| anyhow!(e))
@@ -208,7 +212,12 @@ fn panels_png(path: &Path, panels: &[Panel]) -> Result<()> {
         }
         if let Some(h) = p.hline {
             chart
-                .draw_series(DashedLineSeries::new(vec![(0.0, h), (p.x_max, h)], 6, 4, BLACK.stroke_width(1)))
+                .draw_series(DashedLineSeries::new(
+                    vec![(0.0, h), (p.x_max, h)],
+                    6,
+                    4,
+                    BLACK.stroke_width(1),
+                ))
                 .map_err(|e| anyhow!("{e:?}"))?;
         }
         if !p.series.is_empty() {
@@ -222,7 +231,8 @@ fn panels_png(path: &Path, panels: &[Panel]) -> Result<()> {
                 .map_err(|e| anyhow!("{e:?}"))?;
         }
     }
-    root.present().with_context(|| format!("writing {}", path.display()))?;
+    root.present()
+        .with_context(|| format!("writing {}", path.display()))?;
     Ok(())
 }
 
@@ -277,7 +287,9 @@ fn histograms_png(path: &Path, panels: &[(String, Vec<f64>, Vec<f64>)]) -> Resul
     root.fill(&WHITE).map_err(|e| anyhow!("{e:?}"))?;
     for ((title, pre, post), area) in panels.iter().zip(root.split_evenly((rows, cols))) {
         let all = pre.iter().chain(post);
-        let (lo, hi) = all.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &v| (a.min(v), b.max(v)));
+        let (lo, hi) = all.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &v| {
+            (a.min(v), b.max(v))
+        });
         let hi = if hi > lo { hi } else { lo + 1.0 };
         let w = (hi - lo) / NB as f64;
         let dens = |v: &[f64]| -> Vec<f64> {
@@ -303,7 +315,10 @@ fn histograms_png(path: &Path, panels: &[(String, Vec<f64>, Vec<f64>)]) -> Resul
             .label_style(("sans-serif", 13))
             .draw()
             .map_err(|e| anyhow!("{e:?}"))?;
-        for (d, c, name, n) in [(&dp, BLUE, "pre-change", pre.len()), (&dq, RED, "post-change", post.len())] {
+        for (d, c, name, n) in [
+            (&dp, BLUE, "pre-change", pre.len()),
+            (&dq, RED, "post-change", post.len()),
+        ] {
             chart
                 .draw_series(d.iter().enumerate().map(|(i, &h)| {
                     let x0 = lo + i as f64 * w;
@@ -321,7 +336,8 @@ fn histograms_png(path: &Path, panels: &[(String, Vec<f64>, Vec<f64>)]) -> Resul
             .draw()
             .map_err(|e| anyhow!("{e:?}"))?;
     }
-    root.present().with_context(|| format!("writing {}", path.display()))?;
+    root.present()
+        .with_context(|| format!("writing {}", path.display()))?;
     Ok(())
 }
 
@@ -334,7 +350,11 @@ fn read_priorities(path: &Path) -> Result<(Vec<f64>, Vec<f64>)> {
         match r[3].as_str() {
             "1" => pre.push(p),
             "0" => post.push(p),
-            v => bail!("{}: line {}: pre_change {v:?} is not 0 or 1", path.display(), i + 2),
+            v => bail!(
+                "{}: line {}: pre_change {v:?} is not 0 or 1",
+                path.display(),
+                i + 2
+            ),
         }
     }
     Ok((pre, post))
@@ -347,6 +367,27 @@ fn trace(r: &RunData, colour: RGBColor) -> (String, RGBColor, Vec<(f64, f64, f64
         colour,
         r.scores.iter().map(|&(s, v)| (s as f64, v, 0.0)).collect(),
     )
+}
+
+impl Drawn {
+    /// Draw a figure when there is something to draw (`empty` false), else record why not.
+    fn figure(
+        &mut self,
+        empty: bool,
+        why_not: &str,
+        draw: impl FnOnce() -> Result<()>,
+        file: &str,
+        title: &str,
+        note: &str,
+    ) -> Result<()> {
+        if empty {
+            self.not_drawn.push(why_not.into());
+        } else {
+            draw()?;
+            self.drawn.push((file.into(), title.into(), note.into()));
+        }
+        Ok(())
+    }
 }
 
 pub fn draw_all(groups: &Groups, out: &Path) -> Result<Drawn> {
@@ -366,31 +407,17 @@ pub fn draw_all(groups: &Groups, out: &Path) -> Result<Drawn> {
     };
     let main = |k: &GroupKey| label_rank(k).0 < 4 || (k.sampler == "deer" && k.window == main_window);
     let p = curve_panels(groups, &main, 1);
-    if p.is_empty() {
-        d.not_drawn.push("Fig. 3: no runs with the uniform, per, cer, la3p or deer samplers".into());
-    } else {
-        panels_png(&out.join("fig3_learning_curves.png"), &p)?;
-        d.drawn.push((
-            "fig3_learning_curves.png".into(),
-            "Fig. 3: learning curves".into(),
-            format!(
-                "Episode return, mean (line) and sample std (band) over seeds of each seed's mean in {BINS} equal \
-                 step bins; dashed red: the physics change."
-            ),
-        ));
-    }
+    d.figure(p.is_empty(), "Fig. 3: no runs with the uniform, per, cer, la3p or deer samplers", || panels_png(&out.join("fig3_learning_curves.png"), &p), "fig3_learning_curves.png", "Fig. 3: learning curves", &format!("Episode return, mean (line) and sample std (band) over seeds of each seed's mean in {BINS} equal step bins; dashed red: the physics change."))?;
     let ablation = |k: &GroupKey| (4..8).contains(&label_rank(k).0) && k.window == main_window;
     let p = curve_panels(groups, &ablation, 2);
-    if p.is_empty() {
-        d.not_drawn.push("Fig. 4: no task with two or more of deer, deer-no-dw, deer-td-only, deer-doe-only".into());
-    } else {
-        panels_png(&out.join("fig4_ablation.png"), &p)?;
-        d.drawn.push((
-            "fig4_ablation.png".into(),
-            "Fig. 4: ablations".into(),
-            "DEER against its ablations (as Fig. 3).".into(),
-        ));
-    }
+    d.figure(
+        p.is_empty(),
+        "Fig. 4: no task with two or more of deer, deer-no-dw, deer-td-only, deer-doe-only",
+        || panels_png(&out.join("fig4_ablation.png"), &p),
+        "fig4_ablation.png",
+        "Fig. 4: ablations",
+        "DEER against its ablations (as Fig. 3).",
+    )?;
     // Fig. 5: each DEER group's first seed at the main window
     let mut traces = Vec::new();
     for (k, runs) in groups {
@@ -407,18 +434,7 @@ pub fn draw_all(groups: &Groups, out: &Path) -> Result<Drawn> {
             });
         }
     }
-    if traces.is_empty() {
-        d.not_drawn.push("Fig. 5: no deer runs with a detector trace".into());
-    } else {
-        panels_png(&out.join("fig5_score_trace.png"), &traces)?;
-        d.drawn.push((
-            "fig5_score_trace.png".into(),
-            "Fig. 5: detector score".into(),
-            "The score S of Eq. 14 at every scoring step; dashed black: the threshold mu; dashed red: the \
-             physics change; dotted blue: declared change points."
-                .into(),
-        ));
-    }
+    d.figure(traces.is_empty(), "Fig. 5: no deer runs with a detector trace", || panels_png(&out.join("fig5_score_trace.png"), &traces), "fig5_score_trace.png", "Fig. 5: detector score", "The score S of Eq. 14 at every scoring step; dashed black: the threshold mu; dashed red: the physics change; dotted blue: declared change points.")?;
     // Fig. 6: the deer sampler at several windows, per setting (first seed of each)
     let mut by_setting: Vec<(GroupKey, Vec<&RunData>)> = Vec::new();
     for (k, runs) in groups {
@@ -435,28 +451,33 @@ pub fn draw_all(groups: &Groups, out: &Path) -> Result<Drawn> {
         .filter(|t| t.1.len() >= 2)
         .map(|(pk, mut rs)| {
             rs.sort_by_key(|r| r.config.replay.deer.detector.window);
-            let base = colour(&GroupKey { sampler: "deer".into(), ..GroupKey::default() });
+            let base = colour(&GroupKey {
+                sampler: "deer".into(),
+                ..GroupKey::default()
+            });
             Panel {
                 title: format!("{} / {}", pk.task, pk.algo),
                 x_max: pk.total_steps as f64,
                 y_desc: "score S".into(),
-                series: rs.iter().enumerate().map(|(i, r)| trace(r, shade(base, i))).collect(),
+                series: rs
+                    .iter()
+                    .enumerate()
+                    .map(|(i, r)| trace(r, shade(base, i)))
+                    .collect(),
                 changes: pk.change_steps(),
                 declared: Vec::new(),
                 hline: None,
             }
         })
         .collect();
-    if p.is_empty() {
-        d.not_drawn.push("Fig. 6: no task with deer runs at two or more window sizes".into());
-    } else {
-        panels_png(&out.join("fig6_window_traces.png"), &p)?;
-        d.drawn.push((
-            "fig6_window_traces.png".into(),
-            "Fig. 6: window sizes".into(),
-            "The detector score at each window size m (first seed); dashed red: the physics change.".into(),
-        ));
-    }
+    d.figure(
+        p.is_empty(),
+        "Fig. 6: no task with deer runs at two or more window sizes",
+        || panels_png(&out.join("fig6_window_traces.png"), &p),
+        "fig6_window_traces.png",
+        "Fig. 6: window sizes",
+        "The detector score at each window size m (first seed); dashed red: the physics change.",
+    )?;
     // Fig. 7: the newest priority log with both regimes of each main DEER group's first such seed
     let mut hists = Vec::new();
     for (k, runs) in groups {
@@ -467,26 +488,16 @@ pub fn draw_all(groups: &Groups, out: &Path) -> Result<Drawn> {
             for (step, path) in r.priority_logs.iter().rev() {
                 let (pre, post) = read_priorities(path)?;
                 if !pre.is_empty() && !post.is_empty() {
-                    hists.push((format!("{} / {} (seed {}, step {step})", k.task, k.algo, r.seed), pre, post));
+                    hists.push((
+                        format!("{} / {} (seed {}, step {step})", k.task, k.algo, r.seed),
+                        pre,
+                        post,
+                    ));
                     break 'runs;
                 }
             }
         }
     }
-    if hists.is_empty() {
-        d.not_drawn.push(
-            "Fig. 7: no deer run has a priority log after a declared change point (set replay.deer.priority_log_steps)"
-                .into(),
-        );
-    } else {
-        histograms_png(&out.join("fig7_priority_histograms.png"), &hists)?;
-        d.drawn.push((
-            "fig7_priority_histograms.png".into(),
-            "Fig. 7: priorities before and after the change point".into(),
-            "Every stored transition's priority at the newest log after a declared change point: Eq. 15 for \
-             transitions inserted before the boundary, Eq. 16 after."
-                .into(),
-        ));
-    }
+    d.figure(hists.is_empty(), "Fig. 7: no deer run has a priority log after a declared change point (set replay.deer.priority_log_steps)", || histograms_png(&out.join("fig7_priority_histograms.png"), &hists), "fig7_priority_histograms.png", "Fig. 7: priorities before and after the change point", "Every stored transition's priority at the newest log after a declared change point: Eq. 15 for transitions inserted before the boundary, Eq. 16 after.")?;
     Ok(d)
 }

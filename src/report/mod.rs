@@ -53,7 +53,11 @@ impl GroupKey {
             task: c.env.task.name().to_string(),
             algo: c.agent.algo.name().to_string(),
             sampler: c.replay.sampler.name().to_string(),
-            window: c.replay.sampler.deer_variant().map(|_| c.replay.deer.detector.window),
+            window: c
+                .replay
+                .sampler
+                .deer_variant()
+                .map(|_| c.replay.deer.detector.window),
             total_steps: c.total_steps,
             schedule: c
                 .env
@@ -108,14 +112,19 @@ pub type Groups = BTreeMap<GroupKey, Vec<RunData>>;
 /// Read a CSV with this exact header; every line must have the header's width. A file that does not
 /// end in a newline was cut off mid-write: an error naming the last line.
 fn read_csv(path: &Path, header: &str) -> Result<Vec<Vec<String>>> {
-    let text = std::fs::read_to_string(path).with_context(|| format!("{}: missing or unreadable", path.display()))?;
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("{}: missing or unreadable", path.display()))?;
     let mut lines = text.lines();
     let first = lines.next().unwrap_or("");
     if first != header {
         bail!("{}: header {first:?}, expected {header:?}", path.display());
     }
     if !text.ends_with('\n') {
-        bail!("{}: line {} is incomplete (the file was truncated)", path.display(), text.lines().count());
+        bail!(
+            "{}: line {} is incomplete (the file was truncated)",
+            path.display(),
+            text.lines().count()
+        );
     }
     let width = header.split(',').count();
     lines
@@ -123,7 +132,12 @@ fn read_csv(path: &Path, header: &str) -> Result<Vec<Vec<String>>> {
         .map(|(i, l)| {
             let f: Vec<String> = l.split(',').map(str::to_string).collect();
             if f.len() != width {
-                bail!("{}: line {} has {} fields, expected {width}", path.display(), i + 2, f.len());
+                bail!(
+                    "{}: line {} has {} fields, expected {width}",
+                    path.display(),
+                    i + 2,
+                    f.len()
+                );
             }
             Ok(f)
         })
@@ -138,7 +152,8 @@ fn num<T: std::str::FromStr>(path: &Path, line: usize, field: &str, v: &str) -> 
 /// Read one run directory (an error says why it cannot be used).
 pub fn load_run(dir: &Path) -> Result<RunData> {
     let cfg_path = dir.join("config.toml");
-    let text = std::fs::read_to_string(&cfg_path).with_context(|| format!("{}: missing", cfg_path.display()))?;
+    let text =
+        std::fs::read_to_string(&cfg_path).with_context(|| format!("{}: missing", cfg_path.display()))?;
     let config = Config::parse(&text, &[]).with_context(|| format!("{}", cfg_path.display()))?;
     let sum_path = dir.join(SUMMARY);
     let summary: serde_json::Value = serde_json::from_str(
@@ -156,8 +171,14 @@ pub fn load_run(dir: &Path) -> Result<RunData> {
     }
     let ep_path = dir.join("episodes.csv");
     let mut episodes = Vec::new();
-    for (i, r) in read_csv(&ep_path, "global_step,env_id,return,length,phase")?.iter().enumerate() {
-        episodes.push((num(&ep_path, i + 2, "global_step", &r[0])?, num(&ep_path, i + 2, "return", &r[2])?));
+    for (i, r) in read_csv(&ep_path, "global_step,env_id,return,length,phase")?
+        .iter()
+        .enumerate()
+    {
+        episodes.push((
+            num(&ep_path, i + 2, "global_step", &r[0])?,
+            num(&ep_path, i + 2, "return", &r[2])?,
+        ));
     }
     if episodes.is_empty() {
         bail!("{}: no episodes", ep_path.display());
@@ -165,8 +186,14 @@ pub fn load_run(dir: &Path) -> Result<RunData> {
     let (mut scores, mut declared, mut priority_logs) = (Vec::new(), Vec::new(), Vec::new());
     if config.replay.sampler.deer_variant().is_some() {
         let p = dir.join("detector.csv");
-        for (i, r) in read_csv(&p, "global_step,stream_t,score,weight,detected,change_step")?.iter().enumerate() {
-            scores.push((num(&p, i + 2, "global_step", &r[0])?, num(&p, i + 2, "score", &r[2])?));
+        for (i, r) in read_csv(&p, "global_step,stream_t,score,weight,detected,change_step")?
+            .iter()
+            .enumerate()
+        {
+            scores.push((
+                num(&p, i + 2, "global_step", &r[0])?,
+                num(&p, i + 2, "score", &r[2])?,
+            ));
             if !r[5].is_empty() {
                 declared.push(num(&p, i + 2, "change_step", &r[5])?);
             }
@@ -199,7 +226,8 @@ pub fn load_run(dir: &Path) -> Result<RunData> {
 /// summary.json is a run; other folders are searched).
 fn find_runs(paths: &[PathBuf]) -> Result<Vec<PathBuf>> {
     fn walk(p: &Path, out: &mut Vec<PathBuf>, depth: usize) -> Result<()> {
-        let is_run = p.join("config.toml").is_file() && (p.join("episodes.csv").exists() || p.join(SUMMARY).exists());
+        let is_run =
+            p.join("config.toml").is_file() && (p.join("episodes.csv").exists() || p.join(SUMMARY).exists());
         if is_run {
             out.push(p.to_path_buf());
             return Ok(());
@@ -237,7 +265,11 @@ pub fn load_groups(paths: &[PathBuf]) -> Result<(Groups, Vec<(PathBuf, String)>)
     if dirs.is_empty() {
         bail!(
             "no run directories under {} (a run directory holds config.toml and episodes.csv)",
-            paths.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", ")
+            paths
+                .iter()
+                .map(|p| p.display().to_string())
+                .collect::<Vec<_>>()
+                .join(", ")
         );
     }
     let mut groups = Groups::new();
@@ -290,7 +322,11 @@ pub fn report(paths: &[PathBuf], out: &Path) -> Result<serde_json::Value> {
         "{} runs in {} groups from {}.\n\n",
         groups.values().map(Vec::len).sum::<usize>(),
         groups.len(),
-        paths.iter().map(|p| format!("`{}`", p.display())).collect::<Vec<_>>().join(", ")
+        paths
+            .iter()
+            .map(|p| format!("`{}`", p.display()))
+            .collect::<Vec<_>>()
+            .join(", ")
     ));
     md.push_str("## Table 1: average return of the last 100 training episodes (mean +- std over seeds)\n\n");
     md.push_str(&t1.markdown());

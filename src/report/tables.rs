@@ -7,7 +7,6 @@ use anyhow::Result;
 
 use super::{GroupKey, Groups, RunData, mean_std};
 
-
 /// A table: Markdown cells and the CSV rows behind them.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct Table {
@@ -23,7 +22,11 @@ impl Table {
         if self.rows.is_empty() {
             return "(no finished runs)\n".into();
         }
-        let mut s = format!("| {} |\n|{}\n", self.header.join(" | "), "---|".repeat(self.header.len()));
+        let mut s = format!(
+            "| {} |\n|{}\n",
+            self.header.join(" | "),
+            "---|".repeat(self.header.len())
+        );
         for r in &self.rows {
             s.push_str(&format!("| {} |\n", r.join(" | ")));
         }
@@ -47,21 +50,38 @@ pub fn write(out: &Path, name: &str, t: &Table) -> Result<()> {
 
 /// Column order: the baselines, DEER, its ablations (then by window).
 pub fn label_rank(k: &GroupKey) -> (usize, Option<usize>) {
-    let order = ["uniform", "per", "cer", "la3p", "deer", "deer-no-dw", "deer-td-only", "deer-doe-only"];
-    (order.iter().position(|o| *o == k.sampler).unwrap_or(order.len()), k.window)
+    let all = crate::replay::SamplerKind::ALL;
+    (
+        all.iter()
+            .position(|o| o.name() == k.sampler)
+            .unwrap_or(all.len()),
+        k.window,
+    )
 }
 
 /// The average return of a run's last `n` training episodes (all of them if it has fewer).
 pub fn last_mean(r: &RunData, n: usize) -> f64 {
     let k = r.episodes.len().min(n);
-    r.episodes[r.episodes.len() - k..].iter().map(|e| e.1).sum::<f64>() / k as f64
+    r.episodes[r.episodes.len() - k..]
+        .iter()
+        .map(|e| e.1)
+        .sum::<f64>()
+        / k as f64
 }
 
 /// A row of a wide table: the task and algorithm, plus the budget and schedule when one
 /// (task, algo) has several.
 fn row_name(k: &GroupKey, rows: &[GroupKey]) -> String {
-    if rows.iter().filter(|o| o.task == k.task && o.algo == k.algo).count() > 1 {
-        format!("{} / {} (T={}, changes {})", k.task, k.algo, k.total_steps, k.schedule)
+    if rows
+        .iter()
+        .filter(|o| o.task == k.task && o.algo == k.algo)
+        .count()
+        > 1
+    {
+        format!(
+            "{} / {} (T={}, changes {})",
+            k.task, k.algo, k.total_steps, k.schedule
+        )
     } else {
         format!("{} / {}", k.task, k.algo)
     }
@@ -75,11 +95,20 @@ pub fn convergence(groups: &Groups) -> Table {
     rows.sort();
     rows.dedup();
     // columns: (sampler, window) in rank order
-    let mut cols: Vec<GroupKey> = groups.keys().map(|k| GroupKey { sampler: k.sampler.clone(), window: k.window, ..GroupKey::default() }).collect();
+    let mut cols: Vec<GroupKey> = groups
+        .keys()
+        .map(|k| GroupKey {
+            sampler: k.sampler.clone(),
+            window: k.window,
+            ..GroupKey::default()
+        })
+        .collect();
     cols.sort_by_key(label_rank);
     cols.dedup();
     let mut t = Table {
-        header: std::iter::once("task / algo".to_string()).chain(cols.iter().map(|c| c.label(show))).collect(),
+        header: std::iter::once("task / algo".to_string())
+            .chain(cols.iter().map(|c| c.label(show)))
+            .collect(),
         csv_header: "task,algo,total_steps,changes,sampler,window,seeds,mean,std,per_seed".into(),
         ..Table::default()
     };
@@ -115,7 +144,11 @@ pub fn convergence(groups: &Groups) -> Table {
                 None => stats.push(None),
             }
         }
-        let best = stats.iter().flatten().map(|s| s.0).fold(f64::NEG_INFINITY, f64::max);
+        let best = stats
+            .iter()
+            .flatten()
+            .map(|s| s.0)
+            .fold(f64::NEG_INFINITY, f64::max);
         for s in &stats {
             cells.push(match s {
                 Some((m, sd, n, few)) => {
@@ -132,9 +165,12 @@ pub fn convergence(groups: &Groups) -> Table {
         t.rows.push(cells);
     }
     if short {
-        t.notes.push("† a seed had fewer than 100 training episodes: its average is over all of them.".into());
+        t.notes
+            .push("† a seed had fewer than 100 training episodes: its average is over all of them.".into());
     }
-    t.notes.push("n = seeds; std is the sample standard deviation over seeds; bold: the best mean of the row.".into());
+    t.notes.push(
+        "n = seeds; std is the sample standard deviation over seeds; bold: the best mean of the row.".into(),
+    );
     t
 }
 
@@ -158,7 +194,11 @@ pub fn time_per_step(groups: &Groups) -> Table {
             .collect(),
         csv_header: format!(
             "task,algo,sampler,window,seeds,{},wall",
-            PARTS.iter().map(|p| format!("{}_ms", p.0)).collect::<Vec<_>>().join(",")
+            PARTS
+                .iter()
+                .map(|p| format!("{}_ms", p.0))
+                .collect::<Vec<_>>()
+                .join(",")
         ),
         ..Table::default()
     };
@@ -198,7 +238,11 @@ pub fn time_per_step(groups: &Groups) -> Table {
             k.sampler,
             k.window.map_or(String::new(), |w| w.to_string()),
             runs.len(),
-            parts.iter().map(|v| v.map_or(String::new(), |v| v.to_string())).collect::<Vec<_>>().join(","),
+            parts
+                .iter()
+                .map(|v| v.map_or(String::new(), |v| v.to_string()))
+                .collect::<Vec<_>>()
+                .join(","),
             wall.map_or(String::new(), |v| v.to_string())
         ));
     }

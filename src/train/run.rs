@@ -694,10 +694,7 @@ impl Trainer {
             &self.dir.join(SUMMARY),
             serde_json::to_string_pretty(&summary)?.as_bytes(),
         )?;
-        Ok(Outcome {
-            interrupted,
-            summary,
-        })
+        Ok(Outcome { interrupted, summary })
     }
 }
 
