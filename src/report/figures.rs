@@ -184,8 +184,13 @@ fn panels_png(path: &Path, panels: &[Panel]) -> Result<()> {
                     .draw_series(std::iter::once(Polygon::new(band, c.mix(0.15).filled())))
                     .map_err(|e| anyhow!("{e:?}"))?;
             }
+            // thick lines get miter spikes at the sharp turns of a noisy trace: 1 px for those
+            let width = if p.y_desc == "episode return" { 2 } else { 1 };
             chart
-                .draw_series(LineSeries::new(pts.iter().map(|p| (p.0, p.1)), c.stroke_width(2)))
+                .draw_series(LineSeries::new(
+                    pts.iter().map(|p| (p.0, p.1)),
+                    c.stroke_width(width),
+                ))
                 .map_err(|e| anyhow!("{e:?}"))?
                 .label(label.as_str())
                 .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
@@ -223,7 +228,11 @@ fn panels_png(path: &Path, panels: &[Panel]) -> Result<()> {
         if !p.series.is_empty() {
             chart
                 .configure_series_labels()
-                .position(SeriesLabelPosition::LowerRight)
+                .position(if p.y_desc == "episode return" {
+                    SeriesLabelPosition::UpperLeft
+                } else {
+                    SeriesLabelPosition::LowerRight
+                })
                 .label_font(("sans-serif", 13))
                 .background_style(WHITE.mix(0.8))
                 .border_style(BLACK)
