@@ -401,18 +401,17 @@ impl Drawn {
 
 pub fn draw_all(groups: &Groups, out: &Path) -> Result<Drawn> {
     let mut d = Drawn::default();
-    // with several windows, Fig. 3 and Table 1 use DEER at the default (or the most common) window
+    // with several windows, Figs. 3, 4, 5 and 7 show DEER at its most common window (the default on a tie)
     let main_window = {
         let mut counts = std::collections::BTreeMap::new();
-        for k in groups.keys().filter(|k| k.sampler == "deer") {
-            *counts.entry(k.window).or_insert(0) += 1;
+        for k in groups.keys().filter(|k| k.window.is_some()) {
+            *counts.entry(k.window).or_insert(0usize) += 1;
         }
         let default = Some(crate::deer::detector::DetectorConfig::default().window);
-        if counts.contains_key(&default) {
-            default
-        } else {
-            counts.into_iter().max_by_key(|c| c.1).map(|c| c.0).flatten()
-        }
+        counts
+            .into_iter()
+            .max_by_key(|&(w, n)| (n, w == default))
+            .and_then(|c| c.0)
     };
     let main = |k: &GroupKey| label_rank(k).0 < 4 || (k.sampler == "deer" && k.window == main_window);
     let p = curve_panels(groups, &main, 1);
@@ -460,10 +459,9 @@ pub fn draw_all(groups: &Groups, out: &Path) -> Result<Drawn> {
         .filter(|t| t.1.len() >= 2)
         .map(|(pk, mut rs)| {
             rs.sort_by_key(|r| r.config.replay.deer.detector.window);
-            let base = colour(&GroupKey {
-                sampler: "deer".into(),
-                ..GroupKey::default()
-            });
+            // distinct hues per window (shades of one are hard to tell apart in a noisy trace)
+            const HUES: [RGBColor; 4] =
+                [RGBColor(214, 39, 40), RGBColor(31, 119, 180), RGBColor(44, 160, 44), RGBColor(148, 103, 189)];
             Panel {
                 title: format!("{} / {}", pk.task, pk.algo),
                 x_max: pk.total_steps as f64,
@@ -471,7 +469,7 @@ pub fn draw_all(groups: &Groups, out: &Path) -> Result<Drawn> {
                 series: rs
                     .iter()
                     .enumerate()
-                    .map(|(i, r)| trace(r, shade(base, i)))
+                    .map(|(i, r)| trace(r, HUES[i % 4]))
                     .collect(),
                 changes: pk.change_steps(),
                 declared: Vec::new(),
