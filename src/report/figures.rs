@@ -128,13 +128,21 @@ struct Panel {
     hline: Option<f64>,
 }
 
-fn panels_png(path: &Path, panels: &[Panel]) -> Result<()> {
-    font()?;
-    let cols = panels.len().clamp(1, 2);
-    let rows = panels.len().div_ceil(cols);
+type Area<'a> = DrawingArea<BitMapBackend<'a>, plotters::coord::Shift>;
+
+/// A white PNG canvas of `n` panels, two per row, 640 x 420 pixels each.
+fn canvas(path: &Path, n: usize) -> Result<(Area<'_>, Vec<Area<'_>>)> {
+    let cols = n.clamp(1, 2);
+    let rows = n.div_ceil(cols);
     let root = BitMapBackend::new(path, (640 * cols as u32, 420 * rows as u32)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| anyhow!("{e:?}"))?;
     let areas = root.split_evenly((rows, cols));
+    Ok((root, areas))
+}
+
+fn panels_png(path: &Path, panels: &[Panel]) -> Result<()> {
+    font()?;
+    let (root, areas) = canvas(path, panels.len())?;
     for (p, area) in panels.iter().zip(areas) {
         let pts = p.series.iter().flat_map(|s| s.2.iter());
         let (mut lo, mut hi) = pts.fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &(_, m, s)| {
@@ -290,11 +298,8 @@ fn curve_panels(groups: &Groups, keep: &dyn Fn(&GroupKey) -> bool, min_series: u
 fn histograms_png(path: &Path, panels: &[(String, Vec<f64>, Vec<f64>)]) -> Result<()> {
     font()?;
     const NB: usize = 30;
-    let cols = panels.len().clamp(1, 2);
-    let rows = panels.len().div_ceil(cols);
-    let root = BitMapBackend::new(path, (640 * cols as u32, 420 * rows as u32)).into_drawing_area();
-    root.fill(&WHITE).map_err(|e| anyhow!("{e:?}"))?;
-    for ((title, pre, post), area) in panels.iter().zip(root.split_evenly((rows, cols))) {
+    let (root, areas) = canvas(path, panels.len())?;
+    for ((title, pre, post), area) in panels.iter().zip(areas) {
         let all = pre.iter().chain(post);
         let (lo, hi) = all.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &v| {
             (a.min(v), b.max(v))
@@ -460,8 +465,12 @@ pub fn draw_all(groups: &Groups, out: &Path) -> Result<Drawn> {
         .map(|(pk, mut rs)| {
             rs.sort_by_key(|r| r.config.replay.deer.detector.window);
             // distinct hues per window (shades of one are hard to tell apart in a noisy trace)
-            const HUES: [RGBColor; 4] =
-                [RGBColor(214, 39, 40), RGBColor(31, 119, 180), RGBColor(44, 160, 44), RGBColor(148, 103, 189)];
+            const HUES: [RGBColor; 4] = [
+                RGBColor(214, 39, 40),
+                RGBColor(31, 119, 180),
+                RGBColor(44, 160, 44),
+                RGBColor(148, 103, 189),
+            ];
             Panel {
                 title: format!("{} / {}", pk.task, pk.algo),
                 x_max: pk.total_steps as f64,
