@@ -1,4 +1,5 @@
-//! Small CSV helpers: numeric matrices read with errors that name the file and line.
+//! Small CSV helpers: numeric matrices, and logs with a fixed header, read with errors that name the
+//! file and line.
 
 use std::path::Path;
 
@@ -121,4 +122,44 @@ pub fn read_rewards(path: &Path) -> Result<Vec<f64>> {
         }
     }
     Ok(out)
+}
+
+/// Read a CSV with this exact header; every line must have the header's width. A file that does not
+/// end in a newline was cut off mid-write: an error naming the last line.
+pub fn read_table(path: &Path, header: &str) -> Result<Vec<Vec<String>>> {
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("{}: missing or unreadable", path.display()))?;
+    let mut lines = text.lines();
+    let first = lines.next().unwrap_or("");
+    if first != header {
+        bail!("{}: header {first:?}, expected {header:?}", path.display());
+    }
+    if !text.ends_with('\n') {
+        bail!(
+            "{}: line {} is incomplete (the file was truncated)",
+            path.display(),
+            text.lines().count()
+        );
+    }
+    let width = header.split(',').count();
+    lines
+        .enumerate()
+        .map(|(i, l)| {
+            let f: Vec<String> = l.split(',').map(str::to_string).collect();
+            if f.len() != width {
+                bail!(
+                    "{}: line {} has {} fields, expected {width}",
+                    path.display(),
+                    i + 2,
+                    f.len()
+                );
+            }
+            Ok(f)
+        })
+        .collect()
+}
+
+pub fn field<T: std::str::FromStr>(path: &Path, line: usize, field: &str, v: &str) -> Result<T> {
+    v.parse()
+        .map_err(|_| anyhow::anyhow!("{}: line {line}: {field} {v:?} is not a number", path.display()))
 }

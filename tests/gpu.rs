@@ -14,6 +14,7 @@ use deer::deer::sweep::{
 };
 use deer::env::task::Task;
 use deer::gpu::{GpuContext, GpuSweep, GpuSweepOptions, PriorityBackend};
+use deer::replay::ReplayBuffer;
 use deer::rng::Rng;
 
 const BOUND: f64 = 1e-4;
@@ -343,32 +344,45 @@ fn incremental_upload_follows_the_ring() {
         tile: None,
     };
     let mut g = GpuSweep::new(ctx, &n, od, ad, cap, opts).unwrap();
-    // a ring of capacity 500 fed from a stream of 1400 transitions
+    // the replay ring itself (capacity 500), fed one transition per env step from a stream of 1400
     let stream = Data::new(9, 1400, od, ad, 0);
-    let mut ring = Data::new(0, cap, od, ad, 0);
-    let mut inserted = 0usize;
-    let insert = |ring: &mut Data, count: usize, inserted: &mut usize| {
+    let mut ring = ReplayBuffer::new(cap, od, ad).unwrap();
+    let insert = |ring: &mut ReplayBuffer, count: usize| {
         for _ in 0..count {
-            let (src, dst) = (*inserted, *inserted % cap);
-            ring.obs[dst * od..(dst + 1) * od].copy_from_slice(&stream.obs[src * od..(src + 1) * od]);
-            ring.next_obs[dst * od..(dst + 1) * od]
-                .copy_from_slice(&stream.next_obs[src * od..(src + 1) * od]);
-            ring.action[dst * ad..(dst + 1) * ad].copy_from_slice(&stream.action[src * ad..(src + 1) * ad]);
-            ring.reward[dst] = stream.reward[src];
-            ring.terminated[dst] = stream.terminated[src];
-            ring.step[dst] = stream.step[src];
-            *inserted += 1;
+            let k = ring.inserted() as usize;
+            ring.push_batch(
+                &stream.obs[k * od..(k + 1) * od],
+                &stream.action[k * ad..(k + 1) * ad],
+                &stream.reward[k..k + 1],
+                &stream.next_obs[k * od..(k + 1) * od],
+                &[stream.terminated[k] == 1],
+                &[0],
+                stream.step[k],
+            )
+            .unwrap();
         }
     };
     // (insert, rows the sync must upload)
     for (count, want_upload) in [(300, 300), (0, 0), (350, 350), (120, 120), (600, 500)] {
-        insert(&mut ring, count, &mut inserted);
-        let held = inserted.min(cap);
-        let t = ring.view(held);
-        g.sync(&t, inserted as u64).unwrap();
-        assert_eq!(g.last_upload_rows, want_upload, "after {inserted} insertions");
-        let (out, leaves) = g.run(&n, &rule, held).unwrap();
-        compare(&format!("ring at {inserted}"), &g, &n, &t, &rule, &out, &leaves);
+        insert(&mut ring, count);
+        let t = ring.transitions();
+        g.sync(&t, ring.inserted()).unwrap();
+        assert_eq!(
+            g.last_upload_rows,
+            want_upload,
+            "after {} insertions",
+            ring.inserted()
+        );
+        let (out, leaves) = g.run(&n, &rule, ring.len()).unwrap();
+        compare(
+            &format!("ring at {}", ring.inserted()),
+            &g,
+            &n,
+            &t,
+            &rule,
+            &out,
+            &leaves,
+        );
     }
 }
 

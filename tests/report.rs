@@ -111,42 +111,27 @@ fn report_tables_match_an_independent_computation_and_skip_broken_runs() {
         ret(0, 0.0),
     );
     // broken runs: missing episodes.csv, truncated episodes.csv, unfinished, a bad number
-    let bad1 = write_run(
-        &root,
-        "bad-missing",
-        &config("hopper-v4", "sac", "per", 7, 500),
-        150,
-        ret(7, 0.0),
-    );
+    let bad = |name: &str, seed: u64| {
+        write_run(
+            &root,
+            name,
+            &config("hopper-v4", "sac", "per", seed, 500),
+            150,
+            ret(seed, 0.0),
+        )
+    };
+    let bad1 = bad("bad-missing", 7);
     std::fs::remove_file(bad1.join("episodes.csv")).unwrap();
-    let bad2 = write_run(
-        &root,
-        "bad-truncated",
-        &config("hopper-v4", "sac", "per", 8, 500),
-        150,
-        ret(8, 0.0),
-    );
+    let bad2 = bad("bad-truncated", 8);
     let text = std::fs::read_to_string(bad2.join("episodes.csv")).unwrap();
     std::fs::write(bad2.join("episodes.csv"), &text[..text.len() - 7]).unwrap();
-    let bad3 = write_run(
-        &root,
-        "bad-unfinished",
-        &config("hopper-v4", "sac", "per", 9, 500),
-        150,
-        ret(9, 0.0),
-    );
+    let bad3 = bad("bad-unfinished", 9);
     std::fs::write(
         bad3.join("summary.json"),
         r#"{"env_steps": 12000, "interrupted": true}"#,
     )
     .unwrap();
-    let bad4 = write_run(
-        &root,
-        "bad-number",
-        &config("hopper-v4", "sac", "per", 10, 500),
-        150,
-        ret(10, 0.0),
-    );
+    let bad4 = bad("bad-number", 10);
     let text = std::fs::read_to_string(bad4.join("episodes.csv")).unwrap();
     let mut lines: Vec<String> = text.lines().map(str::to_string).collect();
     let mut f: Vec<&str> = lines[5].split(',').collect();

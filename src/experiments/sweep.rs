@@ -102,7 +102,7 @@ pub fn find<'g>(grid: &'g Grid, only: &str) -> Result<&'g RunSpec> {
     })
 }
 
-/// Write `OUT/<name>/runs.tsv`: index, id, state (for people and for the Slurm array).
+/// Write `OUT/<name>/runs.tsv`: each run's index (the Slurm array task id) and id.
 fn write_manifest(out: &Path, grid: &Grid) -> Result<()> {
     let dir = out.join(&grid.name);
     std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
@@ -162,7 +162,6 @@ pub fn sweep_local(grid: &Grid, seeds: &str, out: &Path, jobs: usize) -> Result<
     loop {
         while running.len() < jobs && !crate::train::run::interrupted() {
             let Some((i, spec, st)) = queue.next() else { break };
-            std::fs::create_dir_all(out.join(&grid.name))?;
             let log_path = out.join(&grid.name).join(format!("{}.log", spec.id));
             let log = std::fs::OpenOptions::new()
                 .create(true)

@@ -4,6 +4,7 @@
 use std::path::Path;
 
 use anyhow::{Context, Result, anyhow, bail};
+use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 
 use super::tables::label_rank;
@@ -140,6 +141,20 @@ fn canvas(path: &Path, n: usize) -> Result<(Area<'_>, Vec<Area<'_>>)> {
     Ok((root, areas))
 }
 
+type Chart<'a, 'b> = ChartContext<'a, BitMapBackend<'b>, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
+
+/// The series' legend box, in one style for every figure.
+fn legend<'a, 'b: 'a>(chart: &mut Chart<'a, 'b>, pos: SeriesLabelPosition) -> Result<()> {
+    chart
+        .configure_series_labels()
+        .position(pos)
+        .label_font(("sans-serif", 13))
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .draw()
+        .map_err(|e| anyhow!("{e:?}"))
+}
+
 fn panels_png(path: &Path, panels: &[Panel]) -> Result<()> {
     font()?;
     let (root, areas) = canvas(path, panels.len())?;
@@ -234,18 +249,12 @@ fn panels_png(path: &Path, panels: &[Panel]) -> Result<()> {
                 .map_err(|e| anyhow!("{e:?}"))?;
         }
         if !p.series.is_empty() {
-            chart
-                .configure_series_labels()
-                .position(if p.y_desc == "episode return" {
-                    SeriesLabelPosition::UpperLeft
-                } else {
-                    SeriesLabelPosition::LowerRight
-                })
-                .label_font(("sans-serif", 13))
-                .background_style(WHITE.mix(0.8))
-                .border_style(BLACK)
-                .draw()
-                .map_err(|e| anyhow!("{e:?}"))?;
+            let pos = if p.y_desc == "episode return" {
+                SeriesLabelPosition::UpperLeft
+            } else {
+                SeriesLabelPosition::LowerRight
+            };
+            legend(&mut chart, pos)?;
         }
     }
     root.present()
@@ -342,13 +351,7 @@ fn histograms_png(path: &Path, panels: &[(String, Vec<f64>, Vec<f64>)]) -> Resul
                 .label(format!("{name} (n={n})"))
                 .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 15, y + 5)], c.mix(0.4).filled()));
         }
-        chart
-            .configure_series_labels()
-            .label_font(("sans-serif", 13))
-            .background_style(WHITE.mix(0.8))
-            .border_style(BLACK)
-            .draw()
-            .map_err(|e| anyhow!("{e:?}"))?;
+        legend(&mut chart, SeriesLabelPosition::MiddleRight)?;
     }
     root.present()
         .with_context(|| format!("writing {}", path.display()))?;
@@ -357,10 +360,10 @@ fn histograms_png(path: &Path, panels: &[(String, Vec<f64>, Vec<f64>)]) -> Resul
 
 /// A priority log's (pre-change, post-change) priorities.
 fn read_priorities(path: &Path) -> Result<(Vec<f64>, Vec<f64>)> {
-    let rows = super::read_csv(path, "slot,inserted_step,phase,pre_change,abs_td,doe,priority")?;
+    let rows = crate::csvio::read_table(path, crate::train::run::PRIORITIES_HEADER)?;
     let (mut pre, mut post) = (Vec::new(), Vec::new());
     for (i, r) in rows.iter().enumerate() {
-        let p: f64 = super::num(path, i + 2, "priority", &r[6])?;
+        let p: f64 = crate::csvio::field(path, i + 2, "priority", &r[6])?;
         match r[3].as_str() {
             "1" => pre.push(p),
             "0" => post.push(p),

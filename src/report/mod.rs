@@ -15,7 +15,8 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result, bail};
 
 use crate::config::Config;
-use crate::train::run::SUMMARY;
+use crate::csvio::{field, read_table};
+use crate::train::run::{DETECTOR_HEADER, EPISODES_HEADER, SUMMARY};
 
 /// One finished run, read back.
 #[derive(Clone, Debug)]
@@ -109,46 +110,6 @@ pub fn show_window(groups: &Groups) -> bool {
 /// Runs grouped by everything but the seed, each group's runs sorted by seed.
 pub type Groups = BTreeMap<GroupKey, Vec<RunData>>;
 
-/// Read a CSV with this exact header; every line must have the header's width. A file that does not
-/// end in a newline was cut off mid-write: an error naming the last line.
-fn read_csv(path: &Path, header: &str) -> Result<Vec<Vec<String>>> {
-    let text = std::fs::read_to_string(path)
-        .with_context(|| format!("{}: missing or unreadable", path.display()))?;
-    let mut lines = text.lines();
-    let first = lines.next().unwrap_or("");
-    if first != header {
-        bail!("{}: header {first:?}, expected {header:?}", path.display());
-    }
-    if !text.ends_with('\n') {
-        bail!(
-            "{}: line {} is incomplete (the file was truncated)",
-            path.display(),
-            text.lines().count()
-        );
-    }
-    let width = header.split(',').count();
-    lines
-        .enumerate()
-        .map(|(i, l)| {
-            let f: Vec<String> = l.split(',').map(str::to_string).collect();
-            if f.len() != width {
-                bail!(
-                    "{}: line {} has {} fields, expected {width}",
-                    path.display(),
-                    i + 2,
-                    f.len()
-                );
-            }
-            Ok(f)
-        })
-        .collect()
-}
-
-fn num<T: std::str::FromStr>(path: &Path, line: usize, field: &str, v: &str) -> Result<T> {
-    v.parse()
-        .map_err(|_| anyhow::anyhow!("{}: line {line}: {field} {v:?} is not a number", path.display()))
-}
-
 /// Read one run directory (an error says why it cannot be used).
 pub fn load_run(dir: &Path) -> Result<RunData> {
     let cfg_path = dir.join("config.toml");
@@ -171,13 +132,10 @@ pub fn load_run(dir: &Path) -> Result<RunData> {
     }
     let ep_path = dir.join("episodes.csv");
     let mut episodes = Vec::new();
-    for (i, r) in read_csv(&ep_path, "global_step,env_id,return,length,phase")?
-        .iter()
-        .enumerate()
-    {
+    for (i, r) in read_table(&ep_path, EPISODES_HEADER)?.iter().enumerate() {
         episodes.push((
-            num(&ep_path, i + 2, "global_step", &r[0])?,
-            num(&ep_path, i + 2, "return", &r[2])?,
+            field(&ep_path, i + 2, "global_step", &r[0])?,
+            field(&ep_path, i + 2, "return", &r[2])?,
         ));
     }
     if episodes.is_empty() {
@@ -186,16 +144,13 @@ pub fn load_run(dir: &Path) -> Result<RunData> {
     let (mut scores, mut declared, mut priority_logs) = (Vec::new(), Vec::new(), Vec::new());
     if config.replay.sampler.deer_variant().is_some() {
         let p = dir.join("detector.csv");
-        for (i, r) in read_csv(&p, "global_step,stream_t,score,weight,detected,change_step")?
-            .iter()
-            .enumerate()
-        {
+        for (i, r) in read_table(&p, DETECTOR_HEADER)?.iter().enumerate() {
             scores.push((
-                num(&p, i + 2, "global_step", &r[0])?,
-                num(&p, i + 2, "score", &r[2])?,
+                field(&p, i + 2, "global_step", &r[0])?,
+                field(&p, i + 2, "score", &r[2])?,
             ));
             if !r[5].is_empty() {
-                declared.push(num(&p, i + 2, "change_step", &r[5])?);
+                declared.push(field(&p, i + 2, "change_step", &r[5])?);
             }
         }
         if let Ok(rd) = std::fs::read_dir(dir.join("priorities")) {

@@ -122,7 +122,7 @@ struct Logs {
     rewards: Option<Csv>,
 }
 
-const DETECTOR_HEADER: &str = "global_step,stream_t,score,weight,detected,change_step";
+pub const DETECTOR_HEADER: &str = "global_step,stream_t,score,weight,detected,change_step";
 const REWARDS_HEADER: &str = "global_step,reward";
 
 impl Logs {
@@ -163,7 +163,9 @@ impl Logs {
     }
 }
 
-const EPISODES_HEADER: &str = "global_step,env_id,return,length,phase";
+/// `priorities/step_<N>.csv`, one row per stored transition.
+pub const PRIORITIES_HEADER: &str = "slot,inserted_step,phase,pre_change,abs_td,doe,priority";
+pub const EPISODES_HEADER: &str = "global_step,env_id,return,length,phase";
 const METRICS_HEADER: &str =
     "global_step,critic_loss,actor_loss,alpha,mean_q,env_steps_per_s,grad_steps_per_s";
 const EVAL_HEADER: &str = "global_step,mean_return,episodes,phase";
@@ -709,10 +711,7 @@ fn write_priority_log(
 ) -> Result<()> {
     let dir = dir.join("priorities");
     std::fs::create_dir_all(&dir)?;
-    let mut w = Csv::create(
-        &dir.join(format!("step_{step}.csv")),
-        "slot,inserted_step,phase,pre_change,abs_td,doe,priority",
-    )?;
+    let mut w = Csv::create(&dir.join(format!("step_{step}.csv")), PRIORITIES_HEADER)?;
     for k in 0..b.len() {
         let pre = boundary.is_some_and(|bd| b.step[k] <= bd);
         w.row(&[
