@@ -4,7 +4,7 @@
 use criterion::{Criterion, criterion_group, criterion_main};
 use deer::agent::Algo;
 use deer::bench::SweepFixture;
-use deer::deer::sweep::sweep_cpu;
+use deer::deer::refresh::sweep_cpu;
 use deer::env::Task;
 use deer::gpu::{GpuContext, GpuSweep, GpuSweepOptions};
 

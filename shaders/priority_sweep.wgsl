@@ -1,6 +1,7 @@
-// DEER's whole-buffer priority sweep, fused: one workgroup takes TILE transitions through every
-// network of the sweep (the actor at s', the twin target critics at (s', a'), the twin live critics
-// and the twin snapshot critics at (s, a)) and writes |TD|, DoE and the sum-tree leaf p^alpha.
+// DEER's whole-buffer priority refresh, fused: one workgroup takes TILE transitions through every
+// network of the refresh (the actor at s', the twin target critics at (s', a'), the twin live critics
+// and the twin snapshot critics at (s, a)) and writes |TD|, DoE, the sum-tree leaf p^alpha and the
+// snapshot's min(Q1s, Q2s)(s, a).
 //
 // The host prepends the compile-time sizes:
 //   const TILE: u32  rows per workgroup (a multiple of 4, at most 64)
@@ -8,11 +9,17 @@
 //   const HW: u32    widest layer output, padded to 4
 //   const MAXB: u32  4-column blocks each thread owns per layer
 //   const OD, AD, STRIDE: u32  obs and action widths, floats per stored row
+//   const LOG_STD_MIN, LOG_STD_MAX: f32  SAC's log-std range
+// A stored row: obs, action, next obs, reward, done, insertion step (lo, hi bits), id (lo, hi bits).
 // Every layer is a tiled matrix product: activations live in workgroup memory as [feature][row]
 // (vec4 = 4 consecutive rows), each thread accumulates a 4-row x (4 x MAXB)-column block in
 // registers, reading weights as vec4 rows of W (row-major [fan_in][fan_out], zero-padded to 4).
-// Equations: y = r + gamma (1 - done) min(Q'1, Q'2)(s', a'); |TD| = max_i |y - Q_i(s, a)|;
-// DoE (Eq. 10) = |min(Q1, Q2) - min(Q1s, Q2s)|; p from Eqs. 15-16 or |TD|; leaf = (p + eps)^alpha.
+// Equations: a' and its noise z as the critic's training target draws them (z from the counter-based
+// `TargetNoise`, keyed by the step and the transition's id); SAC: a' = tanh(mu + e^ls z) scale + bias
+// and y = r + gamma (1 - done) (min(Q'1, Q'2)(s', a') - alpha log pi(a'|s')); TD3: a' = clamp(tanh(mu')
+// scale + bias + clip(z pn, -nc, nc) scale, low, high) and y = r + gamma (1 - done) min(Q'1, Q'2)(s', a');
+// |TD| = max_i |y - Q_i(s, a)| (Eq. 8); DoE (Eq. 10) = |min(Q1, Q2) - min(Q1s, Q2s)|; p from Eqs. 15-16
+// or |TD|; leaf = (p + eps)^alpha (Eq. 17).
 
 const THREADS: u32 = 256u;
 const RG: u32 = TILE / 4u;          // row groups of 4
@@ -40,8 +47,16 @@ struct Params {
     boundary_hi: u32,
     scale: u32,         // actor action scale, vec4 offset
     bias: u32,          // actor action bias, vec4 offset
+    sac: u32,           // 1: SAC (the last actor layer holds [mean | log_std]), 0: TD3
+    noise_base: u32,    // TargetNoise's base word for this step
+    ent_alpha: f32,     // SAC's temperature
+    policy_noise: f32,  // TD3's target smoothing noise and its clip (fractions of the scale)
+    noise_clip: f32,
     _pad0: u32,
     _pad1: u32,
+    _pad2: u32,
+    _pad3: u32,
+    _pad4: u32,
 }
 
 @group(0) @binding(0) var<storage, read> rows: array<f32>;
@@ -52,7 +67,8 @@ struct Params {
 
 var<workgroup> xs: array<vec4<f32>, XW * RG>;
 var<workgroup> hs: array<vec4<f32>, HW * RG>;
-var<workgroup> qs: array<f32, 6u * TILE>;
+var<workgroup> qs: array<f32, 7u * TILE>;   // Q'1, Q'2, Q1, Q2, Q1s, Q2s, SAC's log pi
+var<workgroup> lps: array<f32, AD * TILE>;  // SAC's log pi terms per action dimension
 
 // One dense layer for the tile: hs <- act(src W + b), src = xs (first layer) or hs (in place:
 // every thread finishes reading before any writes).
@@ -141,6 +157,21 @@ fn tanh_acc(x: f32) -> f32 {
     return select(t, -t, x < 0.0);
 }
 
+// PCG's output permutation (Jarzynski and Olano 2020), as `rng::pcg_hash`.
+fn pcg(v: u32) -> u32 {
+    let state = v * 747796405u + 2891336453u;
+    let word = ((state >> ((state >> 28u) + 4u)) ^ state) * 277803737u;
+    return (word >> 22u) ^ word;
+}
+
+// `TargetNoise::normal`: Box-Muller from two 24-bit uniforms in (0, 1].
+fn target_noise(id_lo: u32, id_hi: u32, j: u32) -> f32 {
+    let row = pcg(params.noise_base ^ pcg(id_lo ^ pcg(id_hi)));
+    let u0 = f32((pcg(row ^ pcg(2u * j)) >> 8u) + 1u) * (1.0 / 16777216.0);
+    let u1 = f32((pcg(row ^ pcg(2u * j + 1u)) >> 8u) + 1u) * (1.0 / 16777216.0);
+    return sqrt(-2.0 * log(u0)) * cos(6.2831855 * u1);
+}
+
 // 2 sig(x) - 1 = tanh(x / 2), accurate for small x (|TD| and DoE are often near 0).
 fn centred_sigmoid(x: f32) -> f32 {
     return tanh_acc(0.5 * x);
@@ -167,11 +198,35 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) 
     for (var e = lid; e < TILE * AD; e += THREADS) {
         let r = e / AD;
         let j = e % AD;
+        let scale = weights[params.scale + j / 4u][j % 4u];
+        let bias = weights[params.bias + j / 4u][j % 4u];
+        var z = 0.0;
+        if (base + r < params.rows) {
+            let at = (base + r) * STRIDE + 2u * OD + AD;
+            z = target_noise(bitcast<u32>(rows[at + 4u]), bitcast<u32>(rows[at + 5u]), j);
+        }
         let pre = hs[j * RG + r / 4u][r % 4u];
-        let a = tanh_acc(pre) * weights[params.scale + j / 4u][j % 4u] + weights[params.bias + j / 4u][j % 4u];
+        var a: f32;
+        if (params.sac != 0u) {
+            // as GaussianActor::sample, with log_std squashed into [LOG_STD_MIN, LOG_STD_MAX]
+            let ls = (tanh_acc(hs[(AD + j) * RG + r / 4u][r % 4u]) + 1.0) * (0.5 * (LOG_STD_MAX - LOG_STD_MIN)) + LOG_STD_MIN;
+            let y = tanh_acc(pre + exp(ls) * z);
+            a = y * scale + bias;
+            lps[j * TILE + r] = -0.5 * z * z - ls - 0.9189385 - log(scale * (1.0 - y * y) + 1e-6);
+        } else {
+            let noise = clamp(z * params.policy_noise, -params.noise_clip, params.noise_clip) * scale;
+            a = clamp(tanh_acc(pre) * scale + bias + noise, bias - scale, bias + scale);
+        }
         xs[(OD + j) * RG + r / 4u][r % 4u] = a;
     }
     workgroupBarrier();
+    if (lid < TILE) {
+        var lp = 0.0;
+        for (var j = 0u; j < AD; j++) {
+            lp += lps[j * TILE + lid];
+        }
+        qs[6u * TILE + lid] = lp;
+    }
     critic(na, 0u, lid, rg, cg);            // target Q'1
     critic(na + nc, 1u, lid, rg, cg);       // target Q'2
 
@@ -194,11 +249,17 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) 
         let step_hi = bitcast<u32>(rows[at + 3u]);
         let q1 = qs[2u * TILE + lid];
         let q2 = qs[3u * TILE + lid];
-        let y = reward + params.gamma * (1.0 - done) * min(qs[lid], qs[TILE + lid]);
+        var v = min(qs[lid], qs[TILE + lid]);
+        if (params.sac != 0u) {
+            v -= params.ent_alpha * qs[6u * TILE + lid];
+        }
+        let y = reward + params.gamma * (1.0 - done) * v;
         let td = max(abs(y - q1), abs(y - q2));
         var doe = 0.0;
+        var q_snap = 0.0;
         if (params.has_snapshot != 0u) {
-            doe = abs(min(q1, q2) - min(qs[4u * TILE + lid], qs[5u * TILE + lid]));  // Eq. 10
+            q_snap = min(qs[4u * TILE + lid], qs[5u * TILE + lid]);
+            doe = abs(min(q1, q2) - q_snap);  // Eq. 10
         }
         var p = td;
         if (params.has_boundary != 0u) {
@@ -217,8 +278,9 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) 
                 p = centred_sigmoid(doe);
             }
         }
-        out[3u * row] = td;
-        out[3u * row + 1u] = doe;
-        out[3u * row + 2u] = pow(p + params.eps, params.alpha);  // Eq. 17's p^alpha
+        out[4u * row] = td;
+        out[4u * row + 1u] = doe;
+        out[4u * row + 2u] = pow(p + params.eps, params.alpha);  // Eq. 17's p^alpha
+        out[4u * row + 3u] = q_snap;
     }
 }

@@ -277,8 +277,8 @@ pub fn bench_detector(window: usize, segments: usize, scores: usize) -> Result<s
 /// another seed's critic as the snapshot, and a change point halfway (both regimes of Eqs. 15-16): the input
 /// of the priority benchmarks.
 pub struct SweepFixture {
-    pub nets: crate::deer::sweep::SweepNets,
-    pub rule: crate::deer::sweep::PriorityParams,
+    pub nets: crate::deer::refresh::SweepNets,
+    pub rule: crate::deer::refresh::PriorityParams,
     obs: Vec<f32>,
     action: Vec<f32>,
     reward: Vec<f32>,
@@ -314,7 +314,7 @@ impl SweepFixture {
         let mut f = |k: usize| -> Vec<f32> { (0..k).map(|_| rng.normal() as f32).collect() };
         Ok(SweepFixture {
             nets: agent.sweep_nets(Some(&snapshot), 0.99),
-            rule: crate::deer::sweep::PriorityParams {
+            rule: crate::deer::refresh::PriorityParams {
                 variant: crate::deer::Variant::Full,
                 boundary: Some(capacity as u64 / 2),
                 s_weight: 0.5,
@@ -332,8 +332,9 @@ impl SweepFixture {
         })
     }
 
-    pub fn transitions(&self) -> crate::deer::sweep::Transitions<'_> {
-        crate::deer::sweep::Transitions {
+    pub fn transitions(&self) -> crate::deer::refresh::Transitions<'_> {
+        crate::deer::refresh::Transitions {
+            ids: self.steps.clone(),
             obs: &self.obs,
             action: &self.action,
             reward: &self.reward,
@@ -363,7 +364,7 @@ pub fn bench_priorities(
     backend: crate::gpu::PriorityBackend,
     repeats: usize,
 ) -> Result<serde_json::Value> {
-    use crate::deer::sweep::{Transitions, sweep_cpu, sweep_flops};
+    use crate::deer::refresh::{Transitions, sweep_cpu, sweep_flops};
     use crate::gpu::{GpuContext, GpuSweep, GpuSweepOptions, PriorityBackend};
     if capacity == 0 || repeats == 0 {
         anyhow::bail!("--capacity and --repeats must be at least 1");
@@ -463,7 +464,7 @@ pub fn bench_priorities(
             let _ = sweep_cpu(
                 &Transitions {
                     reward: &t.reward[..chunk.min(capacity)],
-                    ..t
+                    ..t.clone()
                 },
                 nets,
                 chunk,

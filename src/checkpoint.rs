@@ -251,6 +251,21 @@ pub mod bits {
         Ok(f64::from_bits(u64::deserialize(d)?))
     }
 
+    /// The same for an optional pair of f64.
+    pub mod opt_pair {
+        use serde::{Deserialize, Deserializer, Serializer};
+
+        pub fn serialize<S: Serializer>(x: &Option<(f64, f64)>, s: S) -> Result<S::Ok, S::Error> {
+            match x {
+                Some((a, b)) => s.collect_seq([a.to_bits(), b.to_bits()]),
+                None => s.serialize_none(),
+            }
+        }
+        pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Option<(f64, f64)>, D::Error> {
+            Ok(Option::<[u64; 2]>::deserialize(d)?.map(|[a, b]| (f64::from_bits(a), f64::from_bits(b))))
+        }
+    }
+
     /// The same for a sequence of f64.
     pub mod seq {
         use std::collections::VecDeque;

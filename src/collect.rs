@@ -34,7 +34,7 @@ pub fn collect(cfg: &Config, out: &Path) -> Result<serde_json::Value> {
         cfg.env.schedule()?,
     )?;
     let probe = Env::new(cfg.env.task)?;
-    let mut rng = Rng::new(cfg.seed, 2);
+    let mut rng = Rng::new(cfg.seed, crate::rng::streams::COLLECT);
     let mut w = std::io::BufWriter::new(std::fs::File::create(dir.join("episodes.csv"))?);
     writeln!(w, "global_step,env_id,return,length,phase")?;
     let phases = vec.schedule().changes.len() + 1;

@@ -18,4 +18,5 @@ pub mod replay;
 pub mod report;
 pub mod rng;
 pub mod rollout;
+pub mod signals;
 pub mod train;

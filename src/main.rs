@@ -60,6 +60,10 @@ enum Cmd {
         /// Physics scaling relative to the model's defaults, e.g. friction=1.5,damping=2
         #[arg(long, default_value = "friction=1,damping=1")]
         physics: String,
+        /// Change the physics inside the episode: from action row STEP (from 0) on, run under these
+        /// scales (relative to the defaults), e.g. 20:friction=0.5,damping=3
+        #[arg(long, value_name = "STEP:SCALES")]
+        physics_change: Option<String>,
         /// Output CSV: step,reward,terminated,truncated,obs_0,...
         #[arg(long)]
         out: PathBuf,
@@ -304,7 +308,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
             device,
             priority_backend,
         } => {
-            deer::train::run::install_interrupt_handler();
+            deer::signals::install();
             let outcome = match (&config, &resume) {
                 (_, Some(dir)) => deer::train::run::resume(dir, &opts.set, device, priority_backend)?,
                 (Some(config), None) => {
@@ -329,10 +333,15 @@ fn run(cli: Cli) -> Result<ExitCode> {
             actions,
             init_state,
             physics,
+            physics_change,
             out,
         } => {
             let spec = task.spec();
             let physics = PhysicsScale::parse(&physics)?;
+            let change = physics_change
+                .as_deref()
+                .map(deer::rollout::MidEpisodeChange::parse)
+                .transpose()?;
             let acts = deer::csvio::read_matrix(&actions, Some(spec.act_dim), "actions")?;
             let init = match &init_state {
                 Some(p) => {
@@ -348,7 +357,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
                 }
                 None => None,
             };
-            let rows = deer::rollout::rollout(task, &acts, init.as_deref(), physics)?;
+            let rows = deer::rollout::rollout(task, &acts, init.as_deref(), physics, change)?;
             deer::rollout::write_rollout(&out, &rows, spec.obs_dim).context("writing the rollout")?;
             let last = rows.last();
             eprintln!(
@@ -438,7 +447,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
                 println!("{}", path.display());
                 return Ok(ExitCode::SUCCESS);
             }
-            deer::train::run::install_interrupt_handler();
+            deer::signals::install();
             if let Some(only) = only {
                 let spec = sweep::find(&grid, &only)?;
                 let (_, interrupted) = sweep::run_one(&out, &grid, spec)?;

@@ -5,6 +5,24 @@
 
 use serde::{Deserialize, Serialize};
 
+/// The random streams of a run: each consumer derives its generator from `(seed, stream id)`.
+pub mod streams {
+    /// `deer collect`'s random policy.
+    pub const COLLECT: u64 = 2;
+    /// Exploration actions (random warm-up and the policy's noise).
+    pub const ACT: u64 = 3;
+    /// The sampler's draws.
+    pub const SAMPLE: u64 = 4;
+    /// The agent's update noise (SAC's actor and temperature steps).
+    pub const UPDATE: u64 = 5;
+    /// Evaluation episodes' resets (xored with the step).
+    pub const EVAL: u64 = 0xE7A1;
+    /// The change detector's splits and classifier initialisations.
+    pub const DETECTOR: u64 = 0xDE7E;
+    /// Env copy `i`'s resets: `ENV + i`.
+    pub const ENV: u64 = 0x1000;
+}
+
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Rng {
     s: [u64; 4],
@@ -85,6 +103,56 @@ impl Rng {
     }
 }
 
+/// PCG's output permutation as a 32-bit hash (Jarzynski and Olano, "Hash Functions for GPU
+/// Rendering", JCGT 2020): the same integer arithmetic in Rust and in WGSL.
+pub fn pcg_hash(v: u32) -> u32 {
+    let state = v.wrapping_mul(747_796_405).wrapping_add(2_891_336_453);
+    let word = ((state >> ((state >> 28) + 4)) ^ state).wrapping_mul(277_803_737);
+    (word >> 22) ^ word
+}
+
+/// Counter-based noise for the TD target: a standard normal that is a pure function of the run's
+/// seed, a transition's insertion id, the gradient-step key and the action dimension, so a
+/// whole-buffer priority recomputation (CPU or WGSL) reproduces the noise the critic's batch target
+/// saw at that step. Box-Muller in f32 from two 24-bit uniforms in (0, 1].
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct TargetNoise {
+    /// `pcg_hash` of the run seed and the step key, folded once per batch.
+    base: u32,
+}
+
+impl TargetNoise {
+    /// The noise of gradient step `step` (with `batch`, the batch's index within the update) of a
+    /// run seeded `seed`.
+    pub fn new(seed: u64, step: u64, batch: u32) -> TargetNoise {
+        let key = step.wrapping_mul(4).wrapping_add(batch as u64);
+        let h = pcg_hash((seed as u32) ^ pcg_hash((seed >> 32) as u32));
+        let h = pcg_hash(h ^ key as u32);
+        TargetNoise {
+            base: pcg_hash(h ^ pcg_hash((key >> 32) as u32)),
+        }
+    }
+
+    /// The 32-bit word the WGSL sweep starts from (it repeats `normal` in shader code).
+    pub fn base(&self) -> u32 {
+        self.base
+    }
+
+    /// The standard normal for transition `id`, action dimension `j`.
+    pub fn normal(&self, id: u64, j: u32) -> f32 {
+        let row = pcg_hash(self.base ^ pcg_hash(id as u32 ^ pcg_hash((id >> 32) as u32)));
+        let u = |k: u32| ((pcg_hash(row ^ pcg_hash(2 * j + k)) >> 8) + 1) as f32 * (1.0 / 16_777_216.0);
+        (-2.0 * u(0).ln()).sqrt() * (std::f32::consts::TAU * u(1)).cos()
+    }
+
+    /// `rows x dims` normals, row-major, for the transitions `ids`.
+    pub fn normals(&self, ids: &[u64], dims: usize) -> Vec<f32> {
+        ids.iter()
+            .flat_map(|&id| (0..dims as u32).map(move |j| self.normal(id, j)))
+            .collect()
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -146,5 +214,32 @@ mod tests {
             .map(|&c| (c as f64 - 10_000.0).powi(2) / 10_000.0)
             .sum();
         assert!(chi2 < 22.46, "{counts:?}");
+    }
+
+    #[test]
+    fn target_noise_is_standard_normal_and_a_pure_function_of_its_key() {
+        let a = TargetNoise::new(7, 1234, 0);
+        assert_eq!(a, TargetNoise::new(7, 1234, 0));
+        assert_ne!(a, TargetNoise::new(7, 1235, 0));
+        assert_ne!(a, TargetNoise::new(8, 1234, 0));
+        assert_ne!(a, TargetNoise::new(7, 1234, 1));
+        let ids: Vec<u64> = (0..50_000u64).map(|i| i * 3 + (1 << 33)).collect();
+        let z = a.normals(&ids, 2);
+        assert_eq!(z[2 * 17 + 1], a.normal(ids[17], 1));
+        let n = z.len() as f64;
+        let mean = z.iter().map(|&x| x as f64).sum::<f64>() / n;
+        let var = z.iter().map(|&x| (x as f64 - mean).powi(2)).sum::<f64>() / n;
+        assert!(mean.abs() < 0.02 && (var - 1.0).abs() < 0.03, "{mean} {var}");
+        let tail = z.iter().filter(|&&x| x.abs() > 1.96).count() as f64 / n;
+        assert!((tail - 0.05).abs() < 0.005, "{tail}");
+        // dims, neighbouring ids and neighbouring steps are uncorrelated
+        let corr = |x: &[f32], y: &[f32]| {
+            x.iter().zip(y).map(|(&a, &b)| (a * b) as f64).sum::<f64>() / x.len() as f64
+        };
+        let (d0, d1): (Vec<f32>, Vec<f32>) = z.chunks(2).map(|p| (p[0], p[1])).unzip();
+        assert!(corr(&d0, &d1).abs() < 0.02);
+        assert!(corr(&d0[..d0.len() - 1], &d0[1..]).abs() < 0.02);
+        let b = TargetNoise::new(7, 1235, 0).normals(&ids, 2);
+        assert!(corr(&z, &b).abs() < 0.02);
     }
 }

@@ -15,13 +15,37 @@ pub struct RolloutRow {
     pub obs: Vec<f64>,
 }
 
+/// A physics change inside the episode: from action row `at` (counted from 0) on, the episode runs
+/// under `scale` (relative to the model's defaults, as `env.changes` with `apply = "immediate"`).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct MidEpisodeChange {
+    pub at: usize,
+    pub scale: PhysicsScale,
+}
+
+impl MidEpisodeChange {
+    /// Parse `K:friction=X,damping=Y` (`--physics-change`).
+    pub fn parse(s: &str) -> Result<MidEpisodeChange> {
+        let Some((at, scale)) = s.split_once(':') else {
+            bail!("--physics-change '{s}': expected STEP:friction=X,damping=Y (e.g. 20:friction=0.5)");
+        };
+        let at = at.trim().parse().map_err(|_| {
+            anyhow::anyhow!("--physics-change '{s}': the step '{at}' is not a whole number >= 0")
+        })?;
+        let scale = PhysicsScale::parse(scale).context("--physics-change")?;
+        Ok(MidEpisodeChange { at, scale })
+    }
+}
+
 /// Run one episode: from `init` (qpos then qvel; `None` = the model's reset state without noise)
-/// under `physics`, with one action row per step; stops at termination, truncation or the last row.
+/// under `physics` (then `change`, if given), with one action row per step; stops at termination,
+/// truncation or the last row.
 pub fn rollout(
     task: Task,
     actions: &[Vec<f64>],
     init: Option<&[f64]>,
     physics: PhysicsScale,
+    change: Option<MidEpisodeChange>,
 ) -> Result<Vec<RolloutRow>> {
     let mut env = Env::new(task)?;
     env.set_physics(physics);
@@ -38,6 +62,9 @@ pub fn rollout(
     }
     let mut rows = Vec::new();
     for (i, a) in actions.iter().enumerate() {
+        if let Some(c) = change.filter(|c| c.at == i) {
+            env.set_physics(c.scale);
+        }
         let o = env.step(a).with_context(|| format!("action row {}", i + 1))?;
         rows.push(RolloutRow {
             step: i,

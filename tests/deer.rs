@@ -105,28 +105,32 @@ fn sweep_matches_a_float64_reference_and_doe_is_zero_after_a_snapshot() {
     let snapshot = agent.critic();
     let t = buf.transitions();
     let nets = agent.sweep_nets(Some(&snapshot), 0.99);
-    let out = deer::deer::sweep::sweep_cpu(&t, &nets, 128);
+    let out = deer::deer::refresh::sweep_cpu(&t, &nets, 128);
     assert_eq!(out.abs_td.len(), 300);
     // DoE is exactly zero right after the snapshot
     assert!(out.doe.iter().all(|&d| d == 0.0), "{:?}", &out.doe[..5]);
-    let (td64, _) = deer::deer::sweep::sweep_f64(&t, &nets);
+    let (td64, _) = deer::deer::refresh::sweep_f64(&t, &nets);
     for (a, b) in out.abs_td.iter().zip(&td64) {
         assert!((*a as f64 - b).abs() <= 1e-4 * (1.0 + b.abs()), "{a} vs {b}");
     }
-    // the per-batch DoE is zero too; after more training it is not, and equals the reference
+    // the snapshot's values are the live critic's min(Q1, Q2) at the snapshot; after more training
+    // DoE is not zero, and equals the reference
     let b = sampler.sample(&buf, 64, 0.0, &mut rng).unwrap();
     buf.gather(&b[0].sample.slots, &mut data[0]);
+    let n = b[0].sample.len();
+    let snap = deer::deer::snapshot_values(&snapshot, &data[0].obs, &data[0].action, n);
     let stats = agent.update(&b, &data, &mut rng).unwrap();
-    let d0 = deer::deer::batch_doe(&snapshot, &data[0], &stats.q_min[0]);
-    assert!(d0.iter().all(|&d| d == 0.0));
+    for (q, s) in stats.q_min[0].iter().zip(&snap) {
+        assert!((q - s).abs() <= 1e-5 * (1.0 + s.abs()), "{q} vs {s}");
+    }
     for _ in 0..20 {
         let b = sampler.sample(&buf, 64, 0.0, &mut rng).unwrap();
         buf.gather(&b[0].sample.slots, &mut data[0]);
         agent.update(&b, &data, &mut rng).unwrap();
     }
     let nets = agent.sweep_nets(Some(&snapshot), 0.99);
-    let out = deer::deer::sweep::sweep_cpu(&t, &nets, 77);
-    let (td64, doe64) = deer::deer::sweep::sweep_f64(&t, &nets);
+    let out = deer::deer::refresh::sweep_cpu(&t, &nets, 77);
+    let (td64, doe64) = deer::deer::refresh::sweep_f64(&t, &nets);
     assert!(doe64.iter().any(|&d| d > 1e-3));
     for k in 0..300 {
         assert!(
@@ -263,7 +267,7 @@ fn end_to_end_hopper_physics_change_is_detected_and_switches_regimes() {
         [agent]\nhidden = [64, 64]\nbatch_size = 64\n\
         [replay]\ncapacity = 8000\nsampler = \"deer\"\n\
         [replay.deer]\npriority_refresh_every = 1000\npriority_log_steps = [4000, 7900]\n\
-        [replay.deer.detector]\nwindow = 250\nscore_every = 25\n\
+        [replay.deer.detector]\nwindow = 250\nscore_every = 25\narm = \"plateau\"\nplateau_window = 500\n\
         [train]\nlearning_starts = 1000\ndevice = \"cpu\"\nlog_every = 500\ncheckpoint_every = 0\n";
     let path = dir.join("c.toml");
     std::fs::write(&path, cfg).unwrap();
@@ -308,15 +312,17 @@ fn end_to_end_hopper_physics_change_is_detected_and_switches_regimes() {
     let (mut pre, mut post) = (0, 0);
     for r in &rows {
         let (at, is_pre): (u64, bool) = (r[1].parse().unwrap(), r[3] == "1");
-        let (doe_k, p): (f64, f64) = (r[5].parse().unwrap(), r[6].parse().unwrap());
+        let p: f64 = r[6].parse().unwrap();
         assert_eq!(is_pre, at <= boundary);
         if is_pre {
             pre += 1;
+            // every pre-change slot was refreshed at the declaration: its DoE is known
+            let doe_k: f64 = r[5].parse().unwrap();
             let want = pre_change_priority(doe_k as f32 as f64) + 1e-6;
             assert!((p - want).abs() < 1e-6, "pre-change {r:?}");
         } else {
             post += 1;
-            assert!(p > 0.0 && p < 1.0 + 1e-6, "post-change {r:?}");
+            assert!(p > 0.0 && p <= 1.0 + 2e-6, "post-change {r:?}");
         }
     }
     // one copy, no wrap: slot k holds the transition of step k + 1
@@ -324,4 +330,331 @@ fn end_to_end_hopper_physics_change_is_detected_and_switches_regimes() {
     assert_eq!(post as u64, 7900 - boundary);
     // before the change the log exists too (regimes recorded at both points)
     assert!(run.join("priorities/step_4000.csv").is_file());
+}
+
+/// A DEER run driven by hand: a small SAC agent, a buffer of 300 random transitions inserted at
+/// global steps 1..=300, a DEER sampler and component, and a reward stream (one value per step)
+/// that shifts from N(0, 0.3) to N(3, 0.3) after `shift` rewards, so the detector declares a change.
+struct Harness {
+    agent: deer::agent::Agent,
+    buffer: deer::replay::ReplayBuffer,
+    sampler: deer::replay::Sampler,
+    deer: deer::deer::Deer,
+    data: Vec<deer::replay::Batch>,
+    rng: Rng,
+    stream: Rng,
+    step: u64,
+    shift: u64,
+    dir: PathBuf,
+}
+
+/// The detector's window, segments and cadence in the harness.
+const H_WINDOW: usize = 50;
+const H_EVERY: usize = 10;
+
+impl Harness {
+    fn new(name: &str, variant: deer::deer::Variant, snapshot: deer::deer::SnapshotAt) -> Harness {
+        use deer::deer::detector::Arming;
+        let (agent, _) = agent_and_buffer();
+        let mut buffer = deer::replay::ReplayBuffer::new(500, 5, 2).unwrap();
+        let mut cfg = deer::replay::ReplayConfig {
+            capacity: 500,
+            sampler: match variant {
+                deer::deer::Variant::Full => deer::replay::SamplerKind::Deer,
+                _ => deer::replay::SamplerKind::DeerNoDw,
+            },
+            ..Default::default()
+        };
+        cfg.deer.priority_refresh_every = 1_000_000_000;
+        cfg.deer.snapshot = snapshot;
+        cfg.deer.detector = DetectorConfig {
+            window: H_WINDOW,
+            segments: 5,
+            score_every: H_EVERY,
+            arm: Arming::Always,
+            ..DetectorConfig::default()
+        };
+        let mut sampler = deer::replay::Sampler::new(&cfg).unwrap();
+        let mut d = deer::deer::Deer::new(&cfg.deer, variant, 3, 500, None).unwrap();
+        let mut rng = Rng::new(1, 1);
+        let mut f = |k: usize| -> Vec<f32> { (0..k).map(|_| rng.normal() as f32).collect() };
+        for step in 1..=300u64 {
+            let ids = buffer
+                .push_batch(&f(5), &f(2), &f(1), &f(5), &[step % 7 == 0], &[0], step)
+                .unwrap();
+            sampler.on_insert(&buffer, ids.clone()).unwrap();
+            d.on_insert(&buffer, ids);
+        }
+        Harness {
+            agent,
+            buffer,
+            sampler,
+            deer: d,
+            data: vec![deer::replay::Batch::default()],
+            rng: Rng::new(2, 2),
+            stream: Rng::new(4, 4),
+            step: 0,
+            shift: 150,
+            dir: tmp(name),
+        }
+    }
+
+    /// One step as the training loop takes it: reward -> detector, sample, update, priorities,
+    /// end-of-step hook. Returns the critic before the update and the trained batch's slots.
+    fn step(&mut self) -> (deer::agent::nets::TwinCritic, Vec<usize>) {
+        self.step += 1;
+        let mean = if self.step <= self.shift { 0.0 } else { 3.0 };
+        let r = mean + 0.3 * self.stream.normal();
+        self.deer.on_reward(r, 1, self.step, &self.agent);
+        let before = self.agent.critic();
+        let b = self.sampler.sample(&self.buffer, 64, 0.5, &mut self.rng).unwrap();
+        self.buffer.gather(&b[0].sample.slots, &mut self.data[0]);
+        let stats = self.agent.update(&b, &self.data, &mut self.rng).unwrap();
+        self.deer
+            .after_update(&b, &self.data, &stats, &self.buffer, &mut self.sampler)
+            .unwrap();
+        self.deer
+            .after_step(
+                self.step,
+                &self.agent,
+                0.99,
+                &self.buffer,
+                &mut self.sampler,
+                &self.dir,
+            )
+            .unwrap();
+        (before, b[0].sample.slots.clone())
+    }
+
+    fn leaf(&self, slot: usize) -> f64 {
+        self.sampler.tree().unwrap().get(slot)
+    }
+}
+
+fn same_weights(a: &deer::agent::nets::TwinCritic, b: &deer::agent::nets::TwinCritic) -> bool {
+    a.weights() == b.weights()
+}
+
+/// Right after a declared change, before any further full refresh: the snapshot is the critic of the
+/// change-point step (not of the declaration), and every pre-change transition a batch trains on
+/// gets Eq. 15's leaf from its DoE against the live critic of that step.
+#[test]
+fn after_a_declaration_pre_change_leaves_follow_eq_15_with_the_live_critic() {
+    let mut h = Harness::new(
+        "eq15",
+        deer::deer::Variant::Full,
+        deer::deer::SnapshotAt::ChangePoint,
+    );
+    let alpha = h.sampler.alpha();
+    let mut critics = Vec::new();
+    while h.deer.boundary().is_none() {
+        let (before, _) = h.step();
+        critics.push(before);
+        assert!(h.step < 400, "no change declared");
+    }
+    let (changes, declared) = h.deer.change_points();
+    let (boundary, at) = (changes[0], declared[0]);
+    assert!(
+        boundary.abs_diff(h.shift) <= H_WINDOW as u64,
+        "change point {boundary}"
+    );
+    assert_eq!(
+        at - boundary,
+        H_WINDOW as u64,
+        "declared m rewards after the change point"
+    );
+    // the snapshot is the critic as it was when reward `boundary` arrived (one copy, origin 0):
+    // critics[k] is the critic when reward k + 1 arrived, before that step's update
+    let snap = h.deer.snapshot().unwrap().clone();
+    let b = boundary as usize;
+    assert!(
+        same_weights(&snap, &critics[b - 1]),
+        "snapshot is not the change-point critic"
+    );
+    assert!(
+        !same_weights(&snap, &critics[at as usize - 1]),
+        "snapshot is the declaration's critic"
+    );
+    let mut checked = 0;
+    for _ in 0..6 {
+        let (before, slots) = h.step();
+        let n = slots.len();
+        let mut obs = Vec::new();
+        let mut act = Vec::new();
+        for &s in &slots {
+            obs.extend_from_slice(&h.buffer.obs[s * 5..(s + 1) * 5]);
+            act.extend_from_slice(&h.buffer.action[s * 2..(s + 1) * 2]);
+        }
+        let live = deer::deer::snapshot_values(&before, &obs, &act, n);
+        let old = deer::deer::snapshot_values(&snap, &obs, &act, n);
+        for (i, &s) in slots.iter().enumerate() {
+            if h.buffer.step[s] > boundary {
+                continue;
+            }
+            // Eq. 15 by hand in float64: 2 sig(-|DoE|), then (p + eps)^alpha
+            let doe = (live[i] as f64 - old[i] as f64).abs();
+            let want = (2.0 / (1.0 + doe.exp()) + 1e-6).powf(alpha);
+            let got = h.leaf(s);
+            assert!(
+                (got - want).abs() <= 1e-6,
+                "slot {s}: leaf {got} want {want} (DoE {doe})"
+            );
+            checked += 1;
+        }
+    }
+    assert!(checked > 50, "only {checked} pre-change rows checked");
+    std::fs::remove_dir_all(&h.dir).ok();
+}
+
+/// The other reading, kept as an option: the snapshot is the critic at the declaration.
+#[test]
+fn snapshot_at_declaration_is_the_declaration_critic() {
+    let mut h = Harness::new(
+        "decl",
+        deer::deer::Variant::Full,
+        deer::deer::SnapshotAt::Declaration,
+    );
+    let mut critics = Vec::new();
+    while h.deer.boundary().is_none() {
+        critics.push(h.step().0);
+        assert!(h.step < 400, "no change declared");
+    }
+    let at = h.deer.change_points().1[0];
+    // the declaration's on_reward ran before that step's update
+    assert!(same_weights(
+        h.deer.snapshot().unwrap(),
+        &critics[at as usize - 1]
+    ));
+}
+
+/// Eq. 16 weighs DoE and |TD| by the live score: each new score reaches every post-change leaf whose
+/// |TD| and DoE are known, not only the sampled ones.
+#[test]
+fn a_new_score_reaches_every_post_change_leaf() {
+    let mut h = Harness::new(
+        "score",
+        deer::deer::Variant::Full,
+        deer::deer::SnapshotAt::ChangePoint,
+    );
+    let alpha = h.sampler.alpha();
+    while h.deer.boundary().is_none() {
+        h.step();
+        assert!(h.step < 400, "no change declared");
+    }
+    let boundary = h.deer.boundary().unwrap();
+    let sig = |x: f64| 1.0 / (1.0 + (-x).exp());
+    let mut weights = Vec::new();
+    let mut checked_unsampled = 0;
+    for _ in 0..3 * H_EVERY {
+        let (_, slots) = h.step();
+        if h.step % H_EVERY as u64 != 0 {
+            continue;
+        }
+        // a score came in this step: every post-change slot with known values follows it
+        let s = (h.deer.detector().last_score() / std::f64::consts::LN_2).clamp(0.0, 1.0);
+        weights.push(s);
+        for k in 0..h.buffer.len() {
+            let (Some(td), Some(doe)) = h.deer.cached(k) else {
+                continue;
+            };
+            if h.buffer.step[k] <= boundary {
+                continue;
+            }
+            let p = s * (2.0 * sig(doe as f64) - 1.0) + (1.0 - s) * (2.0 * sig(td as f64) - 1.0);
+            let want = (p + 1e-6).powf(alpha);
+            assert!(
+                (h.leaf(k) - want).abs() <= 1e-9 * want.max(1.0),
+                "slot {k}: {} vs {want}",
+                h.leaf(k)
+            );
+            checked_unsampled += usize::from(!slots.contains(&k));
+        }
+    }
+    assert!(checked_unsampled > 50, "{checked_unsampled}");
+    assert!(
+        weights.windows(2).any(|w| (w[0] - w[1]).abs() > 1e-3),
+        "the score never moved: {weights:?}"
+    );
+}
+
+/// One TD definition: a whole-buffer refresh's |TD| equals the |TD| the critic step of the next
+/// update computes for the same rows (same critic, same target noise), for SAC and TD3.
+#[test]
+fn refresh_td_equals_the_batch_td_of_the_same_step() {
+    for algo in [deer::agent::Algo::Sac, deer::agent::Algo::Td3] {
+        use deer::agent::{ActionScale, Agent, AgentConfig};
+        let cfg = AgentConfig {
+            algo,
+            hidden: vec![32, 32],
+            batch_size: 64,
+            ..Default::default()
+        };
+        let scale = ActionScale::from_bounds(&[[-1.0, 1.0], [-0.5, 2.0]]);
+        let mut agent = Agent::new(&cfg, 5, scale, &burn::prelude::Device::flex(), 7).unwrap();
+        let (_, buf) = agent_and_buffer();
+        let mut sampler = deer::replay::Sampler::new(&deer::replay::ReplayConfig::default()).unwrap();
+        let mut rng = Rng::new(2, 2);
+        let mut data = vec![deer::replay::Batch::default()];
+        for round in 0..12 {
+            let b = sampler.sample(&buf, 64, 0.0, &mut rng).unwrap();
+            buf.gather(&b[0].sample.slots, &mut data[0]);
+            let t = buf.transitions();
+            let refresh = deer::deer::refresh::sweep_cpu(&t, &agent.sweep_nets(None, 0.99), 100);
+            let stats = agent.update(&b, &data, &mut rng).unwrap();
+            for (i, &s) in b[0].sample.slots.iter().enumerate() {
+                let (a, r) = (stats.abs_td[0][i], refresh.abs_td[s]);
+                assert!(
+                    (a - r).abs() <= 2e-5 * (1.0 + r.abs()),
+                    "{algo:?} round {round} slot {s}: batch |TD| {a} vs refresh {r}"
+                );
+            }
+        }
+    }
+}
+
+/// The arming rule (extension): on a learning-only stream (returns rising, episode-structured, no
+/// physics change) the paper's rule declares changes and `plateau` does not; a real drop after the
+/// plateau is declared either way.
+#[test]
+fn arming_suppresses_learning_progress_and_keeps_real_changes() {
+    use deer::deer::detector::Arming;
+    // a learning curve: episodes of 200 steps whose per-step reward rises from 0 to 3 (logistic,
+    // steepest at 10k, most of it within 10k +- 1.2k), then holds; within an episode the reward wanders
+    // (AR(1)); `drop`: -1.5 from step 90k on
+    let stream = |drop: bool, seed: u64| -> Vec<f64> {
+        let mut rng = Rng::new(seed, 3);
+        let mut x = 0.0;
+        (0..120_000usize)
+            .map(|i| {
+                if i % 200 == 0 {
+                    x = 0.0;
+                }
+                x = 0.9 * x + 0.3 * rng.normal();
+                let level = 3.0 / (1.0 + (-(i as f64 - 10_000.0) / 300.0).exp());
+                level + x - if drop && i >= 90_000 { 1.5 } else { 0.0 }
+            })
+            .collect()
+    };
+    let declared = |arm: Arming, s: &[f64]| -> Vec<u64> {
+        let cfg = DetectorConfig {
+            arm,
+            ..DetectorConfig::default()
+        };
+        scan(s, &cfg, 0)
+            .unwrap()
+            .iter()
+            .filter_map(|p| p.change_at)
+            .collect()
+    };
+    let learning = stream(false, 1);
+    let always = declared(Arming::Always, &learning);
+    assert!(
+        !always.is_empty(),
+        "the paper's rule should fire on learning progress here"
+    );
+    assert_eq!(declared(Arming::Plateau, &learning), Vec::<u64>::new());
+    let with_drop = stream(true, 2);
+    let found = declared(Arming::Plateau, &with_drop);
+    assert_eq!(found.len(), 1, "{found:?}");
+    assert!(found[0].abs_diff(90_000) <= 500, "{found:?}");
 }

@@ -8,14 +8,14 @@
 //! absolute below (|TD| and DoE are differences of O(1) critic values and can be ~0); bound 1e-4.
 
 use deer::deer::Variant;
-use deer::deer::sweep::{
-    ActorWeights, Dense, MlpWeights, PriorityParams, SweepNets, SweepOutput, Transitions, TwinWeights,
-    sweep_cpu, sweep_f64,
+use deer::deer::refresh::{
+    ActorWeights, Dense, MlpWeights, PriorityParams, SweepNets, SweepOutput, TargetPolicy, Transitions,
+    TwinWeights, sweep_cpu, sweep_f64,
 };
 use deer::env::task::Task;
 use deer::gpu::{GpuContext, GpuSweep, GpuSweepOptions, PriorityBackend};
 use deer::replay::ReplayBuffer;
-use deer::rng::Rng;
+use deer::rng::{Rng, TargetNoise};
 
 const BOUND: f64 = 1e-4;
 
@@ -71,14 +71,20 @@ fn twin(rng: &mut Rng, od: usize, ad: usize, hidden: &[usize]) -> TwinWeights {
     }
 }
 
-/// Random networks shaped as SAC's (trunk with ReLU, then a mean head) or TD3's (one MLP).
+/// Random networks shaped as SAC's (trunk with ReLU, then mean and log-std heads, a temperature) or
+/// TD3's (one MLP, target smoothing noise), with a step's target noise.
 fn nets(seed: u64, od: usize, ad: usize, hidden: &[usize], sac: bool, snapshot: bool) -> SweepNets {
     let mut rng = Rng::new(seed, 11);
+    let last = *hidden.last().unwrap();
     let actor = if sac {
         let trunk: Vec<usize> = [od].iter().chain(hidden).copied().collect();
         ActorWeights {
             trunk: mlp(&mut rng, &trunk),
-            head: Some(dense(&mut rng, *hidden.last().unwrap(), ad)),
+            policy: TargetPolicy::Sac {
+                mean: dense(&mut rng, last, ad),
+                log_std: dense(&mut rng, last, ad),
+                alpha: 0.17,
+            },
             scale: (0..ad).map(|_| rng.uniform_range(0.2, 2.0) as f32).collect(),
             bias: (0..ad).map(|_| rng.uniform_range(-0.5, 0.5) as f32).collect(),
         }
@@ -86,9 +92,12 @@ fn nets(seed: u64, od: usize, ad: usize, hidden: &[usize], sac: bool, snapshot: 
         let sizes: Vec<usize> = [od].iter().chain(hidden).chain(&[ad]).copied().collect();
         ActorWeights {
             trunk: mlp(&mut rng, &sizes),
-            head: None,
-            scale: vec![1.0; ad],
-            bias: vec![0.0; ad],
+            policy: TargetPolicy::Td3 {
+                policy_noise: 0.4,
+                noise_clip: 0.5,
+            },
+            scale: (0..ad).map(|_| rng.uniform_range(0.5, 1.5) as f32).collect(),
+            bias: (0..ad).map(|_| rng.uniform_range(-0.2, 0.2) as f32).collect(),
         }
     };
     SweepNets {
@@ -97,6 +106,7 @@ fn nets(seed: u64, od: usize, ad: usize, hidden: &[usize], sac: bool, snapshot: 
         snapshot: snapshot.then(|| twin(&mut rng, od, ad, hidden)),
         actor,
         gamma: 0.99,
+        noise: TargetNoise::new(seed, 1_234_567, 0),
     }
 }
 
@@ -137,6 +147,8 @@ impl Data {
     fn view(&self, rows: usize) -> Transitions<'_> {
         let (od, ad) = (self.od, self.ad);
         Transitions {
+            // ids past 2^32, so both halves reach the shader's noise
+            ids: (0..rows as u64).map(|k| (5u64 << 32) + 3 * k).collect(),
             obs: &self.obs[..rows * od],
             action: &self.action[..rows * ad],
             reward: &self.reward[..rows],
@@ -431,12 +443,19 @@ fn backend_choice() {
 fn priority_log(dir: &std::path::Path, step: u64) -> Vec<Vec<f64>> {
     let text = std::fs::read_to_string(dir.join(format!("priorities/step_{step}.csv"))).unwrap();
     let mut lines = text.lines();
-    assert_eq!(
-        lines.next().unwrap(),
-        "slot,inserted_step,phase,pre_change,abs_td,doe,priority"
-    );
+    assert_eq!(lines.next().unwrap(), deer::deer::PRIORITIES_HEADER);
     lines
-        .map(|l| l.split(',').map(|v| v.parse().unwrap()).collect())
+        .map(|l| {
+            l.split(',')
+                .map(|v| {
+                    if v.is_empty() {
+                        f64::NAN
+                    } else {
+                        v.parse().unwrap()
+                    }
+                })
+                .collect()
+        })
         .collect()
 }
 
@@ -458,8 +477,8 @@ fn training_with_gpu_sweeps_matches_the_cpu_path() {
         );
         let cfg = deer::config::Config::parse(&text, &[]).unwrap();
         let s = deer::train::run::train(&cfg, &out.join(backend)).unwrap().summary;
-        assert_eq!(s["env_steps"], 1300);
-        let dir = std::path::PathBuf::from(s["run_dir"].as_str().unwrap());
+        assert_eq!(s.env_steps, 1300);
+        let dir = std::path::PathBuf::from(&s.run_dir);
         let device = std::fs::read_to_string(dir.join("device.txt")).unwrap();
         assert!(
             device.contains(&format!("priority sweeps: priority_backend = {backend}")),
@@ -469,18 +488,16 @@ fn training_with_gpu_sweeps_matches_the_cpu_path() {
     };
     let (gs, gdir) = run("gpu");
     let (cs, cdir) = run("cpu");
-    assert!(
-        gs["priority_sweeps"].as_str().unwrap().starts_with("gpu ("),
-        "{gs}"
-    );
-    assert_eq!(cs["priority_sweeps"], "cpu");
+    let backend = |s: &deer::train::summary::Summary| s.priority_sweeps.clone().unwrap();
+    assert!(backend(&gs).starts_with("gpu ("), "{gs:?}");
+    assert_eq!(backend(&cs), "cpu");
     // identical up to the first sweep (step 202): the two paths' priorities for the same buffer
     let (g, c) = (priority_log(&gdir, 202), priority_log(&cdir, 202));
     assert_eq!(g.len(), 202);
     assert_eq!(g.len(), c.len());
     for (gr, cr) in g.iter().zip(&c) {
         assert_eq!(gr[..4], cr[..4], "slot, step, phase, regime");
-        for k in 4..7 {
+        for k in 4..8 {
             let e = (gr[k] - cr[k]).abs() / cr[k].abs().max(1.0);
             assert!(e <= BOUND, "column {k}: gpu {} cpu {} (row {gr:?})", gr[k], cr[k]);
         }
@@ -526,9 +543,10 @@ fn bench_priorities_prints_its_figures_and_refuses_bad_input() {
             j["adapter"]["name"].is_string() && j["adapter"]["type"].is_string(),
             "{j}"
         );
-        // Hopper (11 obs, 3 actions), [256, 256]: actor + 6 critics, 2 flops per multiply-add
+        // Hopper (11 obs, 3 actions), [256, 256]: the actor (mean and log-std heads) + 6 critics,
+        // 2 flops per multiply-add
         let critic = 14 * 256 + 256 * 256 + 256;
-        let actor = 11 * 256 + 256 * 256 + 256 * 3;
+        let actor = 11 * 256 + 256 * 256 + 2 * 256 * 3;
         assert_eq!(
             j["flops_per_sweep"].as_f64().unwrap(),
             (2 * 600 * (actor + 6 * critic)) as f64
@@ -563,8 +581,8 @@ fn bench_priorities_prints_its_figures_and_refuses_bad_input() {
 #[test]
 fn a_buffer_over_the_binding_limit_is_split_into_chunks() {
     let Some(mut ctx) = context() else { return };
-    // pretend the adapter binds at most 40 KiB per storage buffer: Hopper rows are 29 floats, so
-    // 353 rows per chunk and 3 chunks for 1000 rows
+    // pretend the adapter binds at most 40 KiB per storage buffer: Hopper rows are 31 floats, so
+    // 330 rows per chunk and 4 chunks for 1000 rows
     ctx.limits.max_storage_buffer_binding_size = 40 * 1024;
     let s = Task::Hopper.spec();
     let n = nets(4, s.obs_dim, s.act_dim, &[64, 64], true, true);
@@ -582,5 +600,5 @@ fn a_buffer_over_the_binding_limit_is_split_into_chunks() {
         &rule,
         GpuSweepOptions::default(),
     );
-    assert_eq!(g.chunks(), 3);
+    assert_eq!(g.chunks(), 4);
 }

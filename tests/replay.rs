@@ -1,7 +1,9 @@
-//! Replay buffer, sum tree and samplers, tested against the known failure modes of prioritised
-//! replay (REFERENCE.md section 5) and against naive O(n) references.
+//! Replay buffer, sum tree and samplers, tested against the failure modes public prioritised-replay
+//! implementations have reported (float32 sum drift, an index past the end when the draw equals the
+//! total, a running max stuck at its start value, batch and buffer IS normalisation swapped, a
+//! priority written to a slot overwritten since it was sampled) and against naive O(n) references.
 
-use deer::replay::sampler::is_weight;
+use deer::replay::sampler::{IsNormalisation, is_weight};
 use deer::replay::{CriticLoss, ReplayBuffer, ReplayConfig, Sampler, SamplerKind, SumTree};
 use deer::rng::Rng;
 use proptest::prelude::*;
@@ -132,8 +134,17 @@ fn prefix_equal_to_total_and_odd_capacities() {
 
 #[test]
 fn is_weights_equal_eq18_in_float64() {
+    for norm in [IsNormalisation::Buffer, IsNormalisation::Batch] {
+        is_weights_equal_eq18(norm);
+    }
+}
+
+/// Eq. 18 with max_i w_i over the buffer or over the sampled batch.
+fn is_weights_equal_eq18(norm: IsNormalisation) {
     let n = 50;
-    let mut s = Sampler::new(&cfg(SamplerKind::Per, 64)).unwrap();
+    let mut c = cfg(SamplerKind::Per, 64);
+    c.per.is_normalisation = norm;
+    let mut s = Sampler::new(&c).unwrap();
     let b = filled(64, n, &mut s);
     let mut rng = Rng::new(3, 3);
     let td: Vec<f32> = (0..n).map(|_| rng.uniform_range(0.0, 3.0) as f32).collect();
@@ -144,9 +155,15 @@ fn is_weights_equal_eq18_in_float64() {
     let pa: Vec<f64> = td.iter().map(|&t| (t as f64 + 1e-6).powf(0.6)).collect();
     let total: f64 = pa.iter().sum();
     let w: Vec<f64> = pa.iter().map(|p| (n as f64 * p / total).powf(-beta)).collect();
-    let wmax = w.iter().cloned().fold(0.0, f64::max);
     let batches = s.sample(&b, 16, progress, &mut rng).unwrap();
     let smp = &batches[0].sample;
+    let wmax = match norm {
+        IsNormalisation::Buffer => w.iter().cloned().fold(0.0, f64::max),
+        IsNormalisation::Batch => smp.slots.iter().map(|&k| w[k]).fold(0.0, f64::max),
+    };
+    if norm == IsNormalisation::Batch {
+        assert!(smp.weights.iter().any(|&x| x == 1.0), "{:?}", smp.weights);
+    }
     for (&slot, &got) in smp.slots.iter().zip(&smp.weights) {
         let want = w[slot] / wmax;
         assert!(

@@ -22,6 +22,42 @@ fn config(task: &str, algo: &str, sampler: &str, seed: u64, window: usize) -> Co
     Config::parse(&text, &[]).unwrap()
 }
 
+/// A run's summary: 20000 total steps, `env_steps` done, 40 s of wall time split as below.
+fn summary(env_steps: u64, interrupted: bool) -> deer::train::summary::Summary {
+    use deer::train::summary::{Summary, TimeSplit};
+    Summary {
+        run_dir: String::new(),
+        task: String::new(),
+        algo: String::new(),
+        sampler: String::new(),
+        device: "cpu".into(),
+        priority_sweeps: None,
+        env_steps,
+        total_steps: 20000,
+        segment_env_steps: env_steps,
+        grad_steps: env_steps,
+        episodes: 0,
+        mean_return_last_20: None,
+        wall_s: 40.0,
+        env_steps_per_s: 500.0,
+        grad_steps_per_s: 500.0,
+        checkpoint_bytes: 0,
+        interrupted,
+        time_s: TimeSplit {
+            env: 4.0,
+            sample_and_priorities: 2.0,
+            update: 30.0,
+            deer_detector: 1.0,
+            deer_batch_priorities: 0.5,
+            deer_sweeps: 0.25,
+            deer_leaves: 0.0,
+        },
+        change_points: None,
+        declared_at: None,
+        physics_switches: Vec::new(),
+    }
+}
+
 /// A run directory with `n` episodes whose returns follow `ret(k)`, a finished summary, and for DEER
 /// a detector trace and a priority log with both regimes.
 fn write_run(root: &Path, name: &str, cfg: &Config, n: usize, ret: impl Fn(usize) -> f64) -> PathBuf {
@@ -34,13 +70,7 @@ fn write_run(root: &Path, name: &str, cfg: &Config, n: usize, ret: impl Fn(usize
         ep.push_str(&format!("{step},0,{},100,{}\n", ret(k), u8::from(step > 10000)));
     }
     std::fs::write(dir.join("episodes.csv"), ep).unwrap();
-    let summary = serde_json::json!({
-        "env_steps": 20000, "total_steps": 20000, "segment_env_steps": 20000, "interrupted": false,
-        "wall_s": 40.0,
-        "time_s": {"env": 4.0, "sample_and_priorities": 2.0, "update": 30.0, "deer_detector": 1.0,
-                   "deer_batch_priorities": 0.5, "deer_sweeps": 0.25},
-    });
-    std::fs::write(dir.join("summary.json"), summary.to_string()).unwrap();
+    summary(20000, false).write(&dir).unwrap();
     if cfg.replay.sampler.deer_variant().is_some() {
         let mut d = String::from("global_step,stream_t,score,weight,detected,change_step\n");
         for k in 0..200u64 {
@@ -58,14 +88,15 @@ fn write_run(root: &Path, name: &str, cfg: &Config, n: usize, ret: impl Fn(usize
         }
         std::fs::write(dir.join("detector.csv"), d).unwrap();
         std::fs::create_dir_all(dir.join("priorities")).unwrap();
-        let mut p = String::from("slot,inserted_step,phase,pre_change,abs_td,doe,priority\n");
+        let mut p = format!("{}\n", deer::deer::PRIORITIES_HEADER);
         for k in 0..500 {
             let pre = k < 300;
+            let prio = if pre { 0.9 } else { 0.2 + k as f64 * 1e-3 };
             p.push_str(&format!(
-                "{k},{},0,{},0.5,0.1,{}\n",
+                "{k},{},0,{},0.5,0.1,{prio},{},,,\n",
                 k * 30,
                 u8::from(pre),
-                if pre { 0.9 } else { 0.2 + k as f64 * 1e-3 }
+                f64::powf(prio, 0.6)
             ));
         }
         std::fs::write(dir.join("priorities/step_15000.csv"), p).unwrap();
@@ -126,11 +157,7 @@ fn report_tables_match_an_independent_computation_and_skip_broken_runs() {
     let text = std::fs::read_to_string(bad2.join("episodes.csv")).unwrap();
     std::fs::write(bad2.join("episodes.csv"), &text[..text.len() - 7]).unwrap();
     let bad3 = bad("bad-unfinished", 9);
-    std::fs::write(
-        bad3.join("summary.json"),
-        r#"{"env_steps": 12000, "interrupted": true}"#,
-    )
-    .unwrap();
+    summary(12000, true).write(&bad3).unwrap();
     let bad4 = bad("bad-number", 10);
     let text = std::fs::read_to_string(bad4.join("episodes.csv")).unwrap();
     let mut lines: Vec<String> = text.lines().map(str::to_string).collect();

@@ -24,12 +24,16 @@ fn config(dir: &Path, task: &str, algo: &str, sampler: &str, total: u64) -> Path
          [replay]\ncapacity = 1500\nsampler = \"{sampler}\"\n\
          [train]\nlearning_starts = 300\ndevice = \"cpu\"\nlog_every = 200\ncheckpoint_every = 600\n\
          eval_every = 1000\neval_episodes = 1\n\
-         [replay.deer]\npriority_refresh_every = 400\nbatch_doe = {batch_doe}\n\
+         [replay.deer]\npriority_refresh_every = 400\nsnapshot = \"{snapshot}\"\n\
          [replay.deer.detector]\nwindow = 100\nscore_every = 10\nthreshold = 0.1\n",
         half = total / 2,
-        // "deer" computes each batch's DoE afresh; the ablation runs take it from the latest sweep
-        // (whose per-slot cache is checkpointed)
-        batch_doe = sampler == "deer",
+        // "deer" keeps the ring of critic copies for the change-point snapshot; the ablation runs
+        // snapshot at the declaration (both, and the per-slot caches, are checkpointed)
+        snapshot = if sampler == "deer" {
+            "change-point"
+        } else {
+            "declaration"
+        },
     );
     let p = dir.join("c.toml");
     std::fs::write(&p, body).unwrap();

@@ -45,10 +45,10 @@ fn smoke_every_task_algorithm_and_sampler() {
                 let s = deer::train::run::train(&cfg, &out)
                     .map(|o| o.summary)
                     .unwrap_or_else(|e| panic!("{task} {algo} {sampler}: {e:#}"));
-                assert_eq!(s["env_steps"], 300, "{task} {algo} {sampler}");
+                assert_eq!(s.env_steps, 300, "{task} {algo} {sampler}");
                 // 200 learning steps x replay ratio 1
-                assert_eq!(s["grad_steps"], 200, "{task} {algo} {sampler}");
-                let dir = PathBuf::from(s["run_dir"].as_str().unwrap());
+                assert_eq!(s.grad_steps, 200, "{task} {algo} {sampler}");
+                let dir = PathBuf::from(&s.run_dir);
                 let name = dir.file_name().unwrap().to_str().unwrap().to_string();
                 assert!(
                     name.starts_with(&format!("{task}__{algo}__{sampler}__s1__")),
@@ -119,7 +119,7 @@ fn tensorboard_reads_the_same_scalars_as_the_csv_logs() {
     let out = tmp("tb");
     let cfg = quick("hopper-v4", "sac", "uniform");
     let s = deer::train::run::train(&cfg, &out).unwrap().summary;
-    let dir = PathBuf::from(s["run_dir"].as_str().unwrap());
+    let dir = PathBuf::from(&s.run_dir);
     let tb = tensorboard_scalars(&dir);
     // charts/episodic_return: one point per episodes.csv row, same step, same return (as f32)
     let csv = std::fs::read_to_string(dir.join("episodes.csv")).unwrap();

@@ -1,4 +1,6 @@
-//! Critic losses per TD error x = Q(s, a) - y, as the samplers ask for them (REFERENCE.md section 4).
+//! Critic losses per TD error x = Q(s, a) - y, as the samplers ask for them (LAP: Fujimoto et al.,
+//! "An Equivalence between Loss Functions and Non-Uniform Sampling in Experience Replay", 2020; LA3P:
+//! Saglam et al., following its official code).
 
 use burn::prelude::*;
 

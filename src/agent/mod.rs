@@ -9,6 +9,7 @@ pub mod nets;
 pub mod params;
 pub mod sac;
 pub mod td3;
+pub mod weights;
 
 use anyhow::{Result, bail};
 use burn::module::Module;
@@ -251,8 +252,8 @@ impl Agent {
         cfg.validate()?;
         device.seed(seed);
         Ok(match cfg.algo {
-            Algo::Sac => Agent::Sac(Box::new(sac::Sac::new(cfg, obs_dim, scale, device))),
-            Algo::Td3 => Agent::Td3(Box::new(td3::Td3::new(cfg, obs_dim, scale, device))),
+            Algo::Sac => Agent::Sac(Box::new(sac::Sac::new(cfg, obs_dim, scale, device, seed))),
+            Algo::Td3 => Agent::Td3(Box::new(td3::Td3::new(cfg, obs_dim, scale, device, seed))),
         })
     }
 
@@ -295,17 +296,18 @@ impl Agent {
         &self,
         snapshot: Option<&nets::TwinCritic>,
         gamma: f64,
-    ) -> crate::deer::sweep::SweepNets {
-        let (critic, target, actor) = match self {
+    ) -> crate::deer::refresh::SweepNets {
+        let (critic, target, actor, noise) = match self {
             Agent::Sac(a) => a.sweep_parts(),
             Agent::Td3(a) => a.sweep_parts(),
         };
-        crate::deer::sweep::SweepNets {
+        crate::deer::refresh::SweepNets {
             critic,
             target,
             snapshot: snapshot.map(|s| s.weights()),
             actor,
             gamma: gamma as f32,
+            noise,
         }
     }
 

@@ -6,7 +6,7 @@ use burn::nn::{Linear, LinearConfig};
 use burn::prelude::*;
 use burn::tensor::activation::{relu, tanh};
 
-use crate::deer::sweep::{ActorWeights, Dense, MlpWeights, TwinWeights};
+use super::weights::{ActorWeights, Dense, MlpWeights, TargetPolicy, TwinWeights};
 
 /// SAC's log-std range (CleanRL).
 pub const LOG_STD_MIN: f64 = -5.0;
@@ -148,11 +148,15 @@ impl GaussianActor {
         }
     }
 
-    /// The deterministic policy tanh(mean) as plain data (for priority sweeps).
-    pub fn weights(&self, scale: &ActionScale) -> ActorWeights {
+    /// The policy as plain data, with the temperature `alpha` of the soft TD target.
+    pub fn weights(&self, scale: &ActionScale, alpha: f32) -> ActorWeights {
         ActorWeights {
             trunk: self.trunk.weights(),
-            head: Some(dense(&self.mean)),
+            policy: TargetPolicy::Sac {
+                mean: dense(&self.mean),
+                log_std: dense(&self.log_std),
+                alpha,
+            },
             scale: scale.scale.clone(),
             bias: scale.bias.clone(),
         }
@@ -217,11 +221,14 @@ impl DetActor {
         tanh(self.net.forward(obs)) * scale.clone() + bias.clone()
     }
 
-    /// The policy as plain data (for priority sweeps).
-    pub fn weights(&self, scale: &ActionScale) -> ActorWeights {
+    /// The policy as plain data, with the target smoothing noise (fractions of the action scale).
+    pub fn weights(&self, scale: &ActionScale, policy_noise: f32, noise_clip: f32) -> ActorWeights {
         ActorWeights {
             trunk: self.net.weights(),
-            head: None,
+            policy: TargetPolicy::Td3 {
+                policy_noise,
+                noise_clip,
+            },
             scale: scale.scale.clone(),
             bias: scale.bias.clone(),
         }

@@ -9,11 +9,11 @@ use burn::prelude::*;
 
 use super::nets::{ActionScale, GaussianActor, TwinCritic};
 use super::params::{flat_params, load_module, load_optimizer, save_module, save_optimizer, soft_update};
+use super::weights::{ActorWeights, TwinWeights};
 use super::{AgentConfig, Tensors, UpdateStats, critic_step, matrix, normal_noise, to_vec};
 use crate::checkpoint::{Reader, Writer};
-use crate::deer::sweep::{ActorWeights, TwinWeights};
 use crate::replay::{Batch, TrainBatch};
-use crate::rng::Rng;
+use crate::rng::{Rng, TargetNoise};
 
 #[derive(Module, Debug)]
 pub struct LogAlpha {
@@ -35,12 +35,14 @@ pub struct Sac {
     alpha_opt: ModuleOptimizer,
     target_entropy: f64,
     updates: u64,
+    /// The run's seed: the TD target's noise is keyed by it (see `TargetNoise`).
+    seed: u64,
     /// The actor on the inner device for rollouts, refreshed after each actor update.
     actor_infer: Option<GaussianActor>,
 }
 
 impl Sac {
-    pub fn new(cfg: &AgentConfig, obs_dim: usize, scale: ActionScale, device: &Device) -> Sac {
+    pub fn new(cfg: &AgentConfig, obs_dim: usize, scale: ActionScale, device: &Device, seed: u64) -> Sac {
         let device = device.clone().autodiff();
         let inner = device.clone().inner();
         let act_dim = scale.scale.len();
@@ -62,6 +64,7 @@ impl Sac {
             alpha_opt: AdamConfig::new().with_epsilon(1e-8).init(),
             target_entropy: cfg.target_entropy.unwrap_or(-(act_dim as f64)),
             updates: 0,
+            seed,
             actor_infer: None,
             device,
             inner,
@@ -98,13 +101,16 @@ impl Sac {
     }
 
     /// The clipped double-Q soft target y = r + gamma (1 - d) (min Q'(s', a') - alpha log pi(a'|s')),
-    /// computed on the inner device.
-    fn target(&mut self, b: &Batch, rng: &mut Rng) -> Tensor<2> {
+    /// computed on the inner device, with a' drawn with the target noise of this step for the
+    /// batch's transition `ids` (so a priority refresh can repeat it).
+    fn target(&mut self, b: &Batch, ids: &[u64], batch: u32) -> Tensor<2> {
         let inner = self.inner.clone();
         let n = b.reward.len();
         let t = Tensors::new(b, &vec![1.0; n], &inner);
         let (scale, bias) = self.scale.tensors(&inner);
-        let noise = normal_noise(rng, n, self.scale.scale.len(), &inner);
+        let ad = self.scale.scale.len();
+        let z = TargetNoise::new(self.seed, self.updates, batch).normals(ids, ad);
+        let noise = matrix(&z, n, &inner);
         let alpha = self.alpha() as f64;
         let gamma = self.cfg.gamma;
         let actor = self.infer_actor();
@@ -124,7 +130,7 @@ impl Sac {
         for (k, (tb, b)) in batches.iter().zip(data).enumerate() {
             let n = b.reward.len();
             if let Some(rule) = tb.critic_loss {
-                let y = self.target(b, rng).autodiff();
+                let y = self.target(b, &tb.sample.ids, k as u32).autodiff();
                 let t = Tensors::new(b, &tb.sample.weights, &self.device);
                 let c = critic_step(
                     self.critic.clone(),
@@ -210,12 +216,14 @@ impl Sac {
         Ok(())
     }
 
-    /// Online critic, target critic and the sweep's policy as plain data.
-    pub fn sweep_parts(&self) -> (TwinWeights, TwinWeights, ActorWeights) {
+    /// Online critic, target critic and the TD target's policy as plain data, and the target noise
+    /// of the next update's first batch.
+    pub fn sweep_parts(&self) -> (TwinWeights, TwinWeights, ActorWeights, TargetNoise) {
         (
             self.critic.weights(),
             self.critic_target.weights(),
-            self.actor.weights(&self.scale),
+            self.actor.weights(&self.scale, self.alpha()),
+            TargetNoise::new(self.seed, self.updates, 0),
         )
     }
 

@@ -8,11 +8,11 @@ use burn::prelude::*;
 
 use super::nets::{ActionScale, DetActor, TwinCritic};
 use super::params::{flat_params, load_module, load_optimizer, save_module, save_optimizer, soft_update};
+use super::weights::{ActorWeights, TwinWeights};
 use super::{AgentConfig, Tensors, UpdateStats, critic_step, matrix, normal_noise, to_vec};
 use crate::checkpoint::{Reader, Writer};
-use crate::deer::sweep::{ActorWeights, TwinWeights};
 use crate::replay::{Batch, TrainBatch};
-use crate::rng::Rng;
+use crate::rng::{Rng, TargetNoise};
 
 pub struct Td3 {
     cfg: AgentConfig,
@@ -26,11 +26,13 @@ pub struct Td3 {
     actor_opt: ModuleOptimizer,
     critic_opt: ModuleOptimizer,
     updates: u64,
+    /// The run's seed: the TD target's smoothing noise is keyed by it (see `TargetNoise`).
+    seed: u64,
     actor_infer: Option<DetActor>,
 }
 
 impl Td3 {
-    pub fn new(cfg: &AgentConfig, obs_dim: usize, scale: ActionScale, device: &Device) -> Td3 {
+    pub fn new(cfg: &AgentConfig, obs_dim: usize, scale: ActionScale, device: &Device, seed: u64) -> Td3 {
         let device = device.clone().autodiff();
         let inner = device.clone().inner();
         let act_dim = scale.scale.len();
@@ -46,6 +48,7 @@ impl Td3 {
             actor_opt: AdamConfig::new().with_epsilon(1e-8).init(),
             critic_opt: AdamConfig::new().with_epsilon(1e-8).init(),
             updates: 0,
+            seed,
             actor_infer: None,
             device,
             inner,
@@ -83,13 +86,15 @@ impl Td3 {
         to_vec(a)
     }
 
-    /// y = r + gamma (1 - d) min Q'(s', clip(pi'(s') + clip(noise, -c, c) scale, low, high)).
-    fn target(&self, b: &Batch, rng: &mut Rng) -> Tensor<2> {
+    /// y = r + gamma (1 - d) min Q'(s', clip(pi'(s') + clip(noise, -c, c) scale, low, high)), with the
+    /// target noise of this step for the batch's transition `ids` (a priority refresh repeats it).
+    fn target(&self, b: &Batch, ids: &[u64], batch: u32) -> Tensor<2> {
         let inner = &self.inner;
         let n = b.reward.len();
         let t = Tensors::new(b, &vec![1.0; n], inner);
         let (scale, bias) = self.scale.tensors(inner);
-        let noise = normal_noise(rng, n, self.scale.scale.len(), inner)
+        let z = TargetNoise::new(self.seed, self.updates, batch).normals(ids, self.scale.scale.len());
+        let noise = matrix(&z, n, inner)
             .mul_scalar(self.cfg.policy_noise)
             .clamp(-self.cfg.noise_clip, self.cfg.noise_clip)
             * scale.clone();
@@ -101,7 +106,7 @@ impl Td3 {
         t.reward + t.not_done * q1.min_pair(q2).mul_scalar(self.cfg.gamma)
     }
 
-    pub fn update(&mut self, batches: &[TrainBatch], data: &[Batch], rng: &mut Rng) -> Result<UpdateStats> {
+    pub fn update(&mut self, batches: &[TrainBatch], data: &[Batch], _rng: &mut Rng) -> Result<UpdateStats> {
         let mut stats = UpdateStats {
             abs_td: vec![Vec::new(); batches.len()],
             q_min: vec![Vec::new(); batches.len()],
@@ -113,7 +118,7 @@ impl Td3 {
         for (k, (tb, b)) in batches.iter().zip(data).enumerate() {
             let n = b.reward.len();
             if let Some(rule) = tb.critic_loss {
-                let y = self.target(b, rng).autodiff();
+                let y = self.target(b, &tb.sample.ids, k as u32).autodiff();
                 let t = Tensors::new(b, &tb.sample.weights, &self.device);
                 let c = critic_step(
                     self.critic.clone(),
@@ -174,12 +179,15 @@ impl Td3 {
         Ok(())
     }
 
-    /// Online critic, target critic and the sweep's policy as plain data.
-    pub fn sweep_parts(&self) -> (TwinWeights, TwinWeights, ActorWeights) {
+    /// Online critic, target critic and the TD target's policy as plain data, and the target noise
+    /// of the next update's first batch.
+    pub fn sweep_parts(&self) -> (TwinWeights, TwinWeights, ActorWeights, TargetNoise) {
+        let (pn, nc) = (self.cfg.policy_noise as f32, self.cfg.noise_clip as f32);
         (
             self.critic.weights(),
             self.critic_target.weights(),
-            self.actor_target.weights(&self.scale),
+            self.actor_target.weights(&self.scale, pn, nc),
+            TargetNoise::new(self.seed, self.updates, 0),
         )
     }
 

@@ -4,9 +4,15 @@
 //! Each window of `m` rewards is cut into `segments` equal segments; each segment is one sample (a
 //! vector of m / segments rewards), labelled 0 (reference window, steps t-2m+1..t-m) or 1 (test
 //! window, t-m+1..t). The samples are standard-scaled; an MLP [100, 100] (ReLU, logistic output,
-//! Adam lr 0.1, L2 1.0, at most 50 full-batch iterations: roerich's `ChangePointDetectionClassifier`
-//! settings) is fitted on a stratified half and predicts the other half, then the halves swap, so
-//! every sample gets an out-of-sample probability. The Jensen-Shannon score of Eq. 14 follows.
+//! Adam, L2 1.0, at most 50 full-batch iterations, as the public `roerich` library's
+//! `ChangePointDetectionClassifier`; its learning rate 0.1 is `lr`, default 1e-3 here) is fitted on
+//! a stratified half and predicts the other half, then the halves swap, so every sample gets an
+//! out-of-sample probability. The Jensen-Shannon score of Eq. 14 follows.
+//!
+//! Arming (an extension; the paper is silent): Eq. 11 assumes a fixed policy, but early in training
+//! the reward stream rises with learning alone. `arm` decides when a score over the threshold may
+//! declare a change: always (the paper's rule), after a number of rewards, or once the stream's level
+//! has flattened (and again after every declaration, so a recovery is not declared as a change).
 
 use std::collections::VecDeque;
 
@@ -36,6 +42,39 @@ pub struct DetectorConfig {
     /// raw rewards in time order): the classifier then compares reward distributions, not gait
     /// phases, over few features it can learn from a handful of samples.
     pub quantiles: usize,
+    /// When a score over the threshold may declare a change (extension, see the module notes).
+    pub arm: Arming,
+    /// `arm = "after"`: rewards of the stream before the first declaration may happen.
+    pub arm_after: u64,
+    /// `arm = "plateau"`: the stream is flat when the means of its last two blocks of this many
+    /// rewards differ by less than `plateau_tolerance` times the larger block's mean |reward|...
+    pub plateau_window: usize,
+    /// ... (relative change of the mean reward between consecutive blocks).
+    pub plateau_tolerance: f64,
+}
+
+/// When the detector may declare (`[replay.deer.detector] arm`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Arming {
+    /// From the first score on (the paper's rule).
+    #[default]
+    Always,
+    /// After `arm_after` rewards.
+    After,
+    /// Once the stream has flattened (`plateau_window`, `plateau_tolerance`), at the start and after
+    /// every declaration.
+    Plateau,
+}
+
+impl Arming {
+    pub fn name(self) -> &'static str {
+        match self {
+            Arming::Always => "always",
+            Arming::After => "after",
+            Arming::Plateau => "plateau",
+        }
+    }
 }
 
 impl Default for DetectorConfig {
@@ -50,6 +89,10 @@ impl Default for DetectorConfig {
             l2: 1.0,
             max_iter: 50,
             quantiles: 5,
+            arm: Arming::default(),
+            arm_after: 0,
+            plateau_window: 2500,
+            plateau_tolerance: 0.05,
         }
     }
 }
@@ -92,6 +135,16 @@ impl DetectorConfig {
         }
         if self.max_iter == 0 {
             bail!("{what}max_iter must be at least 1");
+        }
+        if self.arm == Arming::Plateau
+            && (self.plateau_window < 2
+                || !(self.plateau_tolerance > 0.0 && self.plateau_tolerance.is_finite()))
+        {
+            bail!(
+                "{what}plateau_window = {} must be at least 2 and {what}plateau_tolerance = {} > 0",
+                self.plateau_window,
+                self.plateau_tolerance
+            );
         }
         if self.quantiles > self.window / self.segments {
             bail!(
@@ -366,6 +419,45 @@ pub struct ScorePoint {
     pub change_at: Option<u64>,
 }
 
+/// Block means of the stream for `arm = "plateau"`: the current block's sums and the previous
+/// block's mean.
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+struct Plateau {
+    n: u64,
+    #[serde(with = "crate::checkpoint::bits")]
+    sum: f64,
+    #[serde(with = "crate::checkpoint::bits")]
+    sum_sq: f64,
+    /// The previous full block's (mean, standard deviation).
+    #[serde(with = "crate::checkpoint::bits::opt_pair")]
+    previous: Option<(f64, f64)>,
+}
+
+impl Plateau {
+    /// Add a reward; at the end of each block, whether the level is flat against the previous block:
+    /// |mean - previous mean| < tolerance * max(|mean|, |previous mean|, pooled sd).
+    fn push(&mut self, r: f64, window: usize, tolerance: f64) -> bool {
+        self.n += 1;
+        self.sum += r;
+        self.sum_sq += r * r;
+        if self.n < window as u64 {
+            return false;
+        }
+        let n = self.n as f64;
+        let mean = self.sum / n;
+        let sd = (self.sum_sq / n - mean * mean).max(0.0).sqrt();
+        let flat = self.previous.is_some_and(|(m0, sd0)| {
+            let scale = mean.abs().max(m0.abs()).max(0.5 * (sd + sd0));
+            (mean - m0).abs() < tolerance * scale
+        });
+        *self = Plateau {
+            previous: Some((mean, sd)),
+            ..Plateau::default()
+        };
+        flat
+    }
+}
+
 /// The online detector over one reward stream.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct Detector {
@@ -378,6 +470,9 @@ pub struct Detector {
     /// After a declaration at t_d, no new one before t_d + 2m: by then both windows hold only rewards
     /// from after the declaration, so one change gives one declaration.
     armed_at: u64,
+    /// The arming rule's state: whether it allows declarations now (see `Arming`).
+    armed: bool,
+    plateau: Plateau,
     /// The latest score (0 before the first).
     #[serde(with = "crate::checkpoint::bits")]
     last_score: f64,
@@ -392,8 +487,10 @@ impl Detector {
             recent: VecDeque::with_capacity(2 * cfg.window + 1),
             t: 0,
             armed_at: 0,
+            armed: cfg.arm == Arming::Always,
+            plateau: Plateau::default(),
             last_score: 0.0,
-            rng: Rng::new(seed, 0xDE7E),
+            rng: Rng::new(seed, crate::rng::streams::DETECTOR),
         })
     }
 
@@ -414,6 +511,24 @@ impl Detector {
     pub fn is_empty(&self) -> bool {
         self.t == 0
     }
+    /// Whether the arming rule allows a declaration now.
+    pub fn armed(&self) -> bool {
+        self.armed
+    }
+
+    /// Update the arming rule with one more reward.
+    fn arm(&mut self, reward: f64) {
+        match self.cfg.arm {
+            Arming::Always => self.armed = true,
+            Arming::After => self.armed = self.t >= self.cfg.arm_after,
+            Arming::Plateau => {
+                let flat = self
+                    .plateau
+                    .push(reward, self.cfg.plateau_window, self.cfg.plateau_tolerance);
+                self.armed |= flat;
+            }
+        }
+    }
 
     /// Push one reward; on the scoring cadence (with 2m rewards seen) returns the new score and,
     /// when S >= mu and the detector is armed, the change point t - m.
@@ -424,6 +539,7 @@ impl Detector {
             self.recent.pop_front();
         }
         self.t += 1;
+        self.arm(reward);
         if self.recent.len() < 2 * m || !self.t.is_multiple_of(self.cfg.score_every as u64) {
             return None;
         }
@@ -431,8 +547,14 @@ impl Detector {
         let all: Vec<f64> = a.iter().chain(b).copied().collect();
         let score = window_score(&all[..m], &all[m..], &self.cfg, &mut self.rng);
         self.last_score = score;
-        let change_at = (score >= self.cfg.threshold && self.t >= self.armed_at).then(|| {
+        let fire = score >= self.cfg.threshold && self.t >= self.armed_at && self.armed;
+        let change_at = fire.then(|| {
             self.armed_at = self.t + 2 * m as u64;
+            if self.cfg.arm == Arming::Plateau {
+                // wait for the post-change level to settle before the next declaration
+                self.armed = false;
+                self.plateau = Plateau::default();
+            }
             self.t - m as u64
         });
         Some(ScorePoint {

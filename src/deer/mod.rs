@@ -1,21 +1,50 @@
 //! DEER (paper section 2): the reward-stream change detector, critic snapshots, DoE and the hybrid
-//! priorities, and the full-buffer priority sweep.
+//! priorities, and the whole-buffer priority refresh, as one component the training loop calls
+//! through a few hooks (`on_insert`, `on_reward`, `after_update`, `after_step`).
 //!
 //! With N env copies the detector watches one stream: the mean reward of the N copies at each
 //! vector step (one value per vector step; with one copy, the raw reward stream). Averaging N
 //! independent copies cuts the noise variance by N, so a fixed threshold sees smaller shifts; stream
 //! index j is global step origin + j * N. The stream starts when learning does (the random-action
 //! warm-up is another policy: its end would be a change point of its own).
+//!
+//! What DEER holds per buffer slot (reset when the slot is overwritten): the latest |TD| (from the
+//! slot's last trained batch or refresh), its DoE, and the snapshot's min(Q1s, Q2s)(s, a), which
+//! never changes once computed (the snapshot is frozen). A trained batch's DoE is therefore exact at
+//! no extra network cost: |min(Q1, Q2)(s, a) of the critic step - the stored snapshot value|.
 
 pub mod detector;
 pub mod priority;
-pub mod sweep;
+pub mod refresh;
+pub mod snapshots;
+
+use std::path::Path;
 
 use anyhow::{Result, bail};
 use serde::{Deserialize, Serialize};
 
+use crate::agent::nets::TwinCritic;
+use crate::agent::{Agent, UpdateStats};
+use crate::checkpoint::{Reader, Writer};
+use crate::gpu::GpuSweep;
+use crate::replay::{Batch, ReplayBuffer, Sampler, TrainBatch};
 use detector::{Detector, DetectorConfig, ScorePoint};
 pub use priority::Variant;
+use refresh::{PriorityParams, SweepOutput, sweep_cpu};
+use snapshots::CriticRing;
+
+/// Which critic is Q_{i-1} of Eq. 10 (`[replay.deer] snapshot`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum SnapshotAt {
+    /// The critic at the declared change point t - m (the paper's "Q-function at time step
+    /// T_{i-1}"), kept in a ring of copies on the scoring cadence.
+    #[default]
+    ChangePoint,
+    /// The critic when the change is declared, m rewards later (extension: it has already seen m
+    /// rewards of post-change data).
+    Declaration,
+}
 
 /// `[replay.deer]`: the detector and the priority refresh (Eqs. 17-18 use `replay.per.alpha` and
 /// `replay.per.beta_*`, as PER).
@@ -23,31 +52,37 @@ pub use priority::Variant;
 #[serde(deny_unknown_fields, default)]
 pub struct DeerConfig {
     pub detector: DetectorConfig,
-    /// Recompute every transition's priority (a full sweep) every this many env steps once learning
-    /// has started, and at once after each change point.
+    /// Which critic the snapshot Q_{i-1} is (see `SnapshotAt`).
+    pub snapshot: SnapshotAt,
+    /// Extension: recompute every transition's |TD| and DoE (a full refresh) every this many env
+    /// steps once learning has started, and at once after each change point.
     pub priority_refresh_every: u64,
-    /// Transitions per forward pass in the sweep.
+    /// Transitions per forward pass in a refresh.
     pub sweep_chunk: usize,
     /// Added to every priority so none is 0.
     pub eps: f64,
-    /// After each gradient step, compute the sampled transitions' DoE afresh (one snapshot forward
-    /// pass on the batch, about 4 % of a training step on CPU); false (default): use each
-    /// transition's DoE from the latest sweep (|TD| is fresh either way).
-    pub batch_doe: bool,
-    /// At the first vector step at or after each of these env steps, sweep and write every
-    /// transition's priority (`priorities/step_<N>.csv`, for the paper's Fig. 7 histograms).
+    /// At the first vector step at or after each of these env steps, write every held
+    /// transition's leaf, |TD| and DoE as the sampler holds them (`priorities/step_<N>.csv`, the
+    /// paper's Fig. 7). Logging never changes the run.
     pub priority_log_steps: Vec<u64>,
+    /// The same log at these many env steps after each declared change (0: at the declaration's
+    /// step, after its refresh), e.g. `[0, 5000]`.
+    pub priority_log_after_change: Vec<u64>,
+    /// Add what a fresh refresh would give at those steps (computed and discarded).
+    pub priority_log_fresh: bool,
 }
 
 impl Default for DeerConfig {
     fn default() -> Self {
         DeerConfig {
             detector: DetectorConfig::default(),
+            snapshot: SnapshotAt::default(),
             priority_refresh_every: 20_000,
             sweep_chunk: 4096,
             eps: 1e-6,
-            batch_doe: false,
             priority_log_steps: Vec::new(),
+            priority_log_after_change: Vec::new(),
+            priority_log_fresh: false,
         }
     }
 }
@@ -74,144 +109,467 @@ pub struct Detection {
     pub point: ScorePoint,
     /// The change point as a global env step (stream index t - m times the copies).
     pub change_step: Option<u64>,
+    /// Eq. 16's weight after this score.
+    pub weight: f64,
 }
 
-/// DEER's state besides the critic snapshot: the detector, the newest boundary, the refresh clock.
+/// Where DEER's time went (wall seconds).
+#[derive(Clone, Copy, Debug, Default, Serialize, Deserialize)]
+pub struct DeerTimes {
+    pub detector: f64,
+    pub batch_priorities: f64,
+    pub refreshes: f64,
+    /// Leaves recomputed from the caches when the score changed.
+    pub leaves: f64,
+}
+
+/// The small part of DEER's state (JSON in checkpoints).
 #[derive(Clone, Debug, Serialize, Deserialize)]
-pub struct DeerState {
-    pub cfg: DeerConfig,
-    pub variant: Variant,
-    pub detector: Detector,
+struct Clock {
+    detector: Detector,
     /// The newest change point (global env step); transitions inserted at or before it are pre-change.
-    pub boundary: Option<u64>,
-    /// Every change point declared so far (global env steps).
-    pub changes: Vec<u64>,
-    pub next_refresh: u64,
+    boundary: Option<u64>,
+    /// Every change point declared so far, and the global step of each declaration.
+    changes: Vec<u64>,
+    declared_at: Vec<u64>,
+    next_refresh: u64,
     /// The global step just before the stream's first reward.
-    pub origin: Option<u64>,
-    /// Indices into `cfg.priority_log_steps` already written.
-    pub logged: usize,
-    /// Each slot's DoE at the latest sweep (for `batch_doe = false`; checkpointed as a binary section).
-    #[serde(skip)]
-    pub doe_cache: Vec<f32>,
+    origin: Option<u64>,
+    /// Indices into `priority_log_steps` already written.
+    logged: usize,
+    /// Steps of the priority logs due after declarations (`priority_log_after_change`), ascending.
+    #[serde(default)]
+    pending_logs: Vec<u64>,
+    /// A score came in this vector step (Eq. 16's weight changed).
+    scored: bool,
 }
 
-impl DeerState {
-    pub fn new(cfg: &DeerConfig, variant: Variant, seed: u64) -> Result<DeerState> {
+/// Per slot: the latest |TD|, DoE and snapshot value (NaN: not known since the slot was written).
+#[derive(Clone, Debug, Default)]
+struct SlotCache {
+    abs_td: Vec<f32>,
+    doe: Vec<f32>,
+    q_snap: Vec<f32>,
+}
+
+impl SlotCache {
+    fn new(capacity: usize) -> SlotCache {
+        SlotCache {
+            abs_td: vec![f32::NAN; capacity],
+            doe: vec![f32::NAN; capacity],
+            q_snap: vec![f32::NAN; capacity],
+        }
+    }
+}
+
+/// DEER's component: detector, snapshot, per-slot caches and the refresh backend.
+pub struct Deer {
+    pub cfg: DeerConfig,
+    variant: Variant,
+    clock: Clock,
+    cache: SlotCache,
+    snapshot: Option<TwinCritic>,
+    ring: CriticRing,
+    /// Refreshes on a GPU (`train.priority_backend`); None: the CPU path.
+    gpu: Option<GpuSweep>,
+    pub times: DeerTimes,
+}
+
+impl Deer {
+    pub fn new(
+        cfg: &DeerConfig,
+        variant: Variant,
+        seed: u64,
+        capacity: usize,
+        gpu: Option<GpuSweep>,
+    ) -> Result<Deer> {
         cfg.validate()?;
         let mut cfg = cfg.clone();
         cfg.priority_log_steps.sort_unstable();
-        Ok(DeerState {
-            detector: Detector::new(&cfg.detector, seed)?,
+        let d = &cfg.detector;
+        Ok(Deer {
+            clock: Clock {
+                detector: Detector::new(d, seed)?,
+                boundary: None,
+                changes: Vec::new(),
+                declared_at: Vec::new(),
+                next_refresh: 0,
+                origin: None,
+                logged: 0,
+                pending_logs: Vec::new(),
+                scored: false,
+            },
+            ring: CriticRing::new(d.window, d.score_every),
             cfg,
             variant,
-            boundary: None,
-            changes: Vec::new(),
-            next_refresh: 0,
-            origin: None,
-            logged: 0,
-            doe_cache: Vec::new(),
+            cache: SlotCache::new(capacity),
+            snapshot: None,
+            gpu,
+            times: DeerTimes::default(),
         })
     }
 
-    /// Feed one vector step's mean reward over its `copies`; `global_step` counts the env steps
-    /// including this vector step's.
-    pub fn on_reward(&mut self, mean: f64, copies: usize, global_step: u64) -> Option<Detection> {
-        let n = copies.max(1) as u64;
-        let origin = *self.origin.get_or_insert(global_step.saturating_sub(n));
-        let point = self.detector.push(mean)?;
-        let change_step = point.change_at.map(|t| origin + t * n);
-        if let Some(c) = change_step {
-            self.boundary = Some(c);
-            self.changes.push(c);
+    pub fn variant(&self) -> Variant {
+        self.variant
+    }
+    /// The newest declared change point (global env step).
+    pub fn boundary(&self) -> Option<u64> {
+        self.clock.boundary
+    }
+    /// Every change point declared so far (global env steps) and the step of each declaration.
+    pub fn change_points(&self) -> (&[u64], &[u64]) {
+        (&self.clock.changes, &self.clock.declared_at)
+    }
+    pub fn snapshot(&self) -> Option<&TwinCritic> {
+        self.snapshot.as_ref()
+    }
+    pub fn detector(&self) -> &Detector {
+        &self.clock.detector
+    }
+    /// A slot's cached |TD| and DoE (None: not known since the slot was written).
+    pub fn cached(&self, slot: usize) -> (Option<f32>, Option<f32>) {
+        let known = |x: f32| (!x.is_nan()).then_some(x);
+        (known(self.cache.abs_td[slot]), known(self.cache.doe[slot]))
+    }
+
+    /// Where refreshes run ("cpu" or the GPU adapter).
+    pub fn backend(&self) -> String {
+        match &self.gpu {
+            Some(g) => format!("gpu ({})", g.adapter()),
+            None => "cpu".into(),
         }
-        Some(Detection { point, change_step })
-    }
-
-    /// Replace the settings with the run config's (after loading a checkpoint).
-    pub fn set_config(&mut self, cfg: &DeerConfig) {
-        self.cfg = cfg.clone();
-        self.cfg.priority_log_steps.sort_unstable();
-        self.detector.set_config(&cfg.detector);
-    }
-
-    /// Whether a priority log (a sweep written to `priorities/step_<N>.csv`) is due at `step`.
-    pub fn priority_log_due(&self, step: u64) -> bool {
-        self.cfg
-            .priority_log_steps
-            .get(self.logged)
-            .is_some_and(|&s| step >= s)
     }
 
     /// Eq. 16's weight: the live score mapped into [0, 1].
     pub fn score_weight(&self) -> f64 {
-        priority::score_weight(self.detector.last_score())
+        priority::score_weight(self.clock.detector.last_score())
     }
 
-    /// The plain-data priority rule at this moment (boundary, live score), for sweeps.
-    pub fn priority_params(&self, alpha: f64) -> sweep::PriorityParams {
-        sweep::PriorityParams {
+    /// The plain-data priority rule at this moment (boundary, live score), shared by the CPU and
+    /// the GPU paths.
+    pub fn priority_params(&self, alpha: f64) -> PriorityParams {
+        PriorityParams {
             variant: self.variant,
-            boundary: self.boundary,
+            boundary: self.clock.boundary,
             s_weight: self.score_weight(),
             eps: self.cfg.eps,
             alpha,
         }
     }
 
-    /// p_k for transitions with these |TD|, DoE and insertion steps.
-    pub fn priorities(&self, abs_td: &[f32], doe: &[f32], inserted_at: &[u64]) -> Vec<f64> {
-        let rule = self.priority_params(1.0);
-        abs_td
-            .iter()
-            .zip(doe)
-            .zip(inserted_at)
-            .map(|((&td, &d), &at)| rule.priority(at, d as f64, td as f64))
-            .collect()
+    /// Hook: transitions `ids` were just written; their slots' cached values are gone.
+    pub fn on_insert(&mut self, buffer: &ReplayBuffer, ids: std::ops::Range<u64>) {
+        for id in ids.filter(|&id| buffer.holds(id)) {
+            let s = buffer.slot_of(id);
+            self.cache.abs_td[s] = f32::NAN;
+            self.cache.doe[s] = f32::NAN;
+            self.cache.q_snap[s] = f32::NAN;
+        }
     }
 
-    /// p_k for a trained batch: its |TD| from the step, its insertion steps, and its DoE (afresh
-    /// against the snapshot with `batch_doe`, else from the latest sweep; 0 before any snapshot).
-    pub fn batch_priorities(
+    /// Hook: one vector step's mean reward over its `copies` (`global_step` counts the env steps
+    /// including this vector step's). Keeps the critic ring, scores, and on a declaration takes the
+    /// snapshot Q_{i-1} and asks for a refresh at once.
+    pub fn on_reward(
+        &mut self,
+        mean: f64,
+        copies: usize,
+        global_step: u64,
+        agent: &Agent,
+    ) -> Option<Detection> {
+        let t0 = std::time::Instant::now();
+        let n = copies.max(1) as u64;
+        let c = &mut self.clock;
+        let origin = *c.origin.get_or_insert(global_step.saturating_sub(n));
+        let point = c.detector.push(mean);
+        // the critic as it is after `t` rewards, on the scoring cadence (before this step's update)
+        let t = c.detector.len();
+        if self.cfg.snapshot == SnapshotAt::ChangePoint
+            && t.is_multiple_of(self.cfg.detector.score_every as u64)
+        {
+            self.ring.record(t, agent.critic());
+        }
+        c.scored = point.is_some();
+        let out = point.map(|point| {
+            let change_step = point.change_at.map(|t| origin + t * n);
+            if let (Some(cs), Some(at)) = (change_step, point.change_at) {
+                c.boundary = Some(cs);
+                c.changes.push(cs);
+                c.declared_at.push(global_step);
+                c.next_refresh = global_step;
+                c.pending_logs
+                    .extend(self.cfg.priority_log_after_change.iter().map(|o| global_step + o));
+                c.pending_logs.sort_unstable();
+                self.snapshot = Some(match self.cfg.snapshot {
+                    SnapshotAt::ChangePoint => match self.ring.at_or_before(at) {
+                        Some((_, critic)) => critic.clone(),
+                        None => agent.critic(),
+                    },
+                    SnapshotAt::Declaration => agent.critic(),
+                });
+                // the old snapshot's values mean nothing under the new one
+                self.cache.q_snap.fill(f32::NAN);
+            }
+            Detection {
+                point,
+                change_step,
+                weight: priority::score_weight(c.detector.last_score()),
+            }
+        });
+        self.times.detector += t0.elapsed().as_secs_f64();
+        out
+    }
+
+    /// Hook: after a gradient step, each prioritised batch's priorities from its |TD| and DoE
+    /// (the critic step's min(Q1, Q2) against the cached snapshot value), into the tree and the
+    /// caches.
+    pub fn after_update(
+        &mut self,
+        batches: &[TrainBatch],
+        data: &[Batch],
+        stats: &UpdateStats,
+        buffer: &ReplayBuffer,
+        sampler: &mut Sampler,
+    ) -> Result<()> {
+        let t0 = std::time::Instant::now();
+        let rule = self.priority_params(1.0);
+        for (k, b) in batches.iter().enumerate() {
+            let td = &stats.abs_td[k];
+            if !b.update_priorities || td.is_empty() {
+                continue;
+            }
+            let slots = &b.sample.slots;
+            self.fill_snapshot_values(slots, &data[k]);
+            let mut p = Vec::with_capacity(slots.len());
+            for (i, &s) in slots.iter().enumerate() {
+                let doe = match self.snapshot {
+                    Some(_) => priority::doe(stats.q_min[k][i] as f64, self.cache.q_snap[s] as f64),
+                    None => 0.0,
+                };
+                self.cache.abs_td[s] = td[i];
+                self.cache.doe[s] = doe as f32;
+                p.push(rule.priority(buffer.step[s], doe, td[i] as f64));
+            }
+            sampler.set_priorities(buffer, &b.sample.ids, &p)?;
+        }
+        self.times.batch_priorities += t0.elapsed().as_secs_f64();
+        Ok(())
+    }
+
+    /// The snapshot's min(Q1s, Q2s)(s, a) for the batch rows whose slot has none yet (one forward
+    /// pass over just those rows).
+    fn fill_snapshot_values(&mut self, slots: &[usize], batch: &Batch) {
+        let Some(snap) = &self.snapshot else { return };
+        let missing: Vec<usize> = (0..slots.len())
+            .filter(|&i| self.cache.q_snap[slots[i]].is_nan())
+            .collect();
+        if missing.is_empty() {
+            return;
+        }
+        let (od, ad) = (batch.obs.len() / slots.len(), batch.action.len() / slots.len());
+        let obs: Vec<f32> = missing
+            .iter()
+            .flat_map(|&i| batch.obs[i * od..(i + 1) * od].iter().copied())
+            .collect();
+        let act: Vec<f32> = missing
+            .iter()
+            .flat_map(|&i| batch.action[i * ad..(i + 1) * ad].iter().copied())
+            .collect();
+        let q = snapshot_values(snap, &obs, &act, missing.len());
+        for (&i, v) in missing.iter().zip(q) {
+            self.cache.q_snap[slots[i]] = v;
+        }
+    }
+
+    /// Hook: at the end of a vector step (after its updates): recompute post-change leaves when
+    /// the score moved, refresh the whole buffer when one is due, write a priority log when due.
+    pub fn after_step(
+        &mut self,
+        step: u64,
+        agent: &Agent,
+        gamma: f64,
+        buffer: &ReplayBuffer,
+        sampler: &mut Sampler,
+        run_dir: &Path,
+    ) -> Result<()> {
+        let alpha = sampler.alpha();
+        if step >= self.clock.next_refresh {
+            let t0 = std::time::Instant::now();
+            let (out, leaves) = self.compute_refresh(agent, gamma, buffer, alpha)?;
+            sampler.rebuild(buffer, &leaves)?;
+            self.cache.abs_td[..out.abs_td.len()].copy_from_slice(&out.abs_td);
+            self.cache.doe[..out.doe.len()].copy_from_slice(&out.doe);
+            if self.snapshot.is_some() {
+                self.cache.q_snap[..out.q_snap.len()].copy_from_slice(&out.q_snap);
+            }
+            self.clock.next_refresh = step + self.cfg.priority_refresh_every;
+            self.times.refreshes += t0.elapsed().as_secs_f64();
+        } else if self.clock.scored && self.clock.boundary.is_some() && self.variant == Variant::Full {
+            let t0 = std::time::Instant::now();
+            self.recompute_post_change_leaves(buffer, sampler)?;
+            self.times.leaves += t0.elapsed().as_secs_f64();
+        }
+        self.clock.scored = false;
+        if self.priority_log_due(step) {
+            let steps = &self.cfg.priority_log_steps;
+            while self.clock.logged < steps.len() && step >= steps[self.clock.logged] {
+                self.clock.logged += 1;
+            }
+            self.clock.pending_logs.retain(|&s| s > step);
+            let fresh = match self.cfg.priority_log_fresh {
+                true => Some(self.compute_refresh(agent, gamma, buffer, alpha)?.0),
+                false => None,
+            };
+            self.write_priority_log(run_dir, step, buffer, sampler, fresh.as_ref())?;
+        }
+        Ok(())
+    }
+
+    /// Eq. 16 weighs DoE and |TD| by the live score: when it moves, every post-change leaf with
+    /// known |TD| and DoE is recomputed from the caches (arithmetic only) and the tree rebuilt.
+    fn recompute_post_change_leaves(&self, buffer: &ReplayBuffer, sampler: &mut Sampler) -> Result<()> {
+        let rule = self.priority_params(sampler.alpha());
+        let tree = sampler.tree().expect("DEER samplers keep a tree");
+        let boundary = self.clock.boundary.expect("called after a change point");
+        let leaves: Vec<f64> = (0..buffer.len())
+            .map(|s| {
+                let (td, doe) = (self.cache.abs_td[s], self.cache.doe[s]);
+                if buffer.step[s] > boundary && !td.is_nan() && !doe.is_nan() {
+                    rule.leaf(buffer.step[s], doe as f64, td as f64)
+                } else {
+                    tree.get(s)
+                }
+            })
+            .collect();
+        sampler.rebuild(buffer, &leaves)
+    }
+
+    /// |TD|, DoE and the snapshot values of every held transition, and their leaves, with the
+    /// networks as they are now (CPU or GPU); changes nothing.
+    fn compute_refresh(
+        &mut self,
+        agent: &Agent,
+        gamma: f64,
+        buffer: &ReplayBuffer,
+        alpha: f64,
+    ) -> Result<(SweepOutput, Vec<f64>)> {
+        let nets = agent.sweep_nets(self.snapshot.as_ref(), gamma);
+        let rule = self.priority_params(alpha);
+        let t = buffer.transitions();
+        Ok(match &mut self.gpu {
+            Some(g) => {
+                g.sync(&t, buffer.inserted())?;
+                let (out, leaves) = g.run(&nets, &rule, buffer.len())?;
+                (out, leaves.into_iter().map(f64::from).collect())
+            }
+            None => {
+                let out = sweep_cpu(&t, &nets, self.cfg.sweep_chunk);
+                let leaves = rule.leaves(&out, &buffer.step[..buffer.len()]);
+                (out, leaves)
+            }
+        })
+    }
+
+    fn priority_log_due(&self, step: u64) -> bool {
+        let fixed = self.cfg.priority_log_steps.get(self.clock.logged);
+        let after = self.clock.pending_logs.first();
+        fixed.into_iter().chain(after).any(|&s| step >= s)
+    }
+
+    /// `priorities/step_<step>.csv`: every held transition's leaf as the sampler holds it, its
+    /// cached |TD| and DoE (empty when not known), and optionally a fresh refresh's figures.
+    fn write_priority_log(
         &self,
-        snapshot: Option<&crate::agent::nets::TwinCritic>,
-        buffer: &crate::replay::ReplayBuffer,
-        slots: &[usize],
-        batch: &crate::replay::Batch,
-        abs_td: &[f32],
-        q_min: &[f32],
-    ) -> Vec<f64> {
-        let doe = match snapshot {
-            Some(snap) if self.cfg.batch_doe => batch_doe(snap, batch, q_min),
-            Some(_) => slots
-                .iter()
-                .map(|&s| self.doe_cache.get(s).copied().unwrap_or(0.0))
-                .collect(),
-            None => vec![0.0; abs_td.len()],
+        run_dir: &Path,
+        step: u64,
+        buffer: &ReplayBuffer,
+        sampler: &Sampler,
+        fresh: Option<&SweepOutput>,
+    ) -> Result<()> {
+        let dir = run_dir.join("priorities");
+        std::fs::create_dir_all(&dir)?;
+        let tree = sampler.tree().expect("DEER samplers keep a tree");
+        let alpha = sampler.alpha();
+        let rule = self.priority_params(alpha);
+        let num = |x: f32| if x.is_nan() { String::new() } else { x.to_string() };
+        let mut w = crate::train::log::Csv::create(&dir.join(format!("step_{step}.csv")), PRIORITIES_HEADER)?;
+        for s in 0..buffer.len() {
+            let pre = self.clock.boundary.is_some_and(|b| buffer.step[s] <= b);
+            let leaf = tree.get(s);
+            let (ftd, fdoe, fp) = match fresh {
+                Some(f) => (
+                    f.abs_td[s].to_string(),
+                    f.doe[s].to_string(),
+                    rule.priority(buffer.step[s], f.doe[s] as f64, f.abs_td[s] as f64)
+                        .to_string(),
+                ),
+                None => Default::default(),
+            };
+            w.row(&[
+                s.to_string(),
+                buffer.step[s].to_string(),
+                buffer.phase[s].to_string(),
+                (pre as u8).to_string(),
+                num(self.cache.abs_td[s]),
+                num(self.cache.doe[s]),
+                leaf.powf(1.0 / alpha).to_string(),
+                leaf.to_string(),
+                ftd,
+                fdoe,
+                fp,
+            ])?;
+        }
+        w.flush()
+    }
+
+    /// Store everything but the settings (checkpoints).
+    pub fn save(&self, w: &mut Writer) -> Result<()> {
+        w.json("deer", &self.clock)?;
+        w.array("deer.abs_td", &self.cache.abs_td);
+        w.array("deer.doe", &self.cache.doe);
+        w.array("deer.q_snap", &self.cache.q_snap);
+        if let Some(s) = &self.snapshot {
+            crate::agent::params::save_module(s, w, "deer.snapshot");
+        }
+        self.ring.save(w, "deer.ring");
+        Ok(())
+    }
+
+    /// Restore what `save` stored (the settings stay this run's config); `like` gives the
+    /// critic's shape and device.
+    pub fn load(&mut self, r: &Reader, like: &TwinCritic) -> Result<()> {
+        let mut clock: Clock = r.json("deer")?;
+        clock.detector.set_config(&self.cfg.detector);
+        r.array_into("deer.abs_td", &mut self.cache.abs_td)?;
+        r.array_into("deer.doe", &mut self.cache.doe)?;
+        r.array_into("deer.q_snap", &mut self.cache.q_snap)?;
+        self.snapshot = match clock.boundary {
+            Some(_) => Some(crate::agent::params::load_module(
+                like.clone(),
+                r,
+                "deer.snapshot",
+            )?),
+            None => None,
         };
-        let at: Vec<u64> = slots.iter().map(|&s| buffer.step[s]).collect();
-        self.priorities(abs_td, &doe, &at)
+        self.ring.load(r, "deer.ring", like)?;
+        self.clock = clock;
+        Ok(())
     }
 }
 
-/// Eq. 10 for a trained batch: |min(Q1, Q2) - min(Q1s, Q2s)| with the live values from the critic
-/// step (`q_min`, before the step, as the batch's |TD|) and the snapshot's on the same rows.
-pub fn batch_doe(
-    snapshot: &crate::agent::nets::TwinCritic,
-    batch: &crate::replay::Batch,
-    q_min: &[f32],
-) -> Vec<f32> {
+/// `priorities/step_<N>.csv`, one row per held transition: the leaf the sampler holds (`leaf` =
+/// `priority`^alpha), the cached |TD| and DoE behind it, and (`priority_log_fresh`) a fresh
+/// refresh's |TD|, DoE and priority.
+pub const PRIORITIES_HEADER: &str =
+    "slot,inserted_step,phase,pre_change,abs_td,doe,priority,leaf,fresh_abs_td,fresh_doe,fresh_priority";
+
+/// min(Q1s, Q2s)(s, a) of a critic for `n` rows, on its (inner) device.
+pub fn snapshot_values(snapshot: &TwinCritic, obs: &[f32], act: &[f32], n: usize) -> Vec<f32> {
     use burn::module::Module;
-    let n = batch.reward.len();
     let device = snapshot.devices()[0].clone();
     let (s1, s2) = snapshot.forward(
-        crate::agent::matrix(&batch.obs, n, &device),
-        crate::agent::matrix(&batch.action, n, &device),
+        crate::agent::matrix(obs, n, &device),
+        crate::agent::matrix(act, n, &device),
     );
-    let snap = crate::agent::to_vec(s1.min_pair(s2));
-    q_min
-        .iter()
-        .zip(&snap)
-        .map(|(&q, &s)| priority::doe(q as f64, s as f64) as f32)
-        .collect()
+    crate::agent::to_vec(s1.min_pair(s2))
 }

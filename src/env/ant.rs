@@ -28,9 +28,11 @@ pub fn pre_step(sim: &Sim) -> [f64; 2] {
     [c[0], c[1]]
 }
 
-fn is_healthy(sim: &Sim) -> bool {
-    let finite = sim.qpos().iter().chain(sim.qvel()).all(|x| x.is_finite());
-    let z = sim.qpos()[2];
+/// Gymnasium's `AntEnv.is_healthy` on a state (qpos, qvel): every value finite and the torso's
+/// `z = qpos[2]` inside the closed healthy range.
+pub fn is_healthy(qpos: &[f64], qvel: &[f64]) -> bool {
+    let finite = qpos.iter().chain(qvel).all(|x| x.is_finite());
+    let z = qpos[2];
     finite && HEALTHY_Z.0 <= z && z <= HEALTHY_Z.1
 }
 
@@ -39,5 +41,5 @@ pub fn reward(sim: &Sim, before: [f64; 2], action: &[f64], dt: f64) -> (f64, boo
     let x_velocity = (sim.xipos(sim.torso_body)[0] - before[0]) / dt;
     let ctrl_cost = CTRL_COST_WEIGHT * action.iter().map(|a| a * a).sum::<f64>();
     let reward = (x_velocity + HEALTHY_REWARD) - ctrl_cost;
-    (reward, !is_healthy(sim))
+    (reward, !is_healthy(sim.qpos(), sim.qvel()))
 }

@@ -31,8 +31,9 @@ pub fn pre_step(sim: &Sim) -> [f64; 2] {
     [sim.qpos()[0], 0.0]
 }
 
-fn is_healthy(sim: &Sim) -> bool {
-    let (qpos, qvel) = (sim.qpos(), sim.qvel());
+/// Gymnasium's `HopperEnv.is_healthy` on a state (qpos, qvel): `qpos[2:]` and `qvel` inside the
+/// open state range, `z = qpos[1]` above the open z bound, `angle = qpos[2]` inside the open range.
+pub fn is_healthy(qpos: &[f64], qvel: &[f64]) -> bool {
     let (z, angle) = (qpos[1], qpos[2]);
     let in_range = |x: &f64| HEALTHY_STATE.0 < *x && *x < HEALTHY_STATE.1;
     let healthy_state = qpos[2..].iter().all(in_range) && qvel.iter().all(in_range);
@@ -47,5 +48,5 @@ pub fn reward(sim: &Sim, before: [f64; 2], action: &[f64], dt: f64) -> (f64, boo
     let ctrl_cost = CTRL_COST_WEIGHT * action.iter().map(|a| a * a).sum::<f64>();
     // `healthy_reward` is paid whatever the state since terminate_when_unhealthy is true.
     let reward = (x_velocity + HEALTHY_REWARD) - ctrl_cost;
-    (reward, !is_healthy(sim))
+    (reward, !is_healthy(sim.qpos(), sim.qvel()))
 }

@@ -93,6 +93,10 @@ impl Env {
     pub fn qvel(&self) -> &[f64] {
         self.sim.qvel()
     }
+    /// A site's world position (InvertedDoublePendulum's tip is site 0).
+    pub fn site_xpos(&self, site: usize) -> [f64; 3] {
+        self.sim.site_xpos(site)
+    }
 
     /// The values in the model now: each geom's sliding friction, each dof's damping.
     pub fn model_friction_damping(&self) -> (Vec<f64>, Vec<f64>) {

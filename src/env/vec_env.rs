@@ -156,7 +156,7 @@ impl VecEnv {
             .map(|i| {
                 let mut env = Env::from_model(task, model.clone());
                 env.set_physics(schedule.scale(phase));
-                let mut rng = Rng::new(seed, 0x1000 + i as u64);
+                let mut rng = Rng::new(seed, crate::rng::streams::ENV + i as u64);
                 env.reset(&mut rng);
                 let obs = env.observation();
                 Slot {

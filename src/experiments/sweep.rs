@@ -9,7 +9,7 @@ use std::time::Duration;
 use anyhow::{Context, Result, bail};
 
 use super::grid::{Grid, RunSpec};
-use crate::train::run::{CHECKPOINT, SUMMARY};
+use crate::train::run::CHECKPOINT;
 
 /// Where a run stands on disk.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -41,12 +41,9 @@ pub fn state(dir: &Path, spec: &RunSpec) -> Result<RunState> {
             );
         }
     }
-    if let Ok(text) = std::fs::read_to_string(dir.join(SUMMARY))
-        && let Ok(s) = serde_json::from_str::<serde_json::Value>(&text)
-        && s["interrupted"] == false
-        && s["env_steps"]
-            .as_u64()
-            .is_some_and(|n| n >= spec.config.total_steps)
+    if let Ok(s) = crate::train::summary::Summary::read(dir)
+        && s.finished()
+        && s.env_steps >= spec.config.total_steps
     {
         return Ok(RunState::Done);
     }
@@ -160,7 +157,7 @@ pub fn sweep_local(grid: &Grid, seeds: &str, out: &Path, jobs: usize) -> Result<
     let mut queue = pending.into_iter();
     let mut running: Vec<(Child, &RunSpec, RunState)> = Vec::new();
     loop {
-        while running.len() < jobs && !crate::train::run::interrupted() {
+        while running.len() < jobs && !crate::signals::stop_requested() {
             let Some((i, spec, st)) = queue.next() else { break };
             let log_path = out.join(&grid.name).join(format!("{}.log", spec.id));
             let log = std::fs::OpenOptions::new()
@@ -196,7 +193,7 @@ pub fn sweep_local(grid: &Grid, seeds: &str, out: &Path, jobs: usize) -> Result<
             break;
         }
         std::thread::sleep(Duration::from_millis(200));
-        if crate::train::run::interrupted() && !summary.interrupted {
+        if crate::signals::stop_requested() && !summary.interrupted {
             summary.interrupted = true;
             // children started from a terminal got the Ctrl-C themselves; a SIGTERM to this process
             // (Slurm, kill) is passed on so that each writes its checkpoint

@@ -11,7 +11,8 @@ use std::time::Instant;
 use anyhow::{Context, Result, bail};
 
 use super::GpuContext;
-use crate::deer::sweep::{Dense, MlpWeights, PriorityParams, SweepNets, SweepOutput, Transitions};
+use crate::agent::weights::{Dense, MlpWeights, TargetPolicy};
+use crate::deer::refresh::{PriorityParams, SweepNets, SweepOutput, Transitions};
 
 const SHADER: &str = include_str!("../../shaders/priority_sweep.wgsl");
 const THREADS: usize = 256;
@@ -51,9 +52,27 @@ fn shapes_of(m: &MlpWeights) -> Vec<(usize, usize)> {
     m.layers.iter().map(|d| (d.fan_in, d.fan_out)).collect()
 }
 
-fn actor_layers(nets: &SweepNets) -> Vec<&Dense> {
+/// The actor's layers as the shader runs them: the trunk, then for SAC one layer holding the mean
+/// and log-std heads side by side (`[mean | log_std]`, 2 * act_dim outputs).
+fn actor_layers(nets: &SweepNets) -> Vec<Dense> {
     let a = &nets.actor;
-    a.trunk.layers.iter().chain(a.head.as_ref()).collect()
+    let mut layers = a.trunk.layers.clone();
+    if let TargetPolicy::Sac { mean, log_std, .. } = &a.policy {
+        let (fi, ad) = (mean.fan_in, mean.fan_out);
+        let mut w = Vec::with_capacity(fi * 2 * ad);
+        for i in 0..fi {
+            w.extend_from_slice(&mean.w[i * ad..(i + 1) * ad]);
+            w.extend_from_slice(&log_std.w[i * ad..(i + 1) * ad]);
+        }
+        let b = [mean.b.as_slice(), log_std.b.as_slice()].concat();
+        layers.push(Dense {
+            w,
+            b,
+            fan_in: fi,
+            fan_out: 2 * ad,
+        });
+    }
+    layers
 }
 
 impl Shapes {
@@ -64,7 +83,7 @@ impl Shapes {
         }
     }
 
-    fn check(&self, od: usize, ad: usize) -> Result<()> {
+    fn check(&self, od: usize, ad: usize, sac: bool) -> Result<()> {
         let chain = |l: &[(usize, usize)], input: usize, output: usize, what: &str| -> Result<()> {
             let ok = !l.is_empty()
                 && l[0].0 == input
@@ -75,7 +94,7 @@ impl Shapes {
             }
             Ok(())
         };
-        chain(&self.actor, od, ad, "actor")?;
+        chain(&self.actor, od, if sac { 2 * ad } else { ad }, "actor")?;
         chain(&self.critic, od + ad, 1, "critic")
     }
 }
@@ -120,7 +139,8 @@ impl Packing {
             .as_ref()
             .map(|s| vec![&s.q1, &s.q2])
             .unwrap_or_default();
-        let mut dense: Vec<&Dense> = actor_layers(nets);
+        let actor = actor_layers(nets);
+        let mut dense: Vec<&Dense> = actor.iter().collect();
         for m in [&nets.target.q1, &nets.target.q2, &nets.critic.q1, &nets.critic.q2]
             .into_iter()
             .chain(snap)
@@ -184,10 +204,11 @@ impl GpuSweep {
         opts: GpuSweepOptions,
     ) -> Result<GpuSweep> {
         let shapes = Shapes::of(nets);
-        shapes.check(obs_dim, act_dim)?;
+        let sac = matches!(nets.actor.policy, TargetPolicy::Sac { .. });
+        shapes.check(obs_dim, act_dim, sac)?;
         let packing = Packing::new(&shapes, act_dim);
         let (od, ad) = (obs_dim, act_dim);
-        let stride = 2 * od + ad + 4;
+        let stride = 2 * od + ad + 6;
         let xw = pad4(od + ad);
         let hw = packing
             .table
@@ -197,7 +218,7 @@ impl GpuSweep {
             .unwrap_or(4)
             .max(pad4(ad));
         let limits = &ctx.limits;
-        let shared = |tile: usize| (xw + hw + 6) * tile * 4;
+        let shared = |tile: usize| (xw + hw + 7 + ad) * tile * 4;
         let tile = match opts.tile {
             Some(t) if [4, 8, 16, 32, 64].contains(&t) => t,
             Some(t) => bail!("GPU sweep: tile {t} must be one of 4, 8, 16, 32, 64"),
@@ -252,7 +273,10 @@ impl GpuSweep {
         let header = format!(
             "const TILE: u32 = {tile}u;\nconst XW: u32 = {xw}u;\nconst HW: u32 = {hw}u;\n\
              const MAXB: u32 = {maxb}u;\nconst OD: u32 = {od}u;\nconst AD: u32 = {ad}u;\n\
-             const STRIDE: u32 = {stride}u;\n"
+             const STRIDE: u32 = {stride}u;\nconst LOG_STD_MIN: f32 = {:?};\n\
+             const LOG_STD_MAX: f32 = {:?};\n",
+            crate::agent::nets::LOG_STD_MIN as f32,
+            crate::agent::nets::LOG_STD_MAX as f32
         );
         let device = &ctx.device;
         let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
@@ -288,17 +312,17 @@ impl GpuSweep {
             let data = buffer("rows", rows * stride * 4, storage);
             let params = buffer(
                 "params",
-                64,
+                96,
                 wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
             );
             let out = buffer(
                 "out",
-                rows * 12,
+                rows * 16,
                 wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC,
             );
             let staging = buffer(
                 "staging",
-                rows * 12,
+                rows * 16,
                 wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
             );
             let bind = device.create_bind_group(&wgpu::BindGroupDescriptor {
@@ -411,6 +435,8 @@ impl GpuSweep {
                     tail[1] = t.terminated[s] as f32;
                     tail[2] = f32::from_bits(t.step[s] as u32);
                     tail[3] = f32::from_bits((t.step[s] >> 32) as u32);
+                    tail[4] = f32::from_bits(t.ids[s] as u32);
+                    tail[5] = f32::from_bits((t.ids[s] >> 32) as u32);
                 }
                 let offset = ((a - c.start) * st * 4) as u64;
                 self.ctx
@@ -458,8 +484,15 @@ impl GpuSweep {
             .filter(|c| c.start < n)
             .map(|c| (c, (n - c.start).min(c.rows)))
             .collect();
+        let (sac, ent_alpha, pn, nc) = match &nets.actor.policy {
+            TargetPolicy::Sac { alpha, .. } => (1u32, *alpha, 0.0f32, 0.0f32),
+            TargetPolicy::Td3 {
+                policy_noise,
+                noise_clip,
+            } => (0, 0.0, *policy_noise, *noise_clip),
+        };
         for &(c, rows) in &active {
-            let p: [u32; 16] = [
+            let p: [u32; 24] = [
                 rows as u32,
                 self.shapes.actor.len() as u32,
                 self.shapes.critic.len() as u32,
@@ -474,6 +507,14 @@ impl GpuSweep {
                 bhi,
                 self.packing.scale as u32,
                 self.packing.bias as u32,
+                sac,
+                nets.noise.base(),
+                ent_alpha.to_bits(),
+                pn.to_bits(),
+                nc.to_bits(),
+                0,
+                0,
+                0,
                 0,
                 0,
             ];
@@ -489,13 +530,13 @@ impl GpuSweep {
             }
         }
         for &(c, rows) in &active {
-            enc.copy_buffer_to_buffer(&c.out, 0, &c.staging, 0, (rows * 12) as u64);
+            enc.copy_buffer_to_buffer(&c.out, 0, &c.staging, 0, (rows * 16) as u64);
         }
         let t1 = Instant::now();
         q.submit([enc.finish()]);
         for &(c, rows) in &active {
             c.staging
-                .map_async(wgpu::MapMode::Read, ..(rows * 12) as u64, |r| {
+                .map_async(wgpu::MapMode::Read, ..(rows * 16) as u64, |r| {
                     if let Err(e) = r {
                         eprintln!("GPU sweep: mapping the results failed: {e}");
                     }
@@ -506,22 +547,27 @@ impl GpuSweep {
             .poll(wgpu::PollType::wait_indefinitely())
             .context("GPU sweep: waiting for the device")?;
         let t2 = Instant::now();
+        let snapshot = nets.snapshot.is_some();
         let mut out = SweepOutput {
             abs_td: Vec::with_capacity(n),
             doe: Vec::with_capacity(n),
+            q_snap: Vec::with_capacity(if snapshot { n } else { 0 }),
         };
         let mut leaves = Vec::with_capacity(n);
         for &(c, rows) in &active {
             {
                 let view = c
                     .staging
-                    .get_mapped_range(..(rows * 12) as u64)
+                    .get_mapped_range(..(rows * 16) as u64)
                     .context("GPU sweep: reading the results back")?;
                 let v: &[f32] = bytemuck::cast_slice(&view);
-                for r in v.chunks_exact(3) {
+                for r in v.chunks_exact(4) {
                     out.abs_td.push(r[0]);
                     out.doe.push(r[1]);
                     leaves.push(r[2]);
+                    if snapshot {
+                        out.q_snap.push(r[3]);
+                    }
                 }
             }
             c.staging.unmap();

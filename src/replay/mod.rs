@@ -7,5 +7,5 @@ pub mod sum_tree;
 pub use sampler::{
     CriticLoss, La3pConfig, PerConfig, ReplayConfig, Sample, Sampler, SamplerKind, TrainBatch,
 };
-pub use storage::{Batch, ReplayBuffer};
+pub use storage::{Batch, ReplayBuffer, Transitions};
 pub use sum_tree::SumTree;

@@ -1,4 +1,5 @@
-//! One sampler interface for uniform, PER, CER and LA3P (REFERENCE.md section 4).
+//! One sampler interface for uniform, PER (Schaul et al. 2016), CER (Zhang and Sutton 2017) and LA3P
+//! (Saglam et al., following its official code), and the tree DEER prioritises through.
 //!
 //! A sampler hands the agent a list of [`TrainBatch`]es: which transitions, their importance weights,
 //! which critic loss to use on them, whether the actor trains on them and whether their priorities
@@ -78,6 +79,21 @@ pub struct PerConfig {
     pub beta_end: f64,
     /// Added to |TD| so no transition gets priority 0.
     pub eps: f64,
+    /// What "max_i w_i" of Eq. 18 ranges over (see `IsNormalisation`).
+    pub is_normalisation: IsNormalisation,
+}
+
+/// The normaliser of the importance weights, Eq. 18's max_i w_i: both readings exist in public
+/// PER implementations (OpenAI baselines, cpprb and TorchRL: the whole buffer; Tianshou and
+/// Dopamine: the batch).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum IsNormalisation {
+    /// The weight of the buffer's smallest leaf: w_k = (p_k / p_min)^-beta <= 1.
+    Buffer,
+    /// The batch's largest weight: every batch has a weight of exactly 1.
+    #[default]
+    Batch,
 }
 
 impl Default for PerConfig {
@@ -87,6 +103,7 @@ impl Default for PerConfig {
             beta_start: 0.4,
             beta_end: 1.0,
             eps: 1e-6,
+            is_normalisation: IsNormalisation::default(),
         }
     }
 }
@@ -287,8 +304,8 @@ fn stratified(tree: &SumTree, buffer: &ReplayBuffer, n: usize, rng: &mut Rng) ->
     (slots, ids)
 }
 
-/// Eq. 18: w_k = (N P(k))^-beta / max_i w_i, with the max over the whole buffer, i.e. the weight of
-/// the minimum-priority transition (OpenAI baselines, cpprb, TorchRL): w_k = (p_k / p_min)^-beta.
+/// Eq. 18: w_k = (N P(k))^-beta / max_i w_i = (p_k / p_min)^-beta, with p_min the smallest leaf over
+/// what the max ranges over (`IsNormalisation`: the buffer or the batch).
 pub fn is_weight(p: f64, p_min: f64, beta: f64) -> f64 {
     (p / p_min).powf(-beta)
 }
@@ -340,6 +357,10 @@ impl Sampler {
 
     pub fn kind(&self) -> SamplerKind {
         self.kind
+    }
+    /// Eq. 17's exponent (PER's and DEER's).
+    pub fn alpha(&self) -> f64 {
+        self.cfg.per.alpha
     }
     pub fn tree(&self) -> Option<&SumTree> {
         self.tree.as_ref()
@@ -418,7 +439,12 @@ impl Sampler {
                 let tree = self.tree.as_ref().expect("PER and DEER have a tree");
                 let (slots, ids) = stratified(tree, buffer, batch, rng);
                 let beta = self.beta(progress);
-                let p_min = tree.min();
+                let p_min = match self.cfg.per.is_normalisation {
+                    IsNormalisation::Buffer => tree.min(),
+                    IsNormalisation::Batch => {
+                        slots.iter().map(|&s| tree.get(s)).fold(f64::INFINITY, f64::min)
+                    }
+                };
                 let weights = slots
                     .iter()
                     .map(|&s| is_weight(tree.get(s), p_min, beta) as f32)

@@ -49,10 +49,12 @@ impl ReplayBuffer {
         })
     }
 
-    /// The held transitions as plain arrays (slots [0, len)), for priority sweeps.
-    pub fn transitions(&self) -> crate::deer::sweep::Transitions<'_> {
+    /// The held transitions as plain arrays (slots [0, len)), for priority refreshes.
+    pub fn transitions(&self) -> Transitions<'_> {
         let (n, o, a) = (self.len(), self.obs_dim, self.act_dim);
-        crate::deer::sweep::Transitions {
+        let slots: Vec<usize> = (0..n).collect();
+        Transitions {
+            ids: if n == 0 { Vec::new() } else { self.ids_of(&slots) },
             obs: &self.obs[..n * o],
             action: &self.action[..n * a],
             reward: &self.reward[..n],
@@ -242,6 +244,31 @@ impl ReplayBuffer {
     }
     pub fn action_row(&self, slot: usize) -> &[f32] {
         &self.action[slot * self.act_dim..(slot + 1) * self.act_dim]
+    }
+}
+
+/// The transitions of slots [0, len) as plain arrays (what a priority refresh reads, on the CPU
+/// and, mirrored, on a GPU), with each slot's insertion id.
+#[derive(Clone, Debug)]
+pub struct Transitions<'a> {
+    pub obs: &'a [f32],
+    pub action: &'a [f32],
+    pub reward: &'a [f32],
+    pub next_obs: &'a [f32],
+    pub terminated: &'a [u8],
+    /// Global env step at insertion (DEER's pre/post-change split).
+    pub step: &'a [u64],
+    pub ids: Vec<u64>,
+    pub obs_dim: usize,
+    pub act_dim: usize,
+}
+
+impl Transitions<'_> {
+    pub fn len(&self) -> usize {
+        self.reward.len()
+    }
+    pub fn is_empty(&self) -> bool {
+        self.reward.is_empty()
     }
 }
 

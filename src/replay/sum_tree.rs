@@ -1,8 +1,8 @@
 //! An exact sum tree over non-negative priorities, with min and max alongside.
 //!
 //! Sums are f64 and every parent is recomputed from its children (never updated by deltas), so each
-//! node is exactly the (sequentially rounded) sum of its children and no drift accumulates
-//! (REFERENCE.md section 5). The descent never enters a zero-sum child, so a zero-priority leaf is
+//! node is exactly the (sequentially rounded) sum of its children and no drift accumulates (float32
+//! trees updated by deltas drift: reported against several public replay libraries). The descent never enters a zero-sum child, so a zero-priority leaf is
 //! never sampled whatever updates came before.
 //!
 //! The tree is 8-ary: a node's eight children are one 64-byte cache line, so 1M leaves need 7

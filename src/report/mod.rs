@@ -16,7 +16,8 @@ use anyhow::{Context, Result, bail};
 
 use crate::config::Config;
 use crate::csvio::{field, read_table};
-use crate::train::run::{DETECTOR_HEADER, EPISODES_HEADER, SUMMARY};
+use crate::train::run::{DETECTOR_HEADER, EPISODES_HEADER};
+use crate::train::summary::Summary;
 
 /// One finished run, read back.
 #[derive(Clone, Debug)]
@@ -26,7 +27,7 @@ pub struct RunData {
     pub seed: u64,
     /// (global step at the episode's end, return), in file order.
     pub episodes: Vec<(u64, f64)>,
-    pub summary: serde_json::Value,
+    pub summary: Summary,
     /// DEER runs: (global step, score) of every detector score.
     pub scores: Vec<(u64, f64)>,
     /// DEER runs: the change points declared (global steps).
@@ -116,17 +117,12 @@ pub fn load_run(dir: &Path) -> Result<RunData> {
     let text =
         std::fs::read_to_string(&cfg_path).with_context(|| format!("{}: missing", cfg_path.display()))?;
     let config = Config::parse(&text, &[]).with_context(|| format!("{}", cfg_path.display()))?;
-    let sum_path = dir.join(SUMMARY);
-    let summary: serde_json::Value = serde_json::from_str(
-        &std::fs::read_to_string(&sum_path)
-            .with_context(|| format!("{}: missing (the run has not finished)", sum_path.display()))?,
-    )
-    .with_context(|| format!("{}: not JSON", sum_path.display()))?;
-    if summary["interrupted"] != false || summary["env_steps"].as_u64() < Some(config.total_steps) {
+    let summary = Summary::read(dir)?;
+    if !summary.finished() || summary.env_steps < config.total_steps {
         bail!(
             "{}: the run stopped at step {} of {} (interrupted; resume it first)",
-            sum_path.display(),
-            summary["env_steps"],
+            dir.join(crate::train::summary::SUMMARY).display(),
+            summary.env_steps,
             config.total_steps
         );
     }
@@ -181,8 +177,8 @@ pub fn load_run(dir: &Path) -> Result<RunData> {
 /// summary.json is a run; other folders are searched).
 fn find_runs(paths: &[PathBuf]) -> Result<Vec<PathBuf>> {
     fn walk(p: &Path, out: &mut Vec<PathBuf>, depth: usize) -> Result<()> {
-        let is_run =
-            p.join("config.toml").is_file() && (p.join("episodes.csv").exists() || p.join(SUMMARY).exists());
+        let is_run = p.join("config.toml").is_file()
+            && (p.join("episodes.csv").exists() || p.join(crate::train::summary::SUMMARY).exists());
         if is_run {
             out.push(p.to_path_buf());
             return Ok(());

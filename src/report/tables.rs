@@ -6,6 +6,7 @@ use std::path::Path;
 use anyhow::Result;
 
 use super::{GroupKey, Groups, RunData, mean_std};
+use crate::train::summary::{Summary, TimeSplit};
 
 /// A table: Markdown cells and the CSV rows behind them.
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -175,15 +176,21 @@ pub fn convergence(groups: &Groups) -> Table {
 }
 
 /// Table 2: per group, the mean over seeds of each component's wall time per env step (ms), from
-/// summary.json's `time_s` over the last training segment's env steps.
+/// summary.json's `time_s` and `wall_s` (every segment of a resumed run) over its env steps.
 pub fn time_per_step(groups: &Groups) -> Table {
-    const PARTS: [(&str, &str); 6] = [
-        ("env", "env"),
-        ("sample_and_priorities", "sample + priorities"),
-        ("update", "update"),
-        ("deer_detector", "detector"),
-        ("deer_batch_priorities", "DEER batch priorities"),
-        ("deer_sweeps", "DEER sweeps"),
+    type Part = fn(&TimeSplit) -> f64;
+    const PARTS: [(&str, &str, Part); 7] = [
+        ("env", "env", |t| t.env),
+        ("sample_and_priorities", "sample + priorities", |t| {
+            t.sample_and_priorities
+        }),
+        ("update", "update", |t| t.update),
+        ("deer_detector", "detector", |t| t.deer_detector),
+        ("deer_batch_priorities", "DEER batch priorities", |t| {
+            t.deer_batch_priorities
+        }),
+        ("deer_sweeps", "DEER sweeps", |t| t.deer_sweeps),
+        ("deer_leaves", "DEER leaf updates", |t| t.deer_leaves),
     ];
     let mut t = Table {
         header: ["task / algo", "sampler"]
@@ -207,19 +214,19 @@ pub fn time_per_step(groups: &Groups) -> Table {
     keys.sort_by_key(|k| (k.task.clone(), k.algo.clone(), label_rank(k)));
     for k in keys {
         let runs = &groups[k];
-        let per_step = |r: &RunData, f: &dyn Fn(&serde_json::Value) -> Option<f64>| -> Option<f64> {
-            let steps = r.summary["segment_env_steps"].as_f64().filter(|s| *s > 0.0)?;
-            Some(f(&r.summary)? / steps * 1e3)
+        let per_step = |r: &RunData, f: &dyn Fn(&Summary) -> f64| -> Option<f64> {
+            let steps = Some(r.summary.env_steps as f64).filter(|s| *s > 0.0)?;
+            Some(f(&r.summary) / steps * 1e3)
         };
-        let mean_of = |f: &dyn Fn(&serde_json::Value) -> Option<f64>| -> Option<f64> {
+        let mean_of = |f: &dyn Fn(&Summary) -> f64| -> Option<f64> {
             let v: Option<Vec<f64>> = runs.iter().map(|r| per_step(r, f)).collect();
             v.map(|v| mean_std(&v).0)
         };
         let parts: Vec<Option<f64>> = PARTS
             .iter()
-            .map(|(key, _)| mean_of(&|s: &serde_json::Value| s["time_s"][*key].as_f64()))
+            .map(|(_, _, part)| mean_of(&|s: &Summary| part(&s.time_s)))
             .collect();
-        let wall = mean_of(&|s: &serde_json::Value| s["wall_s"].as_f64());
+        let wall = mean_of(&|s: &Summary| s.wall_s);
         let fmt = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.3}"));
         let deer = parts[3..].iter().flatten().sum::<f64>();
         let share = match (k.window.is_some(), wall) {
@@ -247,8 +254,8 @@ pub fn time_per_step(groups: &Groups) -> Table {
         ));
     }
     t.notes.push(
-        "ms per env step over each run's last training segment (a resumed run counts from its resume); \
-         DEER share = (detector + batch priorities + sweeps) / wall."
+        "ms per env step over the whole run (every segment of a resumed run); DEER share = (detector + \
+         batch priorities + sweeps + leaf updates) / wall."
             .into(),
     );
     t

@@ -2,4 +2,5 @@
 
 pub mod log;
 pub mod run;
+pub mod summary;
 pub mod tensorboard;

@@ -1,79 +1,45 @@
-//! The training loop: collect from the vector env, store, sample, update, feed priorities back;
-//! checkpoints every `train.checkpoint_every` steps, on Ctrl-C and at the end; `resume` continues a
-//! run directory from its checkpoint exactly where it stopped.
+//! The training loop, CleanRL's shape: collect from the vector env, store, sample, update, set
+//! priorities, log, evaluate, checkpoint. DEER samplers plug in through the `Deer` component's hooks;
+//! every other sampler never sees DEER's types. Checkpoints every `train.checkpoint_every` steps, on
+//! a stop signal and at the end; `resume` continues a run directory from its checkpoint exactly where
+//! it stopped.
 
 use std::collections::VecDeque;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
 use serde::{Deserialize, Serialize};
-use serde_json::json;
 
 use super::log::{Csv, Progress};
+use super::summary::{PhysicsSwitch, Summary, TimeSplit};
 use super::tensorboard::EventWriter;
-use crate::agent::nets::TwinCritic;
-use crate::agent::params::{load_module, save_module};
 use crate::agent::{ActionScale, Agent, UpdateStats, device};
 use crate::checkpoint;
 use crate::config::Config;
-use crate::deer::DeerState;
-use crate::deer::sweep::{SweepOutput, sweep_cpu};
+use crate::deer::{Deer, Detection};
 use crate::env::{Env, PhysicsSchedule, StepBatch, VecEnv, random_actions};
 use crate::gpu::{GpuContext, GpuSweep, GpuSweepOptions, PriorityBackend};
 use crate::replay::{Batch, ReplayBuffer, Sampler};
-use crate::rng::Rng;
+use crate::rng::{Rng, streams};
 
+pub use super::summary::SUMMARY;
 /// The checkpoint's file name inside a run directory.
 pub const CHECKPOINT: &str = "checkpoint.bin";
 
-static INTERRUPTED: AtomicBool = AtomicBool::new(false);
-
-extern "C" fn on_sigint(sig: libc::c_int) {
-    INTERRUPTED.store(true, Ordering::SeqCst);
-    // a second signal kills at once
-    // SAFETY: signal() is async-signal-safe.
-    unsafe {
-        libc::signal(sig, libc::SIG_DFL);
-    }
-}
-
-/// Make Ctrl-C (SIGINT) and SIGTERM (what Slurm sends before preempting or requeueing a job) stop
-/// training at the end of the current step with a checkpoint.
-pub fn install_interrupt_handler() {
-    // SAFETY: the handler only stores an atomic and resets the disposition.
-    unsafe {
-        libc::signal(libc::SIGINT, on_sigint as *const () as libc::sighandler_t);
-        libc::signal(libc::SIGTERM, on_sigint as *const () as libc::sighandler_t);
-    }
-}
-
-/// Whether SIGINT or SIGTERM has arrived since the handler was installed.
-pub fn interrupted() -> bool {
-    INTERRUPTED.load(Ordering::SeqCst)
-}
-
-/// The summary a finished (or interrupted) run writes into its directory.
-pub const SUMMARY: &str = "summary.json";
-
 /// What a training call ends with.
 pub struct Outcome {
-    pub summary: serde_json::Value,
-    /// Stopped by Ctrl-C (after writing a checkpoint).
+    pub summary: Summary,
+    /// Stopped by a signal (after writing a checkpoint).
     pub interrupted: bool,
 }
 
-/// Wall time spent in each part of the loop.
+/// Wall time spent in each part of the loop in this segment.
 #[derive(Default)]
 struct Timers {
     env: Duration,
     sample: Duration,
     update: Duration,
-    /// DEER: the detector, per-batch DoE + priorities, and full sweeps.
-    detector: Duration,
-    deer_batch: Duration,
-    sweep: Duration,
 }
 
 /// The latest update's figures, as logged in metrics.csv.
@@ -83,6 +49,25 @@ struct LastStats {
     actor_loss: Option<f32>,
     alpha: f32,
     mean_q: f32,
+}
+
+/// Each log's length in bytes at a checkpoint (0: the log is not written by this run).
+#[derive(Clone, Copy, Debug, Default, Serialize, Deserialize)]
+struct LogBytes {
+    episodes: u64,
+    metrics: u64,
+    eval: u64,
+    tensorboard: u64,
+    detector: u64,
+    rewards: u64,
+}
+
+/// The states of the run's random streams (see `rng::streams`).
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+struct RngStates {
+    act: [u64; 4],
+    sample: [u64; 4],
+    update: [u64; 4],
 }
 
 /// The loop's counters and small state, stored as JSON in the checkpoint.
@@ -103,11 +88,12 @@ struct Counters {
     /// Wall seconds of the earlier segments of this run (before a resume).
     #[serde(with = "checkpoint::bits")]
     elapsed_s: f64,
-    /// Lengths of episodes.csv, metrics.csv, eval.csv and the TensorBoard event file at the checkpoint.
-    /// (and detector.csv, rewards.csv when written; 0 when not).
-    log_bytes: [u64; 6],
-    /// act, sample and update streams.
-    rngs: [[u64; 4]; 3],
+    /// Time split of the earlier segments.
+    earlier: TimeSplit,
+    log_bytes: LogBytes,
+    rngs: RngStates,
+    /// When each scheduled physics change reached the copies.
+    switches: Vec<PhysicsSwitch>,
 }
 
 struct Logs {
@@ -124,51 +110,65 @@ struct Logs {
 
 pub const DETECTOR_HEADER: &str = "global_step,stream_t,score,weight,detected,change_step";
 const REWARDS_HEADER: &str = "global_step,reward";
+pub use crate::deer::PRIORITIES_HEADER;
+pub const EPISODES_HEADER: &str = "global_step,env_id,return,length,phase";
+const METRICS_HEADER: &str =
+    "global_step,critic_loss,actor_loss,alpha,mean_q,env_steps_per_s,grad_steps_per_s";
+const EVAL_HEADER: &str = "global_step,mean_return,episodes,phase";
 
 impl Logs {
     /// Create a run's logs in `dir`, or, given their lengths at a checkpoint, reopen them cut back
     /// to those lengths (a log the checkpoint did not know, length 0, starts afresh).
-    fn open(dir: &Path, cfg: &Config, at: Option<[u64; 6]>) -> Result<Logs> {
-        let csv = |name: &str, header: &str, k: usize| match at {
-            Some(b) if b[k] > 0 => Csv::resume(&dir.join(name), b[k]),
+    fn open(dir: &Path, cfg: &Config, at: Option<LogBytes>) -> Result<Logs> {
+        let csv = |name: &str, header: &str, bytes: fn(&LogBytes) -> u64| match at.map(|b| bytes(&b)) {
+            Some(n) if n > 0 => Csv::resume(&dir.join(name), n),
             _ => Csv::create(&dir.join(name), header),
         };
         Ok(Logs {
-            episodes: csv("episodes.csv", EPISODES_HEADER, 0)?,
-            metrics: csv("metrics.csv", METRICS_HEADER, 1)?,
-            evals: csv("eval.csv", EVAL_HEADER, 2)?,
+            episodes: csv("episodes.csv", EPISODES_HEADER, |b| b.episodes)?,
+            metrics: csv("metrics.csv", METRICS_HEADER, |b| b.metrics)?,
+            evals: csv("eval.csv", EVAL_HEADER, |b| b.eval)?,
             tb: match at {
-                Some(b) => EventWriter::resume(dir, b[3])?,
+                Some(b) => EventWriter::resume(dir, b.tensorboard)?,
                 None => EventWriter::create(dir)?,
             },
             detector: match cfg.replay.sampler.deer_variant() {
-                Some(_) => Some(csv("detector.csv", DETECTOR_HEADER, 4)?),
+                Some(_) => Some(csv("detector.csv", DETECTOR_HEADER, |b| b.detector)?),
                 None => None,
             },
             rewards: match cfg.train.log_rewards {
-                true => Some(csv("rewards.csv", REWARDS_HEADER, 5)?),
+                true => Some(csv("rewards.csv", REWARDS_HEADER, |b| b.rewards)?),
                 false => None,
             },
         })
     }
 
-    fn all(&mut self) -> [Option<&mut Csv>; 5] {
-        [
+    fn flush(&mut self) -> Result<()> {
+        for l in [
             Some(&mut self.episodes),
             Some(&mut self.metrics),
             Some(&mut self.evals),
-            self.detector.as_mut(),
-            self.rewards.as_mut(),
         ]
+        .into_iter()
+        .chain([self.detector.as_mut(), self.rewards.as_mut()])
+        .flatten()
+        {
+            l.flush()?;
+        }
+        self.tb.flush()
+    }
+
+    fn bytes(&self) -> LogBytes {
+        LogBytes {
+            episodes: self.episodes.bytes(),
+            metrics: self.metrics.bytes(),
+            eval: self.evals.bytes(),
+            tensorboard: self.tb.bytes(),
+            detector: self.detector.as_ref().map_or(0, |l| l.bytes()),
+            rewards: self.rewards.as_ref().map_or(0, |l| l.bytes()),
+        }
     }
 }
-
-/// `priorities/step_<N>.csv`, one row per stored transition.
-pub const PRIORITIES_HEADER: &str = "slot,inserted_step,phase,pre_change,abs_td,doe,priority";
-pub const EPISODES_HEADER: &str = "global_step,env_id,return,length,phase";
-const METRICS_HEADER: &str =
-    "global_step,critic_loss,actor_loss,alpha,mean_q,env_steps_per_s,grad_steps_per_s";
-const EVAL_HEADER: &str = "global_step,mean_return,episodes,phase";
 
 /// Mean deterministic return over `episodes` episodes of a fresh copy (same physics schedule phase
 /// as now, its own seed stream).
@@ -182,7 +182,7 @@ fn evaluate(
 ) -> Result<f64> {
     let mut env = Env::new(cfg.env.task)?;
     env.set_physics(schedule.scale(phase));
-    let mut rng = Rng::new(seed, 0xE7A1);
+    let mut rng = Rng::new(seed, streams::EVAL);
     let mut total = 0.0;
     for _ in 0..episodes {
         env.reset(&mut rng);
@@ -219,13 +219,8 @@ struct Trainer {
     update_rng: Rng,
     c: Counters,
     logs: Logs,
-    /// DEER samplers: the detector and priority state, and the critic snapshot Q_{i-1}.
-    deer: Option<DeerState>,
-    snapshot: Option<TwinCritic>,
-    /// DEER's sweeps on the GPU (`train.priority_backend`); None: the CPU path.
-    gpu: Option<GpuSweep>,
-    /// Where the sweeps run, for the summary.
-    sweep_backend: String,
+    /// DEER samplers: the detector, snapshots, per-slot caches and refreshes.
+    deer: Option<Deer>,
 }
 
 impl Trainer {
@@ -234,7 +229,7 @@ impl Trainer {
         cfg: &Config,
         dir: &Path,
         chosen: &device::Chosen,
-        sweeps: SweepBackend,
+        sweeps: RefreshBackend,
         logs: Logs,
     ) -> Result<Trainer> {
         let schedule = cfg.env.schedule()?;
@@ -251,21 +246,26 @@ impl Trainer {
         let agent = Agent::new(&cfg.agent, spec.obs_dim, scale, &chosen.device, cfg.seed)?;
         let buffer = ReplayBuffer::new(cfg.replay.capacity, spec.obs_dim, spec.act_dim)?;
         let sampler = Sampler::new(&cfg.replay)?;
-        let (gpu, sweep_backend) = match sweeps.context {
-            Some(ctx) => {
-                let nets = agent.sweep_nets(None, cfg.agent.gamma);
-                let g = GpuSweep::new(
-                    ctx,
-                    &nets,
-                    spec.obs_dim,
-                    spec.act_dim,
+        let deer = match cfg.replay.sampler.deer_variant() {
+            Some(v) => {
+                let gpu = match sweeps.context {
+                    Some(ctx) => {
+                        let nets = agent.sweep_nets(None, cfg.agent.gamma);
+                        let (od, ad) = (spec.obs_dim, spec.act_dim);
+                        let opts = GpuSweepOptions::default();
+                        Some(GpuSweep::new(ctx, &nets, od, ad, cfg.replay.capacity, opts)?)
+                    }
+                    None => None,
+                };
+                Some(Deer::new(
+                    &cfg.replay.deer,
+                    v,
+                    cfg.seed,
                     cfg.replay.capacity,
-                    GpuSweepOptions::default(),
-                )?;
-                let name = format!("gpu ({})", g.adapter());
-                (Some(g), name)
+                    gpu,
+                )?)
             }
-            None => (None, "cpu".to_string()),
+            None => None,
         };
         let t = &cfg.train;
         Ok(Trainer {
@@ -278,9 +278,9 @@ impl Trainer {
             agent,
             buffer,
             sampler,
-            act_rng: Rng::new(cfg.seed, 3),
-            sample_rng: Rng::new(cfg.seed, 4),
-            update_rng: Rng::new(cfg.seed, 5),
+            act_rng: Rng::new(cfg.seed, streams::ACT),
+            sample_rng: Rng::new(cfg.seed, streams::SAMPLE),
+            update_rng: Rng::new(cfg.seed, streams::UPDATE),
             c: Counters {
                 episodes: 0,
                 grad_steps: 0,
@@ -295,41 +295,28 @@ impl Trainer {
                 recent: VecDeque::new(),
                 last: None,
                 elapsed_s: 0.0,
-                log_bytes: [0; 6],
-                rngs: [[0; 4]; 3],
+                earlier: TimeSplit::default(),
+                log_bytes: LogBytes::default(),
+                rngs: RngStates::default(),
+                switches: Vec::new(),
             },
             logs,
-            deer: match cfg.replay.sampler.deer_variant() {
-                Some(v) => Some(DeerState::new(&cfg.replay.deer, v, cfg.seed)?),
-                None => None,
-            },
-            snapshot: None,
-            gpu,
-            sweep_backend,
+            deer,
         })
     }
 
     /// Write the checkpoint atomically (logs flushed first, their lengths recorded).
-    fn checkpoint(&mut self, elapsed_s: f64) -> Result<u64> {
-        for l in self.logs.all().into_iter().flatten() {
-            l.flush()?;
-        }
-        self.logs.tb.flush()?;
+    fn checkpoint(&mut self, elapsed_s: f64, split: TimeSplit) -> Result<u64> {
+        self.logs.flush()?;
         let mut c = self.c.clone();
         c.elapsed_s = elapsed_s;
-        c.log_bytes = [
-            self.logs.episodes.bytes(),
-            self.logs.metrics.bytes(),
-            self.logs.evals.bytes(),
-            self.logs.tb.bytes(),
-            self.logs.detector.as_ref().map_or(0, |l| l.bytes()),
-            self.logs.rewards.as_ref().map_or(0, |l| l.bytes()),
-        ];
-        c.rngs = [
-            self.act_rng.state(),
-            self.sample_rng.state(),
-            self.update_rng.state(),
-        ];
+        c.earlier = split;
+        c.log_bytes = self.logs.bytes();
+        c.rngs = RngStates {
+            act: self.act_rng.state(),
+            sample: self.sample_rng.state(),
+            update: self.update_rng.state(),
+        };
         let mut w = checkpoint::Writer::new();
         w.bytes("config.toml", self.cfg.to_toml().into_bytes());
         w.json("counters", &c)?;
@@ -338,11 +325,7 @@ impl Trainer {
         self.sampler.save(&mut w, "sampler");
         self.agent.save(&mut w)?;
         if let Some(d) = &self.deer {
-            w.json("deer", d)?;
-            w.array("deer.doe_cache", &d.doe_cache);
-        }
-        if let Some(snap) = &self.snapshot {
-            save_module(snap, &mut w, "deer.snapshot");
+            d.save(&mut w)?;
         }
         w.save(&self.dir.join(CHECKPOINT))
     }
@@ -366,56 +349,15 @@ impl Trainer {
         self.buffer.load(r, "buffer")?;
         self.sampler.load(r, "sampler")?;
         self.agent.load(r)?;
-        if self.deer.is_some() {
-            let mut d: DeerState = r.json("deer")?;
-            // the settings come from this run's config, not from their JSON copy
-            d.set_config(&self.cfg.replay.deer);
-            d.doe_cache = r.array("deer.doe_cache")?;
-            if d.boundary.is_some() {
-                self.snapshot = Some(load_module(self.agent.critic(), r, "deer.snapshot")?);
-            }
-            self.deer = Some(d);
+        if let Some(d) = self.deer.as_mut() {
+            d.load(r, &self.agent.critic())?;
         }
-        let [a, s, u] = self.c.rngs;
-        (self.act_rng, self.sample_rng, self.update_rng) =
-            (Rng::from_state(a), Rng::from_state(s), Rng::from_state(u));
-        Ok(())
-    }
-
-    /// DEER's full refresh: |TD| and DoE for every stored transition (one sweep), then every
-    /// priority from them and a tree rebuild; writes the priority log when one is due.
-    fn sweep(&mut self, step: u64) -> Result<()> {
-        let d = self.deer.as_mut().expect("sweeps are DEER's");
-        let nets = self
-            .agent
-            .sweep_nets(self.snapshot.as_ref(), self.cfg.agent.gamma);
-        let b = &self.buffer;
-        let rule = d.priority_params(self.cfg.replay.per.alpha);
-        let (out, leaves) = match &mut self.gpu {
-            Some(g) => {
-                g.sync(&b.transitions(), b.inserted())?;
-                let (out, leaves) = g.run(&nets, &rule, b.len())?;
-                (out, leaves.into_iter().map(f64::from).collect())
-            }
-            None => {
-                let out = sweep_cpu(&b.transitions(), &nets, d.cfg.sweep_chunk);
-                let leaves = rule.leaves(&out, &b.step[..b.len()]);
-                (out, leaves)
-            }
-        };
-        self.sampler.rebuild(b, &leaves)?;
-        d.next_refresh = step + d.cfg.priority_refresh_every;
-        if !d.cfg.batch_doe {
-            d.doe_cache.clone_from(&out.doe);
-        }
-        if d.priority_log_due(step) {
-            let steps = &d.cfg.priority_log_steps;
-            while d.logged < steps.len() && step >= steps[d.logged] {
-                d.logged += 1;
-            }
-            let p = d.priorities(&out.abs_td, &out.doe, &b.step[..b.len()]);
-            write_priority_log(&self.dir, step, b, d.boundary, &out, &p)?;
-        }
+        let g = &self.c.rngs;
+        (self.act_rng, self.sample_rng, self.update_rng) = (
+            Rng::from_state(g.act),
+            Rng::from_state(g.sample),
+            Rng::from_state(g.update),
+        );
         Ok(())
     }
 
@@ -424,239 +366,299 @@ impl Trainer {
         (!r.is_empty()).then(|| r.iter().sum::<f64>() / r.len() as f64)
     }
 
-    /// Run from the current state to total_steps (or Ctrl-C).
+    fn learning(&self, step: u64) -> bool {
+        step > self.cfg.train.learning_starts
+    }
+
+    /// Collect: one vector step with the policy (random actions before learning starts), stored in
+    /// the buffer and registered with the sampler (and DEER). Returns the new global step.
+    fn collect(&mut self, sb: &mut StepBatch, timers: &mut Timers) -> Result<u64> {
+        let n = self.vec.num_envs();
+        let obs = self.vec.obs().to_vec();
+        let actions = if self.vec.global_step() < self.cfg.train.learning_starts {
+            random_actions(&self.probe, n, 1, &mut self.act_rng).remove(0)
+        } else {
+            self.agent.act(&obs, n, true, &mut self.act_rng)
+        };
+        let te = Instant::now();
+        self.vec.step(&actions, sb)?;
+        timers.env += te.elapsed();
+        let step = self.vec.global_step();
+        let ids = self.buffer.push_step(&obs, &actions, sb, step)?;
+        self.sampler.on_insert(&self.buffer, ids.clone())?;
+        if let Some(d) = self.deer.as_mut() {
+            d.on_insert(&self.buffer, ids);
+        }
+        self.note_switches(sb, step);
+        Ok(step)
+    }
+
+    /// Record when each scheduled physics phase first reached a copy and when it reached them all.
+    fn note_switches(&mut self, sb: &StepBatch, step: u64) {
+        let (lo, hi) = match (sb.phase.iter().min(), sb.phase.iter().max()) {
+            (Some(&lo), Some(&hi)) => (lo, hi),
+            _ => return,
+        };
+        for phase in 1..=hi {
+            let scheduled = self.schedule.changes[phase as usize - 1].at_step;
+            match self.c.switches.iter_mut().find(|s| s.phase == phase) {
+                Some(s) => {
+                    if s.all.is_none() && lo >= phase {
+                        s.all = Some(step);
+                    }
+                }
+                None => self.c.switches.push(PhysicsSwitch {
+                    phase,
+                    scheduled,
+                    first: step,
+                    all: (lo >= phase).then_some(step),
+                }),
+            }
+        }
+    }
+
+    /// Log the step: the reward stream (rewards.csv, DEER's detector) and finished episodes.
+    fn record(&mut self, step: u64, sb: &StepBatch, progress: &mut Progress) -> Result<()> {
+        let n = sb.reward.len();
+        let mean_reward = sb.reward.iter().map(|&r| r as f64).sum::<f64>() / n as f64;
+        if let Some(l) = self.logs.rewards.as_mut() {
+            l.row(&[step.to_string(), mean_reward.to_string()])?;
+        }
+        if self.learning(step)
+            && let Some(d) = self.deer.as_mut()
+            && let Some(det) = d.on_reward(mean_reward, n, step, &self.agent)
+        {
+            self.log_detection(step, &det, progress)?;
+        }
+        for e in &sb.episodes {
+            self.logs.episodes.row(&[
+                step.to_string(),
+                e.env_id.to_string(),
+                e.ret.to_string(),
+                e.len.to_string(),
+                e.phase.to_string(),
+            ])?;
+            self.logs.tb.scalar("charts/episodic_return", e.ret, step)?;
+            self.logs
+                .tb
+                .scalar("charts/episodic_length", e.len as f64, step)?;
+            self.c.recent.push_back(e.ret);
+            if self.c.recent.len() > 20 {
+                self.c.recent.pop_front();
+            }
+            self.c.episodes += 1;
+        }
+        Ok(())
+    }
+
+    fn log_detection(&mut self, step: u64, det: &Detection, progress: &mut Progress) -> Result<()> {
+        let log = self.logs.detector.as_mut().expect("DEER runs log detector.csv");
+        log.row(&[
+            step.to_string(),
+            det.point.t.to_string(),
+            det.point.score.to_string(),
+            det.weight.to_string(),
+            (det.change_step.is_some() as u8).to_string(),
+            det.change_step.map_or(String::new(), |c| c.to_string()),
+        ])?;
+        self.logs.tb.scalar("deer/score", det.point.score, step)?;
+        if let Some(c) = det.change_step {
+            self.logs.tb.scalar("deer/change_point", c as f64, step)?;
+            progress.note(&format!("change point at step {c} (declared at {step})"));
+        }
+        Ok(())
+    }
+
+    /// Train: the gradient steps this vector step owes (replay ratio), each sample -> update ->
+    /// priorities.
+    fn train(&mut self, step: u64, data: &mut Vec<Batch>, timers: &mut Timers) -> Result<()> {
+        if !self.learning(step) {
+            return Ok(());
+        }
+        self.c.owed += self.cfg.train.replay_ratio * self.vec.num_envs() as f64;
+        let progress = step as f64 / self.cfg.total_steps as f64;
+        while self.c.owed >= 1.0 {
+            self.c.owed -= 1.0;
+            let ts = Instant::now();
+            let batches = self.sampler.sample(
+                &self.buffer,
+                self.cfg.agent.batch_size,
+                progress,
+                &mut self.sample_rng,
+            )?;
+            data.resize_with(batches.len(), Batch::default);
+            for (b, d) in batches.iter().zip(data.iter_mut()) {
+                self.buffer.gather(&b.sample.slots, d);
+            }
+            timers.sample += ts.elapsed();
+            let tu = Instant::now();
+            let stats = self
+                .agent
+                .update(&batches, &data[..batches.len()], &mut self.update_rng)
+                .with_context(|| format!("update at global step {step}"))?;
+            timers.update += tu.elapsed();
+            let ts = Instant::now();
+            match self.deer.as_mut() {
+                Some(d) => d.after_update(&batches, data, &stats, &self.buffer, &mut self.sampler)?,
+                None => {
+                    for (b, td) in batches.iter().zip(&stats.abs_td) {
+                        if b.update_priorities && !td.is_empty() {
+                            self.sampler.update(&self.buffer, &b.sample.ids, td)?;
+                        }
+                    }
+                }
+            }
+            timers.sample += ts.elapsed();
+            self.c.grad_steps += 1;
+            self.keep_stats(&stats);
+        }
+        Ok(())
+    }
+
+    /// The latest update's figures (the actor trains every policy_frequency updates: its latest loss
+    /// is kept).
+    fn keep_stats(&mut self, s: &UpdateStats) {
+        let actor_loss = s.actor_loss.or(self.c.last.as_ref().and_then(|l| l.actor_loss));
+        self.c.last = Some(LastStats {
+            critic_loss: s.critic_loss,
+            actor_loss,
+            alpha: s.alpha,
+            mean_q: s.mean_q,
+        });
+    }
+
+    /// metrics.csv and the TensorBoard scalars, every `train.log_every` steps.
+    fn log_metrics(&mut self, step: u64, sps: f64, gps: f64) -> Result<()> {
+        if step < self.c.next_log {
+            return Ok(());
+        }
+        self.c.next_log += self.cfg.train.log_every;
+        let (cl, al, alpha, q) = match &self.c.last {
+            Some(s) => (
+                s.critic_loss.to_string(),
+                s.actor_loss.map_or(String::new(), |a| a.to_string()),
+                s.alpha.to_string(),
+                s.mean_q.to_string(),
+            ),
+            None => Default::default(),
+        };
+        self.logs.metrics.row(&[
+            step.to_string(),
+            cl,
+            al,
+            alpha,
+            q,
+            format!("{sps:.1}"),
+            format!("{gps:.1}"),
+        ])?;
+        let tb = &mut self.logs.tb;
+        if let Some(s) = &self.c.last {
+            tb.scalar("losses/qf_loss", s.critic_loss as f64, step)?;
+            if let Some(a) = s.actor_loss {
+                tb.scalar("losses/actor_loss", a as f64, step)?;
+            }
+            if self.cfg.agent.algo == crate::agent::Algo::Sac {
+                tb.scalar("losses/alpha", s.alpha as f64, step)?;
+            }
+            tb.scalar("losses/qf1_values", s.mean_q as f64, step)?;
+        }
+        tb.scalar("charts/SPS", sps, step)?;
+        tb.scalar("charts/grad_steps_per_s", gps, step)?;
+        tb.flush()?;
+        self.logs.episodes.flush()?;
+        self.logs.metrics.flush()
+    }
+
+    /// eval.csv: deterministic episodes under the newest physics, every `train.eval_every` steps.
+    fn maybe_evaluate(&mut self, step: u64) -> Result<()> {
+        let t = &self.cfg.train;
+        if t.eval_every == 0 || step < self.c.next_eval {
+            return Ok(());
+        }
+        self.c.next_eval += t.eval_every;
+        let phase = self.vec.max_phase() as usize;
+        let (episodes, seed) = (t.eval_episodes, self.cfg.seed ^ step);
+        let r = evaluate(&self.cfg, &mut self.agent, &self.schedule, phase, episodes, seed)?;
+        self.logs.evals.row(&[
+            step.to_string(),
+            r.to_string(),
+            episodes.to_string(),
+            phase.to_string(),
+        ])?;
+        self.logs.evals.flush()?;
+        self.logs.tb.scalar("eval/mean_return", r, step)
+    }
+
+    /// The time split of the whole run so far (earlier segments plus this one).
+    fn split(&self, timers: &Timers) -> TimeSplit {
+        let e = &self.c.earlier;
+        let d = self.deer.as_ref().map(|d| d.times).unwrap_or_default();
+        TimeSplit {
+            env: e.env + timers.env.as_secs_f64(),
+            sample_and_priorities: e.sample_and_priorities + timers.sample.as_secs_f64(),
+            update: e.update + timers.update.as_secs_f64(),
+            deer_detector: e.deer_detector + d.detector,
+            deer_batch_priorities: e.deer_batch_priorities + d.batch_priorities,
+            deer_sweeps: e.deer_sweeps + d.refreshes,
+            deer_leaves: e.deer_leaves + d.leaves,
+        }
+    }
+
+    /// Run from the current state to total_steps (or a stop signal).
     fn run(&mut self) -> Result<Outcome> {
-        let cfg = self.cfg.clone();
-        let mut progress = Progress::new(cfg.total_steps, self.vec.global_step());
+        let total = self.cfg.total_steps;
+        if self.cfg.train.learning_starts >= total {
+            eprintln!(
+                "warning: train.learning_starts = {} >= total_steps = {total}: no gradient step will be taken",
+                self.cfg.train.learning_starts
+            );
+        }
+        let mut progress = Progress::new(total, self.vec.global_step());
         let mut timers = Timers::default();
-        let mut step_batch = StepBatch::default();
+        let mut sb = StepBatch::default();
         let mut data: Vec<Batch> = Vec::new();
         let t0 = Instant::now();
-        let start_step = self.vec.global_step();
-        let (start_grad, before) = (self.c.grad_steps, self.c.elapsed_s);
-        let elapsed = |t0: &Instant| before + t0.elapsed().as_secs_f64();
-        let n = self.vec.num_envs();
+        let (start_step, start_grad) = (self.vec.global_step(), self.c.grad_steps);
         let mut interrupted = false;
-
-        while self.vec.global_step() < cfg.total_steps {
-            let obs = self.vec.obs().to_vec();
-            let actions = if self.vec.global_step() < cfg.train.learning_starts {
-                random_actions(&self.probe, n, 1, &mut self.act_rng).remove(0)
-            } else {
-                self.agent.act(&obs, n, true, &mut self.act_rng)
-            };
-            let te = Instant::now();
-            self.vec.step(&actions, &mut step_batch)?;
-            timers.env += te.elapsed();
-            let step = self.vec.global_step();
-            let ids = self.buffer.push_step(&obs, &actions, &step_batch, step)?;
-            self.sampler.on_insert(&self.buffer, ids)?;
-            let mean_reward = step_batch.reward.iter().map(|&r| r as f64).sum::<f64>() / n as f64;
-            if let Some(l) = self.logs.rewards.as_mut() {
-                l.row(&[step.to_string(), mean_reward.to_string()])?;
-            }
-            if let Some(d) = self.deer.as_mut()
-                && step > cfg.train.learning_starts
+        let rate = |n: u64, t0: &Instant| n as f64 / t0.elapsed().as_secs_f64().max(1e-9);
+        while self.vec.global_step() < total {
+            let step = self.collect(&mut sb, &mut timers)?;
+            self.record(step, &sb, &mut progress)?;
+            self.train(step, &mut data, &mut timers)?;
+            if self.learning(step)
+                && let Some(d) = self.deer.as_mut()
             {
-                let t = Instant::now();
-                if let Some(det) = d.on_reward(mean_reward, n, step) {
-                    let log = self.logs.detector.as_mut().expect("DEER runs log detector.csv");
-                    log.row(&[
-                        step.to_string(),
-                        det.point.t.to_string(),
-                        det.point.score.to_string(),
-                        d.score_weight().to_string(),
-                        (det.change_step.is_some() as u8).to_string(),
-                        det.change_step.map_or(String::new(), |c| c.to_string()),
-                    ])?;
-                    self.logs.tb.scalar("deer/score", det.point.score, step)?;
-                    if let Some(c) = det.change_step {
-                        // Q_{i-1}: the critic as it is when the change is declared
-                        self.snapshot = Some(self.agent.critic());
-                        d.next_refresh = step;
-                        self.logs.tb.scalar("deer/change_point", c as f64, step)?;
-                        progress.note(&format!("change point at step {c} (declared at {step})"));
-                    }
-                }
-                timers.detector += t.elapsed();
-            }
-            for e in &step_batch.episodes {
-                self.logs.episodes.row(&[
-                    step.to_string(),
-                    e.env_id.to_string(),
-                    e.ret.to_string(),
-                    e.len.to_string(),
-                    e.phase.to_string(),
-                ])?;
-                self.logs.tb.scalar("charts/episodic_return", e.ret, step)?;
-                self.logs
-                    .tb
-                    .scalar("charts/episodic_length", e.len as f64, step)?;
-                self.c.recent.push_back(e.ret);
-                if self.c.recent.len() > 20 {
-                    self.c.recent.pop_front();
-                }
-                self.c.episodes += 1;
-            }
-
-            if step > cfg.train.learning_starts {
-                self.c.owed += cfg.train.replay_ratio * n as f64;
-                let progress_frac = step as f64 / cfg.total_steps as f64;
-                while self.c.owed >= 1.0 {
-                    self.c.owed -= 1.0;
-                    let ts = Instant::now();
-                    let batches = self.sampler.sample(
-                        &self.buffer,
-                        cfg.agent.batch_size,
-                        progress_frac,
-                        &mut self.sample_rng,
-                    )?;
-                    data.resize_with(batches.len(), Batch::default);
-                    for (b, d) in batches.iter().zip(data.iter_mut()) {
-                        self.buffer.gather(&b.sample.slots, d);
-                    }
-                    timers.sample += ts.elapsed();
-                    let tu = Instant::now();
-                    let stats: UpdateStats = self
-                        .agent
-                        .update(&batches, &data[..batches.len()], &mut self.update_rng)
-                        .with_context(|| {
-                            format!(
-                                "update at global step {step}; the last good checkpoint ({}) is left as it was",
-                                self.dir.join(CHECKPOINT).display()
-                            )
-                        })?;
-                    timers.update += tu.elapsed();
-                    let ts = Instant::now();
-                    for (k, (b, td)) in batches.iter().zip(&stats.abs_td).enumerate() {
-                        if !b.update_priorities || td.is_empty() {
-                            continue;
-                        }
-                        match &self.deer {
-                            Some(d) => {
-                                let p = d.batch_priorities(
-                                    self.snapshot.as_ref(),
-                                    &self.buffer,
-                                    &b.sample.slots,
-                                    &data[k],
-                                    td,
-                                    &stats.q_min[k],
-                                );
-                                self.sampler.set_priorities(&self.buffer, &b.sample.ids, &p)?;
-                            }
-                            None => {
-                                self.sampler.update(&self.buffer, &b.sample.ids, td)?;
-                            }
-                        }
-                    }
-                    if self.deer.is_some() {
-                        timers.deer_batch += ts.elapsed();
-                    }
-                    timers.sample += ts.elapsed();
-                    self.c.grad_steps += 1;
-                    // the actor trains every policy_frequency updates: keep its latest loss for the log
-                    let actor_loss = stats
-                        .actor_loss
-                        .or(self.c.last.as_ref().and_then(|l| l.actor_loss));
-                    self.c.last = Some(LastStats {
-                        critic_loss: stats.critic_loss,
-                        actor_loss,
-                        alpha: stats.alpha,
-                        mean_q: stats.mean_q,
-                    });
-                }
-            }
-
-            if step > cfg.train.learning_starts
-                && let Some(d) = &self.deer
-                && (step >= d.next_refresh || d.priority_log_due(step))
-            {
-                let t = Instant::now();
-                self.sweep(step)?;
-                timers.sweep += t.elapsed();
-            }
-
-            let secs = elapsed(&t0);
-            if step >= self.c.next_log {
-                self.c.next_log += cfg.train.log_every;
-                let (cl, al, alpha, q) = match &self.c.last {
-                    Some(s) => (
-                        s.critic_loss.to_string(),
-                        s.actor_loss.map_or(String::new(), |a| a.to_string()),
-                        s.alpha.to_string(),
-                        s.mean_q.to_string(),
-                    ),
-                    None => Default::default(),
-                };
-                let seg = t0.elapsed().as_secs_f64().max(1e-9);
-                let sps = (step - start_step) as f64 / seg;
-                let gps = (self.c.grad_steps - start_grad) as f64 / seg;
-                self.logs.metrics.row(&[
-                    step.to_string(),
-                    cl,
-                    al,
-                    alpha,
-                    q,
-                    format!("{sps:.1}"),
-                    format!("{gps:.1}"),
-                ])?;
-                let tb = &mut self.logs.tb;
-                if let Some(s) = &self.c.last {
-                    tb.scalar("losses/qf_loss", s.critic_loss as f64, step)?;
-                    if let Some(a) = s.actor_loss {
-                        tb.scalar("losses/actor_loss", a as f64, step)?;
-                    }
-                    if cfg.agent.algo == crate::agent::Algo::Sac {
-                        tb.scalar("losses/alpha", s.alpha as f64, step)?;
-                    }
-                    tb.scalar("losses/qf1_values", s.mean_q as f64, step)?;
-                }
-                tb.scalar("charts/SPS", sps, step)?;
-                tb.scalar("charts/grad_steps_per_s", gps, step)?;
-                tb.flush()?;
-                self.logs.episodes.flush()?;
-                self.logs.metrics.flush()?;
-            }
-            if cfg.train.eval_every > 0 && step >= self.c.next_eval {
-                self.c.next_eval += cfg.train.eval_every;
-                let phase = self.vec.max_phase() as usize;
-                let r = evaluate(
-                    &cfg,
-                    &mut self.agent,
-                    &self.schedule,
-                    phase,
-                    cfg.train.eval_episodes,
-                    cfg.seed ^ step,
+                let gamma = self.cfg.agent.gamma;
+                d.after_step(
+                    step,
+                    &self.agent,
+                    gamma,
+                    &self.buffer,
+                    &mut self.sampler,
+                    &self.dir,
                 )?;
-                self.logs.evals.row(&[
-                    step.to_string(),
-                    r.to_string(),
-                    cfg.train.eval_episodes.to_string(),
-                    phase.to_string(),
-                ])?;
-                self.logs.evals.flush()?;
-                self.logs.tb.scalar("eval/mean_return", r, step)?;
             }
-            progress.update(
-                step,
-                (step - start_step) as f64 / t0.elapsed().as_secs_f64().max(1e-9),
-                self.mean_return(),
-                self.vec.max_phase(),
+            let (sps, gps) = (
+                rate(step - start_step, &t0),
+                rate(self.c.grad_steps - start_grad, &t0),
             );
+            self.log_metrics(step, sps, gps)?;
+            self.maybe_evaluate(step)?;
+            progress.update(step, sps, self.mean_return(), self.vec.max_phase());
             if step >= self.c.next_checkpoint {
-                let every = cfg.train.checkpoint_every.max(1);
+                let every = self.cfg.train.checkpoint_every.max(1);
                 self.c.next_checkpoint += (step - self.c.next_checkpoint) / every * every + every;
-                self.checkpoint(secs)?;
+                self.checkpoint(self.c.elapsed_s + t0.elapsed().as_secs_f64(), self.split(&timers))?;
             }
-            if INTERRUPTED.swap(false, Ordering::SeqCst) {
+            if crate::signals::stop_requested() {
                 interrupted = true;
                 break;
             }
         }
         progress.finish();
-        let secs = elapsed(&t0);
-        let bytes = self.checkpoint(secs)?;
-        let seg = t0.elapsed().as_secs_f64().max(1e-9);
+        let secs = self.c.elapsed_s + t0.elapsed().as_secs_f64();
+        let split = self.split(&timers);
+        let bytes = self.checkpoint(secs, split)?;
         let step = self.vec.global_step();
         if interrupted {
             eprintln!(
@@ -664,97 +666,60 @@ impl Trainer {
                 self.dir.display()
             );
         }
-        let summary = json!({
-                "run_dir": self.dir.display().to_string(),
-                "task": cfg.env.task.name(),
-                "algo": cfg.agent.algo.name(),
-                "sampler": cfg.replay.sampler.name(),
-                "device": self.device_kind,
-                "priority_sweeps": self.deer.as_ref().map(|_| self.sweep_backend.clone()),
-                "env_steps": step,
-                "total_steps": cfg.total_steps,
-                "segment_env_steps": step - start_step,
-                "grad_steps": self.c.grad_steps,
-                "episodes": self.c.episodes,
-                "mean_return_last_20": self.mean_return(),
-                "wall_s": secs,
-                "env_steps_per_s": (step - start_step) as f64 / seg,
-                "grad_steps_per_s": (self.c.grad_steps - start_grad) as f64 / seg,
-                "checkpoint_bytes": bytes,
-                "interrupted": interrupted,
-                "time_s": {
-                    "env": timers.env.as_secs_f64(),
-                    "sample_and_priorities": timers.sample.as_secs_f64(),
-                    "update": timers.update.as_secs_f64(),
-                    "deer_detector": timers.detector.as_secs_f64(),
-                    "deer_batch_priorities": timers.deer_batch.as_secs_f64(),
-                    "deer_sweeps": timers.sweep.as_secs_f64(),
-                },
-                "change_points": self.deer.as_ref().map(|d| d.changes.clone()),
-        });
-        crate::checkpoint::write_atomic(
-            &self.dir.join(SUMMARY),
-            serde_json::to_string_pretty(&summary)?.as_bytes(),
-        )?;
+        let d = self.deer.as_ref();
+        let summary = Summary {
+            run_dir: self.dir.display().to_string(),
+            task: self.cfg.env.task.name().into(),
+            algo: self.cfg.agent.algo.name().into(),
+            sampler: self.cfg.replay.sampler.name().into(),
+            device: self.device_kind.clone(),
+            priority_sweeps: d.map(|d| d.backend()),
+            env_steps: step,
+            total_steps: total,
+            segment_env_steps: step - start_step,
+            grad_steps: self.c.grad_steps,
+            episodes: self.c.episodes,
+            mean_return_last_20: self.mean_return(),
+            wall_s: secs,
+            env_steps_per_s: rate(step - start_step, &t0),
+            grad_steps_per_s: rate(self.c.grad_steps - start_grad, &t0),
+            checkpoint_bytes: bytes,
+            interrupted,
+            time_s: split,
+            change_points: d.map(|d| d.change_points().0.to_vec()),
+            declared_at: d.map(|d| d.change_points().1.to_vec()),
+            physics_switches: self.c.switches.clone(),
+        };
+        summary.write(&self.dir)?;
         Ok(Outcome { interrupted, summary })
     }
 }
 
-/// `priorities/step_<step>.csv`: every held transition's sweep figures and priority (Fig. 7).
-fn write_priority_log(
-    dir: &Path,
-    step: u64,
-    b: &ReplayBuffer,
-    boundary: Option<u64>,
-    out: &SweepOutput,
-    p: &[f64],
-) -> Result<()> {
-    let dir = dir.join("priorities");
-    std::fs::create_dir_all(&dir)?;
-    let mut w = Csv::create(&dir.join(format!("step_{step}.csv")), PRIORITIES_HEADER)?;
-    for k in 0..b.len() {
-        let pre = boundary.is_some_and(|bd| b.step[k] <= bd);
-        w.row(&[
-            k.to_string(),
-            b.step[k].to_string(),
-            b.phase[k].to_string(),
-            (pre as u8).to_string(),
-            out.abs_td[k].to_string(),
-            out.doe[k].to_string(),
-            p[k].to_string(),
-        ])?;
-    }
-    w.flush()
-}
-
-/// Where DEER's sweeps run: a GPU context or the CPU path, and why.
-struct SweepBackend {
+/// Where DEER's refreshes run: a GPU context or the CPU path, and why.
+struct RefreshBackend {
     context: Option<GpuContext>,
     reason: String,
 }
 
-impl SweepBackend {
-    /// Open a device only for DEER samplers (the others never sweep).
-    fn choose(cfg: &Config) -> Result<SweepBackend> {
+impl RefreshBackend {
+    /// Open a device only for DEER samplers (the others never refresh).
+    fn choose(cfg: &Config) -> Result<RefreshBackend> {
         if cfg.replay.sampler.deer_variant().is_none() {
-            return Ok(SweepBackend {
+            return Ok(RefreshBackend {
                 context: None,
                 reason: "no sweeps (not a DEER sampler)".into(),
             });
         }
         let (context, reason) = GpuContext::for_backend(cfg.train.priority_backend)?;
         eprintln!("priority sweeps: {reason}");
-        Ok(SweepBackend { context, reason })
+        Ok(RefreshBackend { context, reason })
     }
 }
 
-fn record_device(dir: &Path, chosen: &device::Chosen, sweeps: &SweepBackend) -> Result<()> {
+fn record_device(dir: &Path, chosen: &device::Chosen, reason: &str) -> Result<()> {
     std::fs::write(
         dir.join("device.txt"),
-        format!(
-            "{}\n{}\npriority sweeps: {}\n",
-            chosen.kind, chosen.reason, sweeps.reason
-        ),
+        format!("{}\n{}\npriority sweeps: {reason}\n", chosen.kind, chosen.reason),
     )?;
     Ok(())
 }
@@ -775,11 +740,10 @@ pub fn train_in(cfg: &Config, dir: &Path) -> Result<Outcome> {
     eprintln!("device: {} ({})", chosen.kind, chosen.reason);
     std::fs::create_dir_all(dir).with_context(|| format!("creating run directory {}", dir.display()))?;
     std::fs::write(dir.join("config.toml"), cfg.to_toml())?;
-    let dir = dir.to_path_buf();
-    let sweeps = SweepBackend::choose(cfg)?;
-    record_device(&dir, &chosen, &sweeps)?;
-    let logs = Logs::open(&dir, cfg, None)?;
-    Trainer::build(cfg, &dir, &chosen, sweeps, logs)?.run()
+    let sweeps = RefreshBackend::choose(cfg)?;
+    record_device(dir, &chosen, &sweeps.reason)?;
+    let logs = Logs::open(dir, cfg, None)?;
+    Trainer::build(cfg, dir, &chosen, sweeps, logs)?.run()
 }
 
 /// Continue the run in `dir` from its checkpoint. `overrides` (`key=value`) may change only
@@ -821,7 +785,7 @@ pub fn resume(
     // cut each log back to its length at the checkpoint
     let counters: Counters = reader.json("counters")?;
     let logs = Logs::open(dir, &cfg, Some(counters.log_bytes))?;
-    let sweeps = SweepBackend::choose(&cfg)?;
+    let sweeps = RefreshBackend::choose(&cfg)?;
     let reason = sweeps.reason.clone();
     let mut t = Trainer::build(&cfg, dir, &chosen, sweeps, logs)?;
     t.restore(&reader)?;
@@ -835,14 +799,7 @@ pub fn resume(
     if cfg != stored {
         std::fs::write(dir.join("config.toml"), cfg.to_toml())?;
     }
-    record_device(
-        dir,
-        &chosen,
-        &SweepBackend {
-            context: None,
-            reason,
-        },
-    )?;
+    record_device(dir, &chosen, &reason)?;
     eprintln!("resuming {} at step {}", dir.display(), t.vec.global_step());
     t.run()
 }
