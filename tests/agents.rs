@@ -186,3 +186,45 @@ fn same_seed_same_first_100_losses() {
         assert!(l1.iter().all(|(c, _)| c.is_finite()));
     }
 }
+
+/// The data-parallel gradient (two half batches on two threads, each on its own fork of the module,
+/// gradients added) equals the whole batch's gradient from one backward pass.
+#[test]
+fn gradients_from_two_halves_equal_the_whole_batch_gradient() {
+    use burn::module::Module;
+    let device = Device::flex().autodiff();
+    let net = Mlp::new(7, &[32, 16], 3, &device);
+    let n = 300;
+    let mut rng = Rng::new(5, 5);
+    let mut v = |k: usize| -> Vec<f32> { (0..k).map(|_| rng.normal() as f32).collect() };
+    let (x, t) = (v(n * 7), v(n * 3));
+    // the rows' share of mean((net(x) - t)^2)
+    let loss = |m: &Mlp, rows: std::ops::Range<usize>| {
+        let xs = deer::agent::matrix(&x[rows.start * 7..rows.end * 7], rows.len(), &device);
+        let ts = deer::agent::matrix(&t[rows.start * 3..rows.end * 3], rows.len(), &device);
+        (m.forward(xs) - ts)
+            .powf_scalar(2.0)
+            .sum()
+            .div_scalar((n * 3) as f64)
+    };
+    let (value, halves) = deer::agent::grads_in_halves(&net, &device, n, loss);
+    let fork = net.clone().fork(&device);
+    let whole = loss(&fork, 0..n);
+    let want = whole.clone().into_scalar::<f32>();
+    assert!((value - want).abs() <= 1e-5 * want.abs(), "{value} vs {want}");
+    let whole = burn::optim::GradientsParams::from_grads(whole.backward(), &fork);
+    // compare parameter by parameter: apply each gradient set as an SGD step of size 1 and diff
+    let step = |g: burn::optim::GradientsParams| {
+        let mut opt = burn::optim::SgdConfig::new().init();
+        flat_params(&opt.step(1.0, net.clone(), g))
+    };
+    let (a, b) = (step(halves), step(whole));
+    let base = flat_params(&net);
+    let mut worst = 0f32;
+    for ((x, y), p) in a.iter().zip(&b).zip(&base) {
+        let (gx, gy) = (p - x, p - y);
+        worst = worst.max((gx - gy).abs() / gy.abs().max(1e-3));
+    }
+    assert!(worst < 1e-4, "largest relative gradient difference {worst}");
+    assert!(a != base, "the gradient step changed nothing");
+}

@@ -26,22 +26,23 @@ pub fn pal(x: Tensor<2>, alpha: f64) -> Tensor<1> {
     lin.mask_where(a.lower_elem(1.0), quad).mean()
 }
 
-/// The loss of both critics' TD errors under the batch's rule. PAL is divided by
-/// mean(max(|x1|, |x2|).clamp(min = 1)^alpha) (detached), as LA3P does.
-pub fn critic_loss(rule: CriticLoss, x1: Tensor<2>, x2: Tensor<2>, w: Tensor<2>) -> Tensor<1> {
+/// LA3P's PAL normaliser mean(max(|x1|, |x2|).clamp(min = 1)^alpha), detached (it couples the two
+/// critics' losses through a constant only).
+pub fn pal_normaliser(x1: Tensor<2>, x2: Tensor<2>, alpha: f64) -> Tensor<1> {
+    x1.abs()
+        .max_pair(x2.abs())
+        .clamp_min(1.0)
+        .powf_scalar(alpha)
+        .mean()
+        .detach()
+}
+
+/// One critic's loss under the batch's rule (`norm`: PAL's normaliser, for `CriticLoss::Pal`); the
+/// critic step's total is the sum over both critics.
+pub fn one_critic_loss(rule: CriticLoss, x: Tensor<2>, w: Tensor<2>, norm: Option<Tensor<1>>) -> Tensor<1> {
     match rule {
-        CriticLoss::Mse => weighted_mse(x1, w.clone()) + weighted_mse(x2, w),
-        CriticLoss::Huber => lap_huber(x1) + lap_huber(x2),
-        CriticLoss::Pal { alpha } => {
-            let norm = x1
-                .clone()
-                .abs()
-                .max_pair(x2.clone().abs())
-                .clamp_min(1.0)
-                .powf_scalar(alpha)
-                .mean()
-                .detach();
-            (pal(x1, alpha) + pal(x2, alpha)) / norm
-        }
+        CriticLoss::Mse => weighted_mse(x, w),
+        CriticLoss::Huber => lap_huber(x),
+        CriticLoss::Pal { alpha } => pal(x, alpha) / norm.expect("PAL needs its normaliser"),
     }
 }

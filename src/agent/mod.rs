@@ -184,6 +184,50 @@ impl Tensors {
     }
 }
 
+/// `f` over the rows of `xs` (same row count each) in two halves on two threads, the results
+/// concatenated by rows: data parallelism for inference on the inner device (no autodiff graph).
+pub fn in_halves<const K: usize, const R: usize>(
+    xs: [Tensor<2>; K],
+    f: impl Fn([Tensor<2>; K]) -> [Tensor<2>; R] + Sync,
+) -> [Tensor<2>; R] {
+    let n = xs[0].dims()[0];
+    if n < 64 {
+        return f(xs);
+    }
+    let h = n / 2;
+    let part = |lo: usize, hi: usize| xs.clone().map(|x| x.slice(lo..hi));
+    let (a, b) = rayon::join(|| f(part(0, h)), || f(part(h, n)));
+    let mut b = b.into_iter();
+    a.map(|a| Tensor::cat(vec![a, b.next().expect("same arity")], 0))
+}
+
+/// A batch-mean loss and its gradient in `module`'s parameters, from the batch's two halves on two
+/// threads: `loss(fork, rows)` is the rows' share of the batch loss (their sum over the whole
+/// batch's size), computed on a fork of the module (a graph of its own, since burn keeps graphs
+/// that share nodes under one lock); the two halves' gradients are added.
+pub fn grads_in_halves<M: Module + Sync>(
+    module: &M,
+    device: &Device,
+    n: usize,
+    loss: impl Fn(&M, std::ops::Range<usize>) -> Tensor<1> + Sync,
+) -> (f32, burn::optim::GradientsParams) {
+    let half = |rows: std::ops::Range<usize>| {
+        let fork = module.clone().fork(device);
+        let l = loss(&fork, rows);
+        let value = l.clone().detach().into_scalar::<f32>();
+        (
+            value,
+            burn::optim::GradientsParams::from_grads(l.backward(), &fork),
+        )
+    };
+    if n < 64 {
+        return half(0..n);
+    }
+    let h = n / 2;
+    let ((l1, g1), (l2, g2)) = rayon::join(|| half(0..h), || half(h..n));
+    (l1 + l2, params::sum_grads(g1, g2, module))
+}
+
 /// Standard-normal noise `[rows, cols]` from our own stream (deterministic whatever the backend).
 pub fn normal_noise(rng: &mut Rng, rows: usize, cols: usize, device: &Device) -> Tensor<2> {
     let v: Vec<f32> = (0..rows * cols).map(|_| rng.normal() as f32).collect();
@@ -191,7 +235,10 @@ pub fn normal_noise(rng: &mut Rng, rows: usize, cols: usize, device: &Device) ->
 }
 
 /// One critic gradient step towards the (constant) targets `y` on a batch, with the batch's loss
-/// rule.
+/// rule. The two critics are independent given y: each one's forward pass, loss and backward pass
+/// runs on its own thread, then Adam steps both (per-parameter state, so one optimizer serves both).
+/// `t` and `y` are on the inner device: each thread lifts its own copy onto the autodiff device, so
+/// the two critics' graphs share no node (burn keeps graphs that share nodes under one lock).
 pub fn critic_step(
     critic: nets::TwinCritic,
     opt: &mut burn::optim::ModuleOptimizer,
@@ -200,26 +247,39 @@ pub fn critic_step(
     y: Tensor<2>,
     rule: crate::replay::CriticLoss,
 ) -> CriticStep {
-    let (q1, q2) = critic.forward(t.obs, t.action);
-    let q_min = to_vec(q1.clone().detach().min_pair(q2.clone().detach()).inner());
-    let (x1, x2) = (q1.clone() - y.clone(), q2 - y);
-    let abs_td = to_vec(
-        x1.clone()
-            .detach()
-            .abs()
-            .max_pair(x2.clone().detach().abs())
-            .inner(),
-    );
-    let mean_q = q1.detach().mean().into_scalar::<f32>();
-    let loss = losses::critic_loss(rule, x1, x2, t.weight);
-    let value = loss.clone().detach().into_scalar::<f32>();
-    let grads = burn::optim::GradientsParams::from_grads(loss.backward(), &critic);
+    use crate::replay::CriticLoss;
+    let sa = Tensor::cat(vec![t.obs, t.action], 1);
+    let (q1, q2) = critic.into_parts();
+    // Q(s, a) - y on the inner device's data, as an autodiff graph of its own
+    let fwd = |q: &nets::Mlp| q.forward(sa.clone().autodiff()) - y.clone().autodiff();
+    let (x1, x2) = rayon::join(|| fwd(&q1), || fwd(&q2));
+    let (d1, d2) = (x1.clone().detach().inner(), x2.clone().detach().inner());
+    let q_min = to_vec((d1.clone() + y.clone()).min_pair(d2.clone() + y.clone()));
+    let abs_td = to_vec(d1.clone().abs().max_pair(d2.clone().abs()));
+    let mean_q = (d1.clone() + y).mean().into_scalar::<f32>();
+    // LA3P's PAL normaliser couples the critics through a constant only
+    let norm = match rule {
+        CriticLoss::Pal { alpha } => Some(losses::pal_normaliser(d1, d2, alpha)),
+        _ => None,
+    };
+    let w = t.weight;
+    let back = |q: &nets::Mlp, x: Tensor<2>| {
+        let norm = norm.clone().map(|n| n.autodiff());
+        let loss = losses::one_critic_loss(rule, x, w.clone().autodiff(), norm);
+        let value = loss.clone().detach().into_scalar::<f32>();
+        (
+            value,
+            burn::optim::GradientsParams::from_grads(loss.backward(), q),
+        )
+    };
+    let ((l1, g1), (l2, g2)) = rayon::join(|| back(&q1, x1), || back(&q2, x2));
+    let (q1, q2) = (opt.step(lr, q1, g1), opt.step(lr, q2, g2));
     CriticStep {
-        critic: opt.step(lr, critic, grads),
+        critic: nets::TwinCritic::from_parts(q1, q2),
         abs_td,
         q_min,
         mean_q,
-        loss: value,
+        loss: l1 + l2,
     }
 }
 

@@ -81,10 +81,19 @@ impl TwinCritic {
         }
     }
 
-    /// (Q1(s, a), Q2(s, a)), each `[batch, 1]`.
+    /// (Q1(s, a), Q2(s, a)), each `[batch, 1]`; the two critics run on two threads.
     pub fn forward(&self, obs: Tensor<2>, act: Tensor<2>) -> (Tensor<2>, Tensor<2>) {
         let x = Tensor::cat(vec![obs, act], 1);
-        (self.q1.forward(x.clone()), self.q2.forward(x))
+        let (q1, q2) = (&self.q1, &self.q2);
+        rayon::join(|| q1.forward(x.clone()), || q2.forward(x.clone()))
+    }
+
+    /// The two critics apart (each trains on its own thread) and back.
+    pub fn into_parts(self) -> (Mlp, Mlp) {
+        (self.q1, self.q2)
+    }
+    pub fn from_parts(q1: Mlp, q2: Mlp) -> TwinCritic {
+        TwinCritic { q1, q2 }
     }
 
     pub fn weights(&self) -> TwinWeights {

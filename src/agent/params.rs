@@ -62,6 +62,39 @@ pub fn flat_params<M: Module>(m: &M) -> Vec<f32> {
         .collect()
 }
 
+/// Adds two gradient sets of one module parameter by parameter (each half of a batch's gradient).
+struct SumGrads {
+    a: burn::optim::GradientsParams,
+    b: burn::optim::GradientsParams,
+    out: burn::optim::GradientsParams,
+}
+
+impl ModuleVisitor for SumGrads {
+    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+        let id = param.id;
+        match (self.a.remove::<D>(id), self.b.remove::<D>(id)) {
+            (Some(x), Some(y)) => self.out.register(id, x + y),
+            (Some(x), None) | (None, Some(x)) => self.out.register(id, x),
+            (None, None) => {}
+        }
+    }
+}
+
+/// The sum of two gradient sets of `module` (gradients of two halves of one loss).
+pub fn sum_grads<M: Module>(
+    a: burn::optim::GradientsParams,
+    b: burn::optim::GradientsParams,
+    module: &M,
+) -> burn::optim::GradientsParams {
+    let mut s = SumGrads {
+        a,
+        b,
+        out: burn::optim::GradientsParams::new(),
+    };
+    module.visit(&mut s);
+    s.out
+}
+
 /// Collects each float parameter's id and element count, in visiting order.
 struct Ids {
     ids: Vec<u64>,

@@ -10,7 +10,7 @@ use burn::prelude::*;
 use super::nets::{ActionScale, GaussianActor, TwinCritic};
 use super::params::{flat_params, load_module, load_optimizer, save_module, save_optimizer, soft_update};
 use super::weights::{ActorWeights, TwinWeights};
-use super::{AgentConfig, Tensors, UpdateStats, critic_step, matrix, normal_noise, to_vec};
+use super::{AgentConfig, Tensors, UpdateStats, critic_step, in_halves, matrix, normal_noise, to_vec};
 use crate::checkpoint::{Reader, Writer};
 use crate::replay::{Batch, TrainBatch};
 use crate::rng::{Rng, TargetNoise};
@@ -114,7 +114,10 @@ impl Sac {
         let alpha = self.alpha() as f64;
         let gamma = self.cfg.gamma;
         let actor = self.infer_actor();
-        let (next_a, next_logp) = actor.sample(t.next_obs.clone(), noise, &scale, &bias);
+        let [next_a, next_logp] = in_halves([t.next_obs.clone(), noise], |[s, z]| {
+            let (a, logp) = actor.sample(s, z, &scale, &bias);
+            [a, logp]
+        });
         let (q1, q2) = self.critic_target.forward(t.next_obs, next_a);
         let v = q1.min_pair(q2) - next_logp.mul_scalar(alpha);
         t.reward + t.not_done * v.mul_scalar(gamma)
@@ -130,8 +133,8 @@ impl Sac {
         for (k, (tb, b)) in batches.iter().zip(data).enumerate() {
             let n = b.reward.len();
             if let Some(rule) = tb.critic_loss {
-                let y = self.target(b, &tb.sample.ids, k as u32).autodiff();
-                let t = Tensors::new(b, &tb.sample.weights, &self.device);
+                let y = self.target(b, &tb.sample.ids, k as u32);
+                let t = Tensors::new(b, &tb.sample.weights, &self.inner);
                 let c = critic_step(
                     self.critic.clone(),
                     &mut self.critic_opt,
@@ -162,16 +165,27 @@ impl Sac {
     /// mean(-exp(log_alpha) (log pi + target_entropy)) with log pi from the updated actor.
     fn actor_step(&mut self, b: &Batch, n: usize, rng: &mut Rng) -> f32 {
         let act_dim = self.scale.scale.len();
-        let (scale, bias) = self.scale.tensors(&self.device);
-        let obs = matrix(&b.obs, n, &self.device);
-        let noise = normal_noise(rng, n, act_dim, &self.device);
+        let noise: Vec<f32> = (0..n * act_dim).map(|_| rng.normal() as f32).collect();
         let alpha = self.alpha() as f64;
-        let (a, logp) = self.actor.sample(obs.clone(), noise, &scale, &bias);
+        let od = b.obs.len() / n;
         // the critic's weights are constants here: no weight gradients, only the action's
-        let (q1, q2) = self.critic.clone().no_grad().forward(obs, a);
-        let loss = (logp.mul_scalar(alpha) - q1.min_pair(q2)).mean();
-        let value = loss.clone().detach().into_scalar::<f32>();
-        let grads = GradientsParams::from_grads(loss.backward(), &self.actor);
+        let critic = self.critic.clone().no_grad();
+        let device = &self.device;
+        let (value, grads) = super::grads_in_halves(&self.actor, device, n, |actor, rows| {
+            let (scale, bias) = self.scale.tensors(device);
+            let critic = critic.clone().fork(device);
+            let obs = matrix(&b.obs[rows.start * od..rows.end * od], rows.len(), device);
+            let z = matrix(
+                &noise[rows.start * act_dim..rows.end * act_dim],
+                rows.len(),
+                device,
+            );
+            let (a, logp) = actor.sample(obs.clone(), z, &scale, &bias);
+            let (q1, q2) = critic.forward(obs, a);
+            (logp.mul_scalar(alpha) - q1.min_pair(q2))
+                .sum()
+                .div_scalar(n as f64)
+        });
         self.actor = self.actor_opt.step(self.cfg.actor_lr, self.actor.clone(), grads);
         self.actor_infer = None;
         if self.cfg.autotune {
@@ -179,7 +193,8 @@ impl Sac {
             let (s, bb) = self.scale.tensors(&inner);
             let noise = normal_noise(rng, n, act_dim, &inner);
             let obs = matrix(&b.obs, n, &inner);
-            let (_, logp) = self.infer_actor().sample(obs, noise, &s, &bb);
+            let actor = self.infer_actor();
+            let [logp] = in_halves([obs, noise], |[o, z]| [actor.sample(o, z, &s, &bb).1]);
             let logp = logp.add_scalar(self.target_entropy).autodiff();
             let alpha_loss = (self.log_alpha.value.val().exp().reshape([1, 1]).neg() * logp).mean();
             let grads = GradientsParams::from_grads(alpha_loss.backward(), &self.log_alpha);

@@ -3,13 +3,13 @@
 
 use anyhow::Result;
 use burn::module::Module;
-use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::optim::{AdamConfig, ModuleOptimizer};
 use burn::prelude::*;
 
 use super::nets::{ActionScale, DetActor, TwinCritic};
 use super::params::{flat_params, load_module, load_optimizer, save_module, save_optimizer, soft_update};
 use super::weights::{ActorWeights, TwinWeights};
-use super::{AgentConfig, Tensors, UpdateStats, critic_step, matrix, normal_noise, to_vec};
+use super::{AgentConfig, Tensors, UpdateStats, critic_step, in_halves, matrix, normal_noise, to_vec};
 use crate::checkpoint::{Reader, Writer};
 use crate::replay::{Batch, TrainBatch};
 use crate::rng::{Rng, TargetNoise};
@@ -98,10 +98,9 @@ impl Td3 {
             .mul_scalar(self.cfg.policy_noise)
             .clamp(-self.cfg.noise_clip, self.cfg.noise_clip)
             * scale.clone();
-        let next_a = self.clamp_bounds(
-            self.actor_target.forward(t.next_obs.clone(), &scale, &bias) + noise,
-            inner,
-        );
+        let target = &self.actor_target;
+        let [pi] = in_halves([t.next_obs.clone()], |[s]| [target.forward(s, &scale, &bias)]);
+        let next_a = self.clamp_bounds(pi + noise, inner);
         let (q1, q2) = self.critic_target.forward(t.next_obs, next_a);
         t.reward + t.not_done * q1.min_pair(q2).mul_scalar(self.cfg.gamma)
     }
@@ -118,8 +117,8 @@ impl Td3 {
         for (k, (tb, b)) in batches.iter().zip(data).enumerate() {
             let n = b.reward.len();
             if let Some(rule) = tb.critic_loss {
-                let y = self.target(b, &tb.sample.ids, k as u32).autodiff();
-                let t = Tensors::new(b, &tb.sample.weights, &self.device);
+                let y = self.target(b, &tb.sample.ids, k as u32);
+                let t = Tensors::new(b, &tb.sample.weights, &self.inner);
                 let c = critic_step(
                     self.critic.clone(),
                     &mut self.critic_opt,
@@ -133,15 +132,19 @@ impl Td3 {
                 (stats.mean_q, stats.critic_loss) = (c.mean_q, c.loss);
             }
             if tb.train_actor && delayed {
-                // actor loss -mean Q1(s, pi(s))
-                let (scale, bias) = self.scale.tensors(&self.device);
-                let obs = matrix(&b.obs, n, &self.device);
-                let a = self.actor.forward(obs.clone(), &scale, &bias);
-                // the critic's weights are constants here: no weight gradients, only the action's
-                let q1 = self.critic.clone().no_grad().q1(obs, a);
-                let loss = q1.mean().neg();
-                stats.actor_loss = Some(loss.clone().detach().into_scalar::<f32>());
-                let grads = GradientsParams::from_grads(loss.backward(), &self.actor);
+                // actor loss -mean Q1(s, pi(s)); the critic's weights are constants here (no
+                // weight gradients, only the action's)
+                let od = b.obs.len() / n;
+                let critic = self.critic.clone().no_grad();
+                let device = &self.device;
+                let (value, grads) = super::grads_in_halves(&self.actor, device, n, |actor, rows| {
+                    let (scale, bias) = self.scale.tensors(device);
+                    let critic = critic.clone().fork(device);
+                    let obs = matrix(&b.obs[rows.start * od..rows.end * od], rows.len(), device);
+                    let a = actor.forward(obs.clone(), &scale, &bias);
+                    critic.q1(obs, a).sum().neg().div_scalar(n as f64)
+                });
+                stats.actor_loss = Some(value);
                 self.actor = self.actor_opt.step(self.cfg.actor_lr, self.actor.clone(), grads);
                 self.actor_infer = None;
                 actor_trained = true;
