@@ -29,16 +29,19 @@ pub fn bench_env(
     let mut vec = VecEnv::new(task, envs, seed, threads, PhysicsSchedule::default())?;
     let threads = vec.threads();
     let mut rng = Rng::new(seed, 1);
-    let mut raw_env = Env::new(task)?;
-    raw_env.reset(&mut rng);
-    let ring = random_actions(&raw_env, envs, 64, &mut rng);
+    // the raw loop steps as many copies as the vector env, in turn, so both touch the same memory
+    let mut raw_envs = (0..envs).map(|_| Env::new(task)).collect::<Result<Vec<_>>>()?;
+    for e in raw_envs.iter_mut() {
+        e.reset(&mut rng);
+    }
+    let ring = random_actions(&raw_envs[0], envs, 64, &mut rng);
     let mut batch = StepBatch::default();
     for a in ring.iter().take(20) {
         vec.step(a, &mut batch)?;
     }
     let per_round = steps.div_ceil(ROUNDS);
     let raw_per_round = (per_round * envs / threads).max(200);
-    let (mut best_env, mut best_raw) = (f64::INFINITY, f64::INFINITY);
+    let (mut best_env, mut best_raw, mut best_reset) = (f64::INFINITY, f64::INFINITY, f64::INFINITY);
     let (mut wall, mut i, mut j) = (0.0, 0, 0);
     let mut ctrl = vec![0.0f64; spec.act_dim];
     for _ in 0..ROUNDS {
@@ -50,21 +53,25 @@ pub fn bench_env(
         let t = t0.elapsed().as_secs_f64();
         wall += t;
         best_env = best_env.min(t / (per_round * envs) as f64);
-        let mut raw = Duration::ZERO;
+        let (mut raw, mut resets) = (Duration::ZERO, Duration::ZERO);
         for _ in 0..raw_per_round {
             let row = &ring[j % ring.len()];
             for (c, a) in ctrl.iter_mut().zip(&row[(j % envs) * spec.act_dim..]) {
                 *c = *a as f64;
             }
+            let raw_env = &mut raw_envs[j % envs];
             let t = Instant::now();
             raw_env.raw_steps(&ctrl, spec.frame_skip);
             raw += t.elapsed();
             j += 1;
             if raw_env.terminated_now() || j % 1000 == 0 {
+                let t = Instant::now();
                 raw_env.reset(&mut rng);
+                resets += t.elapsed();
             }
         }
         best_raw = best_raw.min(raw.as_secs_f64() / (raw_per_round * spec.frame_skip) as f64);
+        best_reset = best_reset.min((raw + resets).as_secs_f64() / (raw_per_round * spec.frame_skip) as f64);
     }
     let env_steps = (per_round * ROUNDS * envs) as f64;
     Ok(json!({
@@ -79,7 +86,11 @@ pub fn bench_env(
         "mean_env_steps_per_s": env_steps / wall,
         "raw_mj_steps_per_s": 1.0 / best_raw,
         "raw_env_steps_per_s": 1.0 / (best_raw * spec.frame_skip as f64),
+        // the wrapper against raw mj_steps alone, and against raw mj_steps plus the same resets
+        // (Gymnasium's mj_resetData + set_state + mj_forward at each episode end, which the raw
+        // loop also needs: random-action Hopper episodes last about 20 steps)
         "overhead_ratio": best_env * threads as f64 / (spec.frame_skip as f64 * best_raw),
+        "overhead_ratio_with_resets": best_env * threads as f64 / (spec.frame_skip as f64 * best_reset),
     }))
 }
 
@@ -236,8 +247,9 @@ pub fn bench_update(
 
 /// Time DEER's score computation (classifier fits on both halves + Eq. 14) at window `m`, on
 /// Gaussian rewards; `ms_per_step` spreads one score over the default cadence.
-pub fn bench_detector(window: usize, segments: usize, scores: usize) -> Result<serde_json::Value> {
-    use crate::deer::detector::{DetectorConfig, window_score};
+pub fn bench_detector(window: usize, segments: usize, scores: usize, f64: bool) -> Result<serde_json::Value> {
+    use crate::deer::detector::{DetectorConfig, window_score, window_score_f64};
+    let score = if f64 { window_score_f64 } else { window_score };
     let cfg = DetectorConfig {
         window,
         segments,
@@ -252,7 +264,7 @@ pub fn bench_detector(window: usize, segments: usize, scores: usize) -> Result<s
     let t = Instant::now();
     let mut sum = 0.0;
     for k in 0..scores {
-        sum += window_score(
+        sum += score(
             &stream[k..k + window],
             &stream[k + window..k + 2 * window],
             &cfg,
@@ -268,6 +280,7 @@ pub fn bench_detector(window: usize, segments: usize, scores: usize) -> Result<s
         "scores": scores,
         "ms_per_score": ms,
         "score_every": cfg.score_every,
+        "precision": if f64 { "f64" } else { "f32" },
         "ms_per_step": ms / cfg.score_every as f64,
         "mean_score": sum / scores as f64,
     }))

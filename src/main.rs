@@ -227,6 +227,9 @@ enum BenchCmd {
         /// Scores to time
         #[arg(long, default_value_t = 200)]
         scores: usize,
+        /// The classifier's float type: f32 (training's fast path) or f64 (the reference)
+        #[arg(long, default_value = "f32", value_parser = ["f32", "f64"])]
+        precision: String,
     },
     /// DEER's whole-buffer priority sweep (|TD|, DoE, p^alpha for every transition, paper
     /// networks) on the WGSL (gpu) or CPU path: sweep_ms, transitions_per_s, gflops, adapter.
@@ -507,7 +510,8 @@ fn run(cli: Cli) -> Result<ExitCode> {
                     window,
                     segments,
                     scores,
-                } => deer::bench::bench_detector(window, segments, scores)?,
+                    precision,
+                } => deer::bench::bench_detector(window, segments, scores, precision == "f64")?,
                 BenchCmd::Priorities {
                     task,
                     algo,

@@ -658,3 +658,24 @@ fn arming_suppresses_learning_progress_and_keeps_real_changes() {
     assert_eq!(found.len(), 1, "{found:?}");
     assert!(found[0].abs_diff(90_000) <= 500, "{found:?}");
 }
+
+/// The detector's fast f32 classifier gives the f64 reference's scores within 1e-4 (the threshold
+/// is 0.25; the score lies in about [-0.1, 0.7]) on stationary and shifted windows alike, and the
+/// same declarations.
+#[test]
+fn f32_detector_scores_match_the_f64_reference() {
+    use deer::deer::detector::{window_score, window_score_f64};
+    let cfg = DetectorConfig::default();
+    let m = cfg.window;
+    let mut worst = 0f64;
+    for (k, shift) in [0.0, 0.0, 0.3, 1.0, 3.0].into_iter().enumerate() {
+        let s = gaussian(2 * m, 30 + k as u64, |i| (if i < m { 0.0 } else { shift }, 1.0));
+        for seed in 0..4 {
+            let a = window_score(&s[..m], &s[m..], &cfg, &mut Rng::new(seed, 1));
+            let b = window_score_f64(&s[..m], &s[m..], &cfg, &mut Rng::new(seed, 1));
+            worst = worst.max((a - b).abs());
+        }
+    }
+    assert!(worst < 1e-4, "largest |f32 - f64| score difference {worst}");
+    eprintln!("largest |f32 - f64| score difference {worst:.2e}");
+}

@@ -157,177 +157,8 @@ impl DetectorConfig {
     }
 }
 
-/// A small dense MLP classifier in f64 with hand-written backprop and Adam (the detector's data are
-/// tens of samples: a framework would cost more than the arithmetic).
-struct Mlp {
-    /// Per layer: weights `[fan_in * fan_out]` (row-major by input), biases `[fan_out]`.
-    w: Vec<Vec<f64>>,
-    b: Vec<Vec<f64>>,
-    dims: Vec<usize>,
-}
-
-impl Mlp {
-    /// Glorot-uniform initialisation as scikit-learn's (factor 2 for the logistic output layer).
-    fn new(dims: &[usize], rng: &mut Rng) -> Mlp {
-        let (mut w, mut b) = (Vec::new(), Vec::new());
-        for (k, d) in dims.windows(2).enumerate() {
-            let factor = if k + 2 == dims.len() { 2.0 } else { 6.0 };
-            let bound = (factor / (d[0] + d[1]) as f64).sqrt();
-            w.push(
-                (0..d[0] * d[1])
-                    .map(|_| rng.uniform_range(-bound, bound))
-                    .collect(),
-            );
-            b.push((0..d[1]).map(|_| rng.uniform_range(-bound, bound)).collect());
-        }
-        Mlp {
-            w,
-            b,
-            dims: dims.to_vec(),
-        }
-    }
-
-    /// Activations of every layer for `n` samples (row-major); the last holds the logits.
-    fn forward(&self, x: &[f64], n: usize) -> Vec<Vec<f64>> {
-        let mut acts = vec![x.to_vec()];
-        let layers = self.w.len();
-        for k in 0..layers {
-            let (fi, fo) = (self.dims[k], self.dims[k + 1]);
-            let a = &acts[k];
-            let mut z = vec![0.0; n * fo];
-            for i in 0..n {
-                let zi = &mut z[i * fo..(i + 1) * fo];
-                zi.copy_from_slice(&self.b[k]);
-                for (j, &aij) in a[i * fi..(i + 1) * fi].iter().enumerate() {
-                    if aij != 0.0 {
-                        for (zo, &wv) in zi.iter_mut().zip(&self.w[k][j * fo..(j + 1) * fo]) {
-                            *zo += aij * wv;
-                        }
-                    }
-                }
-                if k + 1 < layers {
-                    for v in zi.iter_mut() {
-                        *v = v.max(0.0);
-                    }
-                }
-            }
-            acts.push(z);
-        }
-        acts
-    }
-
-    fn predict(&self, x: &[f64], n: usize) -> Vec<f64> {
-        self.forward(x, n)
-            .pop()
-            .unwrap()
-            .iter()
-            .map(|&z| sigmoid(z))
-            .collect()
-    }
-
-    /// Full-batch Adam on mean binary cross-entropy + l2 / (2 n) * sum(W^2) (scikit-learn's loss),
-    /// stopping early when the loss improves by less than 1e-4 for 10 iterations in a row.
-    fn fit(&mut self, x: &[f64], y: &[f64], cfg: &DetectorConfig) {
-        let n = y.len();
-        let layers = self.w.len();
-        let (b1, b2, eps): (f64, f64, f64) = (0.9, 0.999, 1e-8);
-        let mut m_w: Vec<Vec<f64>> = self.w.iter().map(|w| vec![0.0; w.len()]).collect();
-        let mut v_w = m_w.clone();
-        let mut m_b: Vec<Vec<f64>> = self.b.iter().map(|b| vec![0.0; b.len()]).collect();
-        let mut v_b = m_b.clone();
-        let (mut best, mut stall) = (f64::INFINITY, 0);
-        for it in 1..=cfg.max_iter {
-            let acts = self.forward(x, n);
-            let out = &acts[layers];
-            // loss, and d loss / d logit = (p - y) / n
-            let mut loss = 0.0;
-            let mut delta: Vec<f64> = out
-                .iter()
-                .zip(y)
-                .map(|(&z, &t)| {
-                    let p = sigmoid(z).clamp(1e-10, 1.0 - 1e-10);
-                    loss -= t * p.ln() + (1.0 - t) * (1.0 - p).ln();
-                    (p - t) / n as f64
-                })
-                .collect();
-            loss /= n as f64;
-            loss += 0.5 * cfg.l2 * self.w.iter().flatten().map(|w| w * w).sum::<f64>() / n as f64;
-            for k in (0..layers).rev() {
-                let (fi, fo) = (self.dims[k], self.dims[k + 1]);
-                let a = &acts[k];
-                let mut gw = vec![0.0; fi * fo];
-                let mut gb = vec![0.0; fo];
-                for i in 0..n {
-                    let d = &delta[i * fo..(i + 1) * fo];
-                    for (g, &dv) in gb.iter_mut().zip(d) {
-                        *g += dv;
-                    }
-                    for (j, &aij) in a[i * fi..(i + 1) * fi].iter().enumerate() {
-                        if aij != 0.0 {
-                            for (g, &dv) in gw[j * fo..(j + 1) * fo].iter_mut().zip(d) {
-                                *g += aij * dv;
-                            }
-                        }
-                    }
-                }
-                for (g, &w) in gw.iter_mut().zip(&self.w[k]) {
-                    *g += cfg.l2 * w / n as f64;
-                }
-                if k > 0 {
-                    // back through this layer's weights (transposed, so the inner loop is a
-                    // contiguous axpy) and the ReLU of its input
-                    let w = &self.w[k];
-                    let mut wt = vec![0.0; fi * fo];
-                    for j in 0..fi {
-                        for o in 0..fo {
-                            wt[o * fi + j] = w[j * fo + o];
-                        }
-                    }
-                    let mut prev = vec![0.0; n * fi];
-                    for i in 0..n {
-                        let pi = &mut prev[i * fi..(i + 1) * fi];
-                        for (o, &dv) in delta[i * fo..(i + 1) * fo].iter().enumerate() {
-                            if dv != 0.0 {
-                                for (p, &wv) in pi.iter_mut().zip(&wt[o * fi..(o + 1) * fi]) {
-                                    *p += dv * wv;
-                                }
-                            }
-                        }
-                        for (p, &av) in pi.iter_mut().zip(&a[i * fi..(i + 1) * fi]) {
-                            if av <= 0.0 {
-                                *p = 0.0;
-                            }
-                        }
-                    }
-                    delta = prev;
-                }
-                let (c1, c2) = (1.0 - b1.powi(it as i32), 1.0 - b2.powi(it as i32));
-                let step = |p: &mut [f64], g: &[f64], m: &mut [f64], v: &mut [f64]| {
-                    for (((p, &g), m), v) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
-                        *m = b1 * *m + (1.0 - b1) * g;
-                        *v = b2 * *v + (1.0 - b2) * g * g;
-                        *p -= cfg.lr * (*m / c1) / ((*v / c2).sqrt() + eps);
-                    }
-                };
-                step(&mut self.w[k], &gw, &mut m_w[k], &mut v_w[k]);
-                step(&mut self.b[k], &gb, &mut m_b[k], &mut v_b[k]);
-            }
-            if loss > best - 1e-4 {
-                stall += 1;
-                if stall >= 10 {
-                    break;
-                }
-            } else {
-                stall = 0;
-            }
-            best = best.min(loss);
-        }
-    }
-}
-
-pub fn sigmoid(x: f64) -> f64 {
-    1.0 / (1.0 + (-x).exp())
-}
+pub use super::classifier::sigmoid;
+use super::classifier::{Mlp, Real};
 
 /// Eq. 14: `S = ln 2 + 1/(2 n_te) sum_te log f(r) + 1/(2 n_rf) sum_rf log(1 - f(r))`, with f the
 /// classifier's out-of-sample probability of "test window" and log(p + 1e-3) for safety (roerich).
@@ -352,8 +183,24 @@ pub fn segment_quantiles(seg: &[f64], q: usize) -> Vec<f64> {
         .collect()
 }
 
-/// The score S of a reference window and the test window after it (each `m` rewards, in time order).
+/// The score S of a reference window and the test window after it (each `m` rewards, in time order),
+/// with the classifier in f32 (the fast path).
 pub fn window_score(reference: &[f64], test: &[f64], cfg: &DetectorConfig, rng: &mut Rng) -> f64 {
+    window_score_in::<f32>(reference, test, cfg, rng, |m, x, y, c| m.fit(x, y, c))
+}
+
+/// The same score with the classifier in f64 (the reference the f32 path is tested against).
+pub fn window_score_f64(reference: &[f64], test: &[f64], cfg: &DetectorConfig, rng: &mut Rng) -> f64 {
+    window_score_in::<f64>(reference, test, cfg, rng, |m, x, y, c| m.fit(x, y, c))
+}
+
+fn window_score_in<T: Real>(
+    reference: &[f64],
+    test: &[f64],
+    cfg: &DetectorConfig,
+    rng: &mut Rng,
+    fit: impl Fn(&mut Mlp<T>, &[T], &[T], &DetectorConfig),
+) -> f64 {
     let k = cfg.segments;
     let d = reference.len() / k;
     // samples: k reference segments (label 0), then k test segments (label 1), standard-scaled per feature
@@ -394,14 +241,14 @@ pub fn window_score(reference: &[f64], test: &[f64], cfg: &DetectorConfig, rng: 
     let (mut p_test, mut p_ref) = (Vec::new(), Vec::new());
     for fold in 0..2 {
         let (train, eval) = (&halves[fold], &halves[1 - fold]);
-        let gather = |ids: &[usize]| -> Vec<f64> {
+        let gather = |ids: &[usize]| -> Vec<T> {
             ids.iter()
-                .flat_map(|&i| x[i * d..(i + 1) * d].iter().copied())
+                .flat_map(|&i| x[i * d..(i + 1) * d].iter().map(|&v| T::of(v)))
                 .collect()
         };
-        let labels: Vec<f64> = train.iter().map(|&i| (i >= k) as u8 as f64).collect();
-        let mut mlp = Mlp::new(&dims, rng);
-        mlp.fit(&gather(train), &labels, cfg);
+        let labels: Vec<T> = train.iter().map(|&i| T::of((i >= k) as u8 as f64)).collect();
+        let mut mlp = Mlp::<T>::new(&dims, rng);
+        fit(&mut mlp, &gather(train), &labels, cfg);
         for (&i, p) in eval.iter().zip(mlp.predict(&gather(eval), eval.len())) {
             if i >= k { p_test.push(p) } else { p_ref.push(p) }
         }
@@ -601,7 +448,7 @@ mod tests {
             .flat_map(|i| vec![if i < 10 { -1.0 } else { 1.0 }; 4])
             .collect();
         let y: Vec<f64> = (0..20).map(|i| (i >= 10) as u8 as f64).collect();
-        let mut m = Mlp::new(&[4, 100, 100, 1], &mut rng);
+        let mut m = Mlp::<f64>::new(&[4, 100, 100, 1], &mut rng);
         m.fit(&x, &y, &cfg);
         let p = m.predict(&x, 20);
         assert!(

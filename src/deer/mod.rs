@@ -13,6 +13,7 @@
 //! never changes once computed (the snapshot is frozen). A trained batch's DoE is therefore exact at
 //! no extra network cost: |min(Q1, Q2)(s, a) of the critic step - the stored snapshot value|.
 
+pub mod classifier;
 pub mod detector;
 pub mod priority;
 pub mod refresh;

@@ -5,7 +5,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::detector::sigmoid;
+use super::classifier::sigmoid;
 
 /// Which post-change rule a DEER sampler uses (section 3.5).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
