@@ -104,7 +104,17 @@ pub fn bench_replay(
     act_dim: usize,
     iters: usize,
 ) -> Result<serde_json::Value> {
-    use crate::replay::{Batch, ReplayBuffer, ReplayConfig, Sampler, SamplerKind};
+    use crate::replay::{Batch, ReplayBuffer, ReplayConfig, Sampler, SamplerKind, SumTree};
+    crate::mem::check_fits(
+        "bench replay",
+        &[
+            (
+                "replay buffer (--capacity)",
+                ReplayBuffer::bytes_for(capacity, obs_dim, act_dim) as u64,
+            ),
+            ("priority tree", SumTree::bytes_for(capacity)),
+        ],
+    )?;
     let cfg = ReplayConfig {
         capacity,
         sampler: SamplerKind::Per,

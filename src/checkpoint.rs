@@ -3,7 +3,10 @@
 //! checkpoint.
 //!
 //! Layout: `DEERCKPT` + u32 version, then sections `(u32 name length, name, u64 payload length,
-//! payload)`, then the section count as a u64 trailer (a truncated file is refused).
+//! payload, u32 CRC-32C of name and payload)`, then the section count as a u64 trailer: a truncated
+//! file is refused, and a section whose bytes changed is refused by name. Each save keeps the
+//! previous checkpoint beside the new one (`<name>.prev`), so one bad write loses at most one
+//! checkpoint interval.
 
 use std::collections::HashMap;
 use std::fs::File;
@@ -13,7 +16,7 @@ use std::path::Path;
 use anyhow::{Context, Result, bail};
 
 const MAGIC: &[u8; 8] = b"DEERCKPT";
-const VERSION: u32 = 1;
+const VERSION: u32 = 2;
 
 /// Collects sections in memory order; `save` writes them atomically.
 #[derive(Default)]
@@ -86,32 +89,81 @@ impl Writer {
             buf.extend_from_slice(name.as_bytes());
             buf.extend_from_slice(&(data.len() as u64).to_le_bytes());
             buf.extend_from_slice(data);
+            buf.extend_from_slice(&section_crc(name, data).to_le_bytes());
         }
         buf.extend_from_slice(&(self.sections.len() as u64).to_le_bytes());
-        write_atomic(path, &buf)?;
+        write_keeping_previous(path, &buf)?;
         Ok(buf.len() as u64)
     }
 }
 
-/// Write `bytes` to `path` atomically: `path.tmp`, fsync, rename, fsync the folder; a crash leaves
-/// either the old file or the new one.
-pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    let tmp = path.with_extension("tmp");
-    let write = || -> Result<()> {
+fn section_crc(name: &str, data: &[u8]) -> u32 {
+    let mut c = crate::crc::crc32c(name.as_bytes()).to_le_bytes().to_vec();
+    c.extend_from_slice(&crate::crc::crc32c(data).to_le_bytes());
+    crate::crc::crc32c(&c)
+}
+
+/// The previous checkpoint kept beside `path` (`checkpoint.bin` -> `checkpoint.bin.prev`).
+pub fn previous(path: &Path) -> std::path::PathBuf {
+    let mut p = path.as_os_str().to_owned();
+    p.push(".prev");
+    p.into()
+}
+
+/// `write_atomic`, first moving an existing `path` to `previous(path)`.
+fn write_keeping_previous(path: &Path, bytes: &[u8]) -> Result<()> {
+    let tmp = write_tmp(path, bytes)?;
+    if path.is_file() {
+        std::fs::rename(path, previous(path))
+            .with_context(|| format!("keeping {} as {}", path.display(), previous(path).display()))?;
+    }
+    finish(&tmp, path)
+}
+
+/// Write `bytes` beside `path` in a temporary file and fsync it; on failure (a full disk) the partial
+/// file is removed and the error names it.
+fn write_tmp(path: &Path, bytes: &[u8]) -> Result<std::path::PathBuf> {
+    let mut tmp = path.as_os_str().to_owned();
+    tmp.push(".tmp");
+    let tmp = std::path::PathBuf::from(tmp);
+    let write = || -> std::io::Result<()> {
         let mut f = File::create(&tmp)?;
         f.write_all(bytes)?;
-        f.sync_all()?;
-        Ok(())
+        f.sync_all()
     };
-    write().with_context(|| format!("writing {}", tmp.display()))?;
-    std::fs::rename(&tmp, path)
-        .with_context(|| format!("renaming {} to {}", tmp.display(), path.display()))?;
+    if let Err(e) = write() {
+        let _ = std::fs::remove_file(&tmp);
+        return Err(anyhow::anyhow!(e).context(format!(
+            "writing {} ({} bytes; the partial file was removed, {} is unchanged)",
+            tmp.display(),
+            bytes.len(),
+            path.display()
+        )));
+    }
+    Ok(tmp)
+}
+
+fn finish(tmp: &Path, path: &Path) -> Result<()> {
+    if let Err(e) = std::fs::rename(tmp, path) {
+        let _ = std::fs::remove_file(tmp);
+        return Err(anyhow::anyhow!(e).context(format!(
+            "writing {} (the temporary file was removed)",
+            path.display()
+        )));
+    }
     if let Some(dir) = path.parent()
         && let Ok(d) = File::open(dir)
     {
         let _ = d.sync_all();
     }
     Ok(())
+}
+
+/// Write `bytes` to `path` atomically: a temporary file beside it, fsync, rename, fsync the folder;
+/// a crash leaves either the old file or the new one, and a failed write leaves no partial file.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    let tmp = write_tmp(path, bytes)?;
+    finish(&tmp, path)
 }
 
 /// A loaded checkpoint: its sections by name.
@@ -151,7 +203,13 @@ impl Reader {
             let key = String::from_utf8(take(&mut at, n)?.to_vec()).map_err(|_| bad("bad section name"))?;
             let len = u64::from_le_bytes(take(&mut at, 8)?.try_into().unwrap()) as usize;
             let data = take(&mut at, len)?.to_vec();
-            sections.insert(key, data);
+            let crc = u32::from_le_bytes(take(&mut at, 4)?.try_into().unwrap());
+            if crc != section_crc(&key, &data) {
+                return Err(bad(&format!("section {key:?} is corrupt (checksum mismatch)")));
+            }
+            if sections.insert(key.clone(), data).is_some() {
+                return Err(bad(&format!("section {key:?} appears twice")));
+            }
         }
         let count = u64::from_le_bytes(take(&mut at, 8)?.try_into().unwrap());
         if count as usize != sections.len() || at != raw.len() {

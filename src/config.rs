@@ -102,8 +102,7 @@ impl EnvConfig {
 impl Config {
     /// Read a config file and apply `key=value` overrides (dotted keys, TOML values).
     pub fn load(path: &Path, overrides: &[String]) -> Result<Config> {
-        let text =
-            std::fs::read_to_string(path).with_context(|| format!("reading config {}", path.display()))?;
+        let text = crate::csvio::read_text(path, "config")?;
         Config::parse(&text, overrides).with_context(|| format!("config {}", path.display()))
     }
 
@@ -153,6 +152,13 @@ impl Config {
             bail!("train.eval_episodes must be at least 1 when train.eval_every > 0");
         }
         let schedule = self.env.schedule()?;
+        for (i, c) in schedule.changes.iter().enumerate() {
+            let scale = crate::env::PhysicsScale {
+                friction: c.friction_scale,
+                damping: c.damping_scale,
+            };
+            scale.check_for(self.env.task, &format!("env.changes[{i}]"))?;
+        }
         if let Some((i, c)) = schedule
             .changes
             .iter()

@@ -5,12 +5,23 @@ use std::path::Path;
 
 use anyhow::{Context, Result, bail};
 
+/// A text file's contents; the error says whether it is missing, unreadable or not UTF-8 text.
+pub fn read_text(path: &Path, what: &str) -> Result<String> {
+    let bytes = std::fs::read(path).with_context(|| format!("{what} {}: cannot read it", path.display()))?;
+    String::from_utf8(bytes).map_err(|e| {
+        anyhow::anyhow!(
+            "{what} {}: not UTF-8 text (byte {} is not valid UTF-8): is it the right file?",
+            path.display(),
+            e.utf8_error().valid_up_to()
+        )
+    })
+}
+
 /// Read a file of comma-separated numbers, one row per line. A first line with no number in it is
 /// taken as a header and skipped; blank lines are skipped. Every value must be finite and every row
 /// `width` wide (when given).
 pub fn read_matrix(path: &Path, width: Option<usize>, what: &str) -> Result<Vec<Vec<f64>>> {
-    let text =
-        std::fs::read_to_string(path).with_context(|| format!("reading {what} file {}", path.display()))?;
+    let text = read_text(path, &format!("{what} file"))?;
     parse_matrix(&text, width, &format!("{what} file {}", path.display()))
 }
 
@@ -88,21 +99,19 @@ mod tests {
     }
 }
 
-/// A reward stream: one number per line, or the `reward` column of a CSV with a header.
+/// A reward stream: one number per line, or the `reward` column of a CSV with a header. Every line
+/// has the first line's width; a blank line (but a final newline) is an error.
 pub fn read_rewards(path: &Path) -> Result<Vec<f64>> {
-    let text =
-        std::fs::read_to_string(path).with_context(|| format!("reading rewards file {}", path.display()))?;
+    let text = read_text(path, "rewards file")?;
     let what = format!("rewards file {}", path.display());
-    let mut lines = text
-        .lines()
-        .enumerate()
-        .filter(|(_, l)| !l.trim().is_empty())
-        .peekable();
+    let body = text.strip_suffix('\n').unwrap_or(&text);
+    let mut lines = body.lines().enumerate().peekable();
     let Some(&(_, first)) = lines.peek() else {
         bail!("{what} is empty");
     };
     let fields: Vec<&str> = first.split(',').map(str::trim).collect();
-    let column = if fields.len() == 1 && fields[0].parse::<f64>().is_ok() {
+    let width = fields.len();
+    let column = if width == 1 && fields[0].parse::<f64>().is_ok() {
         0
     } else {
         lines.next();
@@ -115,11 +124,24 @@ pub fn read_rewards(path: &Path) -> Result<Vec<f64>> {
     };
     let mut out = Vec::new();
     for (i, line) in lines {
-        let f = line.split(',').map(str::trim).nth(column).unwrap_or("");
-        match f.parse::<f64>() {
-            Ok(v) if v.is_finite() => out.push(v),
-            _ => bail!("{what}, line {}: '{f}' is not a finite number", i + 1),
+        let f: Vec<&str> = line.split(',').map(str::trim).collect();
+        if line.trim().is_empty() {
+            bail!("{what}, line {}: blank line", i + 1);
         }
+        if f.len() != width {
+            bail!(
+                "{what}, line {}: {} fields, the first line has {width}",
+                i + 1,
+                f.len()
+            );
+        }
+        match f[column].parse::<f64>() {
+            Ok(v) if v.is_finite() => out.push(v),
+            _ => bail!("{what}, line {}: '{}' is not a finite number", i + 1, f[column]),
+        }
+    }
+    if out.is_empty() {
+        bail!("{what}: no rewards after the header");
     }
     Ok(out)
 }

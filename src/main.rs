@@ -31,11 +31,16 @@ enum Cmd {
     /// and a checkpoint (Ctrl-C stops with a checkpoint; --resume continues).
     Train {
         /// Experiment config (TOML), e.g. configs/quick/default.toml
-        #[arg(long, required_unless_present = "resume", conflicts_with = "resume")]
+        #[arg(long, required_unless_present_any = ["resume", "branch"], conflicts_with_all = ["resume", "branch"])]
         config: Option<PathBuf>,
         /// Continue this run directory from its checkpoint (--set may then change total_steps and train.*)
-        #[arg(long, value_name = "RUN_DIR", conflicts_with = "seed")]
+        #[arg(long, value_name = "RUN_DIR", conflicts_with_all = ["seed", "branch"])]
         resume: Option<PathBuf>,
+        /// Start a new run (under --out) from this run's checkpoint: same history, networks, buffer
+        /// and random streams; --set may change the sampler (replay.*), total_steps, train.* and the
+        /// physics changes after the checkpoint's step
+        #[arg(long, value_name = "TRUNK_DIR", conflicts_with = "seed")]
+        branch: Option<PathBuf>,
         #[command(flatten)]
         opts: RunOpts,
         /// auto (wgpu only on a real GPU adapter), cpu (burn's flex) or wgpu; overrides train.device
@@ -307,6 +312,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
         Cmd::Train {
             config,
             resume,
+            branch,
             opts,
             device,
             priority_backend,
@@ -314,6 +320,10 @@ fn run(cli: Cli) -> Result<ExitCode> {
             deer::signals::install();
             let outcome = match (&config, &resume) {
                 (_, Some(dir)) => deer::train::run::resume(dir, &opts.set, device, priority_backend)?,
+                (None, None) if branch.is_some() => {
+                    let trunk = branch.as_ref().expect("checked");
+                    deer::train::run::branch(trunk, &opts.set, &opts.out)?
+                }
                 (Some(config), None) => {
                     let mut cfg = opts.load(config)?;
                     if let Some(p) = priority_backend {
@@ -324,7 +334,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
                     }
                     deer::train::run::train(&cfg, &opts.out)?
                 }
-                (None, None) => unreachable!("clap requires --config or --resume"),
+                (None, None) => unreachable!("clap requires --config, --resume or --branch"),
             };
             println!("{}", serde_json::to_string_pretty(&outcome.summary)?);
             if outcome.interrupted {
@@ -341,11 +351,23 @@ fn run(cli: Cli) -> Result<ExitCode> {
         } => {
             let spec = task.spec();
             let physics = PhysicsScale::parse(&physics)?;
+            physics.check_for(task, "--physics")?;
             let change = physics_change
                 .as_deref()
                 .map(deer::rollout::MidEpisodeChange::parse)
                 .transpose()?;
+            if let Some(c) = &change {
+                c.scale.check_for(task, "--physics-change")?;
+            }
             let acts = deer::csvio::read_matrix(&actions, Some(spec.act_dim), "actions")?;
+            if acts.is_empty() {
+                anyhow::bail!(
+                    "actions file {}: no action rows (an empty file, or only a header line); one row of {} \
+                     numbers per step",
+                    actions.display(),
+                    spec.act_dim
+                );
+            }
             let init = match &init_state {
                 Some(p) => {
                     let rows = deer::csvio::read_matrix(p, None, "initial state")?;
@@ -533,11 +555,62 @@ fn run(cli: Cli) -> Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-fn main() -> ExitCode {
-    // MuJoCo's messages (e.g. the model compiler's deprecation notes) go to the `log` crate, which
-    // has no logger here: they would otherwise interleave with CSV/JSON output on stdout.
+/// The `log` crate's records (MuJoCo's, through mujoco-rs's hook, and wgpu's) as tracing events.
+struct LogToTracing;
+
+impl log::Log for LogToTracing {
+    fn enabled(&self, m: &log::Metadata) -> bool {
+        m.level() <= log::Level::Warn
+    }
+    fn log(&self, r: &log::Record) {
+        if !self.enabled(r.metadata()) {
+            return;
+        }
+        match r.level() {
+            log::Level::Error => tracing::error!(source = r.target(), "{}", r.args()),
+            _ => tracing::warn!(source = r.target(), "{}", r.args()),
+        }
+    }
+    fn flush(&self) {}
+}
+
+/// Diagnostics on stderr at warn level (`DEER_LOG=info` etc. for more of deer's own): MuJoCo's and
+/// wgpu's warnings included, so stdout stays clean for CSV and JSON.
+fn init_diagnostics() {
+    let filter = tracing_subscriber::EnvFilter::try_from_env("DEER_LOG")
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn"));
+    let _ = tracing_subscriber::fmt()
+        .with_writer(std::io::stderr)
+        .with_env_filter(filter)
+        .try_init();
+    if log::set_logger(&LogToTracing).is_ok() {
+        log::set_max_level(log::LevelFilter::Warn);
+    }
     // SAFETY: no other thread uses MuJoCo yet.
     unsafe { mujoco_rs::prelude::install_logging_hook() };
+}
+
+/// Mesa's Vulkan driver (lavapipe) prints "XDG_RUNTIME_DIR is invalid or not set" whenever wgpu
+/// enumerates adapters on a machine without a desktop session: give this process a private runtime
+/// folder when it has none, so commands that only probe for a GPU print nothing.
+fn quiet_mesa() {
+    let ok = std::env::var_os("XDG_RUNTIME_DIR").is_some_and(|d| std::path::Path::new(&d).is_dir());
+    if ok {
+        return;
+    }
+    // SAFETY: getuid has no side effects.
+    let dir = std::env::temp_dir().join(format!("deer-runtime-{}", unsafe { libc::getuid() }));
+    if std::fs::create_dir_all(&dir).is_ok() {
+        use std::os::unix::fs::PermissionsExt;
+        let _ = std::fs::set_permissions(&dir, std::fs::Permissions::from_mode(0o700));
+        // SAFETY: called first thing in main, before any other thread exists.
+        unsafe { std::env::set_var("XDG_RUNTIME_DIR", &dir) };
+    }
+}
+
+fn main() -> ExitCode {
+    quiet_mesa();
+    init_diagnostics();
     match run(Cli::parse()) {
         Ok(code) => code,
         Err(e) => {

@@ -4,12 +4,113 @@
 //! with 4 KiB pages nearly every such read also misses the TLB. `vec![0; n]` of a large n is an
 //! untouched calloc mapping, so advising `MADV_HUGEPAGE` before the first write lets the kernel back
 //! it with 2 MiB pages (THP "madvise" mode, the Debian default). Elsewhere it is a plain vector.
+//!
+//! Also what a run needs against what the machine has, checked before anything large is allocated.
 
-/// A zeroed vector of `n` elements of a type whose all-zero bytes are a valid value.
-pub fn zeroed<T: Clone + Default>(n: usize) -> Vec<T> {
-    let v = vec![T::default(); n];
+use anyhow::{Result, bail};
+
+/// A zeroed vector of `n` elements of a type whose all-zero bytes are its default value (numbers):
+/// a calloc mapping the kernel fills lazily. A size the allocator cannot give is an error naming
+/// it, not an abort.
+pub fn zeroed<T: Clone + Default + Zeroable>(n: usize) -> Result<Vec<T>> {
+    if n == 0 || std::mem::size_of::<T>() == 0 {
+        return Ok(Vec::new());
+    }
+    let layout = match std::alloc::Layout::array::<T>(n) {
+        Ok(l) => l,
+        Err(_) => bail!(
+            "cannot allocate {n} elements of {} bytes: the size overflows",
+            std::mem::size_of::<T>()
+        ),
+    };
+    // SAFETY: the layout is non-zero-sized; a non-null result is a zeroed block of n T's, and an
+    // all-zero T is a valid value (`Zeroable`), so the vector owns n initialised elements.
+    let v = unsafe {
+        let p = std::alloc::alloc_zeroed(layout) as *mut T;
+        if p.is_null() {
+            bail!(
+                "out of memory: {} could not be allocated ({n} elements of {} bytes)",
+                human(layout.size() as u64),
+                std::mem::size_of::<T>()
+            );
+        }
+        Vec::from_raw_parts(p, n, n)
+    };
     advise_huge(&v);
-    v
+    Ok(v)
+}
+
+/// Types whose all-zero bit pattern is their default value.
+pub trait Zeroable {}
+impl Zeroable for f32 {}
+impl Zeroable for f64 {}
+impl Zeroable for u8 {}
+impl Zeroable for u32 {}
+impl Zeroable for u64 {}
+
+/// Bytes as "12.3 GiB" (binary units).
+pub fn human(bytes: u64) -> String {
+    let units = ["B", "KiB", "MiB", "GiB", "TiB", "PiB", "EiB"];
+    let mut v = bytes as f64;
+    let mut u = 0;
+    while v >= 1024.0 && u + 1 < units.len() {
+        v /= 1024.0;
+        u += 1;
+    }
+    if u == 0 {
+        format!("{bytes} B")
+    } else {
+        format!("{v:.1} {}", units[u])
+    }
+}
+
+/// Memory this process may still use: the kernel's MemAvailable, lowered by a cgroup (v2) limit and
+/// an address-space rlimit where set. None where none of them can be read.
+pub fn available_bytes() -> Option<u64> {
+    let meminfo = std::fs::read_to_string("/proc/meminfo").ok().and_then(|t| {
+        t.lines()
+            .find(|l| l.starts_with("MemAvailable:"))
+            .and_then(|l| l.split_whitespace().nth(1)?.parse::<u64>().ok())
+            .map(|kib| kib * 1024)
+    });
+    let read = |p: &str| std::fs::read_to_string(p).ok()?.trim().parse::<u64>().ok();
+    let cgroup = match (
+        read("/sys/fs/cgroup/memory.max"),
+        read("/sys/fs/cgroup/memory.current"),
+    ) {
+        (Some(max), Some(cur)) => Some(max.saturating_sub(cur)),
+        _ => None,
+    };
+    // SAFETY: getrlimit only writes the struct it is given.
+    let rlimit = unsafe {
+        let mut r = std::mem::zeroed::<libc::rlimit>();
+        (libc::getrlimit(libc::RLIMIT_AS, &mut r) == 0 && r.rlim_cur != libc::RLIM_INFINITY)
+            .then_some(r.rlim_cur)
+    };
+    [meminfo, cgroup, rlimit].into_iter().flatten().min()
+}
+
+/// Refuse a plan that needs more memory than is available, naming each part's share.
+pub fn check_fits(what: &str, parts: &[(&str, u64)]) -> Result<()> {
+    let need: u64 = parts.iter().map(|p| p.1).fold(0, u64::saturating_add);
+    let Some(have) = available_bytes() else {
+        return Ok(());
+    };
+    if need > have {
+        let list: Vec<String> = parts
+            .iter()
+            .filter(|p| p.1 > 0)
+            .map(|(name, b)| format!("{name} {}", human(*b)))
+            .collect();
+        bail!(
+            "{what} needs about {} ({}), but only {} is available on this machine: lower the sizes \
+             named above",
+            human(need),
+            list.join(", "),
+            human(have)
+        );
+    }
+    Ok(())
 }
 
 /// Advise huge pages for the whole 2 MiB-aligned part of a slice (harmless if not honoured).

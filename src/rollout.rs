@@ -1,6 +1,5 @@
 //! `deer rollout`: one episode from a given state with given actions, for parity checks.
 
-use std::io::Write;
 use std::path::Path;
 
 use anyhow::{Context, Result, bail};
@@ -80,29 +79,32 @@ pub fn rollout(
     Ok(rows)
 }
 
-/// `step,reward,terminated,truncated,obs_0..` with shortest round-trip (exact) f64 text.
+/// `step,reward,terminated,truncated,obs_0..` with shortest round-trip (exact) f64 text, written
+/// atomically (no partial file is left if it cannot be written).
 pub fn write_rollout(path: &Path, rows: &[RolloutRow], obs_dim: usize) -> Result<()> {
-    let tmp = path.with_extension("csv.tmp");
-    let mut w = std::io::BufWriter::new(
-        std::fs::File::create(&tmp).with_context(|| format!("creating {}", tmp.display()))?,
-    );
-    write!(w, "step,reward,terminated,truncated")?;
-    for i in 0..obs_dim {
-        write!(w, ",obs_{i}")?;
+    use std::fmt::Write as _;
+    if path.is_dir() {
+        bail!(
+            "--out {}: is a directory; give a file name, e.g. {}/rollout.csv",
+            path.display(),
+            path.display()
+        );
     }
-    writeln!(w)?;
+    let mut text = String::from("step,reward,terminated,truncated");
+    for i in 0..obs_dim {
+        write!(text, ",obs_{i}")?;
+    }
+    text.push('\n');
     for r in rows {
         write!(
-            w,
+            text,
             "{},{:?},{},{}",
             r.step, r.reward, r.terminated as u8, r.truncated as u8
         )?;
         for x in &r.obs {
-            write!(w, ",{x:?}")?;
+            write!(text, ",{x:?}")?;
         }
-        writeln!(w)?;
+        text.push('\n');
     }
-    w.into_inner().map_err(|e| e.into_error())?.sync_all()?;
-    std::fs::rename(&tmp, path).with_context(|| format!("writing {}", path.display()))?;
-    Ok(())
+    crate::checkpoint::write_atomic(path, text.as_bytes())
 }

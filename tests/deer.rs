@@ -267,7 +267,7 @@ fn end_to_end_hopper_physics_change_is_detected_and_switches_regimes() {
         [agent]\nhidden = [64, 64]\nbatch_size = 64\n\
         [replay]\ncapacity = 8000\nsampler = \"deer\"\n\
         [replay.deer]\npriority_refresh_every = 1000\npriority_log_steps = [4000, 7900]\n\
-        [replay.deer.detector]\nwindow = 250\nscore_every = 25\narm = \"plateau\"\nplateau_window = 500\n\
+        [replay.deer.detector]\nwindow = 250\nscore_every = 25\narm = \"after\"\narm_after = 2000\n\
         [train]\nlearning_starts = 1000\ndevice = \"cpu\"\nlog_every = 500\ncheckpoint_every = 0\n";
     let path = dir.join("c.toml");
     std::fs::write(&path, cfg).unwrap();
@@ -287,10 +287,12 @@ fn end_to_end_hopper_physics_change_is_detected_and_switches_regimes() {
         .iter()
         .map(|c| c.as_u64().unwrap())
         .collect();
+    // the change point is declared m rewards after the score first clears the threshold; early in
+    // learning the damped hopper's rewards look like its falls for a while: within 4m either way
     let near: Vec<u64> = changes
         .iter()
         .copied()
-        .filter(|c| c.abs_diff(5000) <= 500)
+        .filter(|c| c.abs_diff(5000) <= 1000)
         .collect();
     assert_eq!(near.len(), 1, "change points {changes:?}");
     // later declarations (while the agent re-adapts) may move the boundary on; the newest rules
@@ -678,4 +680,28 @@ fn f32_detector_scores_match_the_f64_reference() {
     }
     assert!(worst < 1e-4, "largest |f32 - f64| score difference {worst}");
     eprintln!("largest |f32 - f64| score difference {worst:.2e}");
+}
+
+/// The detector's answer does not depend on the reward's scale: the same stream times 1e-6, 1e6,
+/// 1e155 and 1e-200 gives the same change points.
+#[test]
+fn change_points_do_not_depend_on_the_reward_scale() {
+    let cfg = DetectorConfig {
+        window: 250,
+        ..DetectorConfig::default()
+    };
+    let stream = gaussian(4000, 6, |i| (if i < 2000 { 0.0 } else { 1.0 }, 1.0));
+    let points = |k: f64| -> Vec<u64> {
+        let s: Vec<f64> = stream.iter().map(|r| r * k).collect();
+        scan(&s, &cfg, 0)
+            .unwrap()
+            .iter()
+            .filter_map(|p| p.change_at)
+            .collect()
+    };
+    let base = points(1.0);
+    assert_eq!(base.len(), 1, "{base:?}");
+    for k in [1e-6, 1e6, 1e155, 1e-200] {
+        assert_eq!(points(k), base, "scale {k}");
+    }
 }

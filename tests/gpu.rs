@@ -602,3 +602,72 @@ fn a_buffer_over_the_binding_limit_is_split_into_chunks() {
     );
     assert_eq!(g.chunks(), 4);
 }
+
+/// burn's wgpu backend trains as flex does: SAC and TD3 agents with the same starting weights (the
+/// flex agent's, through a checkpoint), the same batches and the same random streams give losses and
+/// weights within a float tolerance after 200 gradient steps (lavapipe in CI; the GPU's f32 sums run
+/// in another order, so the two drift apart slowly, not at once).
+#[test]
+fn wgpu_training_matches_flex() {
+    use burn::prelude::Device;
+    use deer::agent::{ActionScale, Agent, AgentConfig, Algo};
+    use deer::replay::{Batch, TrainBatch};
+    if context().is_none() {
+        return;
+    }
+    let dir = std::env::temp_dir().join(format!("deer-wgpu-train-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    for algo in [Algo::Sac, Algo::Td3] {
+        let cfg = AgentConfig {
+            algo,
+            hidden: vec![32, 32],
+            batch_size: 32,
+            ..AgentConfig::default()
+        };
+        let scale = ActionScale::from_bounds(&[[-1.0, 1.0], [-0.5, 2.0]]);
+        let mut cpu = Agent::new(&cfg, 3, scale.clone(), &Device::flex(), 5).unwrap();
+        let mut gpu = Agent::new(&cfg, 3, scale, &Device::wgpu(Default::default()), 5).unwrap();
+        let path = dir.join(format!("{algo:?}.bin"));
+        let mut w = deer::checkpoint::Writer::new();
+        cpu.save(&mut w).unwrap();
+        w.save(&path).unwrap();
+        gpu.load(&deer::checkpoint::Reader::open(&path).unwrap()).unwrap();
+        assert_eq!(cpu.flat_params(), gpu.flat_params(), "{algo:?}: same start");
+        let (mut data_rng, mut r1, mut r2) = (Rng::new(1, 1), Rng::new(2, 2), Rng::new(2, 2));
+        let tb = vec![TrainBatch::whole(32)];
+        let (mut worst_loss, mut steps) = (0f64, 0);
+        for _ in 0..200 {
+            let mut v =
+                |k: usize| -> Vec<f32> { (0..k).map(|_| data_rng.uniform_range(-1.0, 1.0) as f32).collect() };
+            let b = Batch {
+                obs: v(96),
+                action: v(64),
+                reward: v(32),
+                next_obs: v(96),
+                done: vec![0.0; 32],
+            };
+            let (a, g) = (
+                cpu.update(&tb, std::slice::from_ref(&b), &mut r1).unwrap(),
+                gpu.update(&tb, std::slice::from_ref(&b), &mut r2).unwrap(),
+            );
+            let rel = |x: f32, y: f32| ((x - y).abs() / x.abs().max(1.0)) as f64;
+            worst_loss = worst_loss.max(rel(a.critic_loss, g.critic_loss));
+            if let (Some(x), Some(y)) = (a.actor_loss, g.actor_loss) {
+                worst_loss = worst_loss.max(rel(x, y));
+            }
+            steps += 1;
+        }
+        let (pc, pg) = (cpu.flat_params(), gpu.flat_params());
+        let worst_w = pc
+            .iter()
+            .zip(&pg)
+            .map(|(x, y)| (x - y).abs() as f64)
+            .fold(0.0, f64::max);
+        eprintln!(
+            "{algo:?}: {steps} steps, largest loss difference {worst_loss:.2e} (relative), weight {worst_w:.2e} (absolute)"
+        );
+        assert!(worst_loss < 1e-5, "{algo:?}: losses differ by {worst_loss:.2e}");
+        assert!(worst_w < 1e-5, "{algo:?}: weights differ by {worst_w:.2e}");
+    }
+    std::fs::remove_dir_all(&dir).ok();
+}

@@ -23,7 +23,7 @@ fn config(task: &str, algo: &str, sampler: &str, seed: u64, window: usize) -> Co
 }
 
 /// A run's summary: 20000 total steps, `env_steps` done, 40 s of wall time split as below.
-fn summary(env_steps: u64, interrupted: bool) -> deer::train::summary::Summary {
+fn summary(env_steps: u64, interrupted: bool, episodes: u64) -> deer::train::summary::Summary {
     use deer::train::summary::{Summary, TimeSplit};
     Summary {
         run_dir: String::new(),
@@ -36,7 +36,7 @@ fn summary(env_steps: u64, interrupted: bool) -> deer::train::summary::Summary {
         total_steps: 20000,
         segment_env_steps: env_steps,
         grad_steps: env_steps,
-        episodes: 0,
+        episodes,
         mean_return_last_20: None,
         wall_s: 40.0,
         env_steps_per_s: 500.0,
@@ -70,7 +70,7 @@ fn write_run(root: &Path, name: &str, cfg: &Config, n: usize, ret: impl Fn(usize
         ep.push_str(&format!("{step},0,{},100,{}\n", ret(k), u8::from(step > 10000)));
     }
     std::fs::write(dir.join("episodes.csv"), ep).unwrap();
-    summary(20000, false).write(&dir).unwrap();
+    summary(20000, false, n as u64).write(&dir).unwrap();
     if cfg.replay.sampler.deer_variant().is_some() {
         let mut d = String::from("global_step,stream_t,score,weight,detected,change_step\n");
         for k in 0..200u64 {
@@ -157,7 +157,7 @@ fn report_tables_match_an_independent_computation_and_skip_broken_runs() {
     let text = std::fs::read_to_string(bad2.join("episodes.csv")).unwrap();
     std::fs::write(bad2.join("episodes.csv"), &text[..text.len() - 7]).unwrap();
     let bad3 = bad("bad-unfinished", 9);
-    summary(12000, true).write(&bad3).unwrap();
+    summary(12000, true, 150).write(&bad3).unwrap();
     let bad4 = bad("bad-number", 10);
     let text = std::fs::read_to_string(bad4.join("episodes.csv")).unwrap();
     let mut lines: Vec<String> = text.lines().map(str::to_string).collect();

@@ -237,9 +237,21 @@ fn bad_resume_requests_are_refused_before_training() {
     );
     let s: serde_json::Value = serde_json::from_slice(&more.stdout).unwrap();
     assert_eq!(s["env_steps"], 600);
+    // a truncated checkpoint: the previous one kept beside it is used, with a warning; with both
+    // cut short, the resume is refused
     let ck = dir.join("checkpoint.bin");
     let raw = std::fs::read(&ck).unwrap();
     std::fs::write(&ck, &raw[..raw.len() / 2]).unwrap();
+    let o = deer().args(["train", "--resume"]).arg(&dir).output().unwrap();
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        o.status.success() && e.contains("truncated") && e.contains("using the previous checkpoint"),
+        "{e}"
+    );
+    for p in [dir.join("checkpoint.bin"), dir.join("checkpoint.bin.prev")] {
+        let raw = std::fs::read(&p).unwrap();
+        std::fs::write(&p, &raw[..raw.len() / 2]).unwrap();
+    }
     let e = stderr(deer().args(["train", "--resume"]).arg(&dir).output().unwrap());
     assert!(e.contains("truncated") || e.contains("corrupt"), "{e}");
     let e = stderr(

@@ -333,10 +333,13 @@ impl Agent {
             Agent::Td3(a) => a.update(batches, data, rng),
         }?;
         if !s.critic_loss.is_finite() || s.actor_loss.is_some_and(|l| !l.is_finite()) {
+            let actor = s
+                .actor_loss
+                .map_or("not trained this step".into(), |a| a.to_string());
             bail!(
-                "non-finite loss (critic {}, actor {:?}): stopping",
-                s.critic_loss,
-                s.actor_loss
+                "the loss is not finite (critic {}, actor {actor}): training diverged; lower the \
+                 learning rates (agent.critic_lr, agent.actor_lr)",
+                s.critic_loss
             );
         }
         Ok(s)

@@ -21,6 +21,8 @@ pub trait Real:
     + std::ops::SubAssign
     + std::ops::MulAssign
     + std::ops::Neg<Output = Self>
+    + Send
+    + Sync
     + 'static
 {
     const ZERO: Self;
@@ -89,7 +91,11 @@ impl<T: Real> Mlp<T> {
                     .map(|_| T::of(rng.uniform_range(-bound, bound)))
                     .collect(),
             );
-            b.push((0..d[1]).map(|_| T::of(rng.uniform_range(-bound, bound))).collect());
+            b.push(
+                (0..d[1])
+                    .map(|_| T::of(rng.uniform_range(-bound, bound)))
+                    .collect(),
+            );
         }
         Mlp {
             w,
@@ -107,7 +113,14 @@ impl<T: Real> Mlp<T> {
             let (fi, fo) = (self.dims[k], self.dims[k + 1]);
             let mut z = vec![T::ZERO; n * fo];
             // Z = A W (A [n, fi], W [fi, fo], both row-major), then + b and ReLU
-            matmul(n, fo, fi, &mut z, (&acts[k], fi as isize, 1), (&self.w[k], fo as isize, 1));
+            matmul(
+                n,
+                fo,
+                fi,
+                &mut z,
+                (&acts[k], fi as isize, 1),
+                (&self.w[k], fo as isize, 1),
+            );
             for zi in z.chunks_exact_mut(fo) {
                 for (v, &b) in zi.iter_mut().zip(&self.b[k]) {
                     *v += b;
@@ -162,7 +175,14 @@ impl<T: Real> Mlp<T> {
                 if k > 0 {
                     // D_prev = (D W^T) * [A > 0] (W^T: W read with its strides swapped)
                     let mut prev = vec![T::ZERO; n * fi];
-                    matmul(n, fi, fo, &mut prev, (&delta, fo as isize, 1), (&self.w[k], 1, fo as isize));
+                    matmul(
+                        n,
+                        fi,
+                        fo,
+                        &mut prev,
+                        (&delta, fo as isize, 1),
+                        (&self.w[k], 1, fo as isize),
+                    );
                     for (p, &av) in prev.iter_mut().zip(a) {
                         if av <= T::ZERO {
                             *p = T::ZERO;

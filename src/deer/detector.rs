@@ -44,7 +44,8 @@ pub struct DetectorConfig {
     pub quantiles: usize,
     /// When a score over the threshold may declare a change (extension, see the module notes).
     pub arm: Arming,
-    /// `arm = "after"`: rewards of the stream before the first declaration may happen.
+    /// `arm = "after"`: rewards of the stream before the first declaration may happen, and again
+    /// after each declaration (a refractory period, so a recovery is not declared as a change).
     pub arm_after: u64,
     /// `arm = "plateau"`: the stream is flat when the means of its last two blocks of this many
     /// rewards differ by less than `plateau_tolerance` times the larger block's mean |reward|...
@@ -60,7 +61,7 @@ pub enum Arming {
     /// From the first score on (the paper's rule).
     #[default]
     Always,
-    /// After `arm_after` rewards.
+    /// After `arm_after` rewards, at the start and after every declaration.
     After,
     /// Once the stream has flattened (`plateau_window`, `plateau_tolerance`), at the start and after
     /// every declaration.
@@ -183,6 +184,21 @@ pub fn segment_quantiles(seg: &[f64], q: usize) -> Vec<f64> {
         .collect()
 }
 
+/// The values times the power of two that brings their largest magnitude into [0.5, 1) (an exact
+/// rescaling: the same stream at any scale gives the same features up to that power of two).
+fn to_unit_scale(mut v: Vec<f64>) -> Vec<f64> {
+    let m = v.iter().fold(0.0f64, |m, x| m.max(x.abs()));
+    if m > 0.0 && m.is_finite() {
+        let e = m.log2().floor() as i32 + 1;
+        // two steps, so neither factor overflows for exponents near the ends of the range
+        let (a, b) = (-e / 2, -e - (-e / 2));
+        for x in v.iter_mut() {
+            *x = *x * 2f64.powi(a) * 2f64.powi(b);
+        }
+    }
+    v
+}
+
 /// The score S of a reference window and the test window after it (each `m` rewards, in time order),
 /// with the classifier in f32 (the fast path).
 pub fn window_score(reference: &[f64], test: &[f64], cfg: &DetectorConfig, rng: &mut Rng) -> f64 {
@@ -199,12 +215,15 @@ fn window_score_in<T: Real>(
     test: &[f64],
     cfg: &DetectorConfig,
     rng: &mut Rng,
-    fit: impl Fn(&mut Mlp<T>, &[T], &[T], &DetectorConfig),
+    fit: impl Fn(&mut Mlp<T>, &[T], &[T], &DetectorConfig) + Sync,
 ) -> f64 {
     let k = cfg.segments;
     let d = reference.len() / k;
-    // samples: k reference segments (label 0), then k test segments (label 1), standard-scaled per feature
+    // samples: k reference segments (label 0), then k test segments (label 1), standard-scaled per
+    // feature; the rewards are first brought to magnitude ~1 by a power of two (exact), so the score
+    // does not depend on the reward's scale and no square overflows or underflows
     let raw: Vec<f64> = reference[..k * d].iter().chain(&test[..k * d]).copied().collect();
+    let raw = to_unit_scale(raw);
     let n = 2 * k;
     let (mut x, d) = match cfg.quantiles {
         0 => (raw, d),
@@ -238,20 +257,27 @@ fn window_score_in<T: Real>(
     let mut dims = vec![d];
     dims.extend_from_slice(&cfg.hidden);
     dims.push(1);
-    let (mut p_test, mut p_ref) = (Vec::new(), Vec::new());
-    for fold in 0..2 {
-        let (train, eval) = (&halves[fold], &halves[1 - fold]);
-        let gather = |ids: &[usize]| -> Vec<T> {
-            ids.iter()
-                .flat_map(|&i| x[i * d..(i + 1) * d].iter().map(|&v| T::of(v)))
-                .collect()
-        };
+    let gather = |ids: &[usize]| -> Vec<T> {
+        ids.iter()
+            .flat_map(|&i| x[i * d..(i + 1) * d].iter().map(|&v| T::of(v)))
+            .collect()
+    };
+    // both folds' initialisations drawn in fold order, then the two fits on two threads
+    let inits = [Mlp::<T>::new(&dims, rng), Mlp::<T>::new(&dims, rng)];
+    let fold = |f: usize, mut mlp: Mlp<T>| -> Vec<(usize, f64)> {
+        let (train, eval) = (&halves[f], &halves[1 - f]);
         let labels: Vec<T> = train.iter().map(|&i| T::of((i >= k) as u8 as f64)).collect();
-        let mut mlp = Mlp::<T>::new(&dims, rng);
         fit(&mut mlp, &gather(train), &labels, cfg);
-        for (&i, p) in eval.iter().zip(mlp.predict(&gather(eval), eval.len())) {
-            if i >= k { p_test.push(p) } else { p_ref.push(p) }
-        }
+        eval.iter()
+            .copied()
+            .zip(mlp.predict(&gather(eval), eval.len()))
+            .collect()
+    };
+    let [m0, m1] = inits;
+    let (a, b) = rayon::join(|| fold(0, m0), || fold(1, m1));
+    let (mut p_test, mut p_ref) = (Vec::new(), Vec::new());
+    for (i, p) in a.into_iter().chain(b) {
+        if i >= k { p_test.push(p) } else { p_ref.push(p) }
     }
     js_score(&p_test, &p_ref)
 }
@@ -317,8 +343,11 @@ pub struct Detector {
     /// After a declaration at t_d, no new one before t_d + 2m: by then both windows hold only rewards
     /// from after the declaration, so one change gives one declaration.
     armed_at: u64,
-    /// The arming rule's state: whether it allows declarations now (see `Arming`).
+    /// The arming rule's state: whether it allows declarations now (see `Arming`), and the stream
+    /// index of the latest declaration (0 before any).
     armed: bool,
+    #[serde(default)]
+    since: u64,
     plateau: Plateau,
     /// The latest score (0 before the first).
     #[serde(with = "crate::checkpoint::bits")]
@@ -335,6 +364,7 @@ impl Detector {
             t: 0,
             armed_at: 0,
             armed: cfg.arm == Arming::Always,
+            since: 0,
             plateau: Plateau::default(),
             last_score: 0.0,
             rng: Rng::new(seed, crate::rng::streams::DETECTOR),
@@ -367,13 +397,27 @@ impl Detector {
     fn arm(&mut self, reward: f64) {
         match self.cfg.arm {
             Arming::Always => self.armed = true,
-            Arming::After => self.armed = self.t >= self.cfg.arm_after,
+            Arming::After => self.armed = self.t >= self.since + self.cfg.arm_after,
             Arming::Plateau => {
                 let flat = self
                     .plateau
                     .push(reward, self.cfg.plateau_window, self.cfg.plateau_tolerance);
                 self.armed |= flat;
             }
+        }
+    }
+
+    /// Take in a stream's history without scoring it (a branch of a run without a detector): the
+    /// windows and the arming rule's state end as if the rewards had been pushed, and no change is
+    /// declared in them.
+    pub fn warm(&mut self, rewards: &[f64]) {
+        for &r in rewards {
+            self.recent.push_back(r);
+            if self.recent.len() > 2 * self.cfg.window {
+                self.recent.pop_front();
+            }
+            self.t += 1;
+            self.arm(r);
         }
     }
 
@@ -397,8 +441,9 @@ impl Detector {
         let fire = score >= self.cfg.threshold && self.t >= self.armed_at && self.armed;
         let change_at = fire.then(|| {
             self.armed_at = self.t + 2 * m as u64;
-            if self.cfg.arm == Arming::Plateau {
-                // wait for the post-change level to settle before the next declaration
+            self.since = self.t;
+            if self.cfg.arm != Arming::Always {
+                // wait (for the post-change level to settle, or arm_after rewards) before the next
                 self.armed = false;
                 self.plateau = Plateau::default();
             }

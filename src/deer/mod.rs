@@ -268,6 +268,14 @@ impl Deer {
         }
     }
 
+    /// Warm the detector with a stream's history (a branch of a run that had no detector): the mean
+    /// rewards of the vector steps up to `global_step`, `copies` per vector step.
+    pub fn warm(&mut self, rewards: &[f64], copies: usize, global_step: u64) {
+        let n = copies.max(1) as u64;
+        self.clock.origin = Some(global_step.saturating_sub(rewards.len() as u64 * n));
+        self.clock.detector.warm(rewards);
+    }
+
     /// Hook: one vector step's mean reward over its `copies` (`global_step` counts the env steps
     /// including this vector step's). Keeps the critic ring, scores, and on a declaration takes the
     /// snapshot Q_{i-1} and asks for a refresh at once.

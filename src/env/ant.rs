@@ -11,6 +11,7 @@ pub const SPEC: TaskSpec = TaskSpec {
     act_dim: 8,
     reset_noise: 0.1,
     normal_qvel_noise: true,
+    max_damping_scale: 200.0,
 };
 const CTRL_COST_WEIGHT: f64 = 0.5;
 const HEALTHY_REWARD: f64 = 1.0;

@@ -11,6 +11,7 @@ pub const SPEC: TaskSpec = TaskSpec {
     act_dim: 6,
     reset_noise: 0.1,
     normal_qvel_noise: true,
+    max_damping_scale: 1000.0,
 };
 const CTRL_COST_WEIGHT: f64 = 0.1;
 

@@ -11,6 +11,7 @@ pub const SPEC: TaskSpec = TaskSpec {
     act_dim: 3,
     reset_noise: 5e-3,
     normal_qvel_noise: false,
+    max_damping_scale: 1000.0,
 };
 const CTRL_COST_WEIGHT: f64 = 1e-3;
 const HEALTHY_REWARD: f64 = 1.0;

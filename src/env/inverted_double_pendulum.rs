@@ -11,6 +11,7 @@ pub const SPEC: TaskSpec = TaskSpec {
     act_dim: 1,
     reset_noise: 0.1,
     normal_qvel_noise: true,
+    max_damping_scale: 1000.0,
 };
 
 /// `qpos[:1], sin(qpos[1:]), cos(qpos[1:]), clip(qvel, -10, 10), clip(qfrc_constraint, -10, 10)`.

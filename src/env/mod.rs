@@ -197,6 +197,12 @@ impl Env {
                 inverted_double_pendulum::reward(&self.sim, before, action, self.dt)
             }
         };
+        if !reward.is_finite() {
+            bail!(
+                "{}: the reward is {reward} (the action {action:?} is too large for the control cost)",
+                self.spec.name
+            );
+        }
         self.elapsed += 1;
         let truncated = self.elapsed >= MAX_EPISODE_STEPS;
         Ok(StepOutcome {

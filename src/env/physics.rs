@@ -45,7 +45,32 @@ impl PhysicsScale {
         }
         Ok(())
     }
+
+    /// Within the range where the task's simulation stays stable: friction up to x100 (contacts
+    /// saturate well before: x1e5 changed nothing further in any task) and damping up to the task's
+    /// `max_damping_scale`.
+    pub fn check_for(&self, task: crate::env::Task, what: &str) -> Result<()> {
+        self.validate(what)?;
+        let max_d = task.spec().max_damping_scale;
+        if self.friction > MAX_FRICTION_SCALE {
+            bail!(
+                "{what}: friction scale {} is above {MAX_FRICTION_SCALE} (the range this trainer supports)",
+                self.friction
+            );
+        }
+        if self.damping > max_d {
+            bail!(
+                "{what}: damping scale {} is above {max_d}, the largest at which {}'s simulation stays stable",
+                self.damping,
+                task.name()
+            );
+        }
+        Ok(())
+    }
 }
+
+/// The largest friction scale accepted (see `PhysicsScale::check_for`).
+pub const MAX_FRICTION_SCALE: f64 = 100.0;
 
 /// When a scheduled change reaches a running env copy.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]

@@ -29,6 +29,9 @@ pub fn load_model(spec: &TaskSpec) -> Result<MjModel> {
     MjModel::from_xml(&path).with_context(|| format!("loading {}", path.display()))
 }
 
+/// MuJoCo's mjMAXVAL: a state value beyond it counts as diverged.
+const MJ_MAX_VAL: f64 = 1e10;
+
 pub struct Sim {
     data: MjData<Box<MjModel>>,
     default_friction: Vec<f64>,
@@ -107,7 +110,14 @@ impl Sim {
             );
         }
         if let Some(i) = qpos.iter().chain(qvel).position(|x| !x.is_finite()) {
-            bail!("initial state value {} is not finite", i);
+            bail!("initial state value {i} is not finite");
+        }
+        // MuJoCo resets a state beyond its mjMAXVAL (1e10) to the model's default on the next step
+        if let Some(i) = qpos.iter().chain(qvel).position(|x| x.abs() > MJ_MAX_VAL) {
+            let v = qpos.iter().chain(qvel).nth(i).copied().unwrap_or_default();
+            bail!(
+                "initial state value {i} = {v:e} is beyond MuJoCo's limit of 1e10 (it would reset the state)"
+            );
         }
         self.data.reset();
         self.data.qpos_mut().copy_from_slice(qpos);
@@ -117,8 +127,18 @@ impl Sim {
         Ok(())
     }
 
+    /// How many times MuJoCo has found a bad position, velocity or acceleration (and reset the
+    /// state) in this data.
     fn bad_qacc_count(&self) -> i32 {
-        self.data.warning()[MjtWarning::mjWARN_BADQACC as usize].number
+        let w = self.data.warning();
+        [
+            MjtWarning::mjWARN_BADQACC,
+            MjtWarning::mjWARN_BADQPOS,
+            MjtWarning::mjWARN_BADQVEL,
+        ]
+        .iter()
+        .map(|k| w[*k as usize].number)
+        .sum()
     }
 
     /// `data.ctrl[:] = ctrl; mj_step(model, data, nstep=frame_skip)`. An unstable simulation (which

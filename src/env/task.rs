@@ -34,6 +34,10 @@ pub struct TaskSpec {
     pub reset_noise: f64,
     /// qvel noise: `true` = `scale * N(0, 1)` (Ant, HalfCheetah, IDP), `false` = `U(-scale, scale)` (Hopper).
     pub normal_qvel_noise: bool,
+    /// The largest damping scale the task's simulation stays stable at under random actions
+    /// (measured with `deer rollout`: Ant, Euler at 0.01 s, jumps out of its healthy range from x300;
+    /// IDP's simulation diverges at x3000; Hopper's body jumps at once at x3000).
+    pub max_damping_scale: f64,
 }
 
 impl Task {

@@ -59,8 +59,7 @@ fn label(key: &str, v: &toml::Value) -> String {
 impl Grid {
     /// Read a grid and expand it over `seeds`.
     pub fn load(path: &Path, seeds: &[u64]) -> Result<Grid> {
-        let text =
-            std::fs::read_to_string(path).with_context(|| format!("reading grid {}", path.display()))?;
+        let text = crate::csvio::read_text(path, "grid")?;
         let g: GridFile = toml::from_str(&text).with_context(|| format!("grid {}", path.display()))?;
         if g.name.is_empty() || g.name.contains(['/', '\\']) || g.name.starts_with('.') {
             bail!(
@@ -153,6 +152,10 @@ impl Grid {
 }
 
 /// `--seeds 0,1,2` (or a range `0-4`).
+/// The most seeds one `--seeds` may name (a grid of that many runs per cell is already far beyond
+/// what any machine here runs).
+pub const MAX_SEEDS: u64 = 10_000;
+
 pub fn parse_seeds(s: &str) -> Result<Vec<u64>> {
     let mut out = Vec::new();
     for part in s.split(',').map(str::trim).filter(|p| !p.is_empty()) {
@@ -163,13 +166,23 @@ pub fn parse_seeds(s: &str) -> Result<Vec<u64>> {
                 if a > b {
                     bail!(bad());
                 }
+                if b - a >= MAX_SEEDS || out.len() as u64 + (b - a + 1) > MAX_SEEDS {
+                    bail!("--seeds {s:?}: more than {MAX_SEEDS} seeds");
+                }
                 out.extend(a..=b);
             }
             None => out.push(part.parse().with_context(bad)?),
         }
+        if out.len() as u64 > MAX_SEEDS {
+            bail!("--seeds {s:?}: more than {MAX_SEEDS} seeds");
+        }
     }
     if out.is_empty() {
         bail!("--seeds {s:?}: no seeds");
+    }
+    let mut seen = std::collections::BTreeSet::new();
+    if let Some(d) = out.iter().find(|&&x| !seen.insert(x)) {
+        bail!("--seeds {s:?}: seed {d} appears more than once");
     }
     Ok(out)
 }

@@ -47,11 +47,14 @@ pub fn state(dir: &Path, spec: &RunSpec) -> Result<RunState> {
     {
         return Ok(RunState::Done);
     }
-    Ok(if dir.join(CHECKPOINT).is_file() {
-        RunState::Resumable
-    } else {
-        RunState::Fresh
-    })
+    let ckpt = dir.join(CHECKPOINT);
+    Ok(
+        if ckpt.is_file() || crate::checkpoint::previous(&ckpt).is_file() {
+            RunState::Resumable
+        } else {
+            RunState::Fresh
+        },
+    )
 }
 
 /// Run one grid run in this process: skip it if done, resume it if it has a checkpoint, else start
@@ -70,14 +73,30 @@ pub fn run_one(out: &Path, grid: &Grid, spec: &RunSpec) -> Result<(RunState, boo
             crate::train::run::resume(&dir, &[total], None, None)?
         }
         RunState::Fresh => {
-            if dir.exists() {
-                std::fs::remove_dir_all(&dir)
-                    .with_context(|| format!("clearing {} (no checkpoint in it)", dir.display()))?;
-            }
-            crate::train::run::train_in(&spec.config, &dir)?
+            // take the directory's lock before clearing it: a live writer keeps it
+            let lock = crate::lock::DirLock::acquire(&dir, "run directory")?;
+            clear_except_lock(&dir)?;
+            crate::train::run::train_locked(&spec.config, &dir, lock)?
         }
     };
     Ok((st, outcome.interrupted))
+}
+
+/// Remove everything in a run directory but its lock file (a run left without a checkpoint).
+fn clear_except_lock(dir: &Path) -> Result<()> {
+    for e in std::fs::read_dir(dir).with_context(|| format!("reading {}", dir.display()))? {
+        let p = e?.path();
+        if p.file_name().is_some_and(|n| n == ".lock") {
+            continue;
+        }
+        let r = if p.is_dir() {
+            std::fs::remove_dir_all(&p)
+        } else {
+            std::fs::remove_file(&p)
+        };
+        r.with_context(|| format!("clearing {} (no checkpoint in it)", p.display()))?;
+    }
+    Ok(())
 }
 
 /// Pick a run by index (a Slurm array task id) or by id.
@@ -126,6 +145,7 @@ pub fn sweep_local(grid: &Grid, seeds: &str, out: &Path, jobs: usize) -> Result<
     if jobs == 0 {
         bail!("--jobs must be at least 1");
     }
+    let _lock = crate::lock::DirLock::acquire(&out.join(&grid.name), "sweep folder")?;
     write_manifest(out, grid)?;
     let exe = std::env::current_exe().context("finding the deer executable")?;
     let mut summary = SweepSummary::default();
@@ -165,7 +185,16 @@ pub fn sweep_local(grid: &Grid, seeds: &str, out: &Path, jobs: usize) -> Result<
                 .append(true)
                 .open(&log_path)
                 .with_context(|| format!("opening {}", log_path.display()))?;
-            let child = Command::new(&exe)
+            let mut cmd = Command::new(&exe);
+            // a child stops (with a checkpoint) when the sweep that started it dies, even by kill -9
+            // SAFETY: prctl in the forked child before exec touches only that process.
+            unsafe {
+                std::os::unix::process::CommandExt::pre_exec(&mut cmd, || {
+                    libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM);
+                    Ok(())
+                });
+            }
+            let child = cmd
                 .arg("sweep")
                 .arg(&grid.path)
                 .args(["--seeds", seeds])

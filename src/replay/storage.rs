@@ -33,18 +33,24 @@ impl ReplayBuffer {
         if capacity == 0 {
             bail!("replay.capacity must be at least 1");
         }
+        let wide = |k: usize| {
+            capacity
+                .checked_mul(k)
+                .ok_or_else(|| anyhow::anyhow!("replay.capacity = {capacity} is too large"))
+        };
+        let (o, a) = (wide(obs_dim)?, wide(act_dim)?);
         Ok(ReplayBuffer {
             capacity,
             obs_dim,
             act_dim,
-            obs: crate::mem::zeroed(capacity * obs_dim),
-            action: crate::mem::zeroed(capacity * act_dim),
-            reward: crate::mem::zeroed(capacity),
-            next_obs: crate::mem::zeroed(capacity * obs_dim),
-            terminated: crate::mem::zeroed(capacity),
-            step: crate::mem::zeroed(capacity),
-            phase: crate::mem::zeroed(capacity),
-            env_id: crate::mem::zeroed(capacity),
+            obs: crate::mem::zeroed(o)?,
+            action: crate::mem::zeroed(a)?,
+            reward: crate::mem::zeroed(capacity)?,
+            next_obs: crate::mem::zeroed(o)?,
+            terminated: crate::mem::zeroed(capacity)?,
+            step: crate::mem::zeroed(capacity)?,
+            phase: crate::mem::zeroed(capacity)?,
+            env_id: crate::mem::zeroed(capacity)?,
             inserted: 0,
         })
     }
@@ -99,7 +105,7 @@ impl ReplayBuffer {
 
     /// Bytes the arrays need for `capacity` transitions (what `new` allocates).
     pub fn bytes_for(capacity: usize, obs_dim: usize, act_dim: usize) -> usize {
-        capacity * (4 * (2 * obs_dim + act_dim + 1) + 1 + 8 + 4 + 4)
+        capacity.saturating_mul(4 * (2 * obs_dim + act_dim + 1) + 1 + 8 + 4 + 4)
     }
     pub fn memory_bytes(&self) -> usize {
         ReplayBuffer::bytes_for(self.capacity, self.obs_dim, self.act_dim)

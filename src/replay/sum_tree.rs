@@ -9,7 +9,7 @@
 //! levels, and everything above the leaves (about 1/7 of them) stays in cache. Batched operations
 //! walk the batch level by level, so the batch's leaf-line misses overlap.
 
-use anyhow::{Result, bail};
+use anyhow::{Context, Result, bail};
 
 /// Children per node.
 const B: usize = 8;
@@ -93,13 +93,17 @@ impl SumTree {
         if capacity == 0 {
             bail!("sum tree capacity must be at least 1");
         }
-        let mut sum = vec![crate::mem::zeroed::<f64>(capacity.div_ceil(B) * B)];
+        let mut sum = vec![crate::mem::zeroed::<f64>(capacity.div_ceil(B) * B)?];
         let mut minmax = Vec::new();
         loop {
             let nodes = sum.last().unwrap().len() / B;
             let padded = if nodes == 1 { 1 } else { nodes.div_ceil(B) * B };
-            sum.push(crate::mem::zeroed(padded));
-            minmax.push(vec![[f64::INFINITY, 0.0]; padded]);
+            sum.push(crate::mem::zeroed(padded)?);
+            let mut mm = Vec::new();
+            mm.try_reserve_exact(padded)
+                .map_err(|_| anyhow::anyhow!("out of memory: a sum tree of {capacity} leaves"))?;
+            mm.resize(padded, [f64::INFINITY, 0.0]);
+            minmax.push(mm);
             if padded == 1 {
                 break;
             }
@@ -131,6 +135,12 @@ impl SumTree {
     pub fn used(&self) -> usize {
         self.used
     }
+    /// Bytes a tree of `capacity` leaves holds (what `new` allocates, about 8 * 1.3 B per leaf).
+    pub fn bytes_for(capacity: usize) -> u64 {
+        let leaves = capacity.div_ceil(B) * B;
+        (leaves as u64).saturating_mul(8) + (leaves as u64 / (B as u64 - 1) + 2) * 24
+    }
+
     /// Bytes held by all levels.
     pub fn memory_bytes(&self) -> usize {
         self.sum.iter().map(|l| l.len() * 8).sum::<usize>()
@@ -146,15 +156,22 @@ impl SumTree {
 
     pub fn load(&mut self, r: &crate::checkpoint::Reader, prefix: &str) -> Result<()> {
         let leaves = r.array::<f64>(&format!("{prefix}.leaves"))?;
-        let used = r.array::<u64>(&format!("{prefix}.used"))?;
-        if leaves.len() != self.capacity || used.len() != 1 || used[0] as usize > self.capacity {
+        let [used] = r.fixed::<u64, 1>(&format!("{prefix}.used"))?;
+        if leaves.len() != self.capacity {
             bail!(
-                "{prefix}: stored tree has {} leaves, this one {}",
+                "{prefix}: the stored tree has {} leaves, this run's has {}",
                 leaves.len(),
                 self.capacity
             );
         }
-        self.used = used[0] as usize;
+        if used as usize > self.capacity {
+            bail!(
+                "{prefix}.used = {used}: more leaves in use than the tree's capacity {}",
+                self.capacity
+            );
+        }
+        check_priorities(&leaves).with_context(|| format!("{prefix}.leaves"))?;
+        self.used = used as usize;
         self.rebuild(&leaves)
     }
 

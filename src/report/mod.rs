@@ -114,8 +114,7 @@ pub type Groups = BTreeMap<GroupKey, Vec<RunData>>;
 /// Read one run directory (an error says why it cannot be used).
 pub fn load_run(dir: &Path) -> Result<RunData> {
     let cfg_path = dir.join("config.toml");
-    let text =
-        std::fs::read_to_string(&cfg_path).with_context(|| format!("{}: missing", cfg_path.display()))?;
+    let text = crate::csvio::read_text(&cfg_path, "run config")?;
     let config = Config::parse(&text, &[]).with_context(|| format!("{}", cfg_path.display()))?;
     let summary = Summary::read(dir)?;
     if !summary.finished() || summary.env_steps < config.total_steps {
@@ -127,7 +126,7 @@ pub fn load_run(dir: &Path) -> Result<RunData> {
         );
     }
     let ep_path = dir.join("episodes.csv");
-    let mut episodes = Vec::new();
+    let mut episodes: Vec<(u64, f64)> = Vec::new();
     for (i, r) in read_table(&ep_path, EPISODES_HEADER)?.iter().enumerate() {
         episodes.push((
             field(&ep_path, i + 2, "global_step", &r[0])?,
@@ -136,6 +135,30 @@ pub fn load_run(dir: &Path) -> Result<RunData> {
     }
     if episodes.is_empty() {
         bail!("{}: no episodes", ep_path.display());
+    }
+    if let Some(i) = episodes.iter().position(|e| !e.1.is_finite()) {
+        bail!(
+            "{}: line {}: the return {} is not finite",
+            ep_path.display(),
+            i + 2,
+            episodes[i].1
+        );
+    }
+    if episodes.len() as u64 != summary.episodes {
+        bail!(
+            "{}: {} episodes, but summary.json counts {} (the file was cut short or extended)",
+            ep_path.display(),
+            episodes.len(),
+            summary.episodes
+        );
+    }
+    if episodes.last().is_some_and(|e| e.0 > summary.env_steps) {
+        bail!(
+            "{}: an episode ends at step {}, after the run's last step {}",
+            ep_path.display(),
+            episodes.last().unwrap().0,
+            summary.env_steps
+        );
     }
     let (mut scores, mut declared, mut priority_logs) = (Vec::new(), Vec::new(), Vec::new());
     if config.replay.sampler.deer_variant().is_some() {

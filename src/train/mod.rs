@@ -1,5 +1,6 @@
 //! `deer train`: the off-policy loop over the vector env, with run directories and logs.
 
+pub mod budget;
 pub mod log;
 pub mod run;
 pub mod summary;

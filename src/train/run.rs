@@ -221,6 +221,8 @@ struct Trainer {
     logs: Logs,
     /// DEER samplers: the detector, snapshots, per-slot caches and refreshes.
     deer: Option<Deer>,
+    /// The run directory's writer lock, held while the trainer lives.
+    _lock: crate::lock::DirLock,
 }
 
 impl Trainer {
@@ -231,6 +233,7 @@ impl Trainer {
         chosen: &device::Chosen,
         sweeps: RefreshBackend,
         logs: Logs,
+        lock: crate::lock::DirLock,
     ) -> Result<Trainer> {
         let schedule = cfg.env.schedule()?;
         let vec = VecEnv::new(
@@ -302,6 +305,7 @@ impl Trainer {
             },
             logs,
             deer,
+            _lock: lock,
         })
     }
 
@@ -333,31 +337,74 @@ impl Trainer {
     /// Restore everything from the run directory's checkpoint (the caller opens the logs, cut back
     /// to the lengths the checkpoint's counters record).
     fn restore(&mut self, r: &checkpoint::Reader) -> Result<()> {
-        let stored = Config::parse(
-            std::str::from_utf8(r.bytes("config.toml")?).context("checkpoint config is not UTF-8")?,
-            &[],
-        )
-        .context("the checkpoint's config")?;
-        if !stored.same_experiment(&self.cfg) {
+        if !checkpoint_config(r)?.same_experiment(&self.cfg) {
             bail!(
                 "the checkpoint was written under another config (env, agent, replay or seed differ from \
                  config.toml)"
             );
         }
-        self.c = r.json("counters")?;
-        self.vec.load(r, "env")?;
-        self.buffer.load(r, "buffer")?;
+        self.restore_learning(r)?;
         self.sampler.load(r, "sampler")?;
-        self.agent.load(r)?;
         if let Some(d) = self.deer.as_mut() {
             d.load(r, &self.agent.critic())?;
         }
+        Ok(())
+    }
+
+    /// Restore what a branch shares with its trunk: counters, env copies, buffer, networks and
+    /// optimizers, random streams. The sampler starts as it defines for data already held (PER and
+    /// LA3P: every transition at the initial maximum priority; DEER: a full refresh at the first
+    /// learning step), and DEER's detector is warmed with the trunk's reward stream.
+    fn restore_branch(&mut self, r: &checkpoint::Reader, rewards: &[f64]) -> Result<()> {
+        self.restore_learning(r)?;
+        let held = self.buffer.inserted() - self.buffer.len() as u64..self.buffer.inserted();
+        self.sampler.on_insert(&self.buffer, held.clone())?;
+        if let Some(d) = self.deer.as_mut() {
+            d.on_insert(&self.buffer, held);
+            d.warm(rewards, self.vec.num_envs(), self.vec.global_step());
+        }
+        Ok(())
+    }
+
+    fn restore_learning(&mut self, r: &checkpoint::Reader) -> Result<()> {
+        self.c = r.json("counters")?;
+        self.vec.load(r, "env")?;
+        self.buffer.load(r, "buffer")?;
+        self.check_counters()?;
+        self.agent.load(r)?;
         let g = &self.c.rngs;
         (self.act_rng, self.sample_rng, self.update_rng) = (
             Rng::from_state(g.act),
             Rng::from_state(g.sample),
             Rng::from_state(g.update),
         );
+        Ok(())
+    }
+
+    /// What the restored counters must satisfy: one transition stored per env step, the sampler's
+    /// and the loop's counters within what that many steps allow.
+    fn check_counters(&self) -> Result<()> {
+        let (step, c) = (self.vec.global_step(), &self.c);
+        let bad = |what: String| anyhow::anyhow!("checkpoint counters are inconsistent: {what}");
+        if self.buffer.inserted() != step {
+            return Err(bad(format!(
+                "env.global_step = {step} but buffer.inserted = {} (one transition per env step)",
+                self.buffer.inserted()
+            )));
+        }
+        if c.episodes > step {
+            return Err(bad(format!("{} episodes in {step} env steps", c.episodes)));
+        }
+        let most_grad = (step as f64 * self.cfg.train.replay_ratio).ceil() as u64 + 1;
+        if c.grad_steps > most_grad {
+            return Err(bad(format!(
+                "{} gradient steps in {step} env steps at replay ratio {}",
+                c.grad_steps, self.cfg.train.replay_ratio
+            )));
+        }
+        if !(c.elapsed_s.is_finite() && c.elapsed_s >= 0.0) || !(0.0..1.0 + 1e-9).contains(&c.owed.fract()) {
+            return Err(bad(format!("elapsed {} s, owed {}", c.elapsed_s, c.owed)));
+        }
         Ok(())
     }
 
@@ -495,7 +542,18 @@ impl Trainer {
             let stats = self
                 .agent
                 .update(&batches, &data[..batches.len()], &mut self.update_rng)
-                .with_context(|| format!("update at global step {step}"))?;
+                .with_context(|| {
+                    let ckpt = self.dir.join(CHECKPOINT);
+                    match ckpt.is_file() {
+                        true => format!(
+                            "update at global step {step}; the last checkpoint {} is kept",
+                            ckpt.display()
+                        ),
+                        false => format!(
+                            "update at global step {step}, before the first checkpoint (nothing to resume)"
+                        ),
+                    }
+                })?;
             timers.update += tu.elapsed();
             let ts = Instant::now();
             match self.deer.as_mut() {
@@ -726,6 +784,7 @@ fn record_device(dir: &Path, chosen: &device::Chosen, reason: &str) -> Result<()
 
 /// Train from a config into a new run directory under `out`.
 pub fn train(cfg: &Config, out: &Path) -> Result<Outcome> {
+    super::budget::check(cfg)?;
     let dir = crate::collect::make_run_dir(
         out,
         cfg,
@@ -736,14 +795,21 @@ pub fn train(cfg: &Config, out: &Path) -> Result<Outcome> {
 
 /// Train from a config into the given (new or empty) run directory.
 pub fn train_in(cfg: &Config, dir: &Path) -> Result<Outcome> {
+    super::budget::check(cfg)?;
+    let lock = crate::lock::DirLock::acquire(dir, "run directory")?;
+    train_locked(cfg, dir, lock)
+}
+
+/// `train_in` with the directory's lock already held.
+pub fn train_locked(cfg: &Config, dir: &Path, lock: crate::lock::DirLock) -> Result<Outcome> {
+    super::budget::check(cfg)?;
     let chosen = device::choose(cfg.train.device)?;
     eprintln!("device: {} ({})", chosen.kind, chosen.reason);
-    std::fs::create_dir_all(dir).with_context(|| format!("creating run directory {}", dir.display()))?;
     std::fs::write(dir.join("config.toml"), cfg.to_toml())?;
     let sweeps = RefreshBackend::choose(cfg)?;
     record_device(dir, &chosen, &sweeps.reason)?;
     let logs = Logs::open(dir, cfg, None)?;
-    Trainer::build(cfg, dir, &chosen, sweeps, logs)?.run()
+    Trainer::build(cfg, dir, &chosen, sweeps, logs, lock)?.run()
 }
 
 /// Continue the run in `dir` from its checkpoint. `overrides` (`key=value`) may change only
@@ -757,17 +823,10 @@ pub fn resume(
     if !dir.is_dir() {
         bail!("--resume {}: no such run directory", dir.display());
     }
-    let ckpt = dir.join(CHECKPOINT);
-    if !ckpt.is_file() {
-        bail!(
-            "--resume {}: no {CHECKPOINT} in it (checkpoints are written every train.checkpoint_every steps, \
-             on Ctrl-C and at the end)",
-            dir.display()
-        );
-    }
+    let lock = crate::lock::DirLock::acquire(dir, "run directory")?;
+    let reader = open_checkpoint(dir, "--resume")?;
     let path = dir.join("config.toml");
-    let text =
-        std::fs::read_to_string(&path).with_context(|| format!("reading config {}", path.display()))?;
+    let text = crate::csvio::read_text(&path, "config")?;
     let stored = Config::parse(&text, &[]).with_context(|| format!("config {}", path.display()))?;
     let mut cfg = Config::parse(&text, overrides).with_context(|| format!("config {}", path.display()))?;
     if let Some(d) = device {
@@ -779,7 +838,7 @@ pub fn resume(
     if !cfg.same_experiment(&stored) {
         bail!("--set on --resume may change only total_steps and train.* keys");
     }
-    let reader = checkpoint::Reader::open(&ckpt)?;
+    super::budget::check(&cfg)?;
     let chosen = device::choose(cfg.train.device)?;
     eprintln!("device: {} ({})", chosen.kind, chosen.reason);
     // cut each log back to its length at the checkpoint
@@ -787,8 +846,16 @@ pub fn resume(
     let logs = Logs::open(dir, &cfg, Some(counters.log_bytes))?;
     let sweeps = RefreshBackend::choose(&cfg)?;
     let reason = sweeps.reason.clone();
-    let mut t = Trainer::build(&cfg, dir, &chosen, sweeps, logs)?;
+    let mut t = Trainer::build(&cfg, dir, &chosen, sweeps, logs, lock)?;
     t.restore(&reader)?;
+    if t.vec.global_step() > cfg.total_steps {
+        bail!(
+            "--resume {}: the run is at step {} already; total_steps = {} would end it before that",
+            dir.display(),
+            t.vec.global_step(),
+            cfg.total_steps
+        );
+    }
     drop(reader);
     // train.checkpoint_every may have changed with --set
     t.c.next_checkpoint = match cfg.train.checkpoint_every {
@@ -802,4 +869,176 @@ pub fn resume(
     record_device(dir, &chosen, &reason)?;
     eprintln!("resuming {} at step {}", dir.display(), t.vec.global_step());
     t.run()
+}
+
+/// A run directory's checkpoint: `checkpoint.bin`, or, when that one is missing or corrupt, the
+/// previous one kept beside it (with a warning naming what was wrong).
+pub fn open_checkpoint(dir: &Path, what: &str) -> Result<checkpoint::Reader> {
+    let main = dir.join(CHECKPOINT);
+    let prev = checkpoint::previous(&main);
+    if !main.is_file() && !prev.is_file() {
+        bail!(
+            "{what} {}: no {CHECKPOINT} in it (checkpoints are written every train.checkpoint_every steps, \
+             on a stop signal and at the end)",
+            dir.display()
+        );
+    }
+    let first = match main.is_file() {
+        true => checkpoint::Reader::open(&main),
+        false => Err(anyhow::anyhow!("{} is missing", main.display())),
+    };
+    match first {
+        Ok(r) => Ok(r),
+        Err(e) if prev.is_file() => {
+            let r = checkpoint::Reader::open(&prev)
+                .with_context(|| format!("{what}: {e:#}; the previous checkpoint is not usable either"))?;
+            eprintln!("warning: {e:#}; using the previous checkpoint {}", prev.display());
+            Ok(r)
+        }
+        Err(e) => Err(e),
+    }
+}
+
+/// The config a checkpoint was written under.
+fn checkpoint_config(r: &checkpoint::Reader) -> Result<Config> {
+    let text = std::str::from_utf8(r.bytes("config.toml")?).context("checkpoint config is not UTF-8")?;
+    Config::parse(text, &[]).context("the checkpoint's config")
+}
+
+/// What a branch may change against its trunk: the replay sampler and its settings, total_steps,
+/// train.*, and physics changes scheduled after the branch point. Everything that made the trunk's
+/// history (seed, task, copies, agent, buffer size, earlier changes) must be the trunk's.
+fn check_branch(trunk: &Config, branch: &Config, at: u64) -> Result<()> {
+    let past = |c: &Config| -> Vec<crate::env::PhysicsChange> {
+        c.env
+            .changes
+            .iter()
+            .filter(|ch| ch.at_step <= at)
+            .cloned()
+            .collect()
+    };
+    let (te, be) = (&trunk.env, &branch.env);
+    let same_env = te.task == be.task
+        && te.num_envs == be.num_envs
+        && te.apply == be.apply
+        && past(trunk) == past(branch);
+    if trunk.seed != branch.seed || !same_env {
+        bail!(
+            "--branch: the seed, env.task, env.num_envs, env.apply and the physics changes at or before \
+             the branch point (step {at}) must be the trunk's; only later changes may differ"
+        );
+    }
+    if trunk.agent != branch.agent || trunk.replay.capacity != branch.replay.capacity {
+        bail!(
+            "--branch: agent.* and replay.capacity must be the trunk's (the networks and the buffer carry over)"
+        );
+    }
+    if branch.total_steps <= at {
+        bail!(
+            "--branch: total_steps = {} must be past the branch point (step {at})",
+            branch.total_steps
+        );
+    }
+    Ok(())
+}
+
+/// Copy a trunk log into the branch's directory, cut to its length at the checkpoint.
+fn copy_log(from: &Path, to: &Path, bytes: u64) -> Result<()> {
+    if bytes == 0 {
+        return Ok(());
+    }
+    let data = std::fs::read(from).with_context(|| format!("--branch: reading {}", from.display()))?;
+    if (data.len() as u64) < bytes {
+        bail!(
+            "--branch: {} is shorter than its checkpoint recorded",
+            from.display()
+        );
+    }
+    std::fs::write(to, &data[..bytes as usize]).with_context(|| format!("writing {}", to.display()))
+}
+
+/// `deer train --branch TRUNK`: continue a trunk run from its checkpoint into a new run directory
+/// under `out`, with `overrides` applied to the trunk's config (for example another sampler and the
+/// physics change right after the branch point). The branch starts with the trunk's logs up to the
+/// checkpoint, networks, optimizers, buffer, env copies and random streams, so branches of one trunk
+/// differ only by what was changed. DEER branches need the trunk's rewards.csv
+/// (`train.log_rewards = true`) to warm their detector.
+pub fn branch(trunk: &Path, overrides: &[String], out: &Path) -> Result<Outcome> {
+    let reader = open_checkpoint(trunk, "--branch")?;
+    let trunk_cfg = checkpoint_config(&reader)?;
+    let cfg = Config::parse(&trunk_cfg.to_toml(), overrides).context("--branch: the branch's config")?;
+    let counters: Counters = reader.json("counters")?;
+    let at = env_step_of(&reader)?;
+    check_branch(&trunk_cfg, &cfg, at)?;
+    super::budget::check(&cfg)?;
+    let rewards = match cfg.replay.sampler.deer_variant() {
+        Some(_) => {
+            let path = trunk.join("rewards.csv");
+            let rows = crate::csvio::read_table(&path, REWARDS_HEADER).with_context(|| {
+                "--branch: a DEER branch warms its detector with the trunk's rewards.csv (train.log_rewards = true)"
+            })?;
+            rows.iter()
+                .enumerate()
+                .filter_map(|(i, r)| {
+                    let step = crate::csvio::field::<u64>(&path, i + 2, "global_step", &r[0]);
+                    let reward = crate::csvio::field::<f64>(&path, i + 2, "reward", &r[1]);
+                    match (step, reward) {
+                        (Ok(s), _) if s > at || s <= cfg.train.learning_starts => None,
+                        (Ok(_), Ok(r)) => Some(Ok(r)),
+                        (Err(e), _) | (_, Err(e)) => Some(Err(e)),
+                    }
+                })
+                .collect::<Result<Vec<f64>>>()?
+        }
+        None => Vec::new(),
+    };
+    let dir = crate::collect::make_run_dir(
+        out,
+        &cfg,
+        &format!("{}__{}__branch", cfg.agent.algo.name(), cfg.replay.sampler.name()),
+    )?;
+    let lock = crate::lock::DirLock::acquire(&dir, "run directory")?;
+    let b = counters.log_bytes;
+    for (name, bytes) in [
+        ("episodes.csv", b.episodes),
+        ("metrics.csv", b.metrics),
+        ("eval.csv", b.eval),
+        ("rewards.csv", b.rewards),
+    ] {
+        copy_log(&trunk.join(name), &dir.join(name), bytes)?;
+    }
+    crate::train::tensorboard::copy_events(trunk, &dir, b.tensorboard)?;
+    std::fs::write(dir.join("config.toml"), cfg.to_toml())?;
+    std::fs::write(
+        dir.join("branch.txt"),
+        format!("trunk {}\nstep {at}\n", trunk.display()),
+    )?;
+    let chosen = device::choose(cfg.train.device)?;
+    let sweeps = RefreshBackend::choose(&cfg)?;
+    record_device(&dir, &chosen, &sweeps.reason)?;
+    let at_bytes = LogBytes {
+        detector: 0,
+        rewards: if cfg.train.log_rewards { b.rewards } else { 0 },
+        ..b
+    };
+    let logs = Logs::open(&dir, &cfg, Some(at_bytes))?;
+    let mut t = Trainer::build(&cfg, &dir, &chosen, sweeps, logs, lock)?;
+    t.restore_branch(&reader, &rewards)?;
+    t.c.next_checkpoint = match cfg.train.checkpoint_every {
+        0 => u64::MAX,
+        every => at + every,
+    };
+    drop(reader);
+    eprintln!(
+        "branching {} at step {at} into {}",
+        trunk.display(),
+        dir.display()
+    );
+    t.run()
+}
+
+/// The global env step a checkpoint was written at.
+fn env_step_of(r: &checkpoint::Reader) -> Result<u64> {
+    let [step] = r.fixed::<u64, 1>("env.global_step")?;
+    Ok(step)
 }

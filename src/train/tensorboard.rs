@@ -11,28 +11,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 
-/// CRC-32C (Castagnoli, reflected polynomial 0x82F63B78), bytewise table.
-pub fn crc32c(data: &[u8]) -> u32 {
-    static TABLE: std::sync::OnceLock<[u32; 256]> = std::sync::OnceLock::new();
-    let t = TABLE.get_or_init(|| {
-        let mut t = [0u32; 256];
-        for (i, e) in t.iter_mut().enumerate() {
-            let mut c = i as u32;
-            for _ in 0..8 {
-                c = if c & 1 != 0 {
-                    0x82F6_3B78 ^ (c >> 1)
-                } else {
-                    c >> 1
-                };
-            }
-            *e = c;
-        }
-        t
-    });
-    !data
-        .iter()
-        .fold(!0u32, |c, &b| t[((c ^ b as u32) & 0xFF) as usize] ^ (c >> 8))
-}
+use crate::crc::crc32c;
 
 /// TFRecord's masked CRC: rotate right by 15, add a constant.
 fn masked_crc(data: &[u8]) -> u32 {
@@ -87,6 +66,31 @@ fn now() -> f64 {
         .map_or(0.0, |d| d.as_secs_f64())
 }
 
+/// The event file in a run directory.
+fn event_file(dir: &Path) -> Result<std::path::PathBuf> {
+    std::fs::read_dir(dir)?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .find(|p| {
+            p.file_name()
+                .and_then(|n| n.to_str())
+                .is_some_and(|n| n.starts_with("events.out.tfevents."))
+        })
+        .with_context(|| format!("{}: no TensorBoard event file", dir.display()))
+}
+
+/// Copy the first `bytes` of `from`'s event file into `to` (a branch starts with its trunk's
+/// scalars up to the branch point).
+pub fn copy_events(from: &Path, to: &Path, bytes: u64) -> Result<()> {
+    let src = event_file(from)?;
+    let data = std::fs::read(&src).with_context(|| format!("reading {}", src.display()))?;
+    if (data.len() as u64) < bytes {
+        anyhow::bail!("{} is shorter than the checkpoint recorded", src.display());
+    }
+    let name = src.file_name().expect("an event file has a name");
+    std::fs::write(to.join(name), &data[..bytes as usize])
+        .with_context(|| format!("writing into {}", to.display()))
+}
+
 impl EventWriter {
     /// A new event file in `dir` (TensorBoard's naming: `events.out.tfevents.<time>.<host>`).
     pub fn create(dir: &Path) -> Result<EventWriter> {
@@ -105,14 +109,7 @@ impl EventWriter {
 
     /// Reopen the event file in `dir` after cutting it back to `bytes` (see `Csv::resume`).
     pub fn resume(dir: &Path, bytes: u64) -> Result<EventWriter> {
-        let path = std::fs::read_dir(dir)?
-            .filter_map(|e| e.ok().map(|e| e.path()))
-            .find(|p| {
-                p.file_name()
-                    .and_then(|n| n.to_str())
-                    .is_some_and(|n| n.starts_with("events.out.tfevents."))
-            })
-            .with_context(|| format!("{}: no TensorBoard event file to resume", dir.display()))?;
+        let path = event_file(dir)?;
         let f = std::fs::OpenOptions::new().write(true).open(&path)?;
         if f.metadata()?.len() < bytes {
             anyhow::bail!("{} is shorter than the checkpoint recorded", path.display());
@@ -155,13 +152,6 @@ impl EventWriter {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn crc32c_matches_the_rfc_3720_check_values() {
-        assert_eq!(crc32c(b"123456789"), 0xE306_9283);
-        assert_eq!(crc32c(&[0u8; 32]), 0x8A91_36AA);
-        assert_eq!(crc32c(&[0xFFu8; 32]), 0x62A8_AB43);
-    }
 
     #[test]
     fn varints_follow_protobuf() {

@@ -1,0 +1,52 @@
+//! One writer per run directory (and per sweep folder): an exclusive `flock` on `<dir>/.lock` held
+//! for the writer's lifetime, with the holder's PID inside for the message a second writer gets.
+//! The kernel drops the lock when its process ends in any way (kill -9 included), so a lock left by
+//! a dead process is simply taken over.
+
+use std::fs::File;
+use std::io::{Read, Seek, Write};
+use std::os::fd::AsRawFd;
+use std::path::Path;
+
+use anyhow::{Context, Result, bail};
+
+/// An exclusive lock on a directory, released when dropped (or when the process ends).
+#[derive(Debug)]
+pub struct DirLock {
+    _file: File,
+}
+
+impl DirLock {
+    /// Take the lock on `dir` (created if needed), or fail naming the process that holds it.
+    pub fn acquire(dir: &Path, what: &str) -> Result<DirLock> {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+        let path = dir.join(".lock");
+        let mut f = std::fs::OpenOptions::new()
+            .read(true)
+            .write(true)
+            .create(true)
+            .truncate(false)
+            .open(&path)
+            .with_context(|| format!("opening {}", path.display()))?;
+        // SAFETY: flock on a file descriptor this function owns.
+        let r = unsafe { libc::flock(f.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) };
+        if r != 0 {
+            let err = std::io::Error::last_os_error();
+            if err.raw_os_error() == Some(libc::EWOULDBLOCK) {
+                let mut holder = String::new();
+                let _ = f.read_to_string(&mut holder);
+                bail!(
+                    "{what} {} is in use by another deer process (PID {}): wait for it to finish or stop it",
+                    dir.display(),
+                    holder.trim().lines().next().unwrap_or("unknown")
+                );
+            }
+            return Err(err).with_context(|| format!("locking {}", path.display()));
+        }
+        f.set_len(0)?;
+        f.rewind()?;
+        writeln!(f, "{}", std::process::id())?;
+        f.flush()?;
+        Ok(DirLock { _file: f })
+    }
+}
