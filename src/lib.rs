@@ -12,6 +12,7 @@ pub mod crc;
 pub mod csvio;
 pub mod deer;
 pub mod env;
+pub mod eval;
 pub mod experiments;
 pub mod gpu;
 pub mod lock;

@@ -51,6 +51,30 @@ enum Cmd {
         #[arg(long, value_enum)]
         priority_backend: Option<deer::gpu::PriorityBackend>,
     },
+    /// Run a trained policy (RUN_DIR/policy.safetensors, or best_policy.safetensors) for
+    /// deterministic episodes under any physics; prints the returns as JSON.
+    Eval {
+        /// A run directory of `deer train`
+        run_dir: PathBuf,
+        /// Episodes to run
+        #[arg(long, default_value_t = 10)]
+        episodes: usize,
+        /// Physics scales relative to the defaults, e.g. friction=0.5,damping=2
+        #[arg(long, conflicts_with = "phase")]
+        physics: Option<String>,
+        /// Phase K of the run's physics schedule (0: the default physics)
+        #[arg(long)]
+        phase: Option<usize>,
+        /// Which policy: last (the latest checkpoint's) or best (by the run's evaluations)
+        #[arg(long, value_enum, default_value = "last")]
+        checkpoint: deer::eval::Which,
+        /// Seed of the evaluation resets
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Also write episode,return,length rows here
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
     /// Run one episode from a given state with given actions and write every step (for parity checks).
     Rollout {
         /// Task name (see `deer tasks`)
@@ -340,6 +364,26 @@ fn run(cli: Cli) -> Result<ExitCode> {
             if outcome.interrupted {
                 return Ok(ExitCode::from(130));
             }
+        }
+        Cmd::Eval {
+            run_dir,
+            episodes,
+            physics,
+            phase,
+            checkpoint,
+            seed,
+            out,
+        } => {
+            let physics = match (physics, phase) {
+                (Some(p), _) => deer::eval::Physics::Scale(PhysicsScale::parse(&p)?),
+                (None, Some(k)) => deer::eval::Physics::Phase(k),
+                (None, None) => deer::eval::Physics::Scale(PhysicsScale::DEFAULT),
+            };
+            let r = deer::eval::eval(&run_dir, checkpoint, physics, episodes, seed)?;
+            if let Some(p) = &out {
+                deer::eval::write_csv(p, &r)?;
+            }
+            println!("{}", serde_json::to_string_pretty(&r)?);
         }
         Cmd::Rollout {
             task,

@@ -172,7 +172,7 @@ fn same_seed_same_first_100_losses() {
                     vec![0.0; 32],
                 );
                 let s = a.update(&tb, &[b], &mut rng).unwrap();
-                losses.push((s.critic_loss, s.actor_loss));
+                losses.push((s.qf_loss(), s.actor_loss));
             }
             (losses, a.flat_params())
         };
@@ -227,4 +227,89 @@ fn gradients_from_two_halves_equal_the_whole_batch_gradient() {
     }
     assert!(worst < 1e-4, "largest relative gradient difference {worst}");
     assert!(a != base, "the gradient step changed nothing");
+}
+
+/// The exported policy acts as the agent does (deterministic action, exactly), and a numpy-only
+/// reader of the file (safetensors + its metadata, float64 arithmetic) agrees within 1e-5.
+#[test]
+fn exported_policies_match_the_agent_and_a_numpy_reader() {
+    use deer::agent::policy::Policy;
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let dir = std::env::temp_dir().join(format!("deer-policy-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    for algo in [Algo::Sac, Algo::Td3] {
+        let task = deer::env::Task::Hopper;
+        let spec = task.spec();
+        let c = AgentConfig {
+            algo,
+            hidden: vec![32, 24],
+            batch_size: 32,
+            ..AgentConfig::default()
+        };
+        let env = deer::env::Env::new(task).unwrap();
+        let mut a = Agent::new(
+            &c,
+            spec.obs_dim,
+            ActionScale::from_bounds(&env.action_bounds()),
+            &Device::flex(),
+            3,
+        )
+        .unwrap();
+        // train a little so the weights are not the initial ones
+        train(&mut a, 30, 32, |rng, _| {
+            let v = |rng: &mut Rng, k| {
+                (0..k)
+                    .map(|_| rng.uniform_range(-1.0, 1.0) as f32)
+                    .collect::<Vec<_>>()
+            };
+            batch(
+                v(rng, 32 * 11),
+                v(rng, 32 * 3),
+                v(rng, 32),
+                v(rng, 32 * 11),
+                vec![0.0; 32],
+            )
+        });
+        let path = dir.join(format!("{algo:?}.safetensors"));
+        a.export_policy(task, &path).unwrap();
+        let p = Policy::load(&path).unwrap();
+        assert_eq!(p.meta.obs_dim, 11);
+        assert_eq!(p.meta.hidden, vec![32, 24]);
+        let mut rng = Rng::new(8, 8);
+        let n = 17;
+        let obs: Vec<f32> = (0..n * 11).map(|_| rng.normal() as f32).collect();
+        let want = a.act(&obs, n, false, &mut rng);
+        let got = p.act(&obs, n).unwrap();
+        assert_eq!(
+            got, want,
+            "{algo:?}: the policy file acts differently from the agent"
+        );
+        // the numpy reader
+        let obs_csv = dir.join("obs.csv");
+        let text: String = obs
+            .chunks(11)
+            .map(|r| r.iter().map(|x| format!("{x:?}")).collect::<Vec<_>>().join(",") + "\n")
+            .collect();
+        std::fs::write(&obs_csv, text).unwrap();
+        let o = std::process::Command::new(root.join(".deps/venv/bin/python"))
+            .arg(root.join("tests/reference/policy_numpy.py"))
+            .arg(&path)
+            .arg(&obs_csv)
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let np: Vec<f64> = String::from_utf8_lossy(&o.stdout)
+            .split(|c: char| c == ',' || c.is_whitespace())
+            .filter(|s| !s.is_empty())
+            .map(|s| s.parse().unwrap())
+            .collect();
+        assert_eq!(np.len(), got.len());
+        let worst = np
+            .iter()
+            .zip(&got)
+            .map(|(x, y)| (x - *y as f64).abs())
+            .fold(0.0, f64::max);
+        assert!(worst < 1e-5, "{algo:?}: numpy and deer differ by {worst}");
+    }
+    std::fs::remove_dir_all(&dir).ok();
 }

@@ -651,7 +651,7 @@ fn wgpu_training_matches_flex() {
                 gpu.update(&tb, std::slice::from_ref(&b), &mut r2).unwrap(),
             );
             let rel = |x: f32, y: f32| ((x - y).abs() / x.abs().max(1.0)) as f64;
-            worst_loss = worst_loss.max(rel(a.critic_loss, g.critic_loss));
+            worst_loss = worst_loss.max(rel(a.qf_loss(), g.qf_loss()));
             if let (Some(x), Some(y)) = (a.actor_loss, g.actor_loss) {
                 worst_loss = worst_loss.max(rel(x, y));
             }

@@ -56,7 +56,7 @@ fn smoke_every_task_algorithm_and_sampler() {
                 );
                 let metrics = std::fs::read_to_string(dir.join("metrics.csv")).unwrap();
                 let rows: Vec<&str> = metrics.lines().collect();
-                assert!(rows[0].starts_with("global_step,critic_loss,actor_loss,alpha,mean_q"));
+                assert_eq!(rows[0], deer::train::run::METRICS_HEADER);
                 let last: Vec<&str> = rows.last().unwrap().split(',').collect();
                 assert!(
                     last[1].parse::<f64>().unwrap().is_finite(),
@@ -138,32 +138,120 @@ fn tensorboard_reads_the_same_scalars_as_the_csv_logs() {
         assert_eq!(p[0].as_u64().unwrap(), *step);
         assert_eq!(p[1].as_f64().unwrap() as f32, *r as f32);
     }
-    // losses/qf_loss: the metrics.csv critic losses from the first row that has one
+    // CleanRL's loss tags: the metrics.csv columns of the same name, row by row; qf_loss is the mean
+    // of the two critics' losses
     let m = std::fs::read_to_string(dir.join("metrics.csv")).unwrap();
-    let losses: Vec<(u64, f32)> = m
-        .lines()
-        .skip(1)
-        .filter_map(|l| {
-            let f: Vec<&str> = l.split(',').collect();
-            f[1].parse::<f32>().ok().map(|x| (f[0].parse().unwrap(), x))
-        })
-        .collect();
-    let qf = tb["losses/qf_loss"].as_array().unwrap();
-    assert_eq!(qf.len(), losses.len());
-    for (p, (step, l)) in qf.iter().zip(&losses) {
-        assert_eq!(p[0].as_u64().unwrap(), *step);
-        assert_eq!(p[1].as_f64().unwrap() as f32, *l);
-    }
+    let header: Vec<&str> = m.lines().next().unwrap().split(',').collect();
+    let rows: Vec<Vec<&str>> = m.lines().skip(1).map(|l| l.split(',').collect()).collect();
     for tag in [
-        "charts/SPS",
-        "losses/actor_loss",
-        "losses/alpha",
-        "losses/qf1_values",
-        "eval/mean_return",
+        "qf1_loss",
+        "qf2_loss",
+        "qf_loss",
+        "qf1_values",
+        "qf2_values",
+        "actor_loss",
+        "alpha",
+        "alpha_loss",
     ] {
+        let col = header
+            .iter()
+            .position(|h| *h == tag)
+            .unwrap_or_else(|| panic!("{tag} column"));
+        let want: Vec<(u64, f32)> = rows
+            .iter()
+            .filter_map(|r| r[col].parse::<f32>().ok().map(|x| (r[0].parse().unwrap(), x)))
+            .collect();
+        let got = tb[format!("losses/{tag}")]
+            .as_array()
+            .unwrap_or_else(|| panic!("losses/{tag} missing: {tb}"));
+        assert!(!want.is_empty(), "{tag}");
+        assert_eq!(got.len(), want.len(), "{tag}");
+        for (p, (step, v)) in got.iter().zip(&want) {
+            assert_eq!(p[0].as_u64().unwrap(), *step, "{tag}");
+            assert_eq!(p[1].as_f64().unwrap() as f32, *v, "{tag}");
+        }
+    }
+    for r in rows.iter().filter(|r| !r[1].is_empty()) {
+        let (a, b, mean): (f32, f32, f32) = (
+            r[1].parse().unwrap(),
+            r[2].parse().unwrap(),
+            r[3].parse().unwrap(),
+        );
+        assert_eq!(mean, 0.5 * (a + b), "qf_loss is the critics' mean");
+    }
+    for tag in ["charts/SPS", "charts/episodic_length", "eval/episodic_return"] {
         assert!(
             tb[tag].as_array().is_some_and(|a| !a.is_empty()),
             "{tag} missing: {tb}"
         );
+    }
+    // the config as CleanRL's hyperparameter table
+    let text = tb["hyperparameters"]
+        .as_str()
+        .unwrap_or_else(|| panic!("no hyperparameters text: {tb}"));
+    assert!(
+        text.starts_with("|param|value|") && text.contains("|agent.algo|sac|"),
+        "{text}"
+    );
+}
+
+/// A finished run leaves its policy (and the best one by evaluation) for `deer eval`, which runs
+/// deterministic episodes under the run's phases or any physics; bad requests are errors.
+#[test]
+fn eval_runs_the_exported_policies() {
+    let out = tmp("eval");
+    let cfg = quick("hopper-v4", "td3", "uniform");
+    let s = deer::train::run::train(&cfg, &out).unwrap().summary;
+    let dir = PathBuf::from(&s.run_dir);
+    assert!(dir.join("policy.safetensors").is_file() && dir.join("best_policy.safetensors").is_file());
+    let deer = |args: &[&str]| {
+        std::process::Command::new(env!("CARGO_BIN_EXE_deer"))
+            .arg("eval")
+            .arg(&dir)
+            .args(args)
+            .output()
+            .unwrap()
+    };
+    for args in [
+        vec!["--episodes", "2", "--phase", "1"],
+        vec![
+            "--episodes",
+            "2",
+            "--physics",
+            "friction=2,damping=0.5",
+            "--checkpoint",
+            "best",
+        ],
+    ] {
+        let o = deer(&args);
+        assert!(
+            o.status.success(),
+            "{args:?}: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+        let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+        assert_eq!(j["episodes"], 2);
+        assert_eq!(j["per_episode"].as_array().unwrap().len(), 2);
+        assert!(j["mean_return"].as_f64().unwrap().is_finite());
+    }
+    let o = deer(&["--phase", "1", "--episodes", "1"]);
+    let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(
+        (j["friction_scale"].as_f64(), j["damping_scale"].as_f64()),
+        (Some(1.5), Some(1.5))
+    );
+    // the same seed gives the same episodes (deterministic policy and resets)
+    assert_eq!(
+        deer(&["--episodes", "2"]).stdout,
+        deer(&["--episodes", "2"]).stdout
+    );
+    for (args, why) in [
+        (vec!["--phase", "5"], "phases 0-1"),
+        (vec!["--episodes", "0"], "--episodes"),
+        (vec!["--physics", "damping=1e9"], "damping scale"),
+    ] {
+        let o = deer(&args);
+        let e = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success() && e.contains(why), "{args:?}: {e}");
     }
 }

@@ -7,6 +7,7 @@ pub mod device;
 pub mod losses;
 pub mod nets;
 pub mod params;
+pub mod policy;
 pub mod sac;
 pub mod td3;
 pub mod weights;
@@ -134,20 +135,37 @@ impl AgentConfig {
     }
 }
 
-/// What one update reports.
+/// What one update reports (CleanRL's logged figures).
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct UpdateStats {
-    /// Sum of both critics' losses (of the last critic batch).
-    pub critic_loss: f32,
+    /// Each critic's loss and mean Q(s, a) on the last critic batch.
+    pub qf1_loss: f32,
+    pub qf2_loss: f32,
+    pub qf1_values: f32,
+    pub qf2_values: f32,
     /// The last actor loss, when the actor trained in this update.
     pub actor_loss: Option<f32>,
+    /// SAC's temperature, and its loss when it was tuned in this update.
     pub alpha: f32,
-    pub mean_q: f32,
+    pub alpha_loss: Option<f32>,
     /// Per batch of the update: max(|TD1|, |TD2|) of each transition (empty for batches that do not
     /// train the critic): the priority signal for PER and LA3P.
     pub abs_td: Vec<Vec<f32>>,
     /// Per batch: min(Q1, Q2)(s, a) of the online critics before the step (DEER's DoE).
     pub q_min: Vec<Vec<f32>>,
+}
+
+impl UpdateStats {
+    /// CleanRL's `losses/qf_loss`: the mean of the two critics' losses.
+    pub fn qf_loss(&self) -> f32 {
+        0.5 * (self.qf1_loss + self.qf2_loss)
+    }
+
+    /// Take a critic step's figures.
+    pub fn set_critic(&mut self, c: &CriticStep) {
+        (self.qf1_loss, self.qf2_loss) = c.losses;
+        (self.qf1_values, self.qf2_values) = c.mean_q;
+    }
 }
 
 /// A batch as tensors on one device.
@@ -256,7 +274,10 @@ pub fn critic_step(
     let (d1, d2) = (x1.clone().detach().inner(), x2.clone().detach().inner());
     let q_min = to_vec((d1.clone() + y.clone()).min_pair(d2.clone() + y.clone()));
     let abs_td = to_vec(d1.clone().abs().max_pair(d2.clone().abs()));
-    let mean_q = (d1.clone() + y).mean().into_scalar::<f32>();
+    let mean_q = (
+        (d1.clone() + y.clone()).mean().into_scalar::<f32>(),
+        (d2.clone() + y).mean().into_scalar::<f32>(),
+    );
     // LA3P's PAL normaliser couples the critics through a constant only
     let norm = match rule {
         CriticLoss::Pal { alpha } => Some(losses::pal_normaliser(d1, d2, alpha)),
@@ -279,7 +300,7 @@ pub fn critic_step(
         abs_td,
         q_min,
         mean_q,
-        loss: l1 + l2,
+        losses: (l1, l2),
     }
 }
 
@@ -290,9 +311,9 @@ pub struct CriticStep {
     pub abs_td: Vec<f32>,
     /// min(Q1, Q2) per transition, before the step.
     pub q_min: Vec<f32>,
-    /// Mean Q1 and the loss.
-    pub mean_q: f32,
-    pub loss: f32,
+    /// Mean Q1 and Q2, and each critic's loss.
+    pub mean_q: (f32, f32),
+    pub losses: (f32, f32),
 }
 
 pub enum Agent {
@@ -332,17 +353,39 @@ impl Agent {
             Agent::Sac(a) => a.update(batches, data, rng),
             Agent::Td3(a) => a.update(batches, data, rng),
         }?;
-        if !s.critic_loss.is_finite() || s.actor_loss.is_some_and(|l| !l.is_finite()) {
+        if !s.qf_loss().is_finite() || s.actor_loss.is_some_and(|l| !l.is_finite()) {
             let actor = s
                 .actor_loss
                 .map_or("not trained this step".into(), |a| a.to_string());
             bail!(
                 "the loss is not finite (critic {}, actor {actor}): training diverged; lower the \
                  learning rates (agent.critic_lr, agent.actor_lr)",
-                s.critic_loss
+                s.qf_loss()
             );
         }
         Ok(s)
+    }
+
+    /// Write the actor as a policy file (`policy.safetensors`) for `task`.
+    pub fn export_policy(&self, task: crate::env::Task, path: &std::path::Path) -> Result<()> {
+        let spec = task.spec();
+        let (algo, hidden, scale) = match self {
+            Agent::Sac(a) => (Algo::Sac, a.hidden(), a.scale()),
+            Agent::Td3(a) => (Algo::Td3, a.hidden(), a.scale()),
+        };
+        let meta = policy::PolicyMeta {
+            algo,
+            task: task.name().into(),
+            obs_dim: spec.obs_dim,
+            act_dim: spec.act_dim,
+            hidden,
+            action_scale: scale.scale.clone(),
+            action_bias: scale.bias.clone(),
+        };
+        match self {
+            Agent::Sac(a) => policy::save_sac(&a.inference_actor(), &meta, path),
+            Agent::Td3(a) => policy::save_td3(&a.inference_actor(), &meta, path),
+        }
     }
 
     /// A copy of the online critics on the inner device (DEER's snapshot Q_{i-1}).

@@ -143,13 +143,14 @@ impl Sac {
                     y,
                     rule,
                 );
+                stats.set_critic(&c);
                 self.critic = c.critic;
                 (stats.abs_td[k], stats.q_min[k]) = (c.abs_td, c.q_min);
-                (stats.mean_q, stats.critic_loss) = (c.mean_q, c.loss);
             }
             if tb.train_actor && delayed {
                 for _ in 0..self.cfg.policy_frequency {
-                    stats.actor_loss = Some(self.actor_step(b, n, rng));
+                    let (actor, alpha) = self.actor_step(b, n, rng);
+                    (stats.actor_loss, stats.alpha_loss) = (Some(actor), alpha);
                 }
             }
         }
@@ -163,7 +164,7 @@ impl Sac {
 
     /// actor loss mean(alpha log pi(a|s) - min Q(s, a)), then (autotune) the temperature loss
     /// mean(-exp(log_alpha) (log pi + target_entropy)) with log pi from the updated actor.
-    fn actor_step(&mut self, b: &Batch, n: usize, rng: &mut Rng) -> f32 {
+    fn actor_step(&mut self, b: &Batch, n: usize, rng: &mut Rng) -> (f32, Option<f32>) {
         let act_dim = self.scale.scale.len();
         let noise: Vec<f32> = (0..n * act_dim).map(|_| rng.normal() as f32).collect();
         let alpha = self.alpha() as f64;
@@ -188,6 +189,7 @@ impl Sac {
         });
         self.actor = self.actor_opt.step(self.cfg.actor_lr, self.actor.clone(), grads);
         self.actor_infer = None;
+        let mut alpha_value = None;
         if self.cfg.autotune {
             let inner = self.inner.clone();
             let (s, bb) = self.scale.tensors(&inner);
@@ -197,12 +199,13 @@ impl Sac {
             let [logp] = in_halves([obs, noise], |[o, z]| [actor.sample(o, z, &s, &bb).1]);
             let logp = logp.add_scalar(self.target_entropy).autodiff();
             let alpha_loss = (self.log_alpha.value.val().exp().reshape([1, 1]).neg() * logp).mean();
+            alpha_value = Some(alpha_loss.clone().detach().into_scalar::<f32>());
             let grads = GradientsParams::from_grads(alpha_loss.backward(), &self.log_alpha);
             self.log_alpha = self
                 .alpha_opt
                 .step(self.cfg.alpha_lr, self.log_alpha.clone(), grads);
         }
-        value
+        (value, alpha_value)
     }
 
     /// Store networks, target, temperature, optimizers and the update count (checkpoints).
@@ -240,6 +243,17 @@ impl Sac {
             self.actor.weights(&self.scale, self.alpha()),
             TargetNoise::new(self.seed, self.updates, 0),
         )
+    }
+
+    /// The actor on the inner device (for export).
+    pub fn inference_actor(&self) -> GaussianActor {
+        self.actor.valid()
+    }
+    pub fn hidden(&self) -> Vec<usize> {
+        self.cfg.hidden.clone()
+    }
+    pub fn scale(&self) -> &ActionScale {
+        &self.scale
     }
 
     /// The online critics on the inner device.

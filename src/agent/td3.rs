@@ -127,9 +127,9 @@ impl Td3 {
                     y,
                     rule,
                 );
+                stats.set_critic(&c);
                 self.critic = c.critic;
                 (stats.abs_td[k], stats.q_min[k]) = (c.abs_td, c.q_min);
-                (stats.mean_q, stats.critic_loss) = (c.mean_q, c.loss);
             }
             if tb.train_actor && delayed {
                 // actor loss -mean Q1(s, pi(s)); the critic's weights are constants here (no
@@ -192,6 +192,17 @@ impl Td3 {
             self.actor_target.weights(&self.scale, pn, nc),
             TargetNoise::new(self.seed, self.updates, 0),
         )
+    }
+
+    /// The actor on the inner device (for export).
+    pub fn inference_actor(&self) -> DetActor {
+        self.actor.valid()
+    }
+    pub fn hidden(&self) -> Vec<usize> {
+        self.cfg.hidden.clone()
+    }
+    pub fn scale(&self) -> &ActionScale {
+        &self.scale
     }
 
     /// The online critics on the inner device.

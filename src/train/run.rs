@@ -26,6 +26,9 @@ use crate::rng::{Rng, streams};
 pub use super::summary::SUMMARY;
 /// The checkpoint's file name inside a run directory.
 pub const CHECKPOINT: &str = "checkpoint.bin";
+/// The policy as of the latest checkpoint, and the best one by evaluation return (`deer eval`).
+pub const POLICY: &str = "policy.safetensors";
+pub const BEST_POLICY: &str = "best_policy.safetensors";
 
 /// What a training call ends with.
 pub struct Outcome {
@@ -42,13 +45,18 @@ struct Timers {
     update: Duration,
 }
 
-/// The latest update's figures, as logged in metrics.csv.
+/// The latest update's figures, as logged in metrics.csv and under CleanRL's TensorBoard tags
+/// (only logged: a checkpoint from an older deer without some of them reads them as 0).
 #[derive(Clone, Debug, Default, Serialize, Deserialize)]
+#[serde(default)]
 struct LastStats {
-    critic_loss: f32,
+    qf1_loss: f32,
+    qf2_loss: f32,
+    qf1_values: f32,
+    qf2_values: f32,
     actor_loss: Option<f32>,
     alpha: f32,
-    mean_q: f32,
+    alpha_loss: Option<f32>,
 }
 
 /// Each log's length in bytes at a checkpoint (0: the log is not written by this run).
@@ -94,6 +102,9 @@ struct Counters {
     rngs: RngStates,
     /// When each scheduled physics change reached the copies.
     switches: Vec<PhysicsSwitch>,
+    /// The best evaluation return so far as f64 bits (its policy is `best_policy.safetensors`).
+    #[serde(default)]
+    best_eval: Option<u64>,
 }
 
 struct Logs {
@@ -112,8 +123,8 @@ pub const DETECTOR_HEADER: &str = "global_step,stream_t,score,weight,detected,ch
 const REWARDS_HEADER: &str = "global_step,reward";
 pub use crate::deer::PRIORITIES_HEADER;
 pub const EPISODES_HEADER: &str = "global_step,env_id,return,length,phase";
-const METRICS_HEADER: &str =
-    "global_step,critic_loss,actor_loss,alpha,mean_q,env_steps_per_s,grad_steps_per_s";
+pub const METRICS_HEADER: &str = "global_step,qf1_loss,qf2_loss,qf_loss,qf1_values,qf2_values,actor_loss,\
+                                  alpha,alpha_loss,env_steps_per_s,grad_steps_per_s";
 const EVAL_HEADER: &str = "global_step,mean_return,episodes,phase";
 
 impl Logs {
@@ -130,7 +141,11 @@ impl Logs {
             evals: csv("eval.csv", EVAL_HEADER, |b| b.eval)?,
             tb: match at {
                 Some(b) => EventWriter::resume(dir, b.tensorboard)?,
-                None => EventWriter::create(dir)?,
+                None => {
+                    let mut tb = EventWriter::create(dir)?;
+                    tb.text("hyperparameters", &hyperparameters(cfg), 0)?;
+                    tb
+                }
             },
             detector: match cfg.replay.sampler.deer_variant() {
                 Some(_) => Some(csv("detector.csv", DETECTOR_HEADER, |b| b.detector)?),
@@ -168,6 +183,30 @@ impl Logs {
             rewards: self.rewards.as_ref().map_or(0, |l| l.bytes()),
         }
     }
+}
+
+/// The config as CleanRL's hyperparameter table: `|param|value|` rows of every key, dotted.
+fn hyperparameters(cfg: &Config) -> String {
+    fn walk(prefix: &str, v: &toml::Value, out: &mut Vec<String>) {
+        match v {
+            toml::Value::Table(t) => {
+                for (k, v) in t {
+                    let key = if prefix.is_empty() {
+                        k.clone()
+                    } else {
+                        format!("{prefix}.{k}")
+                    };
+                    walk(&key, v, out);
+                }
+            }
+            toml::Value::String(s) => out.push(format!("|{prefix}|{s}|")),
+            other => out.push(format!("|{prefix}|{other}|")),
+        }
+    }
+    let table: toml::Value = toml::from_str(&cfg.to_toml()).expect("a config serialises to TOML");
+    let mut rows = vec!["|param|value|".to_string(), "|-|-|".to_string()];
+    walk("", &table, &mut rows);
+    rows.join("\n")
 }
 
 /// Mean deterministic return over `episodes` episodes of a fresh copy (same physics schedule phase
@@ -302,6 +341,7 @@ impl Trainer {
                 log_bytes: LogBytes::default(),
                 rngs: RngStates::default(),
                 switches: Vec::new(),
+                best_eval: None,
             },
             logs,
             deer,
@@ -331,7 +371,10 @@ impl Trainer {
         if let Some(d) = &self.deer {
             d.save(&mut w)?;
         }
-        w.save(&self.dir.join(CHECKPOINT))
+        let bytes = w.save(&self.dir.join(CHECKPOINT))?;
+        self.agent
+            .export_policy(self.cfg.env.task, &self.dir.join(POLICY))?;
+        Ok(bytes)
     }
 
     /// Restore everything from the run directory's checkpoint (the caller opens the logs, cut back
@@ -573,15 +616,18 @@ impl Trainer {
         Ok(())
     }
 
-    /// The latest update's figures (the actor trains every policy_frequency updates: its latest loss
-    /// is kept).
+    /// The latest update's figures (the actor and the temperature train every policy_frequency
+    /// updates: their latest losses are kept).
     fn keep_stats(&mut self, s: &UpdateStats) {
-        let actor_loss = s.actor_loss.or(self.c.last.as_ref().and_then(|l| l.actor_loss));
+        let last = self.c.last.as_ref();
         self.c.last = Some(LastStats {
-            critic_loss: s.critic_loss,
-            actor_loss,
+            qf1_loss: s.qf1_loss,
+            qf2_loss: s.qf2_loss,
+            qf1_values: s.qf1_values,
+            qf2_values: s.qf2_values,
+            actor_loss: s.actor_loss.or(last.and_then(|l| l.actor_loss)),
             alpha: s.alpha,
-            mean_q: s.mean_q,
+            alpha_loss: s.alpha_loss.or(last.and_then(|l| l.alpha_loss)),
         });
     }
 
@@ -591,34 +637,40 @@ impl Trainer {
             return Ok(());
         }
         self.c.next_log += self.cfg.train.log_every;
-        let (cl, al, alpha, q) = match &self.c.last {
-            Some(s) => (
-                s.critic_loss.to_string(),
-                s.actor_loss.map_or(String::new(), |a| a.to_string()),
-                s.alpha.to_string(),
-                s.mean_q.to_string(),
-            ),
-            None => Default::default(),
-        };
-        self.logs.metrics.row(&[
-            step.to_string(),
-            cl,
-            al,
-            alpha,
-            q,
-            format!("{sps:.1}"),
-            format!("{gps:.1}"),
-        ])?;
+        let opt = |v: Option<f32>| v.map_or(String::new(), |a| a.to_string());
+        let sac = self.cfg.agent.algo == crate::agent::Algo::Sac;
+        let mut row = vec![step.to_string()];
+        match &self.c.last {
+            Some(s) => row.extend([
+                s.qf1_loss.to_string(),
+                s.qf2_loss.to_string(),
+                (0.5 * (s.qf1_loss + s.qf2_loss)).to_string(),
+                s.qf1_values.to_string(),
+                s.qf2_values.to_string(),
+                opt(s.actor_loss),
+                if sac { s.alpha.to_string() } else { String::new() },
+                opt(s.alpha_loss),
+            ]),
+            None => row.extend(std::iter::repeat_n(String::new(), 8)),
+        }
+        row.extend([format!("{sps:.1}"), format!("{gps:.1}")]);
+        self.logs.metrics.row(&row)?;
         let tb = &mut self.logs.tb;
         if let Some(s) = &self.c.last {
-            tb.scalar("losses/qf_loss", s.critic_loss as f64, step)?;
+            tb.scalar("losses/qf1_loss", s.qf1_loss as f64, step)?;
+            tb.scalar("losses/qf2_loss", s.qf2_loss as f64, step)?;
+            tb.scalar("losses/qf_loss", 0.5 * (s.qf1_loss + s.qf2_loss) as f64, step)?;
+            tb.scalar("losses/qf1_values", s.qf1_values as f64, step)?;
+            tb.scalar("losses/qf2_values", s.qf2_values as f64, step)?;
             if let Some(a) = s.actor_loss {
                 tb.scalar("losses/actor_loss", a as f64, step)?;
             }
-            if self.cfg.agent.algo == crate::agent::Algo::Sac {
+            if sac {
                 tb.scalar("losses/alpha", s.alpha as f64, step)?;
             }
-            tb.scalar("losses/qf1_values", s.mean_q as f64, step)?;
+            if let Some(a) = s.alpha_loss {
+                tb.scalar("losses/alpha_loss", a as f64, step)?;
+            }
         }
         tb.scalar("charts/SPS", sps, step)?;
         tb.scalar("charts/grad_steps_per_s", gps, step)?;
@@ -644,7 +696,13 @@ impl Trainer {
             phase.to_string(),
         ])?;
         self.logs.evals.flush()?;
-        self.logs.tb.scalar("eval/mean_return", r, step)
+        if self.c.best_eval.is_none_or(|b| r > f64::from_bits(b)) {
+            // as Stable-Baselines3's EvalCallback keeps best_model
+            self.c.best_eval = Some(r.to_bits());
+            self.agent
+                .export_policy(self.cfg.env.task, &self.dir.join(BEST_POLICY))?;
+        }
+        self.logs.tb.scalar("eval/episodic_return", r, step)
     }
 
     /// The time split of the whole run so far (earlier segments plus this one).
@@ -913,19 +971,23 @@ fn check_branch(trunk: &Config, branch: &Config, at: u64) -> Result<()> {
         c.env
             .changes
             .iter()
-            .filter(|ch| ch.at_step <= at)
+            .filter(|ch| ch.at_step < at)
             .cloned()
             .collect()
     };
     let (te, be) = (&trunk.env, &branch.env);
-    let same_env = te.task == be.task
-        && te.num_envs == be.num_envs
-        && te.apply == be.apply
-        && past(trunk) == past(branch);
-    if trunk.seed != branch.seed || !same_env {
+    let differs = [
+        ("seed", trunk.seed != branch.seed),
+        ("env.task", te.task != be.task),
+        ("env.num_envs", te.num_envs != be.num_envs),
+        ("env.apply", te.apply != be.apply),
+        ("env.changes before the branch point", past(trunk) != past(branch)),
+    ];
+    if let Some((what, _)) = differs.iter().find(|d| d.1) {
         bail!(
-            "--branch: the seed, env.task, env.num_envs, env.apply and the physics changes at or before \
-             the branch point (step {at}) must be the trunk's; only later changes may differ"
+            "--branch: {what} differs from the trunk's; a branch keeps the trunk's history (the seed, \
+             env.task, env.num_envs, env.apply and the physics changes before step {at}); changes from \
+             step {at} on may differ"
         );
     }
     if trunk.agent != branch.agent || trunk.replay.capacity != branch.replay.capacity {

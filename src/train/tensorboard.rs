@@ -54,6 +54,31 @@ fn scalar_summary(tag: &str, value: f32) -> Vec<u8> {
     s
 }
 
+/// A text summary as TensorBoard's text plugin reads it: `Value { tag = 1; metadata = 9
+/// (SummaryMetadata { plugin_data = 1 (PluginData { plugin_name = 1 }) }); tensor = 8 (TensorProto {
+/// dtype = 1 (DT_STRING = 7); tensor_shape = 2 (one dim of size 1); string_val = 8 }) }`.
+fn text_summary(tag: &str, text: &str) -> Vec<u8> {
+    let mut plugin = Vec::new();
+    length_delimited(1, b"text", &mut plugin);
+    let mut meta = Vec::new();
+    length_delimited(1, &plugin, &mut meta);
+    let mut dim = Vec::new();
+    dim.push(0x08); // Dim.size = 1, varint
+    varint(1, &mut dim);
+    let mut shape = Vec::new();
+    length_delimited(2, &dim, &mut shape);
+    let mut tensor = vec![0x08, 7]; // dtype = DT_STRING
+    length_delimited(2, &shape, &mut tensor);
+    length_delimited(8, text.as_bytes(), &mut tensor);
+    let mut v = Vec::new();
+    length_delimited(1, tag.as_bytes(), &mut v);
+    length_delimited(8, &tensor, &mut v);
+    length_delimited(9, &meta, &mut v);
+    let mut s = Vec::new();
+    length_delimited(1, &v, &mut s);
+    s
+}
+
 pub struct EventWriter {
     path: PathBuf,
     w: BufWriter<File>,
@@ -135,6 +160,14 @@ impl EventWriter {
             return Ok(());
         }
         let s = scalar_summary(tag, value as f32);
+        let e = event(now(), step as i64, |e| length_delimited(5, &s, e));
+        self.record(&e)
+            .with_context(|| format!("writing {}", self.path.display()))
+    }
+
+    /// A text summary (CleanRL's `hyperparameters` Markdown table of the config).
+    pub fn text(&mut self, tag: &str, text: &str, step: u64) -> Result<()> {
+        let s = text_summary(tag, text);
         let e = event(now(), step as i64, |e| length_delimited(5, &s, e));
         self.record(&e)
             .with_context(|| format!("writing {}", self.path.display()))

@@ -1,0 +1,142 @@
+//! `deer eval RUN_DIR`: deterministic episodes of a run's exported policy under any physics.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use serde::Serialize;
+
+use crate::agent::policy::Policy;
+use crate::config::Config;
+use crate::env::{Env, PhysicsScale, Task};
+use crate::rng::{Rng, streams};
+
+/// Which of a run's policies to evaluate.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum Which {
+    /// `policy.safetensors`: as of the latest checkpoint.
+    Last,
+    /// `best_policy.safetensors`: the best by the run's periodic evaluation (train.eval_every).
+    Best,
+}
+
+/// The physics to evaluate under.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Physics {
+    /// Explicit scales.
+    Scale(PhysicsScale),
+    /// Phase K of the run's schedule (0: the default physics).
+    Phase(usize),
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct Episode {
+    pub episode: usize,
+    #[serde(rename = "return")]
+    pub ret: f64,
+    pub length: u32,
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct EvalResult {
+    pub run_dir: String,
+    pub policy: String,
+    pub task: String,
+    pub friction_scale: f64,
+    pub damping_scale: f64,
+    pub episodes: usize,
+    pub mean_return: f64,
+    pub std_return: f64,
+    pub mean_length: f64,
+    pub per_episode: Vec<Episode>,
+}
+
+/// The policy file of a run.
+pub fn policy_path(run: &Path, which: Which) -> PathBuf {
+    run.join(match which {
+        Which::Last => crate::train::run::POLICY,
+        Which::Best => crate::train::run::BEST_POLICY,
+    })
+}
+
+/// Run `episodes` deterministic episodes (resets from `seed`'s evaluation stream).
+pub fn eval(run: &Path, which: Which, physics: Physics, episodes: usize, seed: u64) -> Result<EvalResult> {
+    if episodes == 0 {
+        bail!("--episodes must be at least 1");
+    }
+    let path = policy_path(run, which);
+    if !path.is_file() {
+        bail!(
+            "{}: no such policy file ({})",
+            path.display(),
+            match which {
+                Which::Last => "written at every checkpoint and at the end of training",
+                Which::Best =>
+                    "written when a periodic evaluation (train.eval_every > 0) beats the best so far",
+            }
+        );
+    }
+    let policy = Policy::load(&path)?;
+    let task: Task = serde_json::from_value(serde_json::Value::String(policy.meta.task.clone()))
+        .with_context(|| format!("{}: unknown task {}", path.display(), policy.meta.task))?;
+    let scale = match physics {
+        Physics::Scale(s) => s,
+        Physics::Phase(k) => {
+            let cfg = Config::load(&run.join("config.toml"), &[])?;
+            let schedule = cfg.env.schedule()?;
+            if k > schedule.changes.len() {
+                bail!(
+                    "--phase {k}: the run's schedule has phases 0-{}",
+                    schedule.changes.len()
+                );
+            }
+            schedule.scale(k)
+        }
+    };
+    scale.check_for(task, "--physics")?;
+    let mut env = Env::new(task)?;
+    env.set_physics(scale);
+    let mut rng = Rng::new(seed, streams::EVAL);
+    let mut per = Vec::with_capacity(episodes);
+    for e in 0..episodes {
+        env.reset(&mut rng);
+        let (mut ret, mut len) = (0.0, 0u32);
+        loop {
+            let obs: Vec<f32> = env.observation().iter().map(|&x| x as f32).collect();
+            let a: Vec<f64> = policy.act(&obs, 1)?.iter().map(|&x| x as f64).collect();
+            let o = env.step(&a).with_context(|| format!("episode {e}, step {len}"))?;
+            (ret, len) = (ret + o.reward, len + 1);
+            if o.terminated || o.truncated {
+                break;
+            }
+        }
+        per.push(Episode {
+            episode: e,
+            ret,
+            length: len,
+        });
+    }
+    let n = per.len() as f64;
+    let mean = per.iter().map(|e| e.ret).sum::<f64>() / n;
+    let var = per.iter().map(|e| (e.ret - mean).powi(2)).sum::<f64>() / n;
+    Ok(EvalResult {
+        run_dir: run.display().to_string(),
+        policy: path.display().to_string(),
+        task: task.name().into(),
+        friction_scale: scale.friction,
+        damping_scale: scale.damping,
+        episodes,
+        mean_return: mean,
+        std_return: var.sqrt(),
+        mean_length: per.iter().map(|e| e.length as f64).sum::<f64>() / n,
+        per_episode: per,
+    })
+}
+
+/// `episode,return,length` rows.
+pub fn write_csv(path: &Path, r: &EvalResult) -> Result<()> {
+    let mut text = String::from("episode,return,length\n");
+    for e in &r.per_episode {
+        text.push_str(&format!("{},{:?},{}\n", e.episode, e.ret, e.length));
+    }
+    crate::checkpoint::write_atomic(path, text.as_bytes())
+}
