@@ -8,6 +8,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::agent::AgentConfig;
 use crate::agent::device::DeviceChoice;
+use crate::deer::DeerConfig;
 use crate::env::{ApplyMode, PhysicsChange, PhysicsSchedule, Task};
 use crate::gpu::PriorityBackend;
 use crate::replay::ReplayConfig;
@@ -24,9 +25,33 @@ pub struct Config {
     #[serde(default)]
     pub agent: AgentConfig,
     #[serde(default)]
-    pub replay: ReplayConfig,
+    pub replay: ReplaySection,
     #[serde(default)]
     pub train: TrainConfig,
+}
+
+/// The `[replay]` section: the sampler's settings (`replay::ReplayConfig`, read through `Deref`)
+/// and DEER's (`[replay.deer]`), apart in the code so that the replay layer never sees DEER's types.
+/// Unknown keys are refused by `Config::parse` (serde's flatten cannot).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct ReplaySection {
+    #[serde(flatten)]
+    pub sampling: ReplayConfig,
+    #[serde(default)]
+    pub deer: DeerConfig,
+}
+
+impl std::ops::Deref for ReplaySection {
+    type Target = ReplayConfig;
+    fn deref(&self) -> &ReplayConfig {
+        &self.sampling
+    }
+}
+
+impl std::ops::DerefMut for ReplaySection {
+    fn deref_mut(&mut self) -> &mut ReplayConfig {
+        &mut self.sampling
+    }
 }
 
 /// The training loop's schedule.
@@ -111,6 +136,7 @@ impl Config {
         for o in overrides {
             apply_override(&mut value, o)?;
         }
+        refuse_unknown_replay_keys(&value)?;
         let cfg: Config = value.try_into()?;
         cfg.validate()?;
         Ok(cfg)
@@ -125,6 +151,7 @@ impl Config {
         }
         self.agent.validate()?;
         self.replay.validate()?;
+        self.replay.deer.validate()?;
         if !(self.train.replay_ratio >= 0.0 && self.train.replay_ratio.is_finite()) {
             bail!(
                 "train.replay_ratio = {} must be a finite number >= 0",
@@ -188,6 +215,22 @@ impl Config {
     }
 }
 
+/// `[replay]` holds the sampler's keys and `deer`; anything else is an error naming the valid keys.
+fn refuse_unknown_replay_keys(value: &toml::Table) -> Result<()> {
+    let Some(toml::Value::Table(replay)) = value.get("replay") else {
+        return Ok(());
+    };
+    let known = toml::Table::try_from(ReplaySection::default()).expect("the defaults serialise");
+    if let Some(k) = replay.keys().find(|k| !known.contains_key(*k)) {
+        let valid: Vec<&str> = known.keys().map(String::as_str).collect();
+        bail!(
+            "unknown field `{k}` in [replay], expected one of `{}`",
+            valid.join("`, `")
+        );
+    }
+    Ok(())
+}
+
 /// Set `a.b.c = value` in a TOML table; the value is parsed as TOML, else taken as a string.
 fn apply_override(table: &mut toml::Table, kv: &str) -> Result<()> {
     let Some((key, raw)) = kv.split_once('=') else {
@@ -243,6 +286,34 @@ mod tests {
             Config::parse(&BASE.replace("hopper-v4", "hoper"), &[]).unwrap_err()
         );
         assert!(e.contains("hopper-v4") && e.contains("ant-v4"), "{e}");
+    }
+
+    #[test]
+    fn unknown_replay_keys_are_refused_with_the_valid_ones() {
+        // [replay] is flattened for serde, which then ignores unknown keys: parse must refuse them
+        let e = format!(
+            "{:#}",
+            Config::parse(BASE, &["replay.sampelr=\"per\"".into()]).unwrap_err()
+        );
+        assert!(
+            e.contains("sampelr") && e.contains("`sampler`") && e.contains("`deer`"),
+            "{e}"
+        );
+        let e = format!(
+            "{:#}",
+            Config::parse(BASE, &["replay.deer.windw=3".into()]).unwrap_err()
+        );
+        assert!(e.contains("windw"), "{e}");
+        let c = Config::parse(
+            BASE,
+            &["replay.sampler=\"deer\"".into(), "replay.capacity=1000".into()],
+        )
+        .unwrap();
+        assert_eq!(
+            (c.replay.sampler, c.replay.capacity),
+            (crate::replay::SamplerKind::Deer, 1000)
+        );
+        assert_eq!(Config::parse(&c.to_toml(), &[]).unwrap(), c);
     }
 
     #[test]

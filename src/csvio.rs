@@ -1,6 +1,8 @@
-//! Small CSV helpers: numeric matrices, and logs with a fixed header, read with errors that name the
-//! file and line.
+//! Small CSV helpers: numeric matrices, and logs with a fixed header, written append-only with their
+//! length known (for checkpoints) and read with errors that name the file and line.
 
+use std::fs::File;
+use std::io::{BufWriter, Write};
 use std::path::Path;
 
 use anyhow::{Context, Result, bail};
@@ -183,5 +185,59 @@ mod tests {
             parse_matrix("x,y\n1,2\n\n3,4\n", Some(2), "a").unwrap(),
             vec![vec![1.0, 2.0], vec![3.0, 4.0]]
         );
+    }
+}
+
+/// An append-only CSV log that knows its length in bytes (a checkpoint records it, and a resume
+/// cuts the file back to it, so rows written after the checkpoint are not repeated).
+pub struct Csv {
+    w: BufWriter<File>,
+    bytes: u64,
+}
+
+impl Csv {
+    pub fn create(path: &Path, header: &str) -> Result<Csv> {
+        let mut w =
+            BufWriter::new(File::create(path).with_context(|| format!("creating {}", path.display()))?);
+        writeln!(w, "{header}")?;
+        Ok(Csv {
+            w,
+            bytes: header.len() as u64 + 1,
+        })
+    }
+
+    /// Reopen a log for appending after cutting it back to `bytes`.
+    pub fn resume(path: &Path, bytes: u64) -> Result<Csv> {
+        let f = std::fs::OpenOptions::new()
+            .write(true)
+            .open(path)
+            .with_context(|| format!("opening {} to resume", path.display()))?;
+        let have = f.metadata()?.len();
+        if have < bytes {
+            bail!(
+                "{} has {have} bytes but the checkpoint recorded {bytes}: the log was cut short",
+                path.display()
+            );
+        }
+        f.set_len(bytes)?;
+        let mut w = BufWriter::new(f);
+        use std::io::Seek;
+        w.seek(std::io::SeekFrom::End(0))?;
+        Ok(Csv { w, bytes })
+    }
+
+    pub fn row(&mut self, fields: &[String]) -> Result<()> {
+        let line = fields.join(",");
+        writeln!(self.w, "{line}")?;
+        self.bytes += line.len() as u64 + 1;
+        Ok(())
+    }
+    pub fn flush(&mut self) -> Result<()> {
+        self.w.flush()?;
+        Ok(())
+    }
+    /// Bytes written so far (header included).
+    pub fn bytes(&self) -> u64 {
+        self.bytes
     }
 }

@@ -11,7 +11,7 @@ use crate::env::{Env, PhysicsScale, Task};
 use crate::rng::{Rng, streams};
 
 /// Which of a run's policies to evaluate.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Which {
     /// `policy.safetensors`: as of the latest checkpoint.
     Last,

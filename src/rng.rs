@@ -19,6 +19,8 @@ pub mod streams {
     pub const EVAL: u64 = 0xE7A1;
     /// The change detector's splits and classifier initialisations.
     pub const DETECTOR: u64 = 0xDE7E;
+    /// The block bootstrap of the detector's threshold calibration (`deer detect --null-steps`).
+    pub const DETECTOR_NULL: u64 = 0xDE7F;
     /// Env copy `i`'s resets: `ENV + i`.
     pub const ENV: u64 = 0x1000;
 }

@@ -359,13 +359,11 @@ impl Harness {
         use deer::deer::detector::Arming;
         let (agent, _) = agent_and_buffer();
         let mut buffer = deer::replay::ReplayBuffer::new(500, 5, 2).unwrap();
-        let mut cfg = deer::replay::ReplayConfig {
-            capacity: 500,
-            sampler: match variant {
-                deer::deer::Variant::Full => deer::replay::SamplerKind::Deer,
-                _ => deer::replay::SamplerKind::DeerNoDw,
-            },
-            ..Default::default()
+        let mut cfg = deer::config::ReplaySection::default();
+        cfg.capacity = 500;
+        cfg.sampler = match variant {
+            deer::deer::Variant::Full => deer::replay::SamplerKind::Deer,
+            _ => deer::replay::SamplerKind::DeerNoDw,
         };
         cfg.deer.priority_refresh_every = 1_000_000_000;
         cfg.deer.snapshot = snapshot;

@@ -96,6 +96,58 @@ fn episodes(dir: &Path) -> String {
     std::fs::read_to_string(dir.join("episodes.csv")).unwrap()
 }
 
+/// `deer report`'s Table 2 wall time per env step of one run directory (ms).
+fn table2_wall_ms(root: &Path, run: &Path, name: &str) -> f64 {
+    let out = root.join(name);
+    finished(
+        deer()
+            .arg("report")
+            .arg(run)
+            .arg("--out")
+            .arg(&out)
+            .output()
+            .unwrap(),
+    );
+    let csv = std::fs::read_to_string(out.join("table2_time_per_step.csv")).unwrap();
+    let header: Vec<&str> = csv.lines().next().unwrap().split(',').collect();
+    let row: Vec<&str> = csv.lines().nth(1).unwrap().split(',').collect();
+    let col = header.iter().position(|h| *h == "wall").unwrap();
+    row[col].parse().unwrap()
+}
+
+/// Table 2 of a stopped and resumed run divides the wall time of both segments by the env steps of
+/// both (a resumed run once divided the total by the last segment's steps only), and stays of the
+/// same size as the uninterrupted run's.
+fn table2_counts_every_segment(
+    root: &Path,
+    first: &serde_json::Value,
+    whole: &serde_json::Value,
+    straight: &Path,
+    resumed: &Path,
+) {
+    let (w1, w) = (
+        first["wall_s"].as_f64().unwrap(),
+        whole["wall_s"].as_f64().unwrap(),
+    );
+    let steps1 = first["env_steps"].as_u64().unwrap();
+    assert!(
+        w > w1,
+        "the resumed summary's wall_s {w} does not include the first segment's {w1}"
+    );
+    assert_eq!(whole["segment_env_steps"].as_u64().unwrap(), 3000 - steps1);
+    let got = table2_wall_ms(root, resumed, "report-resumed");
+    let want = w / 3000.0 * 1e3;
+    assert!(
+        (got - want).abs() <= 1e-9 * want,
+        "Table 2 wall {got} ms/step, want {want}"
+    );
+    let reference = table2_wall_ms(root, straight, "report-straight");
+    assert!(
+        got / reference > 0.25 && got / reference < 4.0,
+        "resumed {got} vs uninterrupted {reference} ms/step"
+    );
+}
+
 fn interrupted_equals_uninterrupted(task: &str, algo: &str, sampler: &str, signal: libc::c_int) {
     let root = tmp(&format!("{task}-{algo}-{sampler}-{signal}"));
     let cfg = config(&root, task, algo, sampler, 3000);
@@ -130,6 +182,10 @@ fn interrupted_equals_uninterrupted(task: &str, algo: &str, sampler: &str, signa
     let resumed = finished(deer().args(["train", "--resume"]).arg(&dir).output().unwrap());
     let summary: serde_json::Value = serde_json::from_slice(&resumed.stdout).unwrap();
     assert_eq!(summary["env_steps"], 3000);
+    if signal == libc::SIGINT {
+        let first: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        table2_counts_every_segment(&root, &first, &summary, &only_run_dir(&straight), &dir);
+    }
     assert_eq!(
         episodes(&dir),
         reference,

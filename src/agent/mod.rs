@@ -398,16 +398,12 @@ impl Agent {
 
     /// The networks a priority sweep needs, as plain data: online and target critics, the policy
     /// that picks a' (SAC: the actor's mean; TD3: the target actor), and the snapshot if any.
-    pub fn sweep_nets(
-        &self,
-        snapshot: Option<&nets::TwinCritic>,
-        gamma: f64,
-    ) -> crate::deer::refresh::SweepNets {
+    pub fn sweep_nets(&self, snapshot: Option<&nets::TwinCritic>, gamma: f64) -> weights::SweepNets {
         let (critic, target, actor, noise) = match self {
             Agent::Sac(a) => a.sweep_parts(),
             Agent::Td3(a) => a.sweep_parts(),
         };
-        crate::deer::refresh::SweepNets {
+        weights::SweepNets {
             critic,
             target,
             snapshot: snapshot.map(|s| s.weights()),

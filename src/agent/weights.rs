@@ -68,3 +68,16 @@ impl ActorWeights {
         self.trunk.layers.iter().chain(heads).collect()
     }
 }
+
+/// The networks a whole-buffer priority refresh reads (`deer::refresh` on the CPU, `gpu` in WGSL), as
+/// plain data.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SweepNets {
+    pub critic: TwinWeights,
+    pub target: TwinWeights,
+    pub snapshot: Option<TwinWeights>,
+    pub actor: ActorWeights,
+    pub gamma: f32,
+    /// The target noise of the gradient step the refresh stands for.
+    pub noise: crate::rng::TargetNoise,
+}

@@ -13,6 +13,7 @@
 //! never changes once computed (the snapshot is frozen). A trained batch's DoE is therefore exact at
 //! no extra network cost: |min(Q1, Q2)(s, a) of the critic step - the stored snapshot value|.
 
+pub mod calibration;
 pub mod classifier;
 pub mod detector;
 pub mod priority;
@@ -27,7 +28,6 @@ use serde::{Deserialize, Serialize};
 use crate::agent::nets::TwinCritic;
 use crate::agent::{Agent, UpdateStats};
 use crate::checkpoint::{Reader, Writer};
-use crate::gpu::GpuSweep;
 use crate::replay::{Batch, ReplayBuffer, Sampler, TrainBatch};
 use detector::{Detector, DetectorConfig, ScorePoint};
 pub use priority::Variant;
@@ -171,8 +171,8 @@ pub struct Deer {
     cache: SlotCache,
     snapshot: Option<TwinCritic>,
     ring: CriticRing,
-    /// Refreshes on a GPU (`train.priority_backend`); None: the CPU path.
-    gpu: Option<GpuSweep>,
+    /// Refreshes elsewhere than the CPU path (the WGSL one of `gpu`, `train.priority_backend`).
+    gpu: Option<Box<dyn refresh::RefreshBackend>>,
     pub times: DeerTimes,
 }
 
@@ -182,7 +182,7 @@ impl Deer {
         variant: Variant,
         seed: u64,
         capacity: usize,
-        gpu: Option<GpuSweep>,
+        gpu: Option<Box<dyn refresh::RefreshBackend>>,
     ) -> Result<Deer> {
         cfg.validate()?;
         let mut cfg = cfg.clone();
@@ -236,7 +236,7 @@ impl Deer {
     /// Where refreshes run ("cpu" or the GPU adapter).
     pub fn backend(&self) -> String {
         match &self.gpu {
-            Some(g) => format!("gpu ({})", g.adapter()),
+            Some(g) => g.name(),
             None => "cpu".into(),
         }
     }
@@ -467,8 +467,7 @@ impl Deer {
         let t = buffer.transitions();
         Ok(match &mut self.gpu {
             Some(g) => {
-                g.sync(&t, buffer.inserted())?;
-                let (out, leaves) = g.run(&nets, &rule, buffer.len())?;
+                let (out, leaves) = g.refresh(&t, buffer.inserted(), &nets, &rule, buffer.len())?;
                 (out, leaves.into_iter().map(f64::from).collect())
             }
             None => {
@@ -501,7 +500,7 @@ impl Deer {
         let alpha = sampler.alpha();
         let rule = self.priority_params(alpha);
         let num = |x: f32| if x.is_nan() { String::new() } else { x.to_string() };
-        let mut w = crate::train::log::Csv::create(&dir.join(format!("step_{step}.csv")), PRIORITIES_HEADER)?;
+        let mut w = crate::csvio::Csv::create(&dir.join(format!("step_{step}.csv")), PRIORITIES_HEADER)?;
         for s in 0..buffer.len() {
             let pre = self.clock.boundary.is_some_and(|b| buffer.step[s] <= b);
             let leaf = tree.get(s);

@@ -3,22 +3,9 @@
 //! Twin critics: Q is min(Q1, Q2), the clipped double-Q value both SAC and TD3 act on, for the live
 //! critic and the snapshot alike; |TD| is max(|y - Q1|, |y - Q2|) as for PER/LAP.
 
-use serde::{Deserialize, Serialize};
-
 use super::classifier::sigmoid;
 
-/// Which post-change rule a DEER sampler uses (section 3.5).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-pub enum Variant {
-    /// Eq. 16 with the live score S as the weight.
-    Full,
-    /// "w/o DW": Eq. 16 with fixed weights 0.5 / 0.5.
-    NoDw,
-    /// "TD-only": 2 sig(|TD|) - 1.
-    TdOnly,
-    /// "DoE-only": 2 sig(DoE) - 1.
-    DoeOnly,
-}
+pub use crate::replay::DeerVariant as Variant;
 
 /// Eq. 10: DoE(s, a) = |Q_i(s, a) - Q_{i-1}(s, a)|, live critic against the snapshot.
 pub fn doe(q_live: f64, q_snapshot: f64) -> f64 {

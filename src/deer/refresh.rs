@@ -14,20 +14,25 @@ use burn::prelude::*;
 use burn::tensor::activation::{relu, tanh};
 
 use crate::agent::nets::{LOG_STD_MAX, LOG_STD_MIN};
-pub use crate::agent::weights::{ActorWeights, Dense, MlpWeights, TargetPolicy, TwinWeights};
+pub use crate::agent::weights::{ActorWeights, Dense, MlpWeights, SweepNets, TargetPolicy, TwinWeights};
 use crate::agent::{matrix, to_vec};
 pub use crate::replay::Transitions;
-use crate::rng::TargetNoise;
 
-#[derive(Clone, Debug, PartialEq)]
-pub struct SweepNets {
-    pub critic: TwinWeights,
-    pub target: TwinWeights,
-    pub snapshot: Option<TwinWeights>,
-    pub actor: ActorWeights,
-    pub gamma: f32,
-    /// The target noise of the gradient step the refresh stands for.
-    pub noise: TargetNoise,
+/// A whole-buffer refresh that runs elsewhere than `sweep_cpu` (the WGSL one in `gpu`): it keeps its
+/// own mirror of the transitions, brought up to date before each refresh, and gives the same
+/// numbers as the CPU path (tests/gpu.rs).
+pub trait RefreshBackend: Send {
+    /// Where it runs, for logs ("gpu (adapter name)").
+    fn name(&self) -> String;
+    /// Rows [0, n) of the buffer after `inserted` insertions: |TD|, DoE and the leaves p^alpha.
+    fn refresh(
+        &mut self,
+        t: &Transitions,
+        inserted: u64,
+        nets: &SweepNets,
+        rule: &PriorityParams,
+        n: usize,
+    ) -> anyhow::Result<(SweepOutput, Vec<f32>)>;
 }
 
 /// Floating-point operations per transition of one sweep (2 per multiply-add): the actor at s', the

@@ -7,7 +7,7 @@ use serde::{Deserialize, Serialize};
 use crate::agent::device::{AdapterSummary, summarize};
 
 /// `train.priority_backend`: where DEER's whole-buffer sweeps run.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum PriorityBackend {
     /// The WGSL sweep on a real GPU adapter, else the CPU sweep (a software adapter such as

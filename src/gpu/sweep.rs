@@ -12,7 +12,7 @@ use anyhow::{Context, Result, bail};
 
 use super::GpuContext;
 use crate::agent::weights::{Dense, MlpWeights, TargetPolicy};
-use crate::deer::refresh::{PriorityParams, SweepNets, SweepOutput, Transitions};
+use crate::deer::refresh::{PriorityParams, RefreshBackend, SweepNets, SweepOutput, Transitions};
 
 const SHADER: &str = include_str!("../../shaders/priority_sweep.wgsl");
 const THREADS: usize = 256;
@@ -586,5 +586,22 @@ fn entry(binding: u32, buffer: &wgpu::Buffer) -> wgpu::BindGroupEntry<'_> {
     wgpu::BindGroupEntry {
         binding,
         resource: buffer.as_entire_binding(),
+    }
+}
+
+impl RefreshBackend for GpuSweep {
+    fn name(&self) -> String {
+        format!("gpu ({})", self.adapter())
+    }
+    fn refresh(
+        &mut self,
+        t: &Transitions,
+        inserted: u64,
+        nets: &SweepNets,
+        rule: &PriorityParams,
+        n: usize,
+    ) -> Result<(SweepOutput, Vec<f32>)> {
+        self.sync(t, inserted)?;
+        self.run(nets, rule, n)
     }
 }

@@ -5,7 +5,7 @@ pub mod storage;
 pub mod sum_tree;
 
 pub use sampler::{
-    CriticLoss, La3pConfig, PerConfig, ReplayConfig, Sample, Sampler, SamplerKind, TrainBatch,
+    CriticLoss, DeerVariant, La3pConfig, PerConfig, ReplayConfig, Sample, Sampler, SamplerKind, TrainBatch,
 };
 pub use storage::{Batch, ReplayBuffer, Transitions};
 pub use sum_tree::SumTree;

@@ -56,16 +56,28 @@ impl SamplerKind {
     }
 
     /// The DEER rule of a DEER sampler (None for the others).
-    pub fn deer_variant(self) -> Option<crate::deer::Variant> {
-        use crate::deer::Variant;
+    pub fn deer_variant(self) -> Option<DeerVariant> {
         match self {
-            SamplerKind::Deer => Some(Variant::Full),
-            SamplerKind::DeerNoDw => Some(Variant::NoDw),
-            SamplerKind::DeerTdOnly => Some(Variant::TdOnly),
-            SamplerKind::DeerDoeOnly => Some(Variant::DoeOnly),
+            SamplerKind::Deer => Some(DeerVariant::Full),
+            SamplerKind::DeerNoDw => Some(DeerVariant::NoDw),
+            SamplerKind::DeerTdOnly => Some(DeerVariant::TdOnly),
+            SamplerKind::DeerDoeOnly => Some(DeerVariant::DoeOnly),
             _ => None,
         }
     }
+}
+
+/// Which post-change rule a DEER sampler uses (paper section 3.5); `deer::priority` applies it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum DeerVariant {
+    /// Eq. 16 with the live score S as the weight.
+    Full,
+    /// "w/o DW": Eq. 16 with fixed weights 0.5 / 0.5.
+    NoDw,
+    /// "TD-only": 2 sig(|TD|) - 1.
+    TdOnly,
+    /// "DoE-only": 2 sig(DoE) - 1.
+    DoeOnly,
 }
 
 /// PER (Schaul et al. 2016) constants.
@@ -145,8 +157,6 @@ pub struct ReplayConfig {
     pub per: PerConfig,
     #[serde(default)]
     pub la3p: La3pConfig,
-    #[serde(default)]
-    pub deer: crate::deer::DeerConfig,
 }
 
 fn default_capacity() -> usize {
@@ -160,7 +170,6 @@ impl Default for ReplayConfig {
             sampler: SamplerKind::Uniform,
             per: PerConfig::default(),
             la3p: La3pConfig::default(),
-            deer: crate::deer::DeerConfig::default(),
         }
     }
 }
@@ -204,7 +213,6 @@ impl ReplayConfig {
         if !(l.inverse_eps > 0.0 && l.inverse_eps.is_finite()) {
             bail!("replay.la3p.inverse_eps = {} must be > 0", l.inverse_eps);
         }
-        self.deer.validate()?;
         Ok(())
     }
 }

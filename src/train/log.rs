@@ -1,65 +1,9 @@
-//! Run logs: episodes.csv, metrics.csv, eval.csv, and the progress display (a bar on a terminal,
-//! plain lines otherwise).
+//! The progress display of a run (a bar on a terminal, plain lines otherwise); the logs themselves
+//! are `csvio::Csv` files.
 
-use std::fs::File;
-use std::io::{BufWriter, IsTerminal, Write};
-use std::path::Path;
+use std::io::IsTerminal;
 
-use anyhow::{Context, Result};
-
-/// An append-only CSV log that knows its length in bytes (a checkpoint records it, and a resume
-/// cuts the file back to it, so rows written after the checkpoint are not repeated).
-pub struct Csv {
-    w: BufWriter<File>,
-    bytes: u64,
-}
-
-impl Csv {
-    pub fn create(path: &Path, header: &str) -> Result<Csv> {
-        let mut w =
-            BufWriter::new(File::create(path).with_context(|| format!("creating {}", path.display()))?);
-        writeln!(w, "{header}")?;
-        Ok(Csv {
-            w,
-            bytes: header.len() as u64 + 1,
-        })
-    }
-
-    /// Reopen a log for appending after cutting it back to `bytes`.
-    pub fn resume(path: &Path, bytes: u64) -> Result<Csv> {
-        let f = std::fs::OpenOptions::new()
-            .write(true)
-            .open(path)
-            .with_context(|| format!("opening {} to resume", path.display()))?;
-        let have = f.metadata()?.len();
-        if have < bytes {
-            anyhow::bail!(
-                "{} has {have} bytes but the checkpoint recorded {bytes}: the log was cut short",
-                path.display()
-            );
-        }
-        f.set_len(bytes)?;
-        let mut w = BufWriter::new(f);
-        use std::io::Seek;
-        w.seek(std::io::SeekFrom::End(0))?;
-        Ok(Csv { w, bytes })
-    }
-
-    pub fn row(&mut self, fields: &[String]) -> Result<()> {
-        let line = fields.join(",");
-        writeln!(self.w, "{line}")?;
-        self.bytes += line.len() as u64 + 1;
-        Ok(())
-    }
-    pub fn flush(&mut self) -> Result<()> {
-        self.w.flush()?;
-        Ok(())
-    }
-    /// Bytes written so far (header included).
-    pub fn bytes(&self) -> u64 {
-        self.bytes
-    }
-}
+pub use crate::csvio::Csv;
 
 /// Steps, SPS, ETA and the latest mean return: an indicatif bar on a terminal, else a log line
 /// every tenth of the run.

@@ -295,7 +295,8 @@ impl Trainer {
                         let nets = agent.sweep_nets(None, cfg.agent.gamma);
                         let (od, ad) = (spec.obs_dim, spec.act_dim);
                         let opts = GpuSweepOptions::default();
-                        Some(GpuSweep::new(ctx, &nets, od, ad, cfg.replay.capacity, opts)?)
+                        let g = GpuSweep::new(ctx, &nets, od, ad, cfg.replay.capacity, opts)?;
+                        Some(Box::new(g) as Box<dyn crate::deer::refresh::RefreshBackend>)
                     }
                     None => None,
                 };

@@ -1,0 +1,179 @@
+//! `deer collect`, `deer train`, `deer eval` and `deer demo`: the commands that step the physics.
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use anyhow::{Context, Result};
+
+use deer::config::Config;
+use deer::env::PhysicsScale;
+
+use super::exit_code;
+use super::flags::{BackendArg, DeviceArg, WhichArg};
+
+/// What `collect` and `train` share: config overrides, the seed and the output folder.
+#[derive(clap::Args)]
+pub struct RunOpts {
+    /// Override a config key, e.g. --set env.num_envs=8 or --set agent.algo="td3" (repeatable; every
+    /// key with its meaning: `deer config show`)
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    set: Vec<String>,
+    /// Experiment seed (overrides the config's)
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Parent folder of the run directory
+    #[arg(long, default_value = "runs")]
+    out: PathBuf,
+}
+
+impl RunOpts {
+    fn load(&self, config: &Path) -> Result<Config> {
+        let mut cfg = Config::load(config, &self.set)?;
+        if let Some(s) = self.seed {
+            cfg.seed = s;
+        }
+        Ok(cfg)
+    }
+}
+
+#[derive(clap::Args)]
+pub struct CollectArgs {
+    /// Experiment config (TOML), e.g. configs/quick/hopper-random.toml
+    #[arg(long)]
+    config: PathBuf,
+    #[command(flatten)]
+    opts: RunOpts,
+}
+
+/// `deer collect`
+pub fn collect(a: CollectArgs) -> Result<ExitCode> {
+    let summary = deer::collect::collect(&a.opts.load(&a.config)?, &a.opts.out)?;
+    println!("{}", serde_json::to_string_pretty(&summary)?);
+    Ok(ExitCode::SUCCESS)
+}
+
+#[derive(clap::Args)]
+pub struct TrainArgs {
+    /// Experiment config (TOML), e.g. configs/quick/default.toml
+    #[arg(long, required_unless_present_any = ["resume", "branch"], conflicts_with_all = ["resume", "branch"])]
+    config: Option<PathBuf>,
+    /// Continue this run directory from its checkpoint (--set may then change total_steps and train.*)
+    #[arg(long, value_name = "RUN_DIR", conflicts_with_all = ["seed", "branch"])]
+    resume: Option<PathBuf>,
+    /// Start a new run (under --out) from this run's checkpoint: same history, networks, buffer
+    /// and random streams; --set may change the sampler (replay.*), total_steps, train.* and the
+    /// physics changes after the checkpoint's step
+    #[arg(long, value_name = "TRUNK_DIR", conflicts_with = "seed")]
+    branch: Option<PathBuf>,
+    #[command(flatten)]
+    opts: RunOpts,
+    /// auto (wgpu only on a real GPU adapter), cpu (burn's flex) or wgpu; overrides train.device
+    #[arg(long, value_enum)]
+    device: Option<DeviceArg>,
+    /// Where DEER's priority refreshes run: auto (WGSL on a real GPU adapter, else CPU), gpu
+    /// (WGSL on the best adapter, lavapipe included) or cpu; overrides train.priority_backend
+    #[arg(long, value_enum)]
+    priority_backend: Option<BackendArg>,
+}
+
+/// `deer train`: a new run from a config, a resumed one or a branch.
+pub fn train(a: TrainArgs) -> Result<ExitCode> {
+    use deer::train::run;
+    deer::signals::install();
+    let device = a.device.map(Into::into);
+    let backend = a.priority_backend.map(Into::into);
+    let outcome = if let Some(dir) = &a.resume {
+        run::resume(dir, &a.opts.set, device, backend)?
+    } else if let Some(trunk) = &a.branch {
+        run::branch(trunk, &a.opts.set, &a.opts.out)?
+    } else {
+        let config = a
+            .config
+            .as_ref()
+            .expect("clap requires --config, --resume or --branch");
+        let mut cfg = a.opts.load(config)?;
+        if let Some(p) = backend {
+            cfg.train.priority_backend = p;
+        }
+        if let Some(d) = device {
+            cfg.train.device = d;
+        }
+        run::train(&cfg, &a.opts.out)?
+    };
+    println!("{}", serde_json::to_string_pretty(&outcome.summary)?);
+    Ok(exit_code(outcome.interrupted))
+}
+
+#[derive(clap::Args)]
+pub struct EvalArgs {
+    /// A run directory of `deer train`
+    run_dir: PathBuf,
+    /// Episodes to run
+    #[arg(long, default_value_t = 10)]
+    episodes: usize,
+    /// Physics scales relative to the defaults, e.g. friction=0.5,damping=2
+    #[arg(long, conflicts_with = "phase")]
+    physics: Option<String>,
+    /// Phase K of the run's physics schedule (0: the default physics)
+    #[arg(long)]
+    phase: Option<usize>,
+    /// Which policy: last (the latest checkpoint's) or best (by the run's evaluations)
+    #[arg(long, value_enum, default_value = "last")]
+    checkpoint: WhichArg,
+    /// Seed of the evaluation resets
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Also write episode,return,length rows here
+    #[arg(long)]
+    out: Option<PathBuf>,
+}
+
+/// `deer eval`
+pub fn eval(a: EvalArgs) -> Result<ExitCode> {
+    use deer::eval::Physics;
+    let physics = match (a.physics, a.phase) {
+        (Some(p), _) => Physics::Scale(PhysicsScale::parse(&p)?),
+        (None, Some(k)) => Physics::Phase(k),
+        (None, None) => Physics::Scale(PhysicsScale::DEFAULT),
+    };
+    let r = deer::eval::eval(&a.run_dir, a.checkpoint.into(), physics, a.episodes, a.seed)?;
+    if let Some(p) = &a.out {
+        deer::eval::write_csv(p, &r)?;
+    }
+    println!("{}", serde_json::to_string_pretty(&r)?);
+    Ok(ExitCode::SUCCESS)
+}
+
+#[derive(clap::Args)]
+pub struct DemoArgs {
+    /// The trunk's config (no changes, train.log_rewards = true)
+    #[arg(long, default_value = "configs/demo.toml")]
+    config: PathBuf,
+    /// The physics change at the trunk's end, friction=X,damping=Y (scales)
+    #[arg(long, default_value = "damping=15")]
+    change: String,
+    /// Env steps each branch runs after the change
+    #[arg(long, default_value_t = 6000)]
+    steps_after: u64,
+    /// Override a key of the trunk's config, e.g. --set seed=3 (deer config show lists the keys)
+    #[arg(long, value_name = "KEY=VALUE")]
+    set: Vec<String>,
+    /// Folder for the three run directories and demo.json
+    #[arg(long, default_value = "runs/demo")]
+    out: PathBuf,
+}
+
+/// `deer demo`: the main job.
+pub fn demo(a: DemoArgs) -> Result<ExitCode> {
+    use deer::experiments::demo;
+    deer::signals::install();
+    let plan = demo::DemoPlan {
+        trunk: demo::load_trunk(&a.config, &a.set)?,
+        change: PhysicsScale::parse(&a.change).context("--change")?,
+        steps_after: a.steps_after,
+        out: a.out,
+    };
+    let result = demo::run(&plan)?;
+    print!("{}", demo::describe(&result));
+    Ok(ExitCode::SUCCESS)
+}
