@@ -161,7 +161,7 @@ fn finish(tmp: &Path, path: &Path) -> Result<()> {
 
 /// Write `bytes` to `path` atomically: a temporary file beside it, fsync, rename, fsync the folder;
 /// a crash leaves either the old file or the new one, and a failed write leaves no partial file.
-pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     let tmp = write_tmp(path, bytes)?;
     finish(&tmp, path)
 }
@@ -246,7 +246,7 @@ impl Reader {
     }
 
     /// Read an array into `out`, which must have the stored length.
-    pub fn array_into<T: Pod>(&self, name: &str, out: &mut [T]) -> Result<()> {
+    pub(crate) fn array_into<T: Pod>(&self, name: &str, out: &mut [T]) -> Result<()> {
         let b = self.bytes(name)?;
         if b.len() != out.len() * T::SIZE {
             bail!(
@@ -302,10 +302,10 @@ mod tests {
 pub mod bits {
     use serde::{Deserialize, Deserializer, Serializer};
 
-    pub fn serialize<S: Serializer>(x: &f64, s: S) -> Result<S::Ok, S::Error> {
+    pub(crate) fn serialize<S: Serializer>(x: &f64, s: S) -> Result<S::Ok, S::Error> {
         s.serialize_u64(x.to_bits())
     }
-    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+    pub(crate) fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
         Ok(f64::from_bits(u64::deserialize(d)?))
     }
 
@@ -313,13 +313,13 @@ pub mod bits {
     pub mod opt_pair {
         use serde::{Deserialize, Deserializer, Serializer};
 
-        pub fn serialize<S: Serializer>(x: &Option<(f64, f64)>, s: S) -> Result<S::Ok, S::Error> {
+        pub(crate) fn serialize<S: Serializer>(x: &Option<(f64, f64)>, s: S) -> Result<S::Ok, S::Error> {
             match x {
                 Some((a, b)) => s.collect_seq([a.to_bits(), b.to_bits()]),
                 None => s.serialize_none(),
             }
         }
-        pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Option<(f64, f64)>, D::Error> {
+        pub(crate) fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Option<(f64, f64)>, D::Error> {
             Ok(Option::<[u64; 2]>::deserialize(d)?.map(|[a, b]| (f64::from_bits(a), f64::from_bits(b))))
         }
     }
@@ -330,10 +330,10 @@ pub mod bits {
 
         use serde::{Deserialize, Deserializer, Serializer};
 
-        pub fn serialize<S: Serializer>(x: &VecDeque<f64>, s: S) -> Result<S::Ok, S::Error> {
+        pub(crate) fn serialize<S: Serializer>(x: &VecDeque<f64>, s: S) -> Result<S::Ok, S::Error> {
             s.collect_seq(x.iter().map(|v| v.to_bits()))
         }
-        pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<VecDeque<f64>, D::Error> {
+        pub(crate) fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<VecDeque<f64>, D::Error> {
             Ok(Vec::<u64>::deserialize(d)?
                 .into_iter()
                 .map(f64::from_bits)

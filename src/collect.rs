@@ -14,7 +14,7 @@ use crate::rng::Rng;
 
 /// Create `out/<task>__<label>__s<seed>__<unix time>/` (label: `random`, or `<algo>__<sampler>`) and
 /// write the resolved config into it.
-pub fn make_run_dir(out: &Path, cfg: &Config, label: &str) -> Result<PathBuf> {
+pub(crate) fn make_run_dir(out: &Path, cfg: &Config, label: &str) -> Result<PathBuf> {
     let time = std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)?
         .as_secs();

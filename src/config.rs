@@ -203,7 +203,7 @@ impl Config {
 
     /// Whether two configs describe the same experiment: the same seed, env, agent and replay
     /// (`total_steps` and `train.*` may differ: a resumed run may extend or move).
-    pub fn same_experiment(&self, other: &Config) -> bool {
+    pub(crate) fn same_experiment(&self, other: &Config) -> bool {
         self.seed == other.seed
             && self.env == other.env
             && self.agent == other.agent

@@ -3,7 +3,7 @@
 //! (checked at run time), else a bytewise table; both give the same value.
 
 /// CRC-32C of `data`.
-pub fn crc32c(data: &[u8]) -> u32 {
+pub(crate) fn crc32c(data: &[u8]) -> u32 {
     #[cfg(target_arch = "x86_64")]
     if std::is_x86_feature_detected!("sse4.2") {
         // SAFETY: the CPU supports SSE4.2 (checked above).
@@ -13,7 +13,7 @@ pub fn crc32c(data: &[u8]) -> u32 {
 }
 
 /// The bytewise-table CRC-32C (any CPU; the reference for the hardware path).
-pub fn crc32c_table(data: &[u8]) -> u32 {
+pub(crate) fn crc32c_table(data: &[u8]) -> u32 {
     static TABLE: std::sync::OnceLock<[u32; 256]> = std::sync::OnceLock::new();
     let t = TABLE.get_or_init(|| {
         let mut t = [0u32; 256];

@@ -8,7 +8,7 @@ use std::path::Path;
 use anyhow::{Context, Result, bail};
 
 /// A text file's contents; the error says whether it is missing, unreadable or not UTF-8 text.
-pub fn read_text(path: &Path, what: &str) -> Result<String> {
+pub(crate) fn read_text(path: &Path, what: &str) -> Result<String> {
     let bytes = std::fs::read(path).with_context(|| format!("{what} {}: cannot read it", path.display()))?;
     String::from_utf8(bytes).map_err(|e| {
         anyhow::anyhow!(
@@ -27,7 +27,7 @@ pub fn read_matrix(path: &Path, width: Option<usize>, what: &str) -> Result<Vec<
     parse_matrix(&text, width, &format!("{what} file {}", path.display()))
 }
 
-pub fn parse_matrix(text: &str, width: Option<usize>, what: &str) -> Result<Vec<Vec<f64>>> {
+pub(crate) fn parse_matrix(text: &str, width: Option<usize>, what: &str) -> Result<Vec<Vec<f64>>> {
     let mut rows = Vec::new();
     for (i, line) in text.lines().enumerate() {
         let line = line.trim();
@@ -117,7 +117,7 @@ pub fn read_rewards(path: &Path) -> Result<Vec<f64>> {
 
 /// Read a CSV with this exact header; every line must have the header's width. A file that does not
 /// end in a newline was cut off mid-write: an error naming the last line.
-pub fn read_table(path: &Path, header: &str) -> Result<Vec<Vec<String>>> {
+pub(crate) fn read_table(path: &Path, header: &str) -> Result<Vec<Vec<String>>> {
     let text = std::fs::read_to_string(path)
         .with_context(|| format!("{}: missing or unreadable", path.display()))?;
     let mut lines = text.lines();
@@ -153,39 +153,6 @@ pub fn read_table(path: &Path, header: &str) -> Result<Vec<Vec<String>>> {
 pub fn field<T: std::str::FromStr>(path: &Path, line: usize, field: &str, v: &str) -> Result<T> {
     v.parse()
         .map_err(|_| anyhow::anyhow!("{}: line {line}: {field} {v:?} is not a number", path.display()))
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn errors_name_the_line() {
-        let e = parse_matrix("a,b\n1,2\n3,x\n", Some(2), "actions")
-            .unwrap_err()
-            .to_string();
-        assert!(e.contains("line 3") && e.contains("'x'"), "{e}");
-        let e = parse_matrix("1,2\n1,2,3\n", Some(2), "actions")
-            .unwrap_err()
-            .to_string();
-        assert!(e.contains("line 2") && e.contains("expected 2"), "{e}");
-        let e = parse_matrix("1,NaN\n", Some(2), "actions")
-            .unwrap_err()
-            .to_string();
-        assert!(e.contains("line 1") && e.contains("not a finite"), "{e}");
-        let e = parse_matrix("1,inf\n", Some(2), "actions")
-            .unwrap_err()
-            .to_string();
-        assert!(e.contains("not a finite"), "{e}");
-        let e = parse_matrix("f(1),f(2)\n1,2\n", Some(2), "actions")
-            .unwrap_err()
-            .to_string();
-        assert!(e.contains("line 1"), "{e}");
-        assert_eq!(
-            parse_matrix("x,y\n1,2\n\n3,4\n", Some(2), "a").unwrap(),
-            vec![vec![1.0, 2.0], vec![3.0, 4.0]]
-        );
-    }
 }
 
 /// An append-only CSV log that knows its length in bytes (a checkpoint records it, and a resume
@@ -239,5 +206,38 @@ impl Csv {
     /// Bytes written so far (header included).
     pub fn bytes(&self) -> u64 {
         self.bytes
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn errors_name_the_line() {
+        let e = parse_matrix("a,b\n1,2\n3,x\n", Some(2), "actions")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("line 3") && e.contains("'x'"), "{e}");
+        let e = parse_matrix("1,2\n1,2,3\n", Some(2), "actions")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("line 2") && e.contains("expected 2"), "{e}");
+        let e = parse_matrix("1,NaN\n", Some(2), "actions")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("line 1") && e.contains("not a finite"), "{e}");
+        let e = parse_matrix("1,inf\n", Some(2), "actions")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("not a finite"), "{e}");
+        let e = parse_matrix("f(1),f(2)\n1,2\n", Some(2), "actions")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("line 1"), "{e}");
+        assert_eq!(
+            parse_matrix("x,y\n1,2\n\n3,4\n", Some(2), "a").unwrap(),
+            vec![vec![1.0, 2.0], vec![3.0, 4.0]]
+        );
     }
 }

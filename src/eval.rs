@@ -51,7 +51,7 @@ pub struct EvalResult {
 }
 
 /// The policy file of a run.
-pub fn policy_path(run: &Path, which: Which) -> PathBuf {
+pub(crate) fn policy_path(run: &Path, which: Which) -> PathBuf {
     run.join(match which {
         Which::Last => crate::train::run::POLICY,
         Which::Best => crate::train::run::BEST_POLICY,

@@ -18,7 +18,7 @@ pub struct DirLock {
 
 impl DirLock {
     /// Take the lock on `dir` (created if needed), or fail naming the process that holds it.
-    pub fn acquire(dir: &Path, what: &str) -> Result<DirLock> {
+    pub(crate) fn acquire(dir: &Path, what: &str) -> Result<DirLock> {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
         let path = dir.join(".lock");
         let mut f = std::fs::OpenOptions::new()

@@ -29,6 +29,6 @@ pub fn install() {
 }
 
 /// Whether a stop was asked for since the handlers were installed.
-pub fn stop_requested() -> bool {
+pub(crate) fn stop_requested() -> bool {
     flag().load(Ordering::SeqCst)
 }

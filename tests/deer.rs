@@ -359,11 +359,17 @@ impl Harness {
         use deer::deer::detector::Arming;
         let (agent, _) = agent_and_buffer();
         let mut buffer = deer::replay::ReplayBuffer::new(500, 5, 2).unwrap();
-        let mut cfg = deer::config::ReplaySection::default();
-        cfg.capacity = 500;
-        cfg.sampler = match variant {
-            deer::deer::Variant::Full => deer::replay::SamplerKind::Deer,
-            _ => deer::replay::SamplerKind::DeerNoDw,
+        let sampling = deer::replay::ReplayConfig {
+            capacity: 500,
+            sampler: match variant {
+                deer::deer::Variant::Full => deer::replay::SamplerKind::Deer,
+                _ => deer::replay::SamplerKind::DeerNoDw,
+            },
+            ..Default::default()
+        };
+        let mut cfg = deer::config::ReplaySection {
+            sampling,
+            ..Default::default()
         };
         cfg.deer.priority_refresh_every = 1_000_000_000;
         cfg.deer.snapshot = snapshot;

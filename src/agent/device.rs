@@ -32,7 +32,7 @@ impl std::fmt::Display for AdapterSummary {
 
 /// The summary of one adapter: software implementations (a CPU device type or a known software
 /// rasteriser's name) are flagged.
-pub fn summarize(info: &wgpu::AdapterInfo) -> AdapterSummary {
+pub(crate) fn summarize(info: &wgpu::AdapterInfo) -> AdapterSummary {
     let lower = info.name.to_lowercase();
     let software = info.device_type == wgpu::DeviceType::Cpu
         || ["llvmpipe", "lavapipe", "swiftshader", "software"]

@@ -7,19 +7,19 @@ use burn::prelude::*;
 use crate::replay::CriticLoss;
 
 /// PER's importance-weighted squared error, Eq. 19: mean_k w_k x_k^2.
-pub fn weighted_mse(x: Tensor<2>, w: Tensor<2>) -> Tensor<1> {
+pub(crate) fn weighted_mse(x: Tensor<2>, w: Tensor<2>) -> Tensor<1> {
     (x.powf_scalar(2.0) * w).mean()
 }
 
 /// LAP's Huber loss (min_priority 1): 0.5 x^2 where |x| < 1, else |x|; averaged.
-pub fn lap_huber(x: Tensor<2>) -> Tensor<1> {
+pub(crate) fn lap_huber(x: Tensor<2>) -> Tensor<1> {
     let a = x.abs();
     let quad = a.clone().powf_scalar(2.0).mul_scalar(0.5);
     a.clone().mask_where(a.lower_elem(1.0), quad).mean()
 }
 
 /// LA3P's PAL loss (min_priority 1): 0.5 x^2 where |x| < 1, else |x|^(1+alpha)/(1+alpha); averaged.
-pub fn pal(x: Tensor<2>, alpha: f64) -> Tensor<1> {
+pub(crate) fn pal(x: Tensor<2>, alpha: f64) -> Tensor<1> {
     let a = x.abs();
     let quad = a.clone().powf_scalar(2.0).mul_scalar(0.5);
     let lin = a.clone().powf_scalar(1.0 + alpha).div_scalar(1.0 + alpha);
@@ -28,7 +28,7 @@ pub fn pal(x: Tensor<2>, alpha: f64) -> Tensor<1> {
 
 /// LA3P's PAL normaliser mean(max(|x1|, |x2|).clamp(min = 1)^alpha), detached (it couples the two
 /// critics' losses through a constant only).
-pub fn pal_normaliser(x1: Tensor<2>, x2: Tensor<2>, alpha: f64) -> Tensor<1> {
+pub(crate) fn pal_normaliser(x1: Tensor<2>, x2: Tensor<2>, alpha: f64) -> Tensor<1> {
     x1.abs()
         .max_pair(x2.abs())
         .clamp_min(1.0)
@@ -39,7 +39,12 @@ pub fn pal_normaliser(x1: Tensor<2>, x2: Tensor<2>, alpha: f64) -> Tensor<1> {
 
 /// One critic's loss under the batch's rule (`norm`: PAL's normaliser, for `CriticLoss::Pal`); the
 /// critic step's total is the sum over both critics.
-pub fn one_critic_loss(rule: CriticLoss, x: Tensor<2>, w: Tensor<2>, norm: Option<Tensor<1>>) -> Tensor<1> {
+pub(crate) fn one_critic_loss(
+    rule: CriticLoss,
+    x: Tensor<2>,
+    w: Tensor<2>,
+    norm: Option<Tensor<1>>,
+) -> Tensor<1> {
     match rule {
         CriticLoss::Mse => weighted_mse(x, w),
         CriticLoss::Huber => lap_huber(x),

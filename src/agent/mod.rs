@@ -162,7 +162,7 @@ impl UpdateStats {
     }
 
     /// Take a critic step's figures.
-    pub fn set_critic(&mut self, c: &CriticStep) {
+    pub(crate) fn set_critic(&mut self, c: &CriticStep) {
         (self.qf1_loss, self.qf2_loss) = c.losses;
         (self.qf1_values, self.qf2_values) = c.mean_q;
     }
@@ -204,7 +204,7 @@ impl Tensors {
 
 /// `f` over the rows of `xs` (same row count each) in two halves on two threads, the results
 /// concatenated by rows: data parallelism for inference on the inner device (no autodiff graph).
-pub fn in_halves<const K: usize, const R: usize>(
+pub(crate) fn in_halves<const K: usize, const R: usize>(
     xs: [Tensor<2>; K],
     f: impl Fn([Tensor<2>; K]) -> [Tensor<2>; R] + Sync,
 ) -> [Tensor<2>; R] {
@@ -247,7 +247,7 @@ pub fn grads_in_halves<M: Module + Sync>(
 }
 
 /// Standard-normal noise `[rows, cols]` from our own stream (deterministic whatever the backend).
-pub fn normal_noise(rng: &mut Rng, rows: usize, cols: usize, device: &Device) -> Tensor<2> {
+pub(crate) fn normal_noise(rng: &mut Rng, rows: usize, cols: usize, device: &Device) -> Tensor<2> {
     let v: Vec<f32> = (0..rows * cols).map(|_| rng.normal() as f32).collect();
     matrix(&v, rows, device)
 }
@@ -257,7 +257,7 @@ pub fn normal_noise(rng: &mut Rng, rows: usize, cols: usize, device: &Device) ->
 /// runs on its own thread, then Adam steps both (per-parameter state, so one optimizer serves both).
 /// `t` and `y` are on the inner device: each thread lifts its own copy onto the autodiff device, so
 /// the two critics' graphs share no node (burn keeps graphs that share nodes under one lock).
-pub fn critic_step(
+pub(crate) fn critic_step(
     critic: nets::TwinCritic,
     opt: &mut burn::optim::ModuleOptimizer,
     lr: f64,

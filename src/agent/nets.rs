@@ -89,10 +89,10 @@ impl TwinCritic {
     }
 
     /// The two critics apart (each trains on its own thread) and back.
-    pub fn into_parts(self) -> (Mlp, Mlp) {
+    pub(crate) fn into_parts(self) -> (Mlp, Mlp) {
         (self.q1, self.q2)
     }
-    pub fn from_parts(q1: Mlp, q2: Mlp) -> TwinCritic {
+    pub(crate) fn from_parts(q1: Mlp, q2: Mlp) -> TwinCritic {
         TwinCritic { q1, q2 }
     }
 
@@ -123,7 +123,7 @@ impl ActionScale {
             bias: bounds.iter().map(|[l, h]| ((h + l) / 2.0) as f32).collect(),
         }
     }
-    pub fn low(&self) -> Vec<f32> {
+    pub(crate) fn low(&self) -> Vec<f32> {
         self.scale.iter().zip(&self.bias).map(|(s, b)| b - s).collect()
     }
     pub fn high(&self) -> Vec<f32> {
@@ -208,7 +208,7 @@ impl GaussianActor {
     }
 
     /// The deterministic action tanh(mean) (evaluation).
-    pub fn mean_action(&self, obs: Tensor<2>, scale: &Tensor<2>, bias: &Tensor<2>) -> Tensor<2> {
+    pub(crate) fn mean_action(&self, obs: Tensor<2>, scale: &Tensor<2>, bias: &Tensor<2>) -> Tensor<2> {
         let (mean, _) = self.forward(obs);
         tanh(mean) * scale.clone() + bias.clone()
     }

@@ -81,7 +81,7 @@ impl ModuleVisitor for SumGrads {
 }
 
 /// The sum of two gradient sets of `module` (gradients of two halves of one loss).
-pub fn sum_grads<M: Module>(
+pub(crate) fn sum_grads<M: Module>(
     a: burn::optim::GradientsParams,
     b: burn::optim::GradientsParams,
     module: &M,
@@ -128,7 +128,7 @@ impl ModuleMapper for Restore {
 }
 
 /// Store a module's parameters with their ids under `prefix` (the ids key the optimizer's state).
-pub fn save_module<M: Module>(m: &M, w: &mut Writer, prefix: &str) {
+pub(crate) fn save_module<M: Module>(m: &M, w: &mut Writer, prefix: &str) {
     let mut ids = Ids {
         ids: Vec::new(),
         lens: Vec::new(),
@@ -140,7 +140,7 @@ pub fn save_module<M: Module>(m: &M, w: &mut Writer, prefix: &str) {
 }
 
 /// Load what `save_module` stored into a module of the same architecture.
-pub fn load_module<M: Module>(m: M, r: &Reader, prefix: &str) -> Result<M> {
+pub(crate) fn load_module<M: Module>(m: M, r: &Reader, prefix: &str) -> Result<M> {
     let mut have = Ids {
         ids: Vec::new(),
         lens: Vec::new(),
@@ -165,7 +165,7 @@ pub fn load_module<M: Module>(m: M, r: &Reader, prefix: &str) -> Result<M> {
 }
 
 /// Store an optimizer's state (Adam moments and step counts, keyed by parameter id).
-pub fn save_optimizer(opt: &ModuleOptimizer, w: &mut Writer, name: &str) -> Result<()> {
+pub(crate) fn save_optimizer(opt: &ModuleOptimizer, w: &mut Writer, name: &str) -> Result<()> {
     let bytes = opt
         .to_record()
         .into_bytes()
@@ -174,7 +174,7 @@ pub fn save_optimizer(opt: &ModuleOptimizer, w: &mut Writer, name: &str) -> Resu
     Ok(())
 }
 
-pub fn load_optimizer(opt: ModuleOptimizer, r: &Reader, name: &str) -> Result<ModuleOptimizer> {
+pub(crate) fn load_optimizer(opt: ModuleOptimizer, r: &Reader, name: &str) -> Result<ModuleOptimizer> {
     let bytes = burn::tensor::Bytes::from_bytes_vec(r.bytes(name)?.to_vec());
     let record = OptimizerRecord::from_bytes(bytes)
         .map_err(|e| anyhow::anyhow!("checkpoint optimizer {name}: {e:?}"))?;

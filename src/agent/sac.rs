@@ -239,7 +239,7 @@ impl Sac {
 
     /// Online critic, target critic and the TD target's policy as plain data, and the target noise
     /// of the next update's first batch.
-    pub fn sweep_parts(&self) -> (TwinWeights, TwinWeights, ActorWeights, TargetNoise) {
+    pub(crate) fn sweep_parts(&self) -> (TwinWeights, TwinWeights, ActorWeights, TargetNoise) {
         (
             self.critic.weights(),
             self.critic_target.weights(),
@@ -249,7 +249,7 @@ impl Sac {
     }
 
     /// The actor on the inner device (for export).
-    pub fn inference_actor(&self) -> GaussianActor {
+    pub(crate) fn inference_actor(&self) -> GaussianActor {
         self.actor.valid()
     }
     pub fn hidden(&self) -> Vec<usize> {

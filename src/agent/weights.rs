@@ -12,7 +12,7 @@ pub struct Dense {
 
 impl Dense {
     /// Multiply-adds of one row through the layer.
-    pub fn macs(&self) -> usize {
+    pub(crate) fn macs(&self) -> usize {
         self.fan_in * self.fan_out
     }
 }

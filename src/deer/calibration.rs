@@ -30,7 +30,7 @@ pub struct NullScores {
 
 /// A stream of `steps` rewards made of blocks of `block` consecutive rewards of `source`, each
 /// block starting at a uniformly drawn position (the moving-block bootstrap).
-pub fn block_bootstrap(source: &[f64], block: usize, steps: usize, rng: &mut Rng) -> Vec<f64> {
+pub(crate) fn block_bootstrap(source: &[f64], block: usize, steps: usize, rng: &mut Rng) -> Vec<f64> {
     assert!(
         block >= 1 && source.len() >= block,
         "block of {block} in {} rewards",
@@ -84,7 +84,7 @@ pub fn null_scores(
 }
 
 /// mu from the largest null score: a hair above it (a score equal to mu declares), below ln 2.
-pub fn calibrated_threshold(max_null_score: f64) -> f64 {
+pub(crate) fn calibrated_threshold(max_null_score: f64) -> f64 {
     (max_null_score + 1e-3).min(std::f64::consts::LN_2 - 1e-6)
 }
 

@@ -67,7 +67,7 @@ impl Real for f64 {
     }
 }
 
-pub fn sigmoid(x: f64) -> f64 {
+pub(crate) fn sigmoid(x: f64) -> f64 {
     1.0 / (1.0 + (-x).exp())
 }
 
@@ -135,7 +135,7 @@ impl<T: Real> Mlp<T> {
     }
 
     /// P(test window) for `n` samples.
-    pub fn predict(&self, x: &[T], n: usize) -> Vec<f64> {
+    pub(crate) fn predict(&self, x: &[T], n: usize) -> Vec<f64> {
         self.forward(x, n)
             .pop()
             .unwrap()

@@ -159,7 +159,6 @@ impl DetectorConfig {
     }
 }
 
-pub use super::classifier::sigmoid;
 use super::classifier::{Mlp, Real};
 
 /// Eq. 14: `S = ln 2 + 1/(2 n_te) sum_te log f(r) + 1/(2 n_rf) sum_rf log(1 - f(r))`, with f the
@@ -171,7 +170,7 @@ pub fn js_score(p_test: &[f64], p_ref: &[f64]) -> f64 {
 }
 
 /// `q` evenly spaced empirical quantiles (levels (i + 0.5) / q, linear interpolation) of a segment.
-pub fn segment_quantiles(seg: &[f64], q: usize) -> Vec<f64> {
+pub(crate) fn segment_quantiles(seg: &[f64], q: usize) -> Vec<f64> {
     let mut s = seg.to_vec();
     s.sort_unstable_by(f64::total_cmp);
     let last = (s.len() - 1) as f64;
@@ -373,7 +372,7 @@ impl Detector {
     }
 
     /// Replace the settings (after loading a checkpoint: the config file is the source of truth).
-    pub fn set_config(&mut self, cfg: &DetectorConfig) {
+    pub(crate) fn set_config(&mut self, cfg: &DetectorConfig) {
         self.cfg = cfg.clone();
     }
 
@@ -388,10 +387,6 @@ impl Detector {
     }
     pub fn is_empty(&self) -> bool {
         self.t == 0
-    }
-    /// Whether the arming rule allows a declaration now.
-    pub fn armed(&self) -> bool {
-        self.armed
     }
 
     /// Update the arming rule with one more reward.

@@ -248,7 +248,7 @@ impl Deer {
 
     /// The plain-data priority rule at this moment (boundary, live score), shared by the CPU and
     /// the GPU paths.
-    pub fn priority_params(&self, alpha: f64) -> PriorityParams {
+    pub(crate) fn priority_params(&self, alpha: f64) -> PriorityParams {
         PriorityParams {
             variant: self.variant,
             boundary: self.clock.boundary,

@@ -37,7 +37,7 @@ pub trait RefreshBackend: Send {
 
 /// Floating-point operations per transition of one sweep (2 per multiply-add): the actor at s', the
 /// two target and two live critics, and two snapshot critics when there is a snapshot.
-pub fn sweep_flops(nets: &SweepNets) -> f64 {
+pub(crate) fn sweep_flops(nets: &SweepNets) -> f64 {
     let f = |layers: &[&Dense]| layers.iter().map(|d| 2.0 * d.macs() as f64).sum::<f64>();
     let actor = f(&nets.actor.layers());
     let critic: Vec<&Dense> = nets

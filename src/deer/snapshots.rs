@@ -30,7 +30,7 @@ impl CriticRing {
     }
 
     /// Record the critic as it is at stream index `t`.
-    pub fn record(&mut self, t: u64, critic: TwinCritic) {
+    pub(crate) fn record(&mut self, t: u64, critic: TwinCritic) {
         self.copies.push_back((t, critic));
         while self.copies.len() > self.keep {
             self.copies.pop_front();
@@ -39,7 +39,7 @@ impl CriticRing {
 
     /// The newest copy taken at or before stream index `t` (the oldest held if all are newer),
     /// with the index it was taken at.
-    pub fn at_or_before(&self, t: u64) -> Option<(u64, &TwinCritic)> {
+    pub(crate) fn at_or_before(&self, t: u64) -> Option<(u64, &TwinCritic)> {
         let newest_before = self.copies.iter().rev().find(|(k, _)| *k <= t);
         newest_before.or(self.copies.front()).map(|(k, c)| (*k, c))
     }

@@ -18,13 +18,13 @@ const HEALTHY_REWARD: f64 = 1.0;
 const HEALTHY_Z: (f64, f64) = (0.2, 1.0);
 
 /// `qpos[2:]` then `qvel`.
-pub fn observe(sim: &Sim, out: &mut [f64]) {
+pub(crate) fn observe(sim: &Sim, out: &mut [f64]) {
     out[..13].copy_from_slice(&sim.qpos()[2..]);
     out[13..].copy_from_slice(sim.qvel());
 }
 
 /// The torso's centre of mass (`data.body("torso").xipos[:2]`).
-pub fn pre_step(sim: &Sim) -> [f64; 2] {
+pub(crate) fn pre_step(sim: &Sim) -> [f64; 2] {
     let c = sim.xipos(sim.torso_body);
     [c[0], c[1]]
 }

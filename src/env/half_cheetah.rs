@@ -16,12 +16,12 @@ pub const SPEC: TaskSpec = TaskSpec {
 const CTRL_COST_WEIGHT: f64 = 0.1;
 
 /// `qpos[1:]` then `qvel`.
-pub fn observe(sim: &Sim, out: &mut [f64]) {
+pub(crate) fn observe(sim: &Sim, out: &mut [f64]) {
     out[..8].copy_from_slice(&sim.qpos()[1..]);
     out[8..].copy_from_slice(sim.qvel());
 }
 
-pub fn pre_step(sim: &Sim) -> [f64; 2] {
+pub(crate) fn pre_step(sim: &Sim) -> [f64; 2] {
     [sim.qpos()[0], 0.0]
 }
 

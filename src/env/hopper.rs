@@ -20,7 +20,7 @@ const HEALTHY_Z_MIN: f64 = 0.7;
 const HEALTHY_ANGLE: (f64, f64) = (-0.2, 0.2);
 
 /// `qpos[1:]` then `clip(qvel, -10, 10)`.
-pub fn observe(sim: &Sim, out: &mut [f64]) {
+pub(crate) fn observe(sim: &Sim, out: &mut [f64]) {
     let (qpos, qvel) = (sim.qpos(), sim.qvel());
     out[..5].copy_from_slice(&qpos[1..]);
     for (o, v) in out[5..].iter_mut().zip(qvel) {
@@ -28,7 +28,7 @@ pub fn observe(sim: &Sim, out: &mut [f64]) {
     }
 }
 
-pub fn pre_step(sim: &Sim) -> [f64; 2] {
+pub(crate) fn pre_step(sim: &Sim) -> [f64; 2] {
     [sim.qpos()[0], 0.0]
 }
 

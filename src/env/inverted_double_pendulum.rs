@@ -15,7 +15,7 @@ pub const SPEC: TaskSpec = TaskSpec {
 };
 
 /// `qpos[:1], sin(qpos[1:]), cos(qpos[1:]), clip(qvel, -10, 10), clip(qfrc_constraint, -10, 10)`.
-pub fn observe(sim: &Sim, out: &mut [f64]) {
+pub(crate) fn observe(sim: &Sim, out: &mut [f64]) {
     let (qpos, qvel, qfrc) = (sim.qpos(), sim.qvel(), sim.qfrc_constraint());
     out[0] = qpos[0];
     out[1] = qpos[1].sin();
@@ -28,7 +28,7 @@ pub fn observe(sim: &Sim, out: &mut [f64]) {
     }
 }
 
-pub fn pre_step(_sim: &Sim) -> [f64; 2] {
+pub(crate) fn pre_step(_sim: &Sim) -> [f64; 2] {
     [0.0, 0.0]
 }
 

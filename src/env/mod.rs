@@ -46,7 +46,7 @@ impl Env {
     }
 
     /// A copy from an already loaded model (the vector env loads the file once and clones it).
-    pub fn from_model(task: Task, model: mujoco_rs::prelude::MjModel) -> Env {
+    pub(crate) fn from_model(task: Task, model: mujoco_rs::prelude::MjModel) -> Env {
         let spec = task.spec();
         let sim = Sim::new(model);
         let dt = sim.timestep * spec.frame_skip as f64;
@@ -68,13 +68,10 @@ impl Env {
     pub fn spec(&self) -> &'static TaskSpec {
         self.spec
     }
-    pub fn dt(&self) -> f64 {
-        self.dt
-    }
     pub fn nq(&self) -> usize {
         self.sim.nq()
     }
-    pub fn nv(&self) -> usize {
+    pub(crate) fn nv(&self) -> usize {
         self.sim.nv()
     }
     /// The action space bounds, one `[low, high]` per action dim.
@@ -83,9 +80,6 @@ impl Env {
     }
     pub fn physics(&self) -> PhysicsScale {
         self.physics
-    }
-    pub fn elapsed_steps(&self) -> u32 {
-        self.elapsed
     }
     pub fn qpos(&self) -> &[f64] {
         self.sim.qpos()
@@ -103,7 +97,7 @@ impl Env {
         self.sim.friction_damping()
     }
 
-    pub fn set_physics(&mut self, scale: PhysicsScale) {
+    pub(crate) fn set_physics(&mut self, scale: PhysicsScale) {
         self.physics = scale;
         self.sim.set_physics(scale);
     }
@@ -112,7 +106,7 @@ impl Env {
     pub fn snapshot(&self) -> (Vec<f64>, u32) {
         (self.sim.snapshot(), self.elapsed)
     }
-    pub fn restore(&mut self, snap: &[f64], elapsed: u32) -> Result<()> {
+    pub(crate) fn restore(&mut self, snap: &[f64], elapsed: u32) -> Result<()> {
         self.sim.restore(snap)?;
         self.elapsed = elapsed;
         Ok(())
@@ -147,7 +141,7 @@ impl Env {
     }
 
     /// Write the current observation (`obs_dim` values, float64 as in Gymnasium).
-    pub fn observe(&self, out: &mut [f64]) {
+    pub(crate) fn observe(&self, out: &mut [f64]) {
         debug_assert_eq!(out.len(), self.spec.obs_dim);
         match self.task {
             Task::Ant => ant::observe(&self.sim, out),
@@ -164,7 +158,7 @@ impl Env {
     }
 
     /// Check an action: the task's width, every value finite.
-    pub fn check_action(&self, action: &[f64]) -> Result<()> {
+    pub(crate) fn check_action(&self, action: &[f64]) -> Result<()> {
         if action.len() != self.spec.act_dim {
             bail!(
                 "{}: action has {} values, expected {}",
@@ -213,7 +207,7 @@ impl Env {
     }
 
     /// Whether the current state ends the episode (the task's termination rule, without stepping).
-    pub fn terminated_now(&self) -> bool {
+    pub(crate) fn terminated_now(&self) -> bool {
         let z = [0.0; 2];
         match self.task {
             Task::Ant => ant::reward(&self.sim, z, &[], self.dt).1,
@@ -224,7 +218,7 @@ impl Env {
     }
 
     /// Plain `mj_step`s with the given control (for the raw-speed benchmark).
-    pub fn raw_steps(&mut self, ctrl: &[f64], n: usize) {
+    pub(crate) fn raw_steps(&mut self, ctrl: &[f64], n: usize) {
         self.sim.ctrl_mut().copy_from_slice(ctrl);
         for _ in 0..n {
             self.sim.raw_step();

@@ -125,7 +125,7 @@ impl PhysicsSchedule {
     }
 
     /// The phase in force once `global_step` env steps have been taken.
-    pub fn phase_at(&self, global_step: u64) -> usize {
+    pub(crate) fn phase_at(&self, global_step: u64) -> usize {
         self.changes
             .iter()
             .take_while(|c| c.at_step <= global_step)

@@ -10,7 +10,7 @@ use super::physics::PhysicsScale;
 use super::task::TaskSpec;
 
 /// Where `scripts/setup` puts the MJCF assets; `DEER_ASSETS_DIR` overrides it at run time.
-pub fn assets_dir() -> PathBuf {
+pub(crate) fn assets_dir() -> PathBuf {
     match std::env::var_os("DEER_ASSETS_DIR") {
         Some(p) => PathBuf::from(p),
         None => Path::new(env!("DEER_DEPS_DIR")).join("assets"),
@@ -18,7 +18,7 @@ pub fn assets_dir() -> PathBuf {
 }
 
 /// Load a task's model, with a message naming the set-up command when the assets are missing.
-pub fn load_model(spec: &TaskSpec) -> Result<MjModel> {
+pub(crate) fn load_model(spec: &TaskSpec) -> Result<MjModel> {
     let path = assets_dir().join(spec.xml);
     if !path.is_file() {
         bail!(
@@ -72,14 +72,11 @@ impl Sim {
     pub fn nq(&self) -> usize {
         self.init_qpos.len()
     }
-    pub fn nv(&self) -> usize {
+    pub(crate) fn nv(&self) -> usize {
         self.init_qvel.len()
     }
-    pub fn nu(&self) -> usize {
-        self.data.ctrl().len()
-    }
     /// Each actuator's `[low, high]` control range (Gymnasium's action space bounds).
-    pub fn ctrl_range(&self) -> Vec<[f64; 2]> {
+    pub(crate) fn ctrl_range(&self) -> Vec<[f64; 2]> {
         self.data.model().actuator_ctrlrange().to_vec()
     }
     pub fn qpos(&self) -> &[f64] {
@@ -88,10 +85,10 @@ impl Sim {
     pub fn qvel(&self) -> &[f64] {
         self.data.qvel()
     }
-    pub fn qfrc_constraint(&self) -> &[f64] {
+    pub(crate) fn qfrc_constraint(&self) -> &[f64] {
         self.data.qfrc_constraint()
     }
-    pub fn xipos(&self, body: usize) -> [f64; 3] {
+    pub(crate) fn xipos(&self, body: usize) -> [f64; 3] {
         self.data.xipos()[body]
     }
     pub fn site_xpos(&self, site: usize) -> [f64; 3] {
@@ -157,14 +154,14 @@ impl Sim {
     }
 
     /// Plain `mj_step` (for the raw-speed benchmark).
-    pub fn raw_step(&mut self) {
+    pub(crate) fn raw_step(&mut self) {
         self.data.step();
     }
-    pub fn ctrl_mut(&mut self) -> &mut [f64] {
+    pub(crate) fn ctrl_mut(&mut self) -> &mut [f64] {
         self.data.ctrl_mut()
     }
 
-    pub fn friction_damping(&self) -> (Vec<f64>, Vec<f64>) {
+    pub(crate) fn friction_damping(&self) -> (Vec<f64>, Vec<f64>) {
         let m = self.data.model();
         (
             m.geom_friction().iter().map(|f| f[0]).collect(),
@@ -183,7 +180,7 @@ impl Sim {
     }
 
     /// Restore a `snapshot` of a copy of the same model (physics scaling is the caller's).
-    pub fn restore(&mut self, snap: &[f64]) -> Result<()> {
+    pub(crate) fn restore(&mut self, snap: &[f64]) -> Result<()> {
         let spec = MjtState::mjSTATE_INTEGRATION as u32;
         let n = self.data.model().state_size(spec);
         let (nb, ns) = (self.data.xipos().len(), self.data.site_xpos().len());
@@ -213,7 +210,7 @@ impl Sim {
     }
 
     /// Scale every geom's sliding friction and every dof's damping relative to the model's defaults.
-    pub fn set_physics(&mut self, scale: PhysicsScale) {
+    pub(crate) fn set_physics(&mut self, scale: PhysicsScale) {
         // SAFETY: friction and damping are real-valued model fields MuJoCo allows to change between steps.
         let model = unsafe { self.data.model_mut() };
         for (f, d) in model.geom_friction_mut().iter_mut().zip(&self.default_friction) {

@@ -66,7 +66,7 @@ impl Task {
     }
 
     /// Parse a task name; the error lists the valid ones.
-    pub fn from_name(name: &str) -> Result<Task> {
+    pub(crate) fn from_name(name: &str) -> Result<Task> {
         match Task::ALL.iter().find(|t| t.name() == name) {
             Some(t) => Ok(*t),
             None => bail!("unknown task '{name}'; valid tasks: {}", Task::names().join(", ")),

@@ -209,7 +209,7 @@ impl VecEnv {
         self.slots.iter().map(|s| s.phase as u32).collect()
     }
     /// The newest physics phase any copy runs now.
-    pub fn max_phase(&self) -> u32 {
+    pub(crate) fn max_phase(&self) -> u32 {
         self.slots.iter().map(|s| s.phase as u32).max().unwrap_or(0)
     }
     /// The physics scale copy `i` runs under now.

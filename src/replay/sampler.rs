@@ -380,9 +380,6 @@ impl Sampler {
     pub fn tree(&self) -> Option<&SumTree> {
         self.tree.as_ref()
     }
-    pub fn inverse_tree(&self) -> Option<&SumTree> {
-        self.inverse.as_ref()
-    }
 
     /// The leaf a new transition gets: the largest priority in the buffer now (1 when none yet).
     fn max_leaf(tree: &SumTree) -> f64 {
@@ -541,7 +538,7 @@ impl Sampler {
 
     /// Set already computed priorities p_k (DEER's) for sampled ids: leaves p^alpha (Eq. 17).
     /// Ids overwritten since they were sampled are dropped; returns how many were applied.
-    pub fn set_priorities(&mut self, buffer: &ReplayBuffer, ids: &[u64], p: &[f64]) -> Result<usize> {
+    pub(crate) fn set_priorities(&mut self, buffer: &ReplayBuffer, ids: &[u64], p: &[f64]) -> Result<usize> {
         let alpha = self.cfg.per.alpha;
         let leaves: Vec<f64> = p.iter().map(|p| p.powf(alpha)).collect();
         self.set_leaves_of_ids(buffer, ids, &leaves)
@@ -563,7 +560,7 @@ impl Sampler {
     }
 
     /// Set tree leaves directly (already exponentiated), keeping LA3P's inverse tree in step.
-    pub fn set_leaves(&mut self, slots: &[usize], leaves: &[f64]) -> Result<()> {
+    pub(crate) fn set_leaves(&mut self, slots: &[usize], leaves: &[f64]) -> Result<()> {
         let Some(tree) = self.tree.as_mut() else {
             bail!("the {} sampler keeps no priorities", self.kind.name())
         };

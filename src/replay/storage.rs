@@ -104,10 +104,10 @@ impl ReplayBuffer {
     }
 
     /// Bytes the arrays need for `capacity` transitions (what `new` allocates).
-    pub fn bytes_for(capacity: usize, obs_dim: usize, act_dim: usize) -> usize {
+    pub(crate) fn bytes_for(capacity: usize, obs_dim: usize, act_dim: usize) -> usize {
         capacity.saturating_mul(4 * (2 * obs_dim + act_dim + 1) + 1 + 8 + 4 + 4)
     }
-    pub fn memory_bytes(&self) -> usize {
+    pub(crate) fn memory_bytes(&self) -> usize {
         ReplayBuffer::bytes_for(self.capacity, self.obs_dim, self.act_dim)
     }
 
@@ -139,7 +139,7 @@ impl ReplayBuffer {
         self.ids_of(&[slot])[0]
     }
     /// `id_at` for many slots (one division for the whole batch).
-    pub fn ids_of(&self, slots: &[usize]) -> Vec<u64> {
+    pub(crate) fn ids_of(&self, slots: &[usize]) -> Vec<u64> {
         let cap = self.capacity as u64;
         let last = self.inserted - 1;
         let last_slot = last % cap;
@@ -211,7 +211,7 @@ impl ReplayBuffer {
     }
 
     /// Insert one vector-env step: `obs` are the observations the actions were taken in.
-    pub fn push_step(
+    pub(crate) fn push_step(
         &mut self,
         obs: &[f32],
         action: &[f32],
@@ -240,16 +240,6 @@ impl ReplayBuffer {
             out.reward.push(self.reward[s]);
             out.done.push(self.terminated[s] as f32);
         }
-    }
-
-    pub fn obs_row(&self, slot: usize) -> &[f32] {
-        &self.obs[slot * self.obs_dim..(slot + 1) * self.obs_dim]
-    }
-    pub fn next_obs_row(&self, slot: usize) -> &[f32] {
-        &self.next_obs[slot * self.obs_dim..(slot + 1) * self.obs_dim]
-    }
-    pub fn action_row(&self, slot: usize) -> &[f32] {
-        &self.action[slot * self.act_dim..(slot + 1) * self.act_dim]
     }
 }
 
@@ -320,7 +310,7 @@ mod tests {
         // slots hold ids 3, 4, 2
         assert_eq!((b.id_at(0), b.id_at(1), b.id_at(2)), (3, 4, 2));
         assert_eq!(b.reward, vec![3.0, 4.0, 2.0]);
-        assert_eq!(b.next_obs_row(1), &[5.0, 5.0]);
+        assert_eq!(&b.next_obs[2..4], &[5.0, 5.0]);
         assert!(!b.holds(1) && b.holds(2) && b.holds(4) && !b.holds(5));
     }
 

@@ -27,7 +27,7 @@ pub struct SumTree {
 }
 
 /// Check that every priority is finite and >= 0, naming the first bad one.
-pub fn check_priorities(p: &[f64]) -> Result<()> {
+pub(crate) fn check_priorities(p: &[f64]) -> Result<()> {
     if let Some(i) = p.iter().position(|x| !x.is_finite() || *x < 0.0) {
         bail!("priority {i} is {}: priorities must be finite and >= 0", p[i]);
     }
@@ -136,13 +136,13 @@ impl SumTree {
         self.used
     }
     /// Bytes a tree of `capacity` leaves holds (what `new` allocates, about 8 * 1.3 B per leaf).
-    pub fn bytes_for(capacity: usize) -> u64 {
+    pub(crate) fn bytes_for(capacity: usize) -> u64 {
         let leaves = capacity.div_ceil(B) * B;
         (leaves as u64).saturating_mul(8) + (leaves as u64 / (B as u64 - 1) + 2) * 24
     }
 
     /// Bytes held by all levels.
-    pub fn memory_bytes(&self) -> usize {
+    pub(crate) fn memory_bytes(&self) -> usize {
         self.sum.iter().map(|l| l.len() * 8).sum::<usize>()
             + self.minmax.iter().map(|l| l.len() * 16).sum::<usize>()
     }

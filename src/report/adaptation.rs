@@ -36,7 +36,7 @@ pub struct RunAdaptation {
 /// The per-step mean return over the global steps (a, b]: episode i spans (end - length x copies,
 /// end] and weighs by its overlap with the window; with `ended_by`, only episodes that ended by
 /// then count. None when no episode overlaps it.
-pub fn window_mean(r: &RunData, a: u64, b: u64, ended_by: Option<u64>) -> Option<f64> {
+pub(crate) fn window_mean(r: &RunData, a: u64, b: u64, ended_by: Option<u64>) -> Option<f64> {
     let copies = r.config.env.num_envs as u64;
     let (mut sum, mut weight) = (0.0, 0.0);
     for (&(end, ret), &len) in r.episodes.iter().zip(&r.lengths) {
@@ -55,7 +55,7 @@ pub fn window_mean(r: &RunData, a: u64, b: u64, ended_by: Option<u64>) -> Option
 
 /// The run's adaptation around its first scheduled change (None without one, or when a window
 /// holds no episode).
-pub fn of_run(r: &RunData) -> Option<RunAdaptation> {
+pub(crate) fn of_run(r: &RunData) -> Option<RunAdaptation> {
     // T: where the physics actually switched (the summary's first transition under the new phase),
     // which with apply = boundary is later than the scheduled step
     let scheduled = r.config.env.changes.first()?.at_step;
@@ -93,7 +93,7 @@ pub fn of_run(r: &RunData) -> Option<RunAdaptation> {
 }
 
 /// Mean and 95 % percentile bootstrap interval of the mean (10 000 resamples).
-pub fn bootstrap_mean(v: &[f64], seed: u64) -> (f64, f64, f64) {
+pub(crate) fn bootstrap_mean(v: &[f64], seed: u64) -> (f64, f64, f64) {
     let n = v.len();
     let mean = v.iter().sum::<f64>() / n as f64;
     if n < 2 {
@@ -108,7 +108,7 @@ pub fn bootstrap_mean(v: &[f64], seed: u64) -> (f64, f64, f64) {
 }
 
 /// Interquartile mean: the mean of the middle half (the lowest and highest n / 4 left out).
-pub fn iqm(v: &[f64]) -> f64 {
+pub(crate) fn iqm(v: &[f64]) -> f64 {
     let mut s = v.to_vec();
     s.sort_by(f64::total_cmp);
     let k = s.len() / 4;
@@ -238,7 +238,7 @@ fn compared(k: &GroupKey, b: &GroupKey) -> bool {
 }
 
 /// Table 4: the differences `compared` picks, seed by seed, on `after` and on `early`.
-pub fn paired_table(groups: &Groups) -> Table {
+pub(crate) fn paired_table(groups: &Groups) -> Table {
     let show = super::show_window(groups);
     let mut t = Table {
         header: ["setting", "difference", "seeds", "after: mean [95 % CI]", "early: mean [95 % CI]", "seeds better (after)"]

@@ -404,7 +404,7 @@ impl Drawn {
     }
 }
 
-pub fn draw_all(groups: &Groups, out: &Path) -> Result<Drawn> {
+pub(crate) fn draw_all(groups: &Groups, out: &Path) -> Result<Drawn> {
     let mut d = Drawn::default();
     // with several windows, Figs. 3, 4, 5 and 7 show DEER at its most common window (the default on a tie)
     let main_window = {

@@ -92,7 +92,7 @@ impl GroupKey {
     }
 
     /// The same key without the sampler (a row of Table 1, a panel of a figure).
-    pub fn setting(&self) -> GroupKey {
+    pub(crate) fn setting(&self) -> GroupKey {
         GroupKey {
             sampler: String::new(),
             window: None,
@@ -102,7 +102,7 @@ impl GroupKey {
     }
 
     /// The steps where the physics changes (for the vertical lines).
-    pub fn change_steps(&self) -> Vec<u64> {
+    pub(crate) fn change_steps(&self) -> Vec<u64> {
         self.schedule
             .split(';')
             .filter_map(|c| c.split(':').next()?.parse().ok())
@@ -157,7 +157,7 @@ fn differs<T: serde::Serialize>(out: &mut Vec<String>, on: bool, key: &str, v: &
 }
 
 /// Whether DEER runs at more than one window are present (then labels name the window).
-pub fn show_window(groups: &Groups) -> bool {
+pub(crate) fn show_window(groups: &Groups) -> bool {
     groups
         .keys()
         .filter_map(|k| k.window)
@@ -170,7 +170,7 @@ pub fn show_window(groups: &Groups) -> bool {
 pub type Groups = BTreeMap<GroupKey, Vec<RunData>>;
 
 /// Read one run directory (an error says why it cannot be used).
-pub fn load_run(dir: &Path) -> Result<RunData> {
+pub(crate) fn load_run(dir: &Path) -> Result<RunData> {
     let cfg_path = dir.join("config.toml");
     let text = crate::csvio::read_text(&cfg_path, "run config")?;
     let config = Config::parse(&text, &[]).with_context(|| format!("{}", cfg_path.display()))?;
@@ -295,7 +295,7 @@ fn find_runs(paths: &[PathBuf]) -> Result<Vec<PathBuf>> {
 }
 
 /// Load and group runs; the second list is (run dir, why it was skipped).
-pub fn load_groups(paths: &[PathBuf]) -> Result<(Groups, Vec<(PathBuf, String)>)> {
+pub(crate) fn load_groups(paths: &[PathBuf]) -> Result<(Groups, Vec<(PathBuf, String)>)> {
     let dirs = find_runs(paths)?;
     if dirs.is_empty() {
         bail!(

@@ -19,7 +19,7 @@ pub struct Table {
 }
 
 impl Table {
-    pub fn markdown(&self) -> String {
+    pub(crate) fn markdown(&self) -> String {
         if self.rows.is_empty() {
             return "(no finished runs)\n".into();
         }
@@ -50,7 +50,7 @@ pub fn write(out: &Path, name: &str, t: &Table) -> Result<()> {
 }
 
 /// Column order: the baselines, DEER, its ablations (then by window, then knob variants).
-pub fn label_rank(k: &GroupKey) -> (usize, Option<usize>, String) {
+pub(crate) fn label_rank(k: &GroupKey) -> (usize, Option<usize>, String) {
     let all = crate::replay::SamplerKind::ALL;
     (
         all.iter()
@@ -62,7 +62,7 @@ pub fn label_rank(k: &GroupKey) -> (usize, Option<usize>, String) {
 }
 
 /// The average return of a run's last `n` training episodes (all of them if it has fewer).
-pub fn last_mean(r: &RunData, n: usize) -> f64 {
+pub(crate) fn last_mean(r: &RunData, n: usize) -> f64 {
     let k = r.episodes.len().min(n);
     r.episodes[r.episodes.len() - k..]
         .iter()
@@ -180,7 +180,7 @@ pub fn convergence(groups: &Groups) -> Table {
 
 /// Table 2: per group, the mean over seeds of each component's wall time per env step (ms), from
 /// summary.json's `time_s` and `wall_s` (every segment of a resumed run) over its env steps.
-pub fn time_per_step(groups: &Groups) -> Table {
+pub(crate) fn time_per_step(groups: &Groups) -> Table {
     type Part = fn(&TimeSplit) -> f64;
     const PARTS: [(&str, &str, Part); 7] = [
         ("env", "env", |t| t.env),

@@ -853,14 +853,14 @@ pub fn train(cfg: &Config, out: &Path) -> Result<Outcome> {
 }
 
 /// Train from a config into the given (new or empty) run directory.
-pub fn train_in(cfg: &Config, dir: &Path) -> Result<Outcome> {
+pub(crate) fn train_in(cfg: &Config, dir: &Path) -> Result<Outcome> {
     super::budget::check(cfg)?;
     let lock = crate::lock::DirLock::acquire(dir, "run directory")?;
     train_locked(cfg, dir, lock)
 }
 
 /// `train_in` with the directory's lock already held.
-pub fn train_locked(cfg: &Config, dir: &Path, lock: crate::lock::DirLock) -> Result<Outcome> {
+pub(crate) fn train_locked(cfg: &Config, dir: &Path, lock: crate::lock::DirLock) -> Result<Outcome> {
     super::budget::check(cfg)?;
     let chosen = device::choose(cfg.train.device)?;
     eprintln!("device: {} ({})", chosen.kind, chosen.reason);
@@ -932,7 +932,7 @@ pub fn resume(
 
 /// A run directory's checkpoint: `checkpoint.bin`, or, when that one is missing or corrupt, the
 /// previous one kept beside it (with a warning naming what was wrong).
-pub fn open_checkpoint(dir: &Path, what: &str) -> Result<checkpoint::Reader> {
+pub(crate) fn open_checkpoint(dir: &Path, what: &str) -> Result<checkpoint::Reader> {
     let main = dir.join(CHECKPOINT);
     let prev = checkpoint::previous(&main);
     if !main.is_file() && !prev.is_file() {

@@ -105,7 +105,7 @@ fn event_file(dir: &Path) -> Result<std::path::PathBuf> {
 
 /// Copy the first `bytes` of `from`'s event file into `to` (a branch starts with its trunk's
 /// scalars up to the branch point).
-pub fn copy_events(from: &Path, to: &Path, bytes: u64) -> Result<()> {
+pub(crate) fn copy_events(from: &Path, to: &Path, bytes: u64) -> Result<()> {
     let src = event_file(from)?;
     let data = std::fs::read(&src).with_context(|| format!("reading {}", src.display()))?;
     if (data.len() as u64) < bytes {
