@@ -178,11 +178,11 @@ pub const KEY_DOCS: &[(&str, &str)] = &[
     ),
     (
         "replay.deer.detector.arm",
-        "when a score may declare: always (the paper) | after | plateau (extension)",
+        "when a score may declare: always (the paper) | after (default, measured: docs/deer.md) | plateau (extension)",
     ),
     (
         "replay.deer.detector.arm_after",
-        "arm = after: rewards before a first declaration, and after each one",
+        "arm = after: rewards before a first declaration, and after each one (3000: past the start of learning)",
     ),
     (
         "replay.deer.detector.plateau_window",

@@ -25,7 +25,7 @@ fn config(dir: &Path, task: &str, algo: &str, sampler: &str, total: u64) -> Path
          [train]\nlearning_starts = 300\ndevice = \"cpu\"\nlog_every = 200\ncheckpoint_every = 600\n\
          eval_every = 1000\neval_episodes = 1\n\
          [replay.deer]\npriority_refresh_every = 400\nsnapshot = \"{snapshot}\"\n\
-         [replay.deer.detector]\nwindow = 100\nscore_every = 10\nthreshold = 0.1\n",
+         [replay.deer.detector]\nwindow = 100\nscore_every = 10\nthreshold = 0.1\narm = \"always\"\n",
         half = total / 2,
         // "deer" keeps the ring of critic copies for the change-point snapshot; the ablation runs
         // snapshot at the declaration (both, and the per-slot caches, are checkpointed)

@@ -11,9 +11,11 @@
 //! out-of-sample probability. The Jensen-Shannon score of Eq. 14 follows.
 //!
 //! Arming (an extension; the paper is silent): Eq. 11 assumes a fixed policy, but early in training
-//! the reward stream rises with learning alone. `arm` decides when a score over the threshold may
-//! declare a change: always (the paper's rule), after a number of rewards, or once the stream's level
-//! has flattened (and again after every declaration, so a recovery is not declared as a change).
+//! the reward stream moves with learning alone. `arm` decides when a score over the threshold may
+//! declare a change: always (the paper's rule), after a number of rewards (the default: 3000, again
+//! after every declaration, so a recovery is not declared as a change), or once the stream's level
+//! has flattened. On the training streams of docs/deer.md the default removes the declaration that
+//! the paper's rule makes right after learning starts, and finds the same changes.
 
 use std::collections::VecDeque;
 
@@ -60,9 +62,9 @@ pub struct DetectorConfig {
 #[serde(rename_all = "lowercase")]
 pub enum Arming {
     /// From the first score on (the paper's rule).
-    #[default]
     Always,
-    /// After `arm_after` rewards, at the start and after every declaration.
+    /// After `arm_after` rewards, at the start and after every declaration (the default).
+    #[default]
     After,
     /// Once the stream has flattened (`plateau_window`, `plateau_tolerance`), at the start and after
     /// every declaration.
@@ -92,7 +94,7 @@ impl Default for DetectorConfig {
             max_iter: 50,
             quantiles: 5,
             arm: Arming::default(),
-            arm_after: 0,
+            arm_after: 3000,
             plateau_window: 2500,
             plateau_tolerance: 0.05,
         }
