@@ -115,46 +115,6 @@ pub fn read_rewards(path: &Path) -> Result<Vec<f64>> {
     Ok(out)
 }
 
-/// Read a CSV with this exact header; every line must have the header's width. A file that does not
-/// end in a newline was cut off mid-write: an error naming the last line.
-pub(crate) fn read_table(path: &Path, header: &str) -> Result<Vec<Vec<String>>> {
-    let text = std::fs::read_to_string(path)
-        .with_context(|| format!("{}: missing or unreadable", path.display()))?;
-    let mut lines = text.lines();
-    let first = lines.next().unwrap_or("");
-    if first != header {
-        bail!("{}: header {first:?}, expected {header:?}", path.display());
-    }
-    if !text.ends_with('\n') {
-        bail!(
-            "{}: line {} is incomplete (the file was truncated)",
-            path.display(),
-            text.lines().count()
-        );
-    }
-    let width = header.split(',').count();
-    lines
-        .enumerate()
-        .map(|(i, l)| {
-            let f: Vec<String> = l.split(',').map(str::to_string).collect();
-            if f.len() != width {
-                bail!(
-                    "{}: line {} has {} fields, expected {width}",
-                    path.display(),
-                    i + 2,
-                    f.len()
-                );
-            }
-            Ok(f)
-        })
-        .collect()
-}
-
-pub fn field<T: std::str::FromStr>(path: &Path, line: usize, field: &str, v: &str) -> Result<T> {
-    v.parse()
-        .map_err(|_| anyhow::anyhow!("{}: line {line}: {field} {v:?} is not a number", path.display()))
-}
-
 /// An append-only CSV log that knows its length in bytes (a checkpoint records it, and a resume
 /// cuts the file back to it, so rows written after the checkpoint are not repeated).
 pub struct Csv {
@@ -193,12 +153,19 @@ impl Csv {
         Ok(Csv { w, bytes })
     }
 
-    pub fn row(&mut self, fields: &[String]) -> Result<()> {
-        let line = fields.join(",");
-        writeln!(self.w, "{line}")?;
-        self.bytes += line.len() as u64 + 1;
+    /// Append one typed row (its fields in the order of the header it was created with).
+    pub(crate) fn put<R: serde::Serialize>(&mut self, row: &R) -> Result<()> {
+        let mut w = csv::WriterBuilder::new()
+            .has_headers(false)
+            .terminator(csv::Terminator::Any(b'\n'))
+            .from_writer(Vec::new());
+        w.serialize(row)?;
+        let line = w.into_inner().map_err(|e| anyhow::anyhow!("{e}"))?;
+        self.w.write_all(&line)?;
+        self.bytes += line.len() as u64;
         Ok(())
     }
+
     pub fn flush(&mut self) -> Result<()> {
         self.w.flush()?;
         Ok(())
@@ -206,6 +173,63 @@ impl Csv {
     /// Bytes written so far (header included).
     pub fn bytes(&self) -> u64 {
         self.bytes
+    }
+}
+
+/// The header a row type writes: its serde field names in order (from a serialised default row).
+#[cfg(test)]
+pub(crate) fn header_of<R: serde::Serialize + Default>() -> String {
+    let mut w = csv::WriterBuilder::new().from_writer(Vec::new());
+    w.serialize(R::default()).expect("a default row serialises");
+    let bytes = w.into_inner().expect("an in-memory writer");
+    let text = String::from_utf8(bytes).expect("CSV of UTF-8 names");
+    text.lines().next().unwrap_or_default().to_string()
+}
+
+/// Read a log of typed rows with this exact header (the writer's), each row by the header's names.
+/// A file that does not end in a newline was cut off mid-write: an error naming the last line.
+pub(crate) fn read_rows<R: serde::de::DeserializeOwned>(path: &Path, header: &str) -> Result<Vec<R>> {
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("{}: missing or unreadable", path.display()))?;
+    let first = text.lines().next().unwrap_or("");
+    if first != header {
+        bail!("{}: header {first:?}, expected {header:?}", path.display());
+    }
+    if !text.ends_with('\n') {
+        bail!(
+            "{}: line {} is incomplete (the file was truncated)",
+            path.display(),
+            text.lines().count()
+        );
+    }
+    let mut rd = csv::ReaderBuilder::new().from_reader(text.as_bytes());
+    rd.deserialize()
+        .enumerate()
+        .map(|(i, r)| {
+            let line = text.lines().nth(i + 1).unwrap_or("");
+            r.map_err(|e| anyhow::anyhow!("{}: line {}: {}", path.display(), i + 2, why(&e, header, line)))
+        })
+        .collect()
+}
+
+/// A row's read error in the header's words: the column, its value and what is wrong with it.
+fn why(e: &csv::Error, header: &str, line: &str) -> String {
+    use csv::DeserializeErrorKind as K;
+    match e.kind() {
+        csv::ErrorKind::Deserialize { err, .. } => {
+            let at = |i: u64| (header.split(',').nth(i as usize), line.split(',').nth(i as usize));
+            let (column, value) = err.field().map_or((None, None), at);
+            let what = match err.kind() {
+                K::ParseFloat(_) => "is not a number".to_string(),
+                K::ParseInt(_) => "is not a whole number".to_string(),
+                other => format!("is wrong: {other}"),
+            };
+            format!("{} {:?} {what}", column.unwrap_or("a field"), value.unwrap_or(""))
+        }
+        csv::ErrorKind::UnequalLengths { len, .. } => {
+            format!("{len} fields, expected {}", header.split(',').count())
+        }
+        _ => e.to_string(),
     }
 }
 

@@ -499,33 +499,25 @@ impl Deer {
         let tree = sampler.tree().expect("DEER samplers keep a tree");
         let alpha = sampler.alpha();
         let rule = self.priority_params(alpha);
-        let num = |x: f32| if x.is_nan() { String::new() } else { x.to_string() };
+        let known = |x: f32| (!x.is_nan()).then_some(x);
         let mut w = crate::csvio::Csv::create(&dir.join(format!("step_{step}.csv")), PRIORITIES_HEADER)?;
         for s in 0..buffer.len() {
             let pre = self.clock.boundary.is_some_and(|b| buffer.step[s] <= b);
             let leaf = tree.get(s);
-            let (ftd, fdoe, fp) = match fresh {
-                Some(f) => (
-                    f.abs_td[s].to_string(),
-                    f.doe[s].to_string(),
-                    rule.priority(buffer.step[s], f.doe[s] as f64, f.abs_td[s] as f64)
-                        .to_string(),
-                ),
-                None => Default::default(),
-            };
-            w.row(&[
-                s.to_string(),
-                buffer.step[s].to_string(),
-                buffer.phase[s].to_string(),
-                (pre as u8).to_string(),
-                num(self.cache.abs_td[s]),
-                num(self.cache.doe[s]),
-                leaf.powf(1.0 / alpha).to_string(),
-                leaf.to_string(),
-                ftd,
-                fdoe,
-                fp,
-            ])?;
+            let fresh = fresh.map(|f| (f.abs_td[s], f.doe[s]));
+            w.put(&PriorityRow {
+                slot: s,
+                inserted_step: buffer.step[s],
+                phase: buffer.phase[s],
+                pre_change: pre as u8,
+                abs_td: known(self.cache.abs_td[s]),
+                doe: known(self.cache.doe[s]),
+                priority: leaf.powf(1.0 / alpha),
+                leaf,
+                fresh_abs_td: fresh.map(|f| f.0),
+                fresh_doe: fresh.map(|f| f.1),
+                fresh_priority: fresh.map(|(td, doe)| rule.priority(buffer.step[s], doe as f64, td as f64)),
+            })?;
         }
         w.flush()
     }
@@ -568,6 +560,22 @@ impl Deer {
 /// `priorities/step_<N>.csv`, one row per held transition: the leaf the sampler holds (`leaf` =
 /// `priority`^alpha), the cached |TD| and DoE behind it, and (`priority_log_fresh`) a fresh
 /// refresh's |TD|, DoE and priority.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct PriorityRow {
+    pub slot: usize,
+    pub inserted_step: u64,
+    pub phase: u32,
+    /// 1 when inserted at or before the newest change point.
+    pub pre_change: u8,
+    pub abs_td: Option<f32>,
+    pub doe: Option<f32>,
+    pub priority: f64,
+    pub leaf: f64,
+    pub fresh_abs_td: Option<f32>,
+    pub fresh_doe: Option<f32>,
+    pub fresh_priority: Option<f64>,
+}
+
 pub const PRIORITIES_HEADER: &str =
     "slot,inserted_step,phase,pre_change,abs_td,doe,priority,leaf,fresh_abs_td,fresh_doe,fresh_priority";
 

@@ -361,14 +361,13 @@ fn histograms_png(path: &Path, panels: &[(String, Vec<f64>, Vec<f64>)]) -> Resul
 
 /// A priority log's (pre-change, post-change) priorities.
 fn read_priorities(path: &Path) -> Result<(Vec<f64>, Vec<f64>)> {
-    let rows = crate::csvio::read_table(path, crate::train::run::PRIORITIES_HEADER)?;
+    use crate::deer::{PRIORITIES_HEADER, PriorityRow};
     let (mut pre, mut post) = (Vec::new(), Vec::new());
-    for (i, r) in rows.iter().enumerate() {
-        let p: f64 = crate::csvio::field(path, i + 2, "priority", &r[6])?;
+    for r in crate::csvio::read_rows::<PriorityRow>(path, PRIORITIES_HEADER)? {
         // split by the physics that made the transition (phase 0: before the first change)
-        match crate::csvio::field::<u32>(path, i + 2, "phase", &r[2])? {
-            0 => pre.push(p),
-            _ => post.push(p),
+        match r.phase {
+            0 => pre.push(r.priority),
+            _ => post.push(r.priority),
         }
     }
     Ok((pre, post))

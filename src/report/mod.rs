@@ -16,8 +16,8 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result, bail};
 
 use crate::config::Config;
-use crate::csvio::{field, read_table};
-use crate::train::run::{DETECTOR_HEADER, EPISODES_HEADER};
+use crate::csvio::read_rows;
+use crate::train::rows::{DETECTOR_HEADER, DetectorRow, EPISODES_HEADER, EpisodeRow};
 use crate::train::summary::Summary;
 
 /// One finished run, read back.
@@ -186,12 +186,9 @@ pub(crate) fn load_run(dir: &Path) -> Result<RunData> {
     let ep_path = dir.join("episodes.csv");
     let mut episodes: Vec<(u64, f64)> = Vec::new();
     let mut lengths = Vec::new();
-    for (i, r) in read_table(&ep_path, EPISODES_HEADER)?.iter().enumerate() {
-        episodes.push((
-            field(&ep_path, i + 2, "global_step", &r[0])?,
-            field(&ep_path, i + 2, "return", &r[2])?,
-        ));
-        lengths.push(field(&ep_path, i + 2, "length", &r[3])?);
+    for r in read_rows::<EpisodeRow>(&ep_path, EPISODES_HEADER)? {
+        episodes.push((r.global_step, r.ret));
+        lengths.push(r.length);
     }
     if episodes.is_empty() {
         bail!("{}: no episodes", ep_path.display());
@@ -223,14 +220,9 @@ pub(crate) fn load_run(dir: &Path) -> Result<RunData> {
     let (mut scores, mut declared, mut priority_logs) = (Vec::new(), Vec::new(), Vec::new());
     if config.replay.sampler.deer_variant().is_some() {
         let p = dir.join("detector.csv");
-        for (i, r) in read_table(&p, DETECTOR_HEADER)?.iter().enumerate() {
-            scores.push((
-                field(&p, i + 2, "global_step", &r[0])?,
-                field(&p, i + 2, "score", &r[2])?,
-            ));
-            if !r[5].is_empty() {
-                declared.push(field(&p, i + 2, "change_step", &r[5])?);
-            }
+        for r in read_rows::<DetectorRow>(&p, DETECTOR_HEADER)? {
+            scores.push((r.global_step, r.score));
+            declared.extend(r.change_step);
         }
         if let Ok(rd) = std::fs::read_dir(dir.join("priorities")) {
             for e in rd.flatten() {

@@ -2,6 +2,7 @@
 
 pub mod budget;
 pub mod log;
+pub mod rows;
 pub mod run;
 pub mod summary;
 pub mod tensorboard;

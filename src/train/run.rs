@@ -119,13 +119,9 @@ struct Logs {
     rewards: Option<Csv>,
 }
 
-pub const DETECTOR_HEADER: &str = "global_step,stream_t,score,weight,detected,change_step";
-const REWARDS_HEADER: &str = "global_step,reward";
+pub use super::rows::{DETECTOR_HEADER, EPISODES_HEADER, EVAL_HEADER, METRICS_HEADER, REWARDS_HEADER};
+use super::rows::{DetectorRow, EpisodeRow, EvalRow, MetricsRow, RewardRow};
 pub use crate::deer::PRIORITIES_HEADER;
-pub const EPISODES_HEADER: &str = "global_step,env_id,return,length,phase";
-pub const METRICS_HEADER: &str = "global_step,qf1_loss,qf2_loss,qf_loss,qf1_values,qf2_values,actor_loss,\
-                                  alpha,alpha_loss,env_steps_per_s,grad_steps_per_s";
-const EVAL_HEADER: &str = "global_step,mean_return,episodes,phase";
 
 impl Logs {
     /// Create a run's logs in `dir`, or, given their lengths at a checkpoint, reopen them cut back
@@ -513,7 +509,10 @@ impl Trainer {
         let n = sb.reward.len();
         let mean_reward = sb.reward.iter().map(|&r| r as f64).sum::<f64>() / n as f64;
         if let Some(l) = self.logs.rewards.as_mut() {
-            l.row(&[step.to_string(), mean_reward.to_string()])?;
+            l.put(&RewardRow {
+                global_step: step,
+                reward: mean_reward,
+            })?;
         }
         if self.learning(step)
             && let Some(d) = self.deer.as_mut()
@@ -522,13 +521,13 @@ impl Trainer {
             self.log_detection(step, &det, progress)?;
         }
         for e in &sb.episodes {
-            self.logs.episodes.row(&[
-                step.to_string(),
-                e.env_id.to_string(),
-                e.ret.to_string(),
-                e.len.to_string(),
-                e.phase.to_string(),
-            ])?;
+            self.logs.episodes.put(&EpisodeRow {
+                global_step: step,
+                env_id: e.env_id,
+                ret: e.ret,
+                length: e.len as u64,
+                phase: e.phase,
+            })?;
             self.logs.tb.scalar("charts/episodic_return", e.ret, step)?;
             self.logs
                 .tb
@@ -544,14 +543,14 @@ impl Trainer {
 
     fn log_detection(&mut self, step: u64, det: &Detection, progress: &mut Progress) -> Result<()> {
         let log = self.logs.detector.as_mut().expect("DEER runs log detector.csv");
-        log.row(&[
-            step.to_string(),
-            det.point.t.to_string(),
-            det.point.score.to_string(),
-            det.weight.to_string(),
-            (det.change_step.is_some() as u8).to_string(),
-            det.change_step.map_or(String::new(), |c| c.to_string()),
-        ])?;
+        log.put(&DetectorRow {
+            global_step: step,
+            stream_t: det.point.t,
+            score: det.point.score,
+            weight: det.weight,
+            detected: det.change_step.is_some() as u8,
+            change_step: det.change_step,
+        })?;
         self.logs.tb.scalar("deer/score", det.point.score, step)?;
         if let Some(c) = det.change_step {
             self.logs.tb.scalar("deer/change_point", c as f64, step)?;
@@ -638,24 +637,21 @@ impl Trainer {
             return Ok(());
         }
         self.c.next_log += self.cfg.train.log_every;
-        let opt = |v: Option<f32>| v.map_or(String::new(), |a| a.to_string());
         let sac = self.cfg.agent.algo == crate::agent::Algo::Sac;
-        let mut row = vec![step.to_string()];
-        match &self.c.last {
-            Some(s) => row.extend([
-                s.qf1_loss.to_string(),
-                s.qf2_loss.to_string(),
-                (0.5 * (s.qf1_loss + s.qf2_loss)).to_string(),
-                s.qf1_values.to_string(),
-                s.qf2_values.to_string(),
-                opt(s.actor_loss),
-                if sac { s.alpha.to_string() } else { String::new() },
-                opt(s.alpha_loss),
-            ]),
-            None => row.extend(std::iter::repeat_n(String::new(), 8)),
-        }
-        row.extend([format!("{sps:.1}"), format!("{gps:.1}")]);
-        self.logs.metrics.row(&row)?;
+        let last = self.c.last.as_ref();
+        self.logs.metrics.put(&MetricsRow {
+            global_step: step,
+            qf1_loss: last.map(|s| s.qf1_loss),
+            qf2_loss: last.map(|s| s.qf2_loss),
+            qf_loss: last.map(|s| 0.5 * (s.qf1_loss + s.qf2_loss)),
+            qf1_values: last.map(|s| s.qf1_values),
+            qf2_values: last.map(|s| s.qf2_values),
+            actor_loss: last.and_then(|s| s.actor_loss),
+            alpha: last.filter(|_| sac).map(|s| s.alpha),
+            alpha_loss: last.and_then(|s| s.alpha_loss),
+            env_steps_per_s: (sps * 10.0).round() / 10.0,
+            grad_steps_per_s: (gps * 10.0).round() / 10.0,
+        })?;
         let tb = &mut self.logs.tb;
         if let Some(s) = &self.c.last {
             tb.scalar("losses/qf1_loss", s.qf1_loss as f64, step)?;
@@ -690,12 +686,12 @@ impl Trainer {
         let phase = self.vec.max_phase() as usize;
         let (episodes, seed) = (t.eval_episodes, self.cfg.seed ^ step);
         let r = evaluate(&self.cfg, &mut self.agent, &self.schedule, phase, episodes, seed)?;
-        self.logs.evals.row(&[
-            step.to_string(),
-            r.to_string(),
-            episodes.to_string(),
-            phase.to_string(),
-        ])?;
+        self.logs.evals.put(&EvalRow {
+            global_step: step,
+            mean_return: r,
+            episodes,
+            phase,
+        })?;
         self.logs.evals.flush()?;
         if self.c.best_eval.is_none_or(|b| r > f64::from_bits(b)) {
             // as Stable-Baselines3's EvalCallback keeps best_model
@@ -1037,21 +1033,11 @@ pub fn branch(trunk: &Path, overrides: &[String], out: &Path) -> Result<Outcome>
     let rewards = match cfg.replay.sampler.deer_variant() {
         Some(_) => {
             let path = trunk.join("rewards.csv");
-            let rows = crate::csvio::read_table(&path, REWARDS_HEADER).with_context(|| {
+            let rows: Vec<RewardRow> = crate::csvio::read_rows(&path, REWARDS_HEADER).with_context(|| {
                 "--branch: a DEER branch warms its detector with the trunk's rewards.csv (train.log_rewards = true)"
             })?;
-            rows.iter()
-                .enumerate()
-                .filter_map(|(i, r)| {
-                    let step = crate::csvio::field::<u64>(&path, i + 2, "global_step", &r[0]);
-                    let reward = crate::csvio::field::<f64>(&path, i + 2, "reward", &r[1]);
-                    match (step, reward) {
-                        (Ok(s), _) if s > at || s <= cfg.train.learning_starts => None,
-                        (Ok(_), Ok(r)) => Some(Ok(r)),
-                        (Err(e), _) | (_, Err(e)) => Some(Err(e)),
-                    }
-                })
-                .collect::<Result<Vec<f64>>>()?
+            let learning = |r: &&RewardRow| r.global_step > cfg.train.learning_starts && r.global_step <= at;
+            rows.iter().filter(learning).map(|r| r.reward).collect()
         }
         None => Vec::new(),
     };
