@@ -692,6 +692,8 @@ fn f32_detector_scores_match_the_f64_reference() {
 fn change_points_do_not_depend_on_the_reward_scale() {
     let cfg = DetectorConfig {
         window: 250,
+        // the change comes before the default arm_after
+        arm: deer::deer::detector::Arming::Always,
         ..DetectorConfig::default()
     };
     let stream = gaussian(4000, 6, |i| (if i < 2000 { 0.0 } else { 1.0 }, 1.0));
