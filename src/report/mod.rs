@@ -56,7 +56,7 @@ pub struct GroupKey {
 }
 
 impl GroupKey {
-    pub fn of(c: &Config) -> GroupKey {
+    pub fn of(c: &Config, reference: &Reference) -> GroupKey {
         GroupKey {
             task: c.env.task.name().to_string(),
             algo: c.agent.algo.name().to_string(),
@@ -74,7 +74,7 @@ impl GroupKey {
                 .map(|ch| format!("{}:{}:{}", ch.at_step, ch.friction_scale, ch.damping_scale))
                 .collect::<Vec<_>>()
                 .join(";"),
-            variant: variant(c),
+            variant: variant(c, reference),
         }
     }
 
@@ -110,50 +110,80 @@ impl GroupKey {
     }
 }
 
-/// The sampler settings an ablation may vary, where they differ from the defaults.
-fn variant(c: &Config) -> String {
-    let (per, dper) = (&c.replay.per, crate::replay::ReplayConfig::default().per);
-    let (d, dd) = (&c.replay.deer, crate::deer::DeerConfig::default());
+/// The sampler settings an ablation may vary, as (key, value) where the setting applies to the run's
+/// sampler.
+fn knobs(c: &Config) -> Vec<(&'static str, String)> {
+    let (per, d) = (&c.replay.per, &c.replay.deer);
     let deer = c.replay.sampler.deer_variant().is_some();
     let prioritised = deer || c.replay.sampler.name() == "per";
     let mut out = Vec::new();
-    differs(
-        &mut out,
-        prioritised,
-        "is",
-        &per.is_normalisation,
-        &dper.is_normalisation,
-    );
-    differs(
-        &mut out,
-        prioritised,
-        "beta_start",
-        &per.beta_start,
-        &dper.beta_start,
-    );
-    differs(&mut out, prioritised, "beta_end", &per.beta_end, &dper.beta_end);
-    differs(&mut out, deer, "snapshot", &d.snapshot, &dd.snapshot);
-    differs(&mut out, deer, "arm", &d.detector.arm, &dd.detector.arm);
-    differs(
-        &mut out,
-        deer,
-        "mu",
-        &d.detector.threshold,
-        &dd.detector.threshold,
-    );
-    out.join(";")
+    let mut push = |on: bool, key: &'static str, v: String| {
+        if on {
+            out.push((key, v));
+        }
+    };
+    push(prioritised, "is", text(&per.is_normalisation));
+    push(prioritised, "beta_start", text(&per.beta_start));
+    push(prioritised, "beta_end", text(&per.beta_end));
+    push(deer, "snapshot", text(&d.snapshot));
+    push(deer, "arm", text(&d.detector.arm));
+    push(deer, "mu", text(&d.detector.threshold));
+    out
 }
 
-/// Push `key=value` when the setting applies (`on`) and differs from its default.
-fn differs<T: serde::Serialize>(out: &mut Vec<String>, on: bool, key: &str, v: &T, default: &T) {
-    let text = |x: &T| match serde_json::to_value(x) {
+fn text<T: serde::Serialize>(x: &T) -> String {
+    match serde_json::to_value(x) {
         Ok(serde_json::Value::String(s)) => s,
         Ok(other) => other.to_string(),
         Err(_) => String::new(),
-    };
-    if on && text(v) != text(default) {
-        out.push(format!("{key}={}", text(v)));
     }
+}
+
+/// Each knob's reference value: the most common one among the reported runs it applies to (ties:
+/// the built-in default, else the first in order), so a variant is named against the runs beside
+/// it, not against today's defaults (a study made under older defaults keeps its labels).
+pub(crate) type Reference = std::collections::BTreeMap<&'static str, String>;
+
+pub(crate) fn reference(configs: &[&Config]) -> Reference {
+    let default = Config::parse(
+        "total_steps = 1\n[env]\ntask = \"hopper-v4\"\n[replay]\nsampler = \"deer\"\n",
+        &[],
+    )
+    .expect("the defaults parse");
+    let defaults: Reference = knobs(&default).into_iter().collect();
+    let mut counts: std::collections::BTreeMap<&'static str, std::collections::BTreeMap<String, usize>> =
+        Default::default();
+    for c in configs {
+        for (k, v) in knobs(c) {
+            *counts.entry(k).or_default().entry(v).or_default() += 1;
+        }
+    }
+    counts
+        .into_iter()
+        .map(|(k, values)| {
+            let best = values.values().copied().max().unwrap_or(0);
+            let tied: Vec<&String> = values
+                .iter()
+                .filter(|(_, n)| **n == best)
+                .map(|(v, _)| v)
+                .collect();
+            let pick = tied
+                .iter()
+                .find(|v| defaults.get(k) == Some(**v))
+                .unwrap_or(&tied[0]);
+            (k, (*pick).clone())
+        })
+        .collect()
+}
+
+/// The knobs where a run differs from the reference (`key=value;...`).
+fn variant(c: &Config, reference: &Reference) -> String {
+    knobs(c)
+        .into_iter()
+        .filter(|(k, v)| reference.get(k) != Some(v))
+        .map(|(k, v)| format!("{k}={v}"))
+        .collect::<Vec<_>>()
+        .join(";")
 }
 
 /// Whether DEER runs at more than one window are present (then labels name the window).
@@ -299,19 +329,25 @@ pub(crate) fn load_groups(paths: &[PathBuf]) -> Result<(Groups, Vec<(PathBuf, St
                 .join(", ")
         );
     }
-    let mut groups = Groups::new();
     let mut skipped = Vec::new();
+    let mut runs = Vec::new();
     for d in dirs {
         match load_run(&d) {
-            Ok(r) => {
-                let g = groups.entry(GroupKey::of(&r.config)).or_default();
-                if let Some(other) = g.iter().find(|o| o.seed == r.seed) {
-                    skipped.push((d, format!("same experiment and seed as {}", other.dir.display())));
-                } else {
-                    g.push(r);
-                }
-            }
+            Ok(r) => runs.push(r),
             Err(e) => skipped.push((d, format!("{e:#}"))),
+        }
+    }
+    let reference = reference(&runs.iter().map(|r| &r.config).collect::<Vec<_>>());
+    let mut groups = Groups::new();
+    for r in runs {
+        let g = groups.entry(GroupKey::of(&r.config, &reference)).or_default();
+        if let Some(other) = g.iter().find(|o| o.seed == r.seed) {
+            skipped.push((
+                r.dir.clone(),
+                format!("same experiment and seed as {}", other.dir.display()),
+            ));
+        } else {
+            g.push(r);
         }
     }
     for g in groups.values_mut() {
@@ -394,4 +430,37 @@ pub fn report(paths: &[PathBuf], out: &Path) -> Result<serde_json::Value> {
         "not_drawn": drawn.not_drawn,
         "skipped": skipped.iter().map(|(d, why)| format!("{}: {why}", d.display())).collect::<Vec<_>>(),
     }))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn deer(arm: &str) -> Config {
+        let text = format!(
+            "total_steps = 100\n[env]\ntask = \"hopper-v4\"\n[replay]\ncapacity = 1000\nsampler = \"deer\"\n\
+             [replay.deer.detector]\narm = \"{arm}\"\n"
+        );
+        Config::parse(&text, &["agent.batch_size=32".into()]).unwrap()
+    }
+
+    #[test]
+    fn variants_are_named_against_the_runs_beside_them() {
+        let (always, plateau, after) = (deer("always"), deer("plateau"), deer("after"));
+        // a study made under the paper's arming: its DEER runs carry no label, the ablation does
+        let r = reference(&[&always, &always, &always, &plateau]);
+        assert_eq!(GroupKey::of(&always, &r).variant, "");
+        assert_eq!(GroupKey::of(&plateau, &r).variant, "arm=plateau");
+        // a tie goes to the built-in default
+        let r = reference(&[&after, &plateau]);
+        assert_eq!(
+            (
+                GroupKey::of(&after, &r).variant.as_str(),
+                GroupKey::of(&plateau, &r).label(false)
+            ),
+            ("", "deer [arm=plateau]".to_string())
+        );
+        // one run alone is its own reference
+        assert_eq!(GroupKey::of(&always, &reference(&[&always])).variant, "");
+    }
 }
