@@ -376,3 +376,68 @@ fn a_closed_stdout_is_not_a_panic() {
     let err = stderr(&o);
     assert!(!err.contains("panicked") && !err.contains("Broken pipe"), "{err}");
 }
+
+#[test]
+fn detect_calibrates_mu_on_a_bootstrapped_null_and_names_bad_flags() {
+    let dir = tmp("detect-null");
+    let stream = dir.join("r.csv");
+    // a deterministic stationary stream (a 64-bit LCG's top bits, centred)
+    let mut x: u64 = 1;
+    let rows: Vec<String> = (0..4000)
+        .map(|_| {
+            x = x
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            format!("{}", (x >> 11) as f64 / (1u64 << 53) as f64 - 0.5)
+        })
+        .collect();
+    std::fs::write(&stream, format!("reward\n{}\n", rows.join("\n"))).unwrap();
+    let s = stream.to_str().unwrap();
+    let o = deer(&[
+        "detect",
+        "--rewards",
+        s,
+        "--window",
+        "250",
+        "--null-steps",
+        "20000",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let (mu, null) = (v["threshold"].as_f64().unwrap(), &v["null"]);
+    assert_eq!(mu, null["threshold"].as_f64().unwrap(), "{v}");
+    assert!(
+        mu > null["max"].as_f64().unwrap() && null["max"].as_f64() >= null["q99"].as_f64(),
+        "{v}"
+    );
+    assert_eq!(
+        (null["steps"].as_u64(), null["block"].as_u64()),
+        (Some(20000), Some(250))
+    );
+    // an explicit --threshold wins over the calibrated one
+    let o = deer(&[
+        "detect",
+        "--rewards",
+        s,
+        "--window",
+        "250",
+        "--null-steps",
+        "20000",
+        "--threshold",
+        "0.3",
+    ]);
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v["threshold"].as_f64(), Some(0.3));
+    let err = |extra: &[&str]| {
+        let o = deer(&[&["detect", "--rewards", s, "--window", "250"], extra].concat());
+        assert!(!o.status.success());
+        stderr(&o)
+    };
+    assert!(err(&["--null-steps", "100"]).contains("--null-steps = 100"));
+    assert!(err(&["--null-steps", "20000", "--block", "3000"]).contains("--block = 3000"));
+    assert!(
+        err(&["--block", "10"]).contains("--null-steps"),
+        "--block without --null-steps"
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}

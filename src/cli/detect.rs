@@ -38,7 +38,8 @@ pub struct DetectArgs {
     /// Features per segment: this many empirical quantiles (0 = the raw rewards in time order)
     #[arg(long, default_value_t = DetectorConfig::default().quantiles)]
     quantiles: usize,
-    /// When a score over the threshold may declare (replay.deer.detector.arm)
+    /// When a score over the threshold may declare (replay.deer.detector.arm; here the paper's
+    /// `always` by default, in training `after`)
     #[arg(long, value_enum, default_value = "always")]
     arm: ArmArg,
     /// --arm after: rewards before the first declaration may happen, and again after each

@@ -55,6 +55,12 @@ pub fn null_scores(
     steps: usize,
     seed: u64,
 ) -> Result<NullScores> {
+    if steps < 2 * cfg.window {
+        bail!(
+            "--null-steps = {steps} is fewer than two windows (2m = {}): nothing to score",
+            2 * cfg.window
+        );
+    }
     if block == 0 || source.len() < 2 * block {
         bail!(
             "--block = {block}: need 1 <= block and at least two blocks in the {} source rewards",
