@@ -120,6 +120,8 @@ pub fn read_rewards(path: &Path) -> Result<Vec<f64>> {
 pub struct Csv {
     w: BufWriter<File>,
     bytes: u64,
+    /// One encoded row, kept between rows (`put` runs every env step for rewards.csv).
+    line: Vec<u8>,
 }
 
 impl Csv {
@@ -130,6 +132,7 @@ impl Csv {
         Ok(Csv {
             w,
             bytes: header.len() as u64 + 1,
+            line: Vec::new(),
         })
     }
 
@@ -150,19 +153,26 @@ impl Csv {
         let mut w = BufWriter::new(f);
         use std::io::Seek;
         w.seek(std::io::SeekFrom::End(0))?;
-        Ok(Csv { w, bytes })
+        Ok(Csv {
+            w,
+            bytes,
+            line: Vec::new(),
+        })
     }
 
     /// Append one typed row (its fields in the order of the header it was created with).
     pub(crate) fn put<R: serde::Serialize>(&mut self, row: &R) -> Result<()> {
+        self.line.clear();
         let mut w = csv::WriterBuilder::new()
             .has_headers(false)
             .terminator(csv::Terminator::Any(b'\n'))
-            .from_writer(Vec::new());
+            .buffer_capacity(256)
+            .from_writer(&mut self.line);
         w.serialize(row)?;
-        let line = w.into_inner().map_err(|e| anyhow::anyhow!("{e}"))?;
-        self.w.write_all(&line)?;
-        self.bytes += line.len() as u64;
+        w.flush()?;
+        drop(w);
+        self.w.write_all(&self.line)?;
+        self.bytes += self.line.len() as u64;
         Ok(())
     }
 

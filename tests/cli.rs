@@ -393,15 +393,8 @@ fn detect_calibrates_mu_on_a_bootstrapped_null_and_names_bad_flags() {
         .collect();
     std::fs::write(&stream, format!("reward\n{}\n", rows.join("\n"))).unwrap();
     let s = stream.to_str().unwrap();
-    let o = deer(&[
-        "detect",
-        "--rewards",
-        s,
-        "--window",
-        "250",
-        "--null-steps",
-        "20000",
-    ]);
+    let detect = |extra: &[&str]| deer(&[&["detect", "--rewards", s, "--window", "250"], extra].concat());
+    let o = detect(&["--null-steps", "20000"]);
     assert!(o.status.success(), "{}", stderr(&o));
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     let (mu, null) = (v["threshold"].as_f64().unwrap(), &v["null"]);
@@ -415,21 +408,11 @@ fn detect_calibrates_mu_on_a_bootstrapped_null_and_names_bad_flags() {
         (Some(20000), Some(250))
     );
     // an explicit --threshold wins over the calibrated one
-    let o = deer(&[
-        "detect",
-        "--rewards",
-        s,
-        "--window",
-        "250",
-        "--null-steps",
-        "20000",
-        "--threshold",
-        "0.3",
-    ]);
+    let o = detect(&["--null-steps", "20000", "--threshold", "0.3"]);
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     assert_eq!(v["threshold"].as_f64(), Some(0.3));
     let err = |extra: &[&str]| {
-        let o = deer(&[&["detect", "--rewards", s, "--window", "250"], extra].concat());
+        let o = detect(extra);
         assert!(!o.status.success());
         stderr(&o)
     };

@@ -112,10 +112,10 @@ impl GroupKey {
 
 /// The sampler settings an ablation may vary, as (key, value) where the setting applies to the run's
 /// sampler.
-fn knobs(c: &Config) -> Vec<(&'static str, String)> {
-    let (per, d) = (&c.replay.per, &c.replay.deer);
-    let deer = c.replay.sampler.deer_variant().is_some();
-    let prioritised = deer || c.replay.sampler.name() == "per";
+fn knobs(r: &crate::config::ReplaySection) -> Vec<(&'static str, String)> {
+    let (per, d) = (&r.per, &r.deer);
+    let deer = r.sampler.deer_variant().is_some();
+    let prioritised = deer || r.sampler.name() == "per";
     let mut out = Vec::new();
     let mut push = |on: bool, key: &'static str, v: String| {
         if on {
@@ -145,16 +145,20 @@ fn text<T: serde::Serialize>(x: &T) -> String {
 pub(crate) type Reference = std::collections::BTreeMap<&'static str, String>;
 
 pub(crate) fn reference(configs: &[&Config]) -> Reference {
-    let default = Config::parse(
-        "total_steps = 1\n[env]\ntask = \"hopper-v4\"\n[replay]\nsampler = \"deer\"\n",
-        &[],
-    )
-    .expect("the defaults parse");
+    // every knob applies to DEER
+    let sampling = crate::replay::ReplayConfig {
+        sampler: crate::replay::SamplerKind::Deer,
+        ..Default::default()
+    };
+    let default = crate::config::ReplaySection {
+        sampling,
+        ..Default::default()
+    };
     let defaults: Reference = knobs(&default).into_iter().collect();
     let mut counts: std::collections::BTreeMap<&'static str, std::collections::BTreeMap<String, usize>> =
         Default::default();
     for c in configs {
-        for (k, v) in knobs(c) {
+        for (k, v) in knobs(&c.replay) {
             *counts.entry(k).or_default().entry(v).or_default() += 1;
         }
     }
@@ -178,7 +182,7 @@ pub(crate) fn reference(configs: &[&Config]) -> Reference {
 
 /// The knobs where a run differs from the reference (`key=value;...`).
 fn variant(c: &Config, reference: &Reference) -> String {
-    knobs(c)
+    knobs(&c.replay)
         .into_iter()
         .filter(|(k, v)| reference.get(k) != Some(v))
         .map(|(k, v)| format!("{k}={v}"))
