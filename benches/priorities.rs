@@ -2,30 +2,30 @@
 //! with the paper's networks, on the CPU path and on the WGSL path (whatever adapter wgpu finds:
 //! lavapipe on CI). `deer bench priorities` gives the same figures as JSON at any capacity.
 use criterion::{Criterion, criterion_group, criterion_main};
+use deer::adapt::refresh::refresh_cpu;
 use deer::agent::Algo;
-use deer::bench::SweepFixture;
-use deer::deer::refresh::sweep_cpu;
+use deer::bench::RefreshFixture;
 use deer::env::Task;
-use deer::gpu::{GpuContext, GpuSweep, GpuSweepOptions};
+use deer::gpu::{GpuContext, GpuRefresh, GpuRefreshOptions};
 
 const ROWS: usize = 4096;
 
 fn priorities(c: &mut Criterion) {
-    let fx = SweepFixture::new(Task::Hopper, Algo::Sac, ROWS).unwrap();
+    let fx = RefreshFixture::new(Task::Hopper, Algo::Sac, ROWS).unwrap();
     let t = fx.transitions();
     c.bench_function("priorities/cpu_hopper_4096", |b| {
-        b.iter(|| fx.rule.leaves(&sweep_cpu(&t, &fx.nets, 4096), t.step))
+        b.iter(|| fx.rule.leaves(&refresh_cpu(&t, &fx.nets, 4096), t.step))
     });
     match GpuContext::open(true).unwrap() {
         Some(ctx) => {
             let name = format!("priorities/gpu_hopper_4096 ({})", ctx.adapter.name);
-            let mut g = GpuSweep::new(
+            let mut g = GpuRefresh::new(
                 ctx,
                 &fx.nets,
                 t.obs_dim,
                 t.act_dim,
                 ROWS,
-                GpuSweepOptions::default(),
+                GpuRefreshOptions::default(),
             )
             .unwrap();
             g.sync(&t, ROWS as u64).unwrap();

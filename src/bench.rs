@@ -258,7 +258,7 @@ pub fn bench_update(
 /// Time DEER's score computation (classifier fits on both halves + Eq. 14) at window `m`, on
 /// Gaussian rewards; `ms_per_step` spreads one score over the default cadence.
 pub fn bench_detector(window: usize, segments: usize, scores: usize, f64: bool) -> Result<serde_json::Value> {
-    use crate::deer::detector::{DetectorConfig, window_score, window_score_f64};
+    use crate::adapt::detector::{DetectorConfig, window_score, window_score_f64};
     let score = if f64 { window_score_f64 } else { window_score };
     let cfg = DetectorConfig {
         window,
@@ -299,9 +299,9 @@ pub fn bench_detector(window: usize, segments: usize, scores: usize, f64: bool) 
 /// A buffer of random transitions at a task's widths, a fresh agent's networks (paper sizes) with
 /// another seed's critic as the snapshot, and a change point halfway (both regimes of Eqs. 15-16): the input
 /// of the priority benchmarks.
-pub struct SweepFixture {
-    pub nets: crate::deer::refresh::SweepNets,
-    pub rule: crate::deer::refresh::PriorityParams,
+pub struct RefreshFixture {
+    pub nets: crate::adapt::refresh::RefreshNets,
+    pub rule: crate::adapt::refresh::PriorityParams,
     obs: Vec<f32>,
     action: Vec<f32>,
     reward: Vec<f32>,
@@ -312,8 +312,8 @@ pub struct SweepFixture {
     act_dim: usize,
 }
 
-impl SweepFixture {
-    pub fn new(task: Task, algo: crate::agent::Algo, capacity: usize) -> Result<SweepFixture> {
+impl RefreshFixture {
+    pub fn new(task: Task, algo: crate::agent::Algo, capacity: usize) -> Result<RefreshFixture> {
         use crate::agent::{ActionScale, Agent, AgentConfig};
         let env = Env::new(task)?;
         let spec = task.spec();
@@ -335,10 +335,10 @@ impl SweepFixture {
         let snapshot = other.critic();
         let mut rng = Rng::new(0, 5);
         let mut f = |k: usize| -> Vec<f32> { (0..k).map(|_| rng.normal() as f32).collect() };
-        Ok(SweepFixture {
-            nets: agent.sweep_nets(Some(&snapshot), 0.99),
-            rule: crate::deer::refresh::PriorityParams {
-                variant: crate::deer::Variant::Full,
+        Ok(RefreshFixture {
+            nets: agent.refresh_nets(Some(&snapshot), 0.99),
+            rule: crate::adapt::refresh::PriorityParams {
+                variant: crate::adapt::Variant::Full,
                 boundary: Some(capacity as u64 / 2),
                 s_weight: 0.5,
                 eps: 1e-6,
@@ -355,8 +355,8 @@ impl SweepFixture {
         })
     }
 
-    pub fn transitions(&self) -> crate::deer::refresh::Transitions<'_> {
-        crate::deer::refresh::Transitions {
+    pub fn transitions(&self) -> crate::adapt::refresh::Transitions<'_> {
+        crate::adapt::refresh::Transitions {
             ids: self.steps.clone(),
             obs: &self.obs,
             action: &self.action,
@@ -373,12 +373,155 @@ impl SweepFixture {
 /// Rows of a GPU benchmark's buffer checked against the CPU path.
 const CHECK_ROWS: usize = 8192;
 
-/// Time DEER's whole-buffer priority sweep (|TD|, DoE and the leaf p^alpha for `capacity`
+/// What one path's timing gives `bench_priorities`: the refreshes' seconds, the last leaves, the
+/// adapter's description and the path's own fields.
+struct Timed {
+    times: Vec<f64>,
+    leaves: Vec<f64>,
+    adapter: serde_json::Value,
+    extra: serde_json::Value,
+}
+
+/// The WGSL refresh: the mirror uploaded once, one warm-up, `repeats` timed refreshes, then the
+/// check against the CPU path.
+fn time_gpu_refresh(fx: &RefreshFixture, capacity: usize, repeats: usize) -> Result<Timed> {
+    use crate::gpu::{GpuContext, GpuRefresh, GpuRefreshOptions, PriorityBackend, RefreshTiming};
+    let (nets, rule, t) = (&fx.nets, &fx.rule, fx.transitions());
+    let (ctx, _) = GpuContext::for_backend(PriorityBackend::Gpu)?;
+    let ctx = ctx.expect("for_backend(Gpu) gives a device or an error");
+    let adapter = json!({
+        "name": ctx.adapter.name,
+        "type": ctx.adapter.device_type,
+        "api": ctx.adapter.backend,
+        "software": ctx.adapter.software,
+    });
+    let mut g = GpuRefresh::new(
+        ctx,
+        nets,
+        t.obs_dim,
+        t.act_dim,
+        capacity,
+        GpuRefreshOptions::default(),
+    )?;
+    let t0 = Instant::now();
+    g.sync(&t, capacity as u64)?;
+    g.run(nets, rule, capacity)?; // warm-up (pipeline compile, first touch)
+    let upload_ms = t0.elapsed().as_secs_f64() * 1e3;
+    let (mut times, mut timing, mut leaves) = (Vec::new(), Vec::new(), Vec::new());
+    for _ in 0..repeats {
+        let t0 = Instant::now();
+        let (_, l) = g.run(nets, rule, capacity)?;
+        times.push(t0.elapsed().as_secs_f64());
+        timing.push(g.last_timing);
+        leaves = l.into_iter().map(f64::from).collect();
+    }
+    let med = |f: fn(&RefreshTiming) -> f64| {
+        let mut v: Vec<f64> = timing.iter().map(f).collect();
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    let extra = json!({
+        "check_vs_cpu": check_gpu_against_cpu(&mut g, fx, capacity)?,
+        "first_sweep_with_upload_ms": upload_ms,
+        "weights_ms": med(|t| t.weights_ms),
+        "gpu_ms": med(|t| t.gpu_ms),
+        "readback_ms": med(|t| t.read_ms),
+        "tile": g.tile(),
+        "chunks": g.chunks(),
+        "dispatches_per_sweep": g.chunks(),
+    });
+    Ok(Timed {
+        times,
+        leaves,
+        adapter,
+        extra,
+    })
+}
+
+/// The WGSL refresh's first rows against the CPU path (the reference): the largest error
+/// |g - c| / max(|c|, 1) of |TD|, DoE and the leaf, an error above 1e-4 (or NaN).
+fn check_gpu_against_cpu(
+    g: &mut crate::gpu::GpuRefresh,
+    fx: &RefreshFixture,
+    capacity: usize,
+) -> Result<serde_json::Value> {
+    use crate::adapt::refresh::{Transitions, refresh_cpu};
+    let (nets, rule, t) = (&fx.nets, &fx.rule, fx.transitions());
+    let (od, ad) = (t.obs_dim, t.act_dim);
+    let k = capacity.min(CHECK_ROWS);
+    let (out, l) = g.run(nets, rule, capacity)?;
+    let part = Transitions {
+        obs: &t.obs[..k * od],
+        action: &t.action[..k * ad],
+        reward: &t.reward[..k],
+        next_obs: &t.next_obs[..k * od],
+        terminated: &t.terminated[..k],
+        step: &t.step[..k],
+        ..t
+    };
+    let cpu = refresh_cpu(&part, nets, 4096);
+    let cpu_leaves = rule.leaves(&cpu, part.step);
+    let err = |g: &[f32], c: &[f64]| {
+        g.iter()
+            .zip(c)
+            .map(|(&g, &c)| (g as f64 - c).abs() / c.abs().max(1.0))
+            .fold(0.0, f64::max)
+    };
+    let as64 = |v: &[f32]| v.iter().map(|&x| x as f64).collect::<Vec<f64>>();
+    let errs = [
+        err(&out.abs_td[..k], &as64(&cpu.abs_td)),
+        err(&out.doe[..k], &as64(&cpu.doe)),
+        err(&l[..k], &cpu_leaves),
+    ];
+    #[allow(clippy::neg_cmp_op_on_partial_ord)] // NaN must fail too
+    if errs.iter().any(|e| !(*e <= 1e-4)) {
+        anyhow::bail!(
+            "the GPU refresh on {} disagrees with the CPU path: max error |TD| {:.2e}, DoE {:.2e}, leaf {:.2e} (bound 1e-4)",
+            g.adapter(),
+            errs[0],
+            errs[1],
+            errs[2]
+        );
+    }
+    Ok(json!({
+        "rows": k,
+        "max_err_abs_td": errs[0],
+        "max_err_doe": errs[1],
+        "max_err_leaf": errs[2],
+    }))
+}
+
+/// The CPU refresh (burn flex) in the trainer's chunks: one warm-up chunk, `repeats` timed refreshes.
+fn time_cpu_refresh(fx: &RefreshFixture, capacity: usize, repeats: usize) -> Timed {
+    use crate::adapt::refresh::{Transitions, refresh_cpu};
+    let (nets, rule, t) = (&fx.nets, &fx.rule, fx.transitions());
+    let chunk = crate::adapt::DeerConfig::default().refresh_chunk;
+    let warm = Transitions {
+        reward: &t.reward[..chunk.min(capacity)],
+        ..t.clone()
+    };
+    let _ = refresh_cpu(&warm, nets, chunk);
+    let (mut times, mut leaves) = (Vec::new(), Vec::new());
+    for _ in 0..repeats {
+        let t0 = Instant::now();
+        let out = refresh_cpu(&t, nets, chunk);
+        leaves = rule.leaves(&out, t.step);
+        times.push(t0.elapsed().as_secs_f64());
+    }
+    Timed {
+        times,
+        leaves,
+        adapter: json!({"name": "burn flex (CPU)", "type": "Cpu", "api": "none", "software": true}),
+        extra: json!({"chunk": chunk, "threads": rayon::current_num_threads()}),
+    }
+}
+
+/// Time DEER's whole-buffer priority refresh (|TD|, DoE and the leaf p^alpha for `capacity`
 /// transitions: twin critics, targets and snapshot, and the actor) on the GPU (WGSL) or CPU path, at
 /// a task's dimensions and the paper's networks ([256, 256]). `sweep_ms` is the median of `repeats`
-/// sweeps after one warm-up, each with its weight upload and the results' readback (the buffer
+/// refreshes after one warm-up, each with its weight upload and the results' readback (the buffer
 /// mirror is uploaded once before, as in training, where only new rows follow); `rebuild_ms` is
-/// the sum-tree rebuild from the leaves on the CPU, which follows every sweep. The GPU path is also
+/// the sum-tree rebuild from the leaves on the CPU, which follows every refresh. The GPU path is also
 /// checked: its first 8192 rows against the CPU path (`check_vs_cpu`).
 pub fn bench_priorities(
     task: Task,
@@ -387,126 +530,26 @@ pub fn bench_priorities(
     backend: crate::gpu::PriorityBackend,
     repeats: usize,
 ) -> Result<serde_json::Value> {
-    use crate::deer::refresh::{Transitions, sweep_cpu, sweep_flops};
-    use crate::gpu::{GpuContext, GpuSweep, GpuSweepOptions, PriorityBackend};
+    use crate::adapt::refresh::refresh_flops;
+    use crate::gpu::PriorityBackend;
     if capacity == 0 || repeats == 0 {
         anyhow::bail!("--capacity and --repeats must be at least 1");
     }
     if backend == PriorityBackend::Auto {
         anyhow::bail!("--backend must be gpu or cpu (the path to time)");
     }
-    let fx = SweepFixture::new(task, algo, capacity)?;
-    let (nets, rule, t) = (&fx.nets, &fx.rule, fx.transitions());
-    let (od, ad) = (t.obs_dim, t.act_dim);
-    let flops = sweep_flops(nets) * capacity as f64;
-    let mut times = Vec::with_capacity(repeats);
-    let mut leaves: Vec<f64> = Vec::new();
-    let (adapter, extra) = match backend {
-        PriorityBackend::Gpu => {
-            let (ctx, _) = GpuContext::for_backend(PriorityBackend::Gpu)?;
-            let ctx = ctx.expect("for_backend(Gpu) gives a device or an error");
-            let adapter = json!({
-                "name": ctx.adapter.name,
-                "type": ctx.adapter.device_type,
-                "api": ctx.adapter.backend,
-                "software": ctx.adapter.software,
-            });
-            let mut g = GpuSweep::new(ctx, nets, od, ad, capacity, GpuSweepOptions::default())?;
-            let t0 = Instant::now();
-            g.sync(&t, capacity as u64)?;
-            g.run(nets, rule, capacity)?; // warm-up (pipeline compile, first touch)
-            let upload_ms = t0.elapsed().as_secs_f64() * 1e3;
-            let mut timing = Vec::new();
-            for _ in 0..repeats {
-                let t0 = Instant::now();
-                let (_, l) = g.run(nets, rule, capacity)?;
-                times.push(t0.elapsed().as_secs_f64());
-                timing.push(g.last_timing);
-                leaves = l.into_iter().map(f64::from).collect();
-            }
-            let med = |f: fn(&crate::gpu::SweepTiming) -> f64| {
-                let mut v: Vec<f64> = timing.iter().map(f).collect();
-                v.sort_by(f64::total_cmp);
-                v[v.len() / 2]
-            };
-            // the check: the same rows on the CPU path (the reference), error |g - c| / max(|c|, 1)
-            let k = capacity.min(CHECK_ROWS);
-            let (out, l) = g.run(nets, rule, capacity)?;
-            let part = Transitions {
-                obs: &t.obs[..k * od],
-                action: &t.action[..k * ad],
-                reward: &t.reward[..k],
-                next_obs: &t.next_obs[..k * od],
-                terminated: &t.terminated[..k],
-                step: &t.step[..k],
-                ..t
-            };
-            let cpu = sweep_cpu(&part, nets, 4096);
-            let cpu_leaves = rule.leaves(&cpu, part.step);
-            let err = |g: &[f32], c: &[f64]| {
-                g.iter()
-                    .zip(c)
-                    .map(|(&g, &c)| (g as f64 - c).abs() / c.abs().max(1.0))
-                    .fold(0.0, f64::max)
-            };
-            let as64 = |v: &[f32]| v.iter().map(|&x| x as f64).collect::<Vec<f64>>();
-            let errs = [
-                err(&out.abs_td[..k], &as64(&cpu.abs_td)),
-                err(&out.doe[..k], &as64(&cpu.doe)),
-                err(&l[..k], &cpu_leaves),
-            ];
-            #[allow(clippy::neg_cmp_op_on_partial_ord)] // NaN must fail too
-            if errs.iter().any(|e| !(*e <= 1e-4)) {
-                anyhow::bail!(
-                    "the GPU sweep on {} disagrees with the CPU path: max error |TD| {:.2e}, DoE {:.2e}, leaf {:.2e} (bound 1e-4)",
-                    g.adapter(),
-                    errs[0],
-                    errs[1],
-                    errs[2]
-                );
-            }
-            let check = json!({
-                "rows": k,
-                "max_err_abs_td": errs[0],
-                "max_err_doe": errs[1],
-                "max_err_leaf": errs[2],
-            });
-            let extra = json!({
-                "check_vs_cpu": check,
-                "first_sweep_with_upload_ms": upload_ms,
-                "weights_ms": med(|t| t.weights_ms),
-                "gpu_ms": med(|t| t.gpu_ms),
-                "readback_ms": med(|t| t.read_ms),
-                "tile": g.tile(),
-                "chunks": g.chunks(),
-                "dispatches_per_sweep": g.chunks(),
-            });
-            (adapter, extra)
-        }
-        _ => {
-            let chunk = crate::deer::DeerConfig::default().sweep_chunk;
-            let _ = sweep_cpu(
-                &Transitions {
-                    reward: &t.reward[..chunk.min(capacity)],
-                    ..t.clone()
-                },
-                nets,
-                chunk,
-            );
-            for _ in 0..repeats {
-                let t0 = Instant::now();
-                let out = sweep_cpu(&t, nets, chunk);
-                leaves = rule.leaves(&out, t.step);
-                times.push(t0.elapsed().as_secs_f64());
-            }
-            let adapter = json!({"name": "burn flex (CPU)", "type": "Cpu", "api": "none", "software": true});
-            (
-                adapter,
-                json!({"chunk": chunk, "threads": rayon::current_num_threads()}),
-            )
-        }
+    let fx = RefreshFixture::new(task, algo, capacity)?;
+    let flops = refresh_flops(&fx.nets) * capacity as f64;
+    let Timed {
+        mut times,
+        leaves,
+        adapter,
+        extra,
+    } = match backend {
+        PriorityBackend::Gpu => time_gpu_refresh(&fx, capacity, repeats)?,
+        _ => time_cpu_refresh(&fx, capacity, repeats),
     };
-    // the CPU sum-tree rebuild that follows every sweep
+    // the CPU sum-tree rebuild that follows every refresh
     let mut tree = crate::replay::sum_tree::SumTree::new(capacity)?;
     let t0 = Instant::now();
     tree.rebuild(&leaves)?;

@@ -6,9 +6,9 @@ use std::path::Path;
 use anyhow::{Context, Result, bail};
 use serde::{Deserialize, Serialize};
 
+use crate::adapt::DeerConfig;
 use crate::agent::AgentConfig;
 use crate::agent::device::DeviceChoice;
-use crate::deer::DeerConfig;
 use crate::env::{ApplyMode, PhysicsChange, PhysicsSchedule, Task};
 use crate::gpu::PriorityBackend;
 use crate::replay::ReplayConfig;
@@ -64,8 +64,8 @@ pub struct TrainConfig {
     pub replay_ratio: f64,
     /// "auto" (wgpu only on a real GPU adapter), "cpu" (burn's flex) or "wgpu".
     pub device: DeviceChoice,
-    /// DEER's whole-buffer priority sweeps: "auto" (the WGSL sweep on a real GPU adapter, else the
-    /// CPU path), "gpu" (the WGSL sweep on the best adapter, software ones such as lavapipe
+    /// DEER's whole-buffer priority refreshes: "auto" (the WGSL refresh on a real GPU adapter, else the
+    /// CPU path), "gpu" (the WGSL refresh on the best adapter, software ones such as lavapipe
     /// included) or "cpu".
     pub priority_backend: PriorityBackend,
     /// Write a metrics.csv row every this many env steps.
@@ -269,6 +269,14 @@ mod tests {
         assert_eq!(c.env.task, Task::Hopper);
         let again = Config::parse(&c.to_toml(), &[]).unwrap();
         assert_eq!(again, c);
+    }
+
+    #[test]
+    fn a_config_written_before_the_refresh_was_named_still_reads() {
+        // run directories from before the rename hold `replay.deer.sweep_chunk`
+        let old = Config::parse(&format!("{BASE}[replay.deer]\nsweep_chunk = 77\n"), &[]).unwrap();
+        assert_eq!(old.replay.deer.refresh_chunk, 77);
+        assert!(old.to_toml().contains("refresh_chunk = 77"), "{}", old.to_toml());
     }
 
     #[test]

@@ -124,7 +124,7 @@ pub const KEY_DOCS: &[(&str, &str)] = &[
         "full |TD|/DoE refresh every this many env steps, and at each change (extension)",
     ),
     (
-        "replay.deer.sweep_chunk",
+        "replay.deer.refresh_chunk",
         "transitions per forward pass of a refresh",
     ),
     (

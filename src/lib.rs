@@ -3,6 +3,7 @@
 //!
 //! Data flow: env -> collector -> buffer -> sampler/priorities -> agent -> logs/report.
 
+pub mod adapt;
 pub mod agent;
 pub mod bench;
 pub mod checkpoint;
@@ -11,7 +12,6 @@ pub mod config;
 pub mod config_docs;
 pub mod crc;
 pub mod csvio;
-pub mod deer;
 pub mod env;
 pub mod eval;
 pub mod experiments;

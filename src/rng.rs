@@ -135,7 +135,7 @@ impl TargetNoise {
         }
     }
 
-    /// The 32-bit word the WGSL sweep starts from (it repeats `normal` in shader code).
+    /// The 32-bit word the WGSL refresh starts from (it repeats `normal` in shader code).
     pub fn base(&self) -> u32 {
         self.base
     }

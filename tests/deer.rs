@@ -5,8 +5,8 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use deer::deer::detector::{DetectorConfig, js_score, scan};
-use deer::deer::priority::{
+use deer::adapt::detector::{DetectorConfig, js_score, scan};
+use deer::adapt::priority::{
     Variant, deer_priority, doe, post_change_priority, pre_change_priority, score_weight,
 };
 use deer::rng::Rng;
@@ -104,12 +104,12 @@ fn sweep_matches_a_float64_reference_and_doe_is_zero_after_a_snapshot() {
     }
     let snapshot = agent.critic();
     let t = buf.transitions();
-    let nets = agent.sweep_nets(Some(&snapshot), 0.99);
-    let out = deer::deer::refresh::sweep_cpu(&t, &nets, 128);
+    let nets = agent.refresh_nets(Some(&snapshot), 0.99);
+    let out = deer::adapt::refresh::refresh_cpu(&t, &nets, 128);
     assert_eq!(out.abs_td.len(), 300);
     // DoE is exactly zero right after the snapshot
     assert!(out.doe.iter().all(|&d| d == 0.0), "{:?}", &out.doe[..5]);
-    let (td64, _) = deer::deer::refresh::sweep_f64(&t, &nets);
+    let (td64, _) = deer::adapt::refresh::refresh_f64(&t, &nets);
     for (a, b) in out.abs_td.iter().zip(&td64) {
         assert!((*a as f64 - b).abs() <= 1e-4 * (1.0 + b.abs()), "{a} vs {b}");
     }
@@ -118,7 +118,7 @@ fn sweep_matches_a_float64_reference_and_doe_is_zero_after_a_snapshot() {
     let b = sampler.sample(&buf, 64, 0.0, &mut rng).unwrap();
     buf.gather(&b[0].sample.slots, &mut data[0]);
     let n = b[0].sample.len();
-    let snap = deer::deer::snapshot_values(&snapshot, &data[0].obs, &data[0].action, n);
+    let snap = deer::adapt::snapshot_values(&snapshot, &data[0].obs, &data[0].action, n);
     let stats = agent.update(&b, &data, &mut rng).unwrap();
     for (q, s) in stats.q_min[0].iter().zip(&snap) {
         assert!((q - s).abs() <= 1e-5 * (1.0 + s.abs()), "{q} vs {s}");
@@ -128,9 +128,9 @@ fn sweep_matches_a_float64_reference_and_doe_is_zero_after_a_snapshot() {
         buf.gather(&b[0].sample.slots, &mut data[0]);
         agent.update(&b, &data, &mut rng).unwrap();
     }
-    let nets = agent.sweep_nets(Some(&snapshot), 0.99);
-    let out = deer::deer::refresh::sweep_cpu(&t, &nets, 77);
-    let (td64, doe64) = deer::deer::refresh::sweep_f64(&t, &nets);
+    let nets = agent.refresh_nets(Some(&snapshot), 0.99);
+    let out = deer::adapt::refresh::refresh_cpu(&t, &nets, 77);
+    let (td64, doe64) = deer::adapt::refresh::refresh_f64(&t, &nets);
     assert!(doe64.iter().any(|&d| d > 1e-3));
     for k in 0..300 {
         assert!(
@@ -341,7 +341,7 @@ struct Harness {
     agent: deer::agent::Agent,
     buffer: deer::replay::ReplayBuffer,
     sampler: deer::replay::Sampler,
-    deer: deer::deer::Deer,
+    deer: deer::adapt::Deer,
     data: Vec<deer::replay::Batch>,
     rng: Rng,
     stream: Rng,
@@ -355,14 +355,14 @@ const H_WINDOW: usize = 50;
 const H_EVERY: usize = 10;
 
 impl Harness {
-    fn new(name: &str, variant: deer::deer::Variant, snapshot: deer::deer::SnapshotAt) -> Harness {
-        use deer::deer::detector::Arming;
+    fn new(name: &str, variant: deer::adapt::Variant, snapshot: deer::adapt::SnapshotAt) -> Harness {
+        use deer::adapt::detector::Arming;
         let (agent, _) = agent_and_buffer();
         let mut buffer = deer::replay::ReplayBuffer::new(500, 5, 2).unwrap();
         let sampling = deer::replay::ReplayConfig {
             capacity: 500,
             sampler: match variant {
-                deer::deer::Variant::Full => deer::replay::SamplerKind::Deer,
+                deer::adapt::Variant::Full => deer::replay::SamplerKind::Deer,
                 _ => deer::replay::SamplerKind::DeerNoDw,
             },
             ..Default::default()
@@ -381,7 +381,7 @@ impl Harness {
             ..DetectorConfig::default()
         };
         let mut sampler = deer::replay::Sampler::new(&cfg).unwrap();
-        let mut d = deer::deer::Deer::new(&cfg.deer, variant, 3, 500, None).unwrap();
+        let mut d = deer::adapt::Deer::new(&cfg.deer, variant, 3, 500, None).unwrap();
         let mut rng = Rng::new(1, 1);
         let mut f = |k: usize| -> Vec<f32> { (0..k).map(|_| rng.normal() as f32).collect() };
         for step in 1..=300u64 {
@@ -448,8 +448,8 @@ fn same_weights(a: &deer::agent::nets::TwinCritic, b: &deer::agent::nets::TwinCr
 fn after_a_declaration_pre_change_leaves_follow_eq_15_with_the_live_critic() {
     let mut h = Harness::new(
         "eq15",
-        deer::deer::Variant::Full,
-        deer::deer::SnapshotAt::ChangePoint,
+        deer::adapt::Variant::Full,
+        deer::adapt::SnapshotAt::ChangePoint,
     );
     let alpha = h.sampler.alpha();
     let mut critics = Vec::new();
@@ -491,8 +491,8 @@ fn after_a_declaration_pre_change_leaves_follow_eq_15_with_the_live_critic() {
             obs.extend_from_slice(&h.buffer.obs[s * 5..(s + 1) * 5]);
             act.extend_from_slice(&h.buffer.action[s * 2..(s + 1) * 2]);
         }
-        let live = deer::deer::snapshot_values(&before, &obs, &act, n);
-        let old = deer::deer::snapshot_values(&snap, &obs, &act, n);
+        let live = deer::adapt::snapshot_values(&before, &obs, &act, n);
+        let old = deer::adapt::snapshot_values(&snap, &obs, &act, n);
         for (i, &s) in slots.iter().enumerate() {
             if h.buffer.step[s] > boundary {
                 continue;
@@ -517,8 +517,8 @@ fn after_a_declaration_pre_change_leaves_follow_eq_15_with_the_live_critic() {
 fn snapshot_at_declaration_is_the_declaration_critic() {
     let mut h = Harness::new(
         "decl",
-        deer::deer::Variant::Full,
-        deer::deer::SnapshotAt::Declaration,
+        deer::adapt::Variant::Full,
+        deer::adapt::SnapshotAt::Declaration,
     );
     let mut critics = Vec::new();
     while h.deer.boundary().is_none() {
@@ -539,8 +539,8 @@ fn snapshot_at_declaration_is_the_declaration_critic() {
 fn a_new_score_reaches_every_post_change_leaf() {
     let mut h = Harness::new(
         "score",
-        deer::deer::Variant::Full,
-        deer::deer::SnapshotAt::ChangePoint,
+        deer::adapt::Variant::Full,
+        deer::adapt::SnapshotAt::ChangePoint,
     );
     let alpha = h.sampler.alpha();
     while h.deer.boundary().is_none() {
@@ -605,7 +605,7 @@ fn refresh_td_equals_the_batch_td_of_the_same_step() {
             let b = sampler.sample(&buf, 64, 0.0, &mut rng).unwrap();
             buf.gather(&b[0].sample.slots, &mut data[0]);
             let t = buf.transitions();
-            let refresh = deer::deer::refresh::sweep_cpu(&t, &agent.sweep_nets(None, 0.99), 100);
+            let refresh = deer::adapt::refresh::refresh_cpu(&t, &agent.refresh_nets(None, 0.99), 100);
             let stats = agent.update(&b, &data, &mut rng).unwrap();
             for (i, &s) in b[0].sample.slots.iter().enumerate() {
                 let (a, r) = (stats.abs_td[0][i], refresh.abs_td[s]);
@@ -623,7 +623,7 @@ fn refresh_td_equals_the_batch_td_of_the_same_step() {
 /// plateau is declared either way.
 #[test]
 fn arming_suppresses_learning_progress_and_keeps_real_changes() {
-    use deer::deer::detector::Arming;
+    use deer::adapt::detector::Arming;
     // a learning curve: episodes of 200 steps whose per-step reward rises from 0 to 3 (logistic,
     // steepest at 10k, most of it within 10k +- 1.2k), then holds; within an episode the reward wanders
     // (AR(1)); `drop`: -1.5 from step 90k on
@@ -670,7 +670,7 @@ fn arming_suppresses_learning_progress_and_keeps_real_changes() {
 /// same declarations.
 #[test]
 fn f32_detector_scores_match_the_f64_reference() {
-    use deer::deer::detector::{window_score, window_score_f64};
+    use deer::adapt::detector::{window_score, window_score_f64};
     let cfg = DetectorConfig::default();
     let m = cfg.window;
     let mut worst = 0f64;
@@ -693,7 +693,7 @@ fn change_points_do_not_depend_on_the_reward_scale() {
     let cfg = DetectorConfig {
         window: 250,
         // the change comes before the default arm_after
-        arm: deer::deer::detector::Arming::Always,
+        arm: deer::adapt::detector::Arming::Always,
         ..DetectorConfig::default()
     };
     let stream = gaussian(4000, 6, |i| (if i < 2000 { 0.0 } else { 1.0 }, 1.0));

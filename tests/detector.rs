@@ -5,8 +5,8 @@
 //! null of a stream of the same kind (`deer detect --null-steps`) does not, and still declares a
 //! shift of the stated size within 2m.
 
-use deer::deer::calibration::null_scores;
-use deer::deer::detector::{Arming, DetectorConfig, scan};
+use deer::adapt::calibration::null_scores;
+use deer::adapt::detector::{Arming, DetectorConfig, scan};
 use deer::rng::Rng;
 
 const M: usize = 500;

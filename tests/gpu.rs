@@ -7,13 +7,13 @@
 //! Error measure: |gpu - ref| / max(|ref|, 1), i.e. relative for values of magnitude >= 1 and
 //! absolute below (|TD| and DoE are differences of O(1) critic values and can be ~0); bound 1e-4.
 
-use deer::deer::Variant;
-use deer::deer::refresh::{
-    ActorWeights, Dense, MlpWeights, PriorityParams, SweepNets, SweepOutput, TargetPolicy, Transitions,
-    TwinWeights, sweep_cpu, sweep_f64,
+use deer::adapt::Variant;
+use deer::adapt::refresh::{
+    ActorWeights, Dense, MlpWeights, PriorityParams, RefreshNets, RefreshOutput, TargetPolicy, Transitions,
+    TwinWeights, refresh_cpu, refresh_f64,
 };
 use deer::env::task::Task;
-use deer::gpu::{GpuContext, GpuSweep, GpuSweepOptions, PriorityBackend};
+use deer::gpu::{GpuContext, GpuRefresh, GpuRefreshOptions, PriorityBackend};
 use deer::replay::ReplayBuffer;
 use deer::rng::{Rng, TargetNoise};
 
@@ -73,7 +73,7 @@ fn twin(rng: &mut Rng, od: usize, ad: usize, hidden: &[usize]) -> TwinWeights {
 
 /// Random networks shaped as SAC's (trunk with ReLU, then mean and log-std heads, a temperature) or
 /// TD3's (one MLP, target smoothing noise), with a step's target noise.
-fn nets(seed: u64, od: usize, ad: usize, hidden: &[usize], sac: bool, snapshot: bool) -> SweepNets {
+fn nets(seed: u64, od: usize, ad: usize, hidden: &[usize], sac: bool, snapshot: bool) -> RefreshNets {
     let mut rng = Rng::new(seed, 11);
     let last = *hidden.last().unwrap();
     let actor = if sac {
@@ -100,7 +100,7 @@ fn nets(seed: u64, od: usize, ad: usize, hidden: &[usize], sac: bool, snapshot: 
             bias: (0..ad).map(|_| rng.uniform_range(-0.2, 0.2) as f32).collect(),
         }
     };
-    SweepNets {
+    RefreshNets {
         critic: twin(&mut rng, od, ad, hidden),
         target: twin(&mut rng, od, ad, hidden),
         snapshot: snapshot.then(|| twin(&mut rng, od, ad, hidden)),
@@ -177,14 +177,14 @@ fn max_err(got: &[f32], want: impl IntoIterator<Item = f64>) -> f64 {
 fn check(
     ctx: GpuContext,
     label: &str,
-    nets: &SweepNets,
+    nets: &RefreshNets,
     data: &Data,
     rows: usize,
     rule: &PriorityParams,
-    opts: GpuSweepOptions,
-) -> GpuSweep {
+    opts: GpuRefreshOptions,
+) -> GpuRefresh {
     let t = data.view(rows);
-    let mut g = GpuSweep::new(ctx, nets, data.od, data.ad, rows, opts).unwrap();
+    let mut g = GpuRefresh::new(ctx, nets, data.od, data.ad, rows, opts).unwrap();
     g.sync(&t, rows as u64).unwrap();
     let (out, leaves) = g.run(nets, rule, rows).unwrap();
     compare(label, &g, nets, &t, rule, &out, &leaves);
@@ -193,18 +193,18 @@ fn check(
 
 fn compare(
     label: &str,
-    g: &GpuSweep,
-    nets: &SweepNets,
+    g: &GpuRefresh,
+    nets: &RefreshNets,
     t: &Transitions,
     rule: &PriorityParams,
-    out: &SweepOutput,
+    out: &RefreshOutput,
     leaves: &[f32],
 ) {
-    let (td64, doe64) = sweep_f64(t, nets);
+    let (td64, doe64) = refresh_f64(t, nets);
     let leaf64: Vec<f64> = (0..t.len())
         .map(|k| rule.leaf(t.step[k], doe64[k], td64[k]))
         .collect();
-    let cpu = sweep_cpu(t, nets, 512);
+    let cpu = refresh_cpu(t, nets, 512);
     let leaf_cpu = rule.leaves(&cpu, t.step);
     let errs = [
         max_err(&out.abs_td, td64.iter().copied()),
@@ -267,7 +267,7 @@ fn every_task_sac_with_snapshot_matches_cpu_and_f64() {
             &data,
             rows,
             &rule,
-            GpuSweepOptions::default(),
+            GpuRefreshOptions::default(),
         );
         ctx = g.into_context();
     }
@@ -293,7 +293,7 @@ fn td3_without_snapshot_is_plain_td_error() {
         &data,
         777,
         &rule,
-        GpuSweepOptions::default(),
+        GpuRefreshOptions::default(),
     );
 }
 
@@ -321,7 +321,7 @@ fn variants_odd_widths_small_tiles_and_many_chunks() {
             eps: 1e-6,
             alpha: 0.6,
         };
-        let opts = GpuSweepOptions {
+        let opts = GpuRefreshOptions {
             max_chunk_rows: Some(97 + 50 * k),
             tile: Some(tile),
         };
@@ -351,11 +351,11 @@ fn incremental_upload_follows_the_ring() {
         eps: 1e-6,
         alpha: 0.6,
     };
-    let opts = GpuSweepOptions {
+    let opts = GpuRefreshOptions {
         max_chunk_rows: Some(128),
         tile: None,
     };
-    let mut g = GpuSweep::new(ctx, &n, od, ad, cap, opts).unwrap();
+    let mut g = GpuRefresh::new(ctx, &n, od, ad, cap, opts).unwrap();
     // the replay ring itself (capacity 500), fed one transition per env step from a stream of 1400
     let stream = Data::new(9, 1400, od, ad, 0);
     let mut ring = ReplayBuffer::new(cap, od, ad).unwrap();
@@ -404,12 +404,12 @@ fn bad_input_is_an_error() {
     let (od, ad) = (5, 2);
     let n = nets(1, od, ad, &[16], true, false);
     // networks for another task's widths
-    let err = GpuSweep::new(ctx, &n, od + 1, ad, 100, GpuSweepOptions::default())
+    let err = GpuRefresh::new(ctx, &n, od + 1, ad, 100, GpuRefreshOptions::default())
         .err()
         .expect("mismatched widths accepted");
     assert!(err.to_string().contains("do not chain"), "{err}");
     let ctx = context().unwrap();
-    let mut g = GpuSweep::new(ctx, &n, od, ad, 100, GpuSweepOptions::default()).unwrap();
+    let mut g = GpuRefresh::new(ctx, &n, od, ad, 100, GpuRefreshOptions::default()).unwrap();
     let data = Data::new(1, 100, od, ad, 0);
     // sweeping before anything is uploaded, or more rows than uploaded
     assert!(g.run(&n, &TD_ONLY, 10).is_err());
@@ -443,7 +443,7 @@ fn backend_choice() {
 fn priority_log(dir: &std::path::Path, step: u64) -> Vec<Vec<f64>> {
     let text = std::fs::read_to_string(dir.join(format!("priorities/step_{step}.csv"))).unwrap();
     let mut lines = text.lines();
-    assert_eq!(lines.next().unwrap(), deer::deer::PRIORITIES_HEADER);
+    assert_eq!(lines.next().unwrap(), deer::adapt::PRIORITIES_HEADER);
     lines
         .map(|l| {
             l.split(',')
@@ -481,7 +481,7 @@ fn training_with_gpu_sweeps_matches_the_cpu_path() {
         let dir = std::path::PathBuf::from(&s.run_dir);
         let device = std::fs::read_to_string(dir.join("device.txt")).unwrap();
         assert!(
-            device.contains(&format!("priority sweeps: priority_backend = {backend}")),
+            device.contains(&format!("priority refresh: priority_backend = {backend}")),
             "{device}"
         );
         (s, dir)
@@ -598,7 +598,7 @@ fn a_buffer_over_the_binding_limit_is_split_into_chunks() {
         &data,
         1000,
         &rule,
-        GpuSweepOptions::default(),
+        GpuRefreshOptions::default(),
     );
     assert_eq!(g.chunks(), 4);
 }

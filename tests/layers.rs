@@ -9,7 +9,7 @@ const LAYERS: &[&[&str]] = &[
     &["env"],
     &["replay"],
     &["agent"],
-    &["deer"],
+    &["adapt"],
     &["gpu"],
     &["config", "config_docs"],
     &["train", "collect", "eval", "rollout"],
@@ -20,7 +20,7 @@ fn layer_of(module: &str) -> Option<usize> {
     LAYERS.iter().position(|l| l.contains(&module))
 }
 
-/// The top-level module a source file belongs to (`src/deer/refresh.rs` -> `deer`).
+/// The top-level module a source file belongs to (`src/adapt/refresh.rs` -> `adapt`).
 fn module_of(src: &Path, file: &Path) -> String {
     let rel = file.strip_prefix(src).unwrap();
     let first = rel.components().next().unwrap().as_os_str().to_str().unwrap();

@@ -88,7 +88,7 @@ fn write_run(root: &Path, name: &str, cfg: &Config, n: usize, ret: impl Fn(usize
         }
         std::fs::write(dir.join("detector.csv"), d).unwrap();
         std::fs::create_dir_all(dir.join("priorities")).unwrap();
-        let mut p = format!("{}\n", deer::deer::PRIORITIES_HEADER);
+        let mut p = format!("{}\n", deer::adapt::PRIORITIES_HEADER);
         for k in 0..500 {
             let pre = k < 300;
             let prio = if pre { 0.9 } else { 0.2 + k as f64 * 1e-3 };

@@ -1,7 +1,7 @@
 //! The agents: SAC and TD3 on burn, trained from the samplers' `TrainBatch`es.
 //!
 //! Training modules live on an autodiff device; everything that needs no gradient (targets, rollout
-//! inference, priority sweeps) runs on its inner device, so no autodiff graph is ever left dangling.
+//! inference, priority refreshes) runs on its inner device, so no autodiff graph is ever left dangling.
 
 pub mod device;
 pub mod losses;
@@ -396,14 +396,14 @@ impl Agent {
         }
     }
 
-    /// The networks a priority sweep needs, as plain data: online and target critics, the policy
+    /// The networks a priority refresh needs, as plain data: online and target critics, the policy
     /// that picks a' (SAC: the actor's mean; TD3: the target actor), and the snapshot if any.
-    pub fn sweep_nets(&self, snapshot: Option<&nets::TwinCritic>, gamma: f64) -> weights::SweepNets {
+    pub fn refresh_nets(&self, snapshot: Option<&nets::TwinCritic>, gamma: f64) -> weights::RefreshNets {
         let (critic, target, actor, noise) = match self {
-            Agent::Sac(a) => a.sweep_parts(),
-            Agent::Td3(a) => a.sweep_parts(),
+            Agent::Sac(a) => a.refresh_parts(),
+            Agent::Td3(a) => a.refresh_parts(),
         };
-        weights::SweepNets {
+        weights::RefreshNets {
             critic,
             target,
             snapshot: snapshot.map(|s| s.weights()),

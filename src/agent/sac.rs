@@ -239,7 +239,7 @@ impl Sac {
 
     /// Online critic, target critic and the TD target's policy as plain data, and the target noise
     /// of the next update's first batch.
-    pub(crate) fn sweep_parts(&self) -> (TwinWeights, TwinWeights, ActorWeights, TargetNoise) {
+    pub(crate) fn refresh_parts(&self) -> (TwinWeights, TwinWeights, ActorWeights, TargetNoise) {
         (
             self.critic.weights(),
             self.critic_target.weights(),

@@ -184,7 +184,7 @@ impl Td3 {
 
     /// Online critic, target critic and the TD target's policy as plain data, and the target noise
     /// of the next update's first batch.
-    pub(crate) fn sweep_parts(&self) -> (TwinWeights, TwinWeights, ActorWeights, TargetNoise) {
+    pub(crate) fn refresh_parts(&self) -> (TwinWeights, TwinWeights, ActorWeights, TargetNoise) {
         let (pn, nc) = (self.cfg.policy_noise as f32, self.cfg.noise_clip as f32);
         (
             self.critic.weights(),

@@ -69,10 +69,10 @@ impl ActorWeights {
     }
 }
 
-/// The networks a whole-buffer priority refresh reads (`deer::refresh` on the CPU, `gpu` in WGSL), as
+/// The networks a whole-buffer priority refresh reads (`adapt::refresh` on the CPU, `gpu` in WGSL), as
 /// plain data.
 #[derive(Clone, Debug, PartialEq)]
-pub struct SweepNets {
+pub struct RefreshNets {
     pub critic: TwinWeights,
     pub target: TwinWeights,
     pub snapshot: Option<TwinWeights>,

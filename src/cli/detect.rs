@@ -7,8 +7,8 @@ use std::process::ExitCode;
 
 use anyhow::{Context, Result};
 
-use deer::deer::calibration::{NullScores, null_scores};
-use deer::deer::detector::{DetectorConfig, ScorePoint, scan};
+use deer::adapt::calibration::{NullScores, null_scores};
+use deer::adapt::detector::{DetectorConfig, ScorePoint, scan};
 
 use super::flags::ArmArg;
 

@@ -1,8 +1,8 @@
 //! Value flags of the command line, mapped onto the library's types (clap stays out of the library).
 
+use deer::adapt::detector::Arming;
 use deer::agent::Algo;
 use deer::agent::device::DeviceChoice;
-use deer::deer::detector::Arming;
 use deer::eval::Which;
 use deer::gpu::PriorityBackend;
 

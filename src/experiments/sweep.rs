@@ -149,13 +149,7 @@ pub fn sweep_local(grid: &Grid, seeds: &str, out: &Path, jobs: usize) -> Result<
     write_manifest(out, grid)?;
     let exe = std::env::current_exe().context("finding the deer executable")?;
     let mut summary = SweepSummary::default();
-    let mut pending = Vec::new();
-    for (i, spec) in grid.runs.iter().enumerate() {
-        match state(&run_dir(out, grid, spec), spec)? {
-            RunState::Done => summary.skipped.push(spec.id.clone()),
-            st => pending.push((i, spec, st)),
-        }
-    }
+    let pending = pending_runs(grid, out, &mut summary)?;
     eprintln!(
         "sweep {}: {} runs, {} finished already, {} to run ({} to resume), {} at a time",
         grid.name,
@@ -165,7 +159,50 @@ pub fn sweep_local(grid: &Grid, seeds: &str, out: &Path, jobs: usize) -> Result<
         pending.iter().filter(|p| p.2 == RunState::Resumable).count(),
         jobs
     );
-    let bar = indicatif::ProgressBar::new(pending.len() as u64);
+    let bar = progress_bar(pending.len());
+    let mut queue = pending.into_iter();
+    let mut running: Vec<Running> = Vec::new();
+    loop {
+        while running.len() < jobs && !crate::signals::stop_requested() {
+            let Some((i, spec, st)) = queue.next() else { break };
+            running.push((spawn_run(&exe, grid, seeds, out, i, spec, st)?, spec, st));
+        }
+        if running.is_empty() {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(200));
+        if crate::signals::stop_requested() && !summary.interrupted {
+            summary.interrupted = true;
+            pass_stop_on(&running);
+        }
+        running = reap(running, &mut summary, &bar, out, grid)?;
+    }
+    bar.finish_and_clear();
+    Ok(summary)
+}
+
+/// A started run: its process, its spec, and whether it was resumed.
+type Running<'g> = (Child, &'g RunSpec, RunState);
+
+/// The runs still to do, with their index in the grid and their state; finished ones go to `skipped`.
+fn pending_runs<'g>(
+    grid: &'g Grid,
+    out: &Path,
+    summary: &mut SweepSummary,
+) -> Result<Vec<(usize, &'g RunSpec, RunState)>> {
+    let mut pending = Vec::new();
+    for (i, spec) in grid.runs.iter().enumerate() {
+        match state(&run_dir(out, grid, spec), spec)? {
+            RunState::Done => summary.skipped.push(spec.id.clone()),
+            st => pending.push((i, spec, st)),
+        }
+    }
+    Ok(pending)
+}
+
+/// A progress bar on a terminal, hidden otherwise (logs and CI).
+fn progress_bar(runs: usize) -> indicatif::ProgressBar {
+    let bar = indicatif::ProgressBar::new(runs as u64);
     if std::io::IsTerminal::is_terminal(&std::io::stderr()) {
         bar.set_style(
             indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} runs  {elapsed_precise}  {msg}")
@@ -174,93 +211,98 @@ pub fn sweep_local(grid: &Grid, seeds: &str, out: &Path, jobs: usize) -> Result<
     } else {
         bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
     }
-    let mut queue = pending.into_iter();
-    let mut running: Vec<(Child, &RunSpec, RunState)> = Vec::new();
-    loop {
-        while running.len() < jobs && !crate::signals::stop_requested() {
-            let Some((i, spec, st)) = queue.next() else { break };
-            let log_path = out.join(&grid.name).join(format!("{}.log", spec.id));
-            let log = std::fs::OpenOptions::new()
-                .create(true)
-                .append(true)
-                .open(&log_path)
-                .with_context(|| format!("opening {}", log_path.display()))?;
-            let mut cmd = Command::new(&exe);
-            // a child stops (with a checkpoint) when the sweep that started it dies, even by kill -9
-            // SAFETY: prctl in the forked child before exec touches only that process.
-            unsafe {
-                std::os::unix::process::CommandExt::pre_exec(&mut cmd, || {
-                    libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM);
-                    Ok(())
-                });
-            }
-            let child = cmd
-                .arg("sweep")
-                .arg(&grid.path)
-                .args(["--seeds", seeds])
-                .arg("--out")
-                .arg(out)
-                .args(["--only", &i.to_string()])
-                .stdin(Stdio::null())
-                .stdout(log.try_clone()?)
-                .stderr(log)
-                .spawn()
-                .with_context(|| format!("starting run {}", spec.id))?;
-            eprintln!(
-                "{}: started ({}; log {})",
-                spec.id,
-                if st == RunState::Resumable {
-                    "resume"
-                } else {
-                    "new"
-                },
-                log_path.display()
-            );
-            running.push((child, spec, st));
-        }
-        if running.is_empty() {
-            break;
-        }
-        std::thread::sleep(Duration::from_millis(200));
-        if crate::signals::stop_requested() && !summary.interrupted {
-            summary.interrupted = true;
-            // children started from a terminal got the Ctrl-C themselves; a SIGTERM to this process
-            // (Slurm, kill) is passed on so that each writes its checkpoint
-            for (c, _, _) in &running {
-                // SAFETY: kill() with a child's pid.
-                unsafe {
-                    libc::kill(c.id() as libc::pid_t, libc::SIGTERM);
-                }
-            }
-            eprintln!(
-                "sweep: interrupted; waiting for {} runs to checkpoint",
-                running.len()
-            );
-        }
-        let mut still = Vec::new();
-        for (mut c, spec, st) in running {
-            match c.try_wait()? {
-                None => still.push((c, spec, st)),
-                Some(status) => {
-                    bar.inc(1);
-                    bar.set_message(spec.id.clone());
-                    match status.code() {
-                        Some(0) if st == RunState::Resumable => summary.resumed.push(spec.id.clone()),
-                        Some(0) => summary.finished.push(spec.id.clone()),
-                        Some(130) => summary.interrupted = true,
-                        _ => {
-                            let log = out.join(&grid.name).join(format!("{}.log", spec.id));
-                            eprintln!("{}: FAILED ({status}); see {}", spec.id, log.display());
-                            summary.failed.push((spec.id.clone(), status.to_string()));
-                        }
-                    }
-                }
-            }
-        }
-        running = still;
+    bar
+}
+
+/// Start run `i` of the grid as a child `deer sweep --only i`, its output appended to its log.
+fn spawn_run(
+    exe: &Path,
+    grid: &Grid,
+    seeds: &str,
+    out: &Path,
+    i: usize,
+    spec: &RunSpec,
+    st: RunState,
+) -> Result<Child> {
+    let log_path = out.join(&grid.name).join(format!("{}.log", spec.id));
+    let log = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(&log_path)
+        .with_context(|| format!("opening {}", log_path.display()))?;
+    let mut cmd = Command::new(exe);
+    // a child stops (with a checkpoint) when the sweep that started it dies, even by kill -9
+    // SAFETY: prctl in the forked child before exec touches only that process.
+    unsafe {
+        std::os::unix::process::CommandExt::pre_exec(&mut cmd, || {
+            libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM);
+            Ok(())
+        });
     }
-    bar.finish_and_clear();
-    Ok(summary)
+    let child = cmd
+        .arg("sweep")
+        .arg(&grid.path)
+        .args(["--seeds", seeds])
+        .arg("--out")
+        .arg(out)
+        .args(["--only", &i.to_string()])
+        .stdin(Stdio::null())
+        .stdout(log.try_clone()?)
+        .stderr(log)
+        .spawn()
+        .with_context(|| format!("starting run {}", spec.id))?;
+    let how = if st == RunState::Resumable {
+        "resume"
+    } else {
+        "new"
+    };
+    eprintln!("{}: started ({how}; log {})", spec.id, log_path.display());
+    Ok(child)
+}
+
+/// Children started from a terminal got the Ctrl-C themselves; a SIGTERM to this process (Slurm,
+/// kill) is passed on so that each writes its checkpoint.
+fn pass_stop_on(running: &[Running]) {
+    for (c, _, _) in running {
+        // SAFETY: kill() with a child's pid.
+        unsafe {
+            libc::kill(c.id() as libc::pid_t, libc::SIGTERM);
+        }
+    }
+    eprintln!(
+        "sweep: interrupted; waiting for {} runs to checkpoint",
+        running.len()
+    );
+}
+
+/// Record the runs that ended (finished, resumed, interrupted or failed) and return the others.
+fn reap<'g>(
+    running: Vec<Running<'g>>,
+    summary: &mut SweepSummary,
+    bar: &indicatif::ProgressBar,
+    out: &Path,
+    grid: &Grid,
+) -> Result<Vec<Running<'g>>> {
+    let mut still = Vec::new();
+    for (mut c, spec, st) in running {
+        let Some(status) = c.try_wait()? else {
+            still.push((c, spec, st));
+            continue;
+        };
+        bar.inc(1);
+        bar.set_message(spec.id.clone());
+        match status.code() {
+            Some(0) if st == RunState::Resumable => summary.resumed.push(spec.id.clone()),
+            Some(0) => summary.finished.push(spec.id.clone()),
+            Some(130) => summary.interrupted = true,
+            _ => {
+                let log = out.join(&grid.name).join(format!("{}.log", spec.id));
+                eprintln!("{}: FAILED ({status}); see {}", spec.id, log.display());
+                summary.failed.push((spec.id.clone(), status.to_string()));
+            }
+        }
+    }
+    Ok(still)
 }
 
 /// What each array task asks Slurm for.

@@ -1,4 +1,4 @@
-//! Which adapter the priority sweep runs on, and the device opened on it with the adapter's own
+//! Which adapter the priority refresh runs on, and the device opened on it with the adapter's own
 //! limits (storage-buffer sizes and workgroup memory decide the chunk and tile sizes).
 
 use anyhow::{Context, Result, bail};
@@ -6,17 +6,17 @@ use serde::{Deserialize, Serialize};
 
 use crate::agent::device::{AdapterSummary, summarize};
 
-/// `train.priority_backend`: where DEER's whole-buffer sweeps run.
+/// `train.priority_backend`: where DEER's whole-buffer refreshes run.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum PriorityBackend {
-    /// The WGSL sweep on a real GPU adapter, else the CPU sweep (a software adapter such as
+    /// The WGSL refresh on a real GPU adapter, else the CPU refresh (a software adapter such as
     /// lavapipe is slower than the CPU path).
     #[default]
     Auto,
-    /// The WGSL sweep on the best adapter found, software ones included; an error if there is none.
+    /// The WGSL refresh on the best adapter found, software ones included; an error if there is none.
     Gpu,
-    /// The CPU sweep (burn's flex backend), the reference.
+    /// The CPU refresh (burn's flex backend), the reference.
     Cpu,
 }
 
@@ -63,7 +63,7 @@ impl GpuContext {
         let summary = summarize(&adapter.get_info());
         let limits = adapter.limits();
         let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
-            label: Some("deer priority sweep"),
+            label: Some("deer priority refresh"),
             required_features: wgpu::Features::empty(),
             required_limits: limits.clone(),
             ..Default::default()
@@ -110,7 +110,7 @@ impl GpuContext {
                 }
                 None => (
                     None,
-                    "priority_backend = auto: no real GPU adapter, the CPU sweep".into(),
+                    "priority_backend = auto: no real GPU adapter, the CPU refresh".into(),
                 ),
             },
         })

@@ -1,8 +1,9 @@
-//! The WGSL priority sweep through `wgpu` directly (its own device, not burn's): adapter choice and
-//! limits (`context`), and the GPU-resident buffer mirror with the fused sweep pipeline (`sweep`).
+//! The WGSL priority refresh through `wgpu` directly (its own device, not burn's): adapter choice and
+//! limits (`context`), and the GPU-resident buffer mirror with the fused refresh pipeline (`refresh`).
 
 pub mod context;
-pub mod sweep;
+mod packing;
+pub mod refresh;
 
 pub use context::{GpuContext, PriorityBackend};
-pub use sweep::{GpuSweep, GpuSweepOptions, SweepTiming};
+pub use refresh::{GpuRefresh, GpuRefreshOptions, RefreshTiming};

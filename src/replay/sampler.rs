@@ -67,7 +67,7 @@ impl SamplerKind {
     }
 }
 
-/// Which post-change rule a DEER sampler uses (paper section 3.5); `deer::priority` applies it.
+/// Which post-change rule a DEER sampler uses (paper section 3.5); `adapt::priority` applies it.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub enum DeerVariant {
     /// Eq. 16 with the live score S as the weight.

@@ -112,15 +112,15 @@ pub fn curve(runs: &[RunData], total_steps: u64) -> Vec<(f64, f64, f64)> {
         .collect()
 }
 
-/// (legend, colour, points (x, mean, std)).
-type Series = Vec<(String, RGBColor, Vec<(f64, f64, f64)>)>;
+/// One line: (legend, colour, points (x, mean, std)).
+type Series = (String, RGBColor, Vec<(f64, f64, f64)>);
 
 /// One panel of lines with optional bands, vertical change lines and an optional horizontal line.
 struct Panel {
     title: String,
     x_max: f64,
     y_desc: String,
-    series: Series,
+    series: Vec<Series>,
     /// Dashed red: the physics changes.
     changes: Vec<u64>,
     /// Dotted blue: declared change points.
@@ -159,106 +159,117 @@ fn panels_png(path: &Path, panels: &[Panel]) -> Result<()> {
     font()?;
     let (root, areas) = canvas(path, panels.len())?;
     for (p, area) in panels.iter().zip(areas) {
-        let pts = p.series.iter().flat_map(|s| s.2.iter());
-        let (mut lo, mut hi) = pts.fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &(_, m, s)| {
-            (lo.min(m - s), hi.max(m + s))
-        });
-        if let Some(h) = p.hline {
-            (lo, hi) = (lo.min(h), hi.max(h));
-        }
-        if !lo.is_finite() {
-            (lo, hi) = (0.0, 1.0);
-        }
-        let pad = ((hi - lo) * 0.05).max(1e-6);
-        let (lo, hi) = (lo - pad, hi + pad);
-        let mut chart = ChartBuilder::on(&area)
-            .caption(&p.title, ("sans-serif", 18))
-            .margin(10)
-            .x_label_area_size(35)
-            .y_label_area_size(60)
-            .build_cartesian_2d(0.0..p.x_max, lo..hi)
-            .map_err(|e| anyhow!("{e:?}"))?;
-        chart
-            .configure_mesh()
-            .x_desc("env steps")
-            .y_desc(&p.y_desc)
-            .x_labels(6)
-            .x_label_formatter(&|x| {
-                if *x >= 1e6 {
-                    format!("{:.1}M", x / 1e6)
-                } else if *x >= 1e3 {
-                    format!("{:.0}k", x / 1e3)
-                } else {
-                    format!("{x:.0}")
-                }
-            })
-            .label_style(("sans-serif", 13))
-            .draw()
-            .map_err(|e| anyhow!("{e:?}"))?;
-        for (label, c, pts) in &p.series {
-            let c = *c;
-            if pts.iter().any(|p| p.2 > 0.0) {
-                let band: Vec<(f64, f64)> = pts
-                    .iter()
-                    .map(|p| (p.0, p.1 + p.2))
-                    .chain(pts.iter().rev().map(|p| (p.0, p.1 - p.2)))
-                    .collect();
-                chart
-                    .draw_series(std::iter::once(Polygon::new(band, c.mix(0.15).filled())))
-                    .map_err(|e| anyhow!("{e:?}"))?;
-            }
-            // thick lines get miter spikes at the sharp turns of a noisy trace: 1 px for those
-            let width = if p.y_desc == "episode return" { 2 } else { 1 };
-            chart
-                .draw_series(LineSeries::new(
-                    pts.iter().map(|p| (p.0, p.1)),
-                    c.stroke_width(width),
-                ))
-                .map_err(|e| anyhow!("{e:?}"))?
-                .label(label.as_str())
-                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
-        }
-        for &s in &p.changes {
-            chart
-                .draw_series(DashedLineSeries::new(
-                    vec![(s as f64, lo), (s as f64, hi)],
-                    6,
-                    4,
-                    RED.stroke_width(1),
-                ))
-                .map_err(|e| anyhow!("{e:?}"))?;
-        }
-        for &s in &p.declared {
-            chart
-                .draw_series(DashedLineSeries::new(
-                    vec![(s as f64, lo), (s as f64, hi)],
-                    2,
-                    3,
-                    BLUE.stroke_width(1),
-                ))
-                .map_err(|e| anyhow!("{e:?}"))?;
-        }
-        if let Some(h) = p.hline {
-            chart
-                .draw_series(DashedLineSeries::new(
-                    vec![(0.0, h), (p.x_max, h)],
-                    6,
-                    4,
-                    BLACK.stroke_width(1),
-                ))
-                .map_err(|e| anyhow!("{e:?}"))?;
-        }
-        if !p.series.is_empty() {
-            let pos = if p.y_desc == "episode return" {
-                SeriesLabelPosition::UpperLeft
-            } else {
-                SeriesLabelPosition::LowerRight
-            };
-            legend(&mut chart, pos)?;
-        }
+        draw_panel(&area, p)?;
     }
     root.present()
         .with_context(|| format!("writing {}", path.display()))?;
+    Ok(())
+}
+
+/// The y range that holds every band and the threshold line, with a 5 % margin.
+fn y_range(p: &Panel) -> (f64, f64) {
+    let pts = p.series.iter().flat_map(|s| s.2.iter());
+    let (mut lo, mut hi) = pts.fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &(_, m, s)| {
+        (lo.min(m - s), hi.max(m + s))
+    });
+    if let Some(h) = p.hline {
+        (lo, hi) = (lo.min(h), hi.max(h));
+    }
+    if !lo.is_finite() {
+        (lo, hi) = (0.0, 1.0);
+    }
+    let pad = ((hi - lo) * 0.05).max(1e-6);
+    (lo - pad, hi + pad)
+}
+
+/// Env steps as 500, 20k or 1.5M.
+fn steps_label(x: &f64) -> String {
+    if *x >= 1e6 {
+        format!("{:.1}M", x / 1e6)
+    } else if *x >= 1e3 {
+        format!("{:.0}k", x / 1e3)
+    } else {
+        format!("{x:.0}")
+    }
+}
+
+/// One panel: axes, each series' band and line, the change, declaration and threshold lines, the
+/// legend.
+fn draw_panel(area: &Area, p: &Panel) -> Result<()> {
+    let (lo, hi) = y_range(p);
+    let mut chart = ChartBuilder::on(area)
+        .caption(&p.title, ("sans-serif", 18))
+        .margin(10)
+        .x_label_area_size(35)
+        .y_label_area_size(60)
+        .build_cartesian_2d(0.0..p.x_max, lo..hi)
+        .map_err(|e| anyhow!("{e:?}"))?;
+    chart
+        .configure_mesh()
+        .x_desc("env steps")
+        .y_desc(&p.y_desc)
+        .x_labels(6)
+        .x_label_formatter(&steps_label)
+        .label_style(("sans-serif", 13))
+        .draw()
+        .map_err(|e| anyhow!("{e:?}"))?;
+    for s in &p.series {
+        draw_series(&mut chart, s, &p.y_desc)?;
+    }
+    let dashed = |chart: &mut Chart, a: (f64, f64), b: (f64, f64), dash: (u32, u32), c: RGBColor| {
+        chart
+            .draw_series(DashedLineSeries::new(
+                vec![a, b],
+                dash.0,
+                dash.1,
+                c.stroke_width(1),
+            ))
+            .map(|_| ())
+            .map_err(|e| anyhow!("{e:?}"))
+    };
+    for &s in &p.changes {
+        dashed(&mut chart, (s as f64, lo), (s as f64, hi), (6, 4), RED)?;
+    }
+    for &s in &p.declared {
+        dashed(&mut chart, (s as f64, lo), (s as f64, hi), (2, 3), BLUE)?;
+    }
+    if let Some(h) = p.hline {
+        dashed(&mut chart, (0.0, h), (p.x_max, h), (6, 4), BLACK)?;
+    }
+    if !p.series.is_empty() {
+        let pos = if p.y_desc == "episode return" {
+            SeriesLabelPosition::UpperLeft
+        } else {
+            SeriesLabelPosition::LowerRight
+        };
+        legend(&mut chart, pos)?;
+    }
+    Ok(())
+}
+
+/// One series: its sample-std band (where there is one) and its mean line, labelled for the legend.
+fn draw_series(chart: &mut Chart, (label, c, pts): &Series, y_desc: &str) -> Result<()> {
+    let c = *c;
+    if pts.iter().any(|p| p.2 > 0.0) {
+        let band: Vec<(f64, f64)> = pts
+            .iter()
+            .map(|p| (p.0, p.1 + p.2))
+            .chain(pts.iter().rev().map(|p| (p.0, p.1 - p.2)))
+            .collect();
+        chart
+            .draw_series(std::iter::once(Polygon::new(band, c.mix(0.15).filled())))
+            .map_err(|e| anyhow!("{e:?}"))?;
+    }
+    // thick lines get miter spikes at the sharp turns of a noisy trace: 1 px for those
+    let width = if y_desc == "episode return" { 2 } else { 1 };
+    chart
+        .draw_series(LineSeries::new(
+            pts.iter().map(|p| (p.0, p.1)),
+            c.stroke_width(width),
+        ))
+        .map_err(|e| anyhow!("{e:?}"))?
+        .label(label.as_str())
+        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
     Ok(())
 }
 
@@ -304,8 +315,12 @@ fn curve_panels(groups: &Groups, keep: &dyn Fn(&GroupKey) -> bool, min_series: u
         .collect()
 }
 
+/// One histogram panel: its title, the priorities of transitions made before the physics change
+/// and of those made after it.
+type Histogram = (String, Vec<f64>, Vec<f64>);
+
 /// Histograms of two samples on one axis (normalised to densities), as a PNG panel per entry.
-fn histograms_png(path: &Path, panels: &[(String, Vec<f64>, Vec<f64>)]) -> Result<()> {
+fn histograms_png(path: &Path, panels: &[Histogram]) -> Result<()> {
     font()?;
     const NB: usize = 30;
     let (root, areas) = canvas(path, panels.len())?;
@@ -361,7 +376,7 @@ fn histograms_png(path: &Path, panels: &[(String, Vec<f64>, Vec<f64>)]) -> Resul
 
 /// A priority log's (pre-change, post-change) priorities.
 fn read_priorities(path: &Path) -> Result<(Vec<f64>, Vec<f64>)> {
-    use crate::deer::{PRIORITIES_HEADER, PriorityRow};
+    use crate::adapt::{PRIORITIES_HEADER, PriorityRow};
     let (mut pre, mut post) = (Vec::new(), Vec::new());
     for r in crate::csvio::read_rows::<PriorityRow>(path, PRIORITIES_HEADER)? {
         // split by the physics that made the transition (phase 0: before the first change)
@@ -405,18 +420,7 @@ impl Drawn {
 
 pub(crate) fn draw_all(groups: &Groups, out: &Path) -> Result<Drawn> {
     let mut d = Drawn::default();
-    // with several windows, Figs. 3, 4, 5 and 7 show DEER at its most common window (the default on a tie)
-    let main_window = {
-        let mut counts = std::collections::BTreeMap::new();
-        for k in groups.keys().filter(|k| k.window.is_some()) {
-            *counts.entry(k.window).or_insert(0usize) += 1;
-        }
-        let default = Some(crate::deer::detector::DetectorConfig::default().window);
-        counts
-            .into_iter()
-            .max_by_key(|&(w, n)| (n, w == default))
-            .and_then(|c| c.0)
-    };
+    let main_window = main_window(groups);
     let main = |k: &GroupKey| label_rank(k).0 < 4 || (k.sampler == "deer" && k.window == main_window);
     let p = curve_panels(groups, &main, 1);
     d.figure(p.is_empty(), "Fig. 3: no runs with the uniform, per, cer, la3p or deer samplers", || panels_png(&out.join("fig3_learning_curves.png"), &p), "fig3_learning_curves.png", "Fig. 3: learning curves", &format!("Episode return, mean (line) and sample std (band) over seeds of each seed's mean in {BINS} equal step bins; dashed red: the physics change."))?;
@@ -430,7 +434,38 @@ pub(crate) fn draw_all(groups: &Groups, out: &Path) -> Result<Drawn> {
         "Fig. 4: ablations",
         "DEER against its ablations (as Fig. 3).",
     )?;
-    // Fig. 5: each DEER group's first seed at the main window
+    let traces = score_traces(groups, main_window);
+    d.figure(traces.is_empty(), "Fig. 5: no deer runs with a detector trace", || panels_png(&out.join("fig5_score_trace.png"), &traces), "fig5_score_trace.png", "Fig. 5: detector score", "The score S of Eq. 14 at every scoring step; dashed black: the threshold mu; dashed red: the physics change; dotted blue: declared change points.")?;
+    let p = window_panels(groups);
+    d.figure(
+        p.is_empty(),
+        "Fig. 6: no task with deer runs at two or more window sizes",
+        || panels_png(&out.join("fig6_window_traces.png"), &p),
+        "fig6_window_traces.png",
+        "Fig. 6: window sizes",
+        "The detector score at each window size m (first seed); dashed red: the physics change.",
+    )?;
+    let hists = priority_histograms(groups, main_window)?;
+    d.figure(hists.is_empty(), "Fig. 7: no deer run has a priority log holding transitions of both physics (set replay.deer.priority_log_steps or priority_log_after_change)", || histograms_png(&out.join("fig7_priority_histograms.png"), &hists), "fig7_priority_histograms.png", "Fig. 7: priorities before and after the change point", "The priority each stored transition holds in the sampler at each logged step (up to four) of the first seed with a log holding transitions of both physics: blue, made before the physics change; red, after it. After a declaration DEER gives the first Eq. 15, the second Eq. 16.")?;
+    Ok(d)
+}
+
+/// With several windows, Figs. 3, 4, 5 and 7 show DEER at its most common window (the default on
+/// a tie).
+fn main_window(groups: &Groups) -> Option<usize> {
+    let mut counts = std::collections::BTreeMap::new();
+    for k in groups.keys().filter(|k| k.window.is_some()) {
+        *counts.entry(k.window).or_insert(0usize) += 1;
+    }
+    let default = Some(crate::adapt::detector::DetectorConfig::default().window);
+    counts
+        .into_iter()
+        .max_by_key(|&(w, n)| (n, w == default))
+        .and_then(|c| c.0)
+}
+
+/// Fig. 5: each DEER group's first seed at the main window.
+fn score_traces(groups: &Groups, main_window: Option<usize>) -> Vec<Panel> {
     let mut traces = Vec::new();
     for (k, runs) in groups {
         if k.sampler == "deer" && k.window == main_window && !runs[0].scores.is_empty() {
@@ -446,8 +481,11 @@ pub(crate) fn draw_all(groups: &Groups, out: &Path) -> Result<Drawn> {
             });
         }
     }
-    d.figure(traces.is_empty(), "Fig. 5: no deer runs with a detector trace", || panels_png(&out.join("fig5_score_trace.png"), &traces), "fig5_score_trace.png", "Fig. 5: detector score", "The score S of Eq. 14 at every scoring step; dashed black: the threshold mu; dashed red: the physics change; dotted blue: declared change points.")?;
-    // Fig. 6: the deer sampler at several windows, per setting (first seed of each)
+    traces
+}
+
+/// Fig. 6: the deer sampler at several windows, per setting (first seed of each).
+fn window_panels(groups: &Groups) -> Vec<Panel> {
     let mut by_setting: Vec<(GroupKey, Vec<&RunData>)> = Vec::new();
     for (k, runs) in groups {
         if k.sampler != "deer" || runs[0].scores.is_empty() {
@@ -458,7 +496,7 @@ pub(crate) fn draw_all(groups: &Groups, out: &Path) -> Result<Drawn> {
             None => by_setting.push((k.setting(), vec![&runs[0]])),
         }
     }
-    let p: Vec<Panel> = by_setting
+    by_setting
         .into_iter()
         .filter(|t| t.1.len() >= 2)
         .map(|(pk, mut rs)| {
@@ -484,17 +522,15 @@ pub(crate) fn draw_all(groups: &Groups, out: &Path) -> Result<Drawn> {
                 hline: None,
             }
         })
-        .collect();
-    d.figure(
-        p.is_empty(),
-        "Fig. 6: no task with deer runs at two or more window sizes",
-        || panels_png(&out.join("fig6_window_traces.png"), &p),
-        "fig6_window_traces.png",
-        "Fig. 6: window sizes",
-        "The detector score at each window size m (first seed); dashed red: the physics change.",
-    )?;
-    // Fig. 7: every priority log (up to four) of each main DEER group's first seed that has one with
-    // both regimes: before the change, right after the declaration, later
+        .collect()
+}
+
+/// Fig. 7: every priority log (up to four) of each main DEER group's first seed that has one with
+/// both regimes: before the change, right after the declaration, later.
+fn priority_histograms(
+    groups: &Groups,
+    main_window: Option<usize>,
+) -> Result<Vec<Histogram>> {
     let mut hists = Vec::new();
     for (k, runs) in groups {
         if k.sampler != "deer" || k.window != main_window || !k.variant.is_empty() {
@@ -522,6 +558,5 @@ pub(crate) fn draw_all(groups: &Groups, out: &Path) -> Result<Drawn> {
             break;
         }
     }
-    d.figure(hists.is_empty(), "Fig. 7: no deer run has a priority log holding transitions of both physics (set replay.deer.priority_log_steps or priority_log_after_change)", || histograms_png(&out.join("fig7_priority_histograms.png"), &hists), "fig7_priority_histograms.png", "Fig. 7: priorities before and after the change point", "The priority each stored transition holds in the sampler at each logged step (up to four) of the first seed with a log holding transitions of both physics: blue, made before the physics change; red, after it. After a declaration DEER gives the first Eq. 15, the second Eq. 16.")?;
-    Ok(d)
+    Ok(hists)
 }

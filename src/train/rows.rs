@@ -82,8 +82,8 @@ mod tests {
         assert_eq!(header_of::<RewardRow>(), REWARDS_HEADER);
         assert_eq!(header_of::<DetectorRow>(), DETECTOR_HEADER);
         assert_eq!(
-            header_of::<crate::deer::PriorityRow>(),
-            crate::deer::PRIORITIES_HEADER
+            header_of::<crate::adapt::PriorityRow>(),
+            crate::adapt::PRIORITIES_HEADER
         );
         let dir = std::env::temp_dir().join(format!("deer-rows-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();

@@ -14,12 +14,12 @@ use serde::{Deserialize, Serialize};
 use super::log::{Csv, Progress};
 use super::summary::{PhysicsSwitch, Summary, TimeSplit};
 use super::tensorboard::EventWriter;
+use crate::adapt::{Deer, Detection};
 use crate::agent::{ActionScale, Agent, UpdateStats, device};
 use crate::checkpoint;
 use crate::config::Config;
-use crate::deer::{Deer, Detection};
 use crate::env::{Env, PhysicsSchedule, StepBatch, VecEnv, random_actions};
-use crate::gpu::{GpuContext, GpuSweep, GpuSweepOptions, PriorityBackend};
+use crate::gpu::{GpuContext, GpuRefresh, GpuRefreshOptions, PriorityBackend};
 use crate::replay::{Batch, ReplayBuffer, Sampler};
 use crate::rng::{Rng, streams};
 
@@ -121,7 +121,7 @@ struct Logs {
 
 pub use super::rows::{DETECTOR_HEADER, EPISODES_HEADER, EVAL_HEADER, METRICS_HEADER, REWARDS_HEADER};
 use super::rows::{DetectorRow, EpisodeRow, EvalRow, MetricsRow, RewardRow};
-pub use crate::deer::PRIORITIES_HEADER;
+pub use crate::adapt::PRIORITIES_HEADER;
 
 impl Logs {
     /// Create a run's logs in `dir`, or, given their lengths at a checkpoint, reopen them cut back
@@ -266,7 +266,7 @@ impl Trainer {
         cfg: &Config,
         dir: &Path,
         chosen: &device::Chosen,
-        sweeps: RefreshBackend,
+        refresh: RefreshBackend,
         logs: Logs,
         lock: crate::lock::DirLock,
     ) -> Result<Trainer> {
@@ -286,13 +286,13 @@ impl Trainer {
         let sampler = Sampler::new(&cfg.replay)?;
         let deer = match cfg.replay.sampler.deer_variant() {
             Some(v) => {
-                let gpu = match sweeps.context {
+                let gpu = match refresh.context {
                     Some(ctx) => {
-                        let nets = agent.sweep_nets(None, cfg.agent.gamma);
+                        let nets = agent.refresh_nets(None, cfg.agent.gamma);
                         let (od, ad) = (spec.obs_dim, spec.act_dim);
-                        let opts = GpuSweepOptions::default();
-                        let g = GpuSweep::new(ctx, &nets, od, ad, cfg.replay.capacity, opts)?;
-                        Some(Box::new(g) as Box<dyn crate::deer::refresh::RefreshBackend>)
+                        let opts = GpuRefreshOptions::default();
+                        let g = GpuRefresh::new(ctx, &nets, od, ad, cfg.replay.capacity, opts)?;
+                        Some(Box::new(g) as Box<dyn crate::adapt::refresh::RefreshBackend>)
                     }
                     None => None,
                 };
@@ -820,11 +820,11 @@ impl RefreshBackend {
         if cfg.replay.sampler.deer_variant().is_none() {
             return Ok(RefreshBackend {
                 context: None,
-                reason: "no sweeps (not a DEER sampler)".into(),
+                reason: "no refreshes (not a DEER sampler)".into(),
             });
         }
         let (context, reason) = GpuContext::for_backend(cfg.train.priority_backend)?;
-        eprintln!("priority sweeps: {reason}");
+        eprintln!("priority refresh: {reason}");
         Ok(RefreshBackend { context, reason })
     }
 }
@@ -832,7 +832,7 @@ impl RefreshBackend {
 fn record_device(dir: &Path, chosen: &device::Chosen, reason: &str) -> Result<()> {
     std::fs::write(
         dir.join("device.txt"),
-        format!("{}\n{}\npriority sweeps: {reason}\n", chosen.kind, chosen.reason),
+        format!("{}\n{}\npriority refresh: {reason}\n", chosen.kind, chosen.reason),
     )?;
     Ok(())
 }
@@ -861,10 +861,10 @@ pub(crate) fn train_locked(cfg: &Config, dir: &Path, lock: crate::lock::DirLock)
     let chosen = device::choose(cfg.train.device)?;
     eprintln!("device: {} ({})", chosen.kind, chosen.reason);
     std::fs::write(dir.join("config.toml"), cfg.to_toml())?;
-    let sweeps = RefreshBackend::choose(cfg)?;
-    record_device(dir, &chosen, &sweeps.reason)?;
+    let refresh = RefreshBackend::choose(cfg)?;
+    record_device(dir, &chosen, &refresh.reason)?;
     let logs = Logs::open(dir, cfg, None)?;
-    Trainer::build(cfg, dir, &chosen, sweeps, logs, lock)?.run()
+    Trainer::build(cfg, dir, &chosen, refresh, logs, lock)?.run()
 }
 
 /// Continue the run in `dir` from its checkpoint. `overrides` (`key=value`) may change only
@@ -899,9 +899,9 @@ pub fn resume(
     // cut each log back to its length at the checkpoint
     let counters: Counters = reader.json("counters")?;
     let logs = Logs::open(dir, &cfg, Some(counters.log_bytes))?;
-    let sweeps = RefreshBackend::choose(&cfg)?;
-    let reason = sweeps.reason.clone();
-    let mut t = Trainer::build(&cfg, dir, &chosen, sweeps, logs, lock)?;
+    let refresh = RefreshBackend::choose(&cfg)?;
+    let reason = refresh.reason.clone();
+    let mut t = Trainer::build(&cfg, dir, &chosen, refresh, logs, lock)?;
     t.restore(&reader)?;
     if t.vec.global_step() > cfg.total_steps {
         bail!(
@@ -1063,15 +1063,15 @@ pub fn branch(trunk: &Path, overrides: &[String], out: &Path) -> Result<Outcome>
         format!("trunk {}\nstep {at}\n", trunk.display()),
     )?;
     let chosen = device::choose(cfg.train.device)?;
-    let sweeps = RefreshBackend::choose(&cfg)?;
-    record_device(&dir, &chosen, &sweeps.reason)?;
+    let refresh = RefreshBackend::choose(&cfg)?;
+    record_device(&dir, &chosen, &refresh.reason)?;
     let at_bytes = LogBytes {
         detector: 0,
         rewards: if cfg.train.log_rewards { b.rewards } else { 0 },
         ..b
     };
     let logs = Logs::open(&dir, &cfg, Some(at_bytes))?;
-    let mut t = Trainer::build(&cfg, &dir, &chosen, sweeps, logs, lock)?;
+    let mut t = Trainer::build(&cfg, &dir, &chosen, refresh, logs, lock)?;
     t.restore_branch(&reader, &rewards)?;
     t.c.next_checkpoint = match cfg.train.checkpoint_every {
         0 => u64::MAX,

@@ -31,7 +31,7 @@ use crate::checkpoint::{Reader, Writer};
 use crate::replay::{Batch, ReplayBuffer, Sampler, TrainBatch};
 use detector::{Detector, DetectorConfig, ScorePoint};
 pub use priority::Variant;
-use refresh::{PriorityParams, SweepOutput, sweep_cpu};
+use refresh::{PriorityParams, RefreshOutput, refresh_cpu};
 use snapshots::CriticRing;
 
 /// Which critic is Q_{i-1} of Eq. 10 (`[replay.deer] snapshot`).
@@ -58,8 +58,10 @@ pub struct DeerConfig {
     /// Extension: recompute every transition's |TD| and DoE (a full refresh) every this many env
     /// steps once learning has started, and at once after each change point.
     pub priority_refresh_every: u64,
-    /// Transitions per forward pass in a refresh.
-    pub sweep_chunk: usize,
+    /// Transitions per forward pass in a refresh (`sweep_chunk` before the refresh was named so;
+    /// run directories written then still read).
+    #[serde(alias = "sweep_chunk")]
+    pub refresh_chunk: usize,
     /// Added to every priority so none is 0.
     pub eps: f64,
     /// At the first vector step at or after each of these env steps, write every held
@@ -79,7 +81,7 @@ impl Default for DeerConfig {
             detector: DetectorConfig::default(),
             snapshot: SnapshotAt::default(),
             priority_refresh_every: 20_000,
-            sweep_chunk: 4096,
+            refresh_chunk: 4096,
             eps: 1e-6,
             priority_log_steps: Vec::new(),
             priority_log_after_change: Vec::new(),
@@ -94,8 +96,8 @@ impl DeerConfig {
         if self.priority_refresh_every == 0 {
             bail!("replay.deer.priority_refresh_every must be at least 1");
         }
-        if self.sweep_chunk == 0 {
-            bail!("replay.deer.sweep_chunk must be at least 1");
+        if self.refresh_chunk == 0 {
+            bail!("replay.deer.refresh_chunk must be at least 1");
         }
         if !(self.eps > 0.0 && self.eps.is_finite()) {
             bail!("replay.deer.eps = {} must be > 0", self.eps);
@@ -461,8 +463,8 @@ impl Deer {
         gamma: f64,
         buffer: &ReplayBuffer,
         alpha: f64,
-    ) -> Result<(SweepOutput, Vec<f64>)> {
-        let nets = agent.sweep_nets(self.snapshot.as_ref(), gamma);
+    ) -> Result<(RefreshOutput, Vec<f64>)> {
+        let nets = agent.refresh_nets(self.snapshot.as_ref(), gamma);
         let rule = self.priority_params(alpha);
         let t = buffer.transitions();
         Ok(match &mut self.gpu {
@@ -471,7 +473,7 @@ impl Deer {
                 (out, leaves.into_iter().map(f64::from).collect())
             }
             None => {
-                let out = sweep_cpu(&t, &nets, self.cfg.sweep_chunk);
+                let out = refresh_cpu(&t, &nets, self.cfg.refresh_chunk);
                 let leaves = rule.leaves(&out, &buffer.step[..buffer.len()]);
                 (out, leaves)
             }
@@ -492,7 +494,7 @@ impl Deer {
         step: u64,
         buffer: &ReplayBuffer,
         sampler: &Sampler,
-        fresh: Option<&SweepOutput>,
+        fresh: Option<&RefreshOutput>,
     ) -> Result<()> {
         let dir = run_dir.join("priorities");
         std::fs::create_dir_all(&dir)?;

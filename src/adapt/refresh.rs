@@ -14,11 +14,11 @@ use burn::prelude::*;
 use burn::tensor::activation::{relu, tanh};
 
 use crate::agent::nets::{LOG_STD_MAX, LOG_STD_MIN};
-pub use crate::agent::weights::{ActorWeights, Dense, MlpWeights, SweepNets, TargetPolicy, TwinWeights};
+pub use crate::agent::weights::{ActorWeights, Dense, MlpWeights, RefreshNets, TargetPolicy, TwinWeights};
 use crate::agent::{matrix, to_vec};
 pub use crate::replay::Transitions;
 
-/// A whole-buffer refresh that runs elsewhere than `sweep_cpu` (the WGSL one in `gpu`): it keeps its
+/// A whole-buffer refresh that runs elsewhere than `refresh_cpu` (the WGSL one in `gpu`): it keeps its
 /// own mirror of the transitions, brought up to date before each refresh, and gives the same
 /// numbers as the CPU path (tests/gpu.rs).
 pub trait RefreshBackend: Send {
@@ -29,15 +29,15 @@ pub trait RefreshBackend: Send {
         &mut self,
         t: &Transitions,
         inserted: u64,
-        nets: &SweepNets,
+        nets: &RefreshNets,
         rule: &PriorityParams,
         n: usize,
-    ) -> anyhow::Result<(SweepOutput, Vec<f32>)>;
+    ) -> anyhow::Result<(RefreshOutput, Vec<f32>)>;
 }
 
-/// Floating-point operations per transition of one sweep (2 per multiply-add): the actor at s', the
+/// Floating-point operations per transition of one refresh (2 per multiply-add): the actor at s', the
 /// two target and two live critics, and two snapshot critics when there is a snapshot.
-pub(crate) fn sweep_flops(nets: &SweepNets) -> f64 {
+pub(crate) fn refresh_flops(nets: &RefreshNets) -> f64 {
     let f = |layers: &[&Dense]| layers.iter().map(|d| 2.0 * d.macs() as f64).sum::<f64>();
     let actor = f(&nets.actor.layers());
     let critic: Vec<&Dense> = nets
@@ -51,7 +51,7 @@ pub(crate) fn sweep_flops(nets: &SweepNets) -> f64 {
 }
 
 /// What turns a transition's |TD| and DoE into its sum-tree leaf (Eqs. 15-17), as plain data shared by
-/// the CPU path and the WGSL sweep.
+/// the CPU path and the WGSL refresh.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct PriorityParams {
     pub variant: super::Variant,
@@ -83,8 +83,8 @@ impl PriorityParams {
         self.priority(inserted_at, doe, abs_td).powf(self.alpha)
     }
 
-    /// Every transition's leaf from a sweep's |TD| and DoE (the CPU path).
-    pub fn leaves(&self, out: &SweepOutput, inserted_at: &[u64]) -> Vec<f64> {
+    /// Every transition's leaf from a refresh's |TD| and DoE (the CPU path).
+    pub fn leaves(&self, out: &RefreshOutput, inserted_at: &[u64]) -> Vec<f64> {
         out.abs_td
             .iter()
             .zip(&out.doe)
@@ -97,7 +97,7 @@ impl PriorityParams {
 /// A refresh's figures per transition; `q_snap` (the snapshot's min(Q1s, Q2s)(s, a)) is empty
 /// without a snapshot.
 #[derive(Clone, Debug, Default, PartialEq)]
-pub struct SweepOutput {
+pub struct RefreshOutput {
     pub abs_td: Vec<f32>,
     pub doe: Vec<f32>,
     pub q_snap: Vec<f32>,
@@ -210,8 +210,8 @@ fn actor_net(a: &ActorWeights, device: &Device) -> ActorNet {
     }
 }
 
-/// The sweep on burn's CPU backend (flex), `chunk` transitions per forward pass.
-pub fn sweep_cpu(t: &Transitions, nets: &SweepNets, chunk: usize) -> SweepOutput {
+/// The refresh on burn's CPU backend (flex), `chunk` transitions per forward pass.
+pub fn refresh_cpu(t: &Transitions, nets: &RefreshNets, chunk: usize) -> RefreshOutput {
     let device = Device::flex();
     let n = t.len();
     let (od, ad) = (t.obs_dim, t.act_dim);
@@ -221,7 +221,7 @@ pub fn sweep_cpu(t: &Transitions, nets: &SweepNets, chunk: usize) -> SweepOutput
     let actor = actor_net(&nets.actor, &device);
     let scale = matrix(&nets.actor.scale, 1, &device);
     let bias = matrix(&nets.actor.bias, 1, &device);
-    let mut out = SweepOutput {
+    let mut out = RefreshOutput {
         abs_td: Vec::with_capacity(n),
         doe: Vec::with_capacity(n),
         q_snap: Vec::new(),
@@ -261,9 +261,9 @@ pub fn sweep_cpu(t: &Transitions, nets: &SweepNets, chunk: usize) -> SweepOutput
     out
 }
 
-/// The same sweep in float64 with plain loops (the reference the fast paths are checked against;
+/// The same refresh in float64 with plain loops (the reference the fast paths are checked against;
 /// the noise itself is the f32 `TargetNoise`, widened).
-pub fn sweep_f64(t: &Transitions, nets: &SweepNets) -> (Vec<f64>, Vec<f64>) {
+pub fn refresh_f64(t: &Transitions, nets: &RefreshNets) -> (Vec<f64>, Vec<f64>) {
     fn dense(d: &Dense, x: &[f64]) -> Vec<f64> {
         (0..d.fan_out)
             .map(|o| {
