@@ -527,10 +527,7 @@ fn window_panels(groups: &Groups) -> Vec<Panel> {
 
 /// Fig. 7: every priority log (up to four) of each main DEER group's first seed that has one with
 /// both regimes: before the change, right after the declaration, later.
-fn priority_histograms(
-    groups: &Groups,
-    main_window: Option<usize>,
-) -> Result<Vec<Histogram>> {
+fn priority_histograms(groups: &Groups, main_window: Option<usize>) -> Result<Vec<Histogram>> {
     let mut hists = Vec::new();
     for (k, runs) in groups {
         if k.sampler != "deer" || k.window != main_window || !k.variant.is_empty() {

@@ -718,59 +718,80 @@ impl Trainer {
     }
 
     /// Run from the current state to total_steps (or a stop signal).
+    /// The loop, as CleanRL's: collect, store, sample and update (with the sampler's priorities),
+    /// DEER's hooks, log, evaluate, checkpoint; then the final checkpoint and the summary.
     fn run(&mut self) -> Result<Outcome> {
+        self.warn_if_no_learning();
         let total = self.cfg.total_steps;
-        if self.cfg.train.learning_starts >= total {
-            eprintln!(
-                "warning: train.learning_starts = {} >= total_steps = {total}: no gradient step will be taken",
-                self.cfg.train.learning_starts
-            );
-        }
         let mut progress = Progress::new(total, self.vec.global_step());
         let mut timers = Timers::default();
         let mut sb = StepBatch::default();
         let mut data: Vec<Batch> = Vec::new();
-        let t0 = Instant::now();
-        let (start_step, start_grad) = (self.vec.global_step(), self.c.grad_steps);
+        let seg = Segment::start(self.vec.global_step(), self.c.grad_steps);
         let mut interrupted = false;
-        let rate = |n: u64, t0: &Instant| n as f64 / t0.elapsed().as_secs_f64().max(1e-9);
         while self.vec.global_step() < total {
             let step = self.collect(&mut sb, &mut timers)?;
             self.record(step, &sb, &mut progress)?;
             self.train(step, &mut data, &mut timers)?;
-            if self.learning(step)
-                && let Some(d) = self.deer.as_mut()
-            {
-                let gamma = self.cfg.agent.gamma;
-                d.after_step(
-                    step,
-                    &self.agent,
-                    gamma,
-                    &self.buffer,
-                    &mut self.sampler,
-                    &self.dir,
-                )?;
-            }
-            let (sps, gps) = (
-                rate(step - start_step, &t0),
-                rate(self.c.grad_steps - start_grad, &t0),
-            );
+            self.deer_after_step(step)?;
+            let (sps, gps) = seg.rates(step, self.c.grad_steps);
             self.log_metrics(step, sps, gps)?;
             self.maybe_evaluate(step)?;
             progress.update(step, sps, self.mean_return(), self.vec.max_phase());
-            if step >= self.c.next_checkpoint {
-                let every = self.cfg.train.checkpoint_every.max(1);
-                self.c.next_checkpoint += (step - self.c.next_checkpoint) / every * every + every;
-                self.checkpoint(self.c.elapsed_s + t0.elapsed().as_secs_f64(), self.split(&timers))?;
-            }
+            self.maybe_checkpoint(step, &seg, &timers)?;
             if crate::signals::stop_requested() {
                 interrupted = true;
                 break;
             }
         }
         progress.finish();
-        let secs = self.c.elapsed_s + t0.elapsed().as_secs_f64();
-        let split = self.split(&timers);
+        self.finish(&seg, &timers, interrupted)
+    }
+
+    fn warn_if_no_learning(&self) {
+        if self.cfg.train.learning_starts >= self.cfg.total_steps {
+            eprintln!(
+                "warning: train.learning_starts = {} >= total_steps = {}: no gradient step will be taken",
+                self.cfg.train.learning_starts, self.cfg.total_steps
+            );
+        }
+    }
+
+    /// DEER's hook after a vector step (the detector's scoring, a declaration's snapshot and
+    /// refresh, the periodic refresh, priority logs), once learning has started.
+    fn deer_after_step(&mut self, step: u64) -> Result<()> {
+        if !self.learning(step) {
+            return Ok(());
+        }
+        let Some(d) = self.deer.as_mut() else {
+            return Ok(());
+        };
+        d.after_step(
+            step,
+            &self.agent,
+            self.cfg.agent.gamma,
+            &self.buffer,
+            &mut self.sampler,
+            &self.dir,
+        )
+    }
+
+    /// A checkpoint every `train.checkpoint_every` env steps (the next one at the first multiple
+    /// past this step).
+    fn maybe_checkpoint(&mut self, step: u64, seg: &Segment, timers: &Timers) -> Result<()> {
+        if step < self.c.next_checkpoint {
+            return Ok(());
+        }
+        let every = self.cfg.train.checkpoint_every.max(1);
+        self.c.next_checkpoint += (step - self.c.next_checkpoint) / every * every + every;
+        self.checkpoint(self.c.elapsed_s + seg.secs(), self.split(timers))?;
+        Ok(())
+    }
+
+    /// The final checkpoint and the run's summary.json.
+    fn finish(&mut self, seg: &Segment, timers: &Timers, interrupted: bool) -> Result<Outcome> {
+        let secs = self.c.elapsed_s + seg.secs();
+        let split = self.split(timers);
         let bytes = self.checkpoint(secs, split)?;
         let step = self.vec.global_step();
         if interrupted {
@@ -779,6 +800,7 @@ impl Trainer {
                 self.dir.display()
             );
         }
+        let (sps, gps) = seg.rates(step, self.c.grad_steps);
         let d = self.deer.as_ref();
         let summary = Summary {
             run_dir: self.dir.display().to_string(),
@@ -788,14 +810,14 @@ impl Trainer {
             device: self.device_kind.clone(),
             priority_sweeps: d.map(|d| d.backend()),
             env_steps: step,
-            total_steps: total,
-            segment_env_steps: step - start_step,
+            total_steps: self.cfg.total_steps,
+            segment_env_steps: step - seg.start_step,
             grad_steps: self.c.grad_steps,
             episodes: self.c.episodes,
             mean_return_last_20: self.mean_return(),
             wall_s: secs,
-            env_steps_per_s: rate(step - start_step, &t0),
-            grad_steps_per_s: rate(self.c.grad_steps - start_grad, &t0),
+            env_steps_per_s: sps,
+            grad_steps_per_s: gps,
             checkpoint_bytes: bytes,
             interrupted,
             time_s: split,
@@ -805,6 +827,37 @@ impl Trainer {
         };
         summary.write(&self.dir)?;
         Ok(Outcome { interrupted, summary })
+    }
+}
+
+/// This process's part of a run (a resumed run has several): when it started, and the env and
+/// gradient steps it started from.
+struct Segment {
+    t0: Instant,
+    start_step: u64,
+    start_grad: u64,
+}
+
+impl Segment {
+    fn start(start_step: u64, start_grad: u64) -> Segment {
+        Segment {
+            t0: Instant::now(),
+            start_step,
+            start_grad,
+        }
+    }
+
+    fn secs(&self) -> f64 {
+        self.t0.elapsed().as_secs_f64()
+    }
+
+    /// Env and gradient steps per second in this segment.
+    fn rates(&self, step: u64, grad: u64) -> (f64, f64) {
+        let t = self.secs().max(1e-9);
+        (
+            (step - self.start_step) as f64 / t,
+            (grad - self.start_grad) as f64 / t,
+        )
     }
 }
 
