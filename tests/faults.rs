@@ -424,7 +424,7 @@ fn suspicious_schedules_warn_or_are_refused() {
         &["train.learning_starts=5000", "total_steps=600"],
     ));
     let e = String::from_utf8_lossy(&o.stderr);
-    assert!(e.contains("warning") && e.contains("no gradient step"), "{e}");
+    assert!(e.contains("WARN") && e.contains("no gradient step"), "{e}");
     let run = only_run(&out);
     let e = fails(
         deer()

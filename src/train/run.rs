@@ -750,8 +750,8 @@ impl Trainer {
 
     fn warn_if_no_learning(&self) {
         if self.cfg.train.learning_starts >= self.cfg.total_steps {
-            eprintln!(
-                "warning: train.learning_starts = {} >= total_steps = {}: no gradient step will be taken",
+            tracing::warn!(
+                "train.learning_starts = {} >= total_steps = {}: no gradient step will be taken",
                 self.cfg.train.learning_starts, self.cfg.total_steps
             );
         }
@@ -1000,7 +1000,7 @@ pub(crate) fn open_checkpoint(dir: &Path, what: &str) -> Result<checkpoint::Read
         Err(e) if prev.is_file() => {
             let r = checkpoint::Reader::open(&prev)
                 .with_context(|| format!("{what}: {e:#}; the previous checkpoint is not usable either"))?;
-            eprintln!("warning: {e:#}; using the previous checkpoint {}", prev.display());
+            tracing::warn!("{e:#}; using the previous checkpoint {}", prev.display());
             Ok(r)
         }
         Err(e) => Err(e),
