@@ -318,6 +318,13 @@ fn adaptation_tables_match_a_hand_computation() {
         let ret = move |k: usize| per_ret(k) + if (k + 1) * 100 > 10_000 { 20.0 } else { 0.0 };
         write_run(&root, &format!("perbuf{s}"), &c, 200, ret);
     }
+    // the same knob on DEER, 80 higher than PER after the change
+    for s in 0..3u64 {
+        let mut c = config("hopper-v4", "sac", "deer", s, 500);
+        c.replay.per.is_normalisation = deer::replay::sampler::IsNormalisation::Buffer;
+        let ret = move |k: usize| per_ret(k) + if (k + 1) * 100 > 10_000 { 80.0 } else { 0.0 };
+        write_run(&root, &format!("deerbuf{s}"), &c, 200, ret);
+    }
     let o = Command::new(env!("CARGO_BIN_EXE_deer"))
         .args(["report", root.to_str().unwrap(), "--out", out.to_str().unwrap()])
         .output()
@@ -378,8 +385,23 @@ fn adaptation_tables_match_a_hand_computation() {
     assert_eq!((var[6], var[7], var[13]), ("3", "20", "3"), "{t4}");
     assert!(
         !t4.contains("deer,per [is=buffer]"),
-        "a variant is compared with its own sampler only: {t4}"
+        "DEER at the defaults is not compared with a variant: {t4}"
     );
+    // a DEER variant against DEER at the defaults (80 - (50 + seed): 30, 29, 28), against the
+    // baseline with the same knob (80 - 20) and against the baseline as users run it (80)
+    let mean_of = |a: &str, b: &str| -> f64 {
+        let row: Vec<&str> = t4
+            .lines()
+            .find(|l| l.contains(&format!(",{a},{b},")))
+            .unwrap_or_else(|| panic!("no row {a} - {b}: {t4}"))
+            .split(',')
+            .collect();
+        assert_eq!(row[6], "3", "{row:?}");
+        row[7].parse().unwrap()
+    };
+    assert!((mean_of("deer [is=buffer]", "deer") - 29.0).abs() < 1e-9, "{t4}");
+    assert!((mean_of("deer [is=buffer]", "per [is=buffer]") - 60.0).abs() < 1e-9, "{t4}");
+    assert!((mean_of("deer [is=buffer]", "per") - 80.0).abs() < 1e-9, "{t4}");
     let md = std::fs::read_to_string(out.join("report.md")).unwrap();
     assert!(
         md.contains("Table 3: adaptation") && md.contains("deer - per"),

@@ -224,13 +224,15 @@ pub fn table(groups: &Groups) -> Table {
 
 /// Which differences Table 4 shows: DEER (and each ablation) minus every baseline sampler, DEER minus
 /// each ablation, a knob's variant (`GroupKey::variant`) minus the same sampler at the defaults, and
-/// a DEER variant minus each baseline with the same knob.
+/// a DEER variant minus each baseline with the same knob and at the defaults.
 fn compared(k: &GroupKey, b: &GroupKey) -> bool {
     if !k.variant.is_empty() {
         let same_sampler = b.sampler == k.sampler && b.window == k.window && b.variant.is_empty();
-        // a DEER variant also against each baseline run with the same knob
-        let same_knob = k.window.is_some() && b.window.is_none() && b.variant == k.variant;
-        return same_sampler || same_knob;
+        // a DEER variant also against each baseline run with the same knob, and as users run it
+        let baseline = k.window.is_some() && b.window.is_none();
+        let same_knob = baseline && b.variant == k.variant;
+        let at_defaults = baseline && b.variant.is_empty();
+        return same_sampler || same_knob || at_defaults;
     }
     k.window.is_some()
         && b.variant.is_empty()
