@@ -400,7 +400,10 @@ fn adaptation_tables_match_a_hand_computation() {
         row[7].parse().unwrap()
     };
     assert!((mean_of("deer [is=buffer]", "deer") - 29.0).abs() < 1e-9, "{t4}");
-    assert!((mean_of("deer [is=buffer]", "per [is=buffer]") - 60.0).abs() < 1e-9, "{t4}");
+    assert!(
+        (mean_of("deer [is=buffer]", "per [is=buffer]") - 60.0).abs() < 1e-9,
+        "{t4}"
+    );
     assert!((mean_of("deer [is=buffer]", "per") - 80.0).abs() < 1e-9, "{t4}");
     let md = std::fs::read_to_string(out.join("report.md")).unwrap();
     assert!(

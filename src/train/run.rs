@@ -752,7 +752,8 @@ impl Trainer {
         if self.cfg.train.learning_starts >= self.cfg.total_steps {
             tracing::warn!(
                 "train.learning_starts = {} >= total_steps = {}: no gradient step will be taken",
-                self.cfg.train.learning_starts, self.cfg.total_steps
+                self.cfg.train.learning_starts,
+                self.cfg.total_steps
             );
         }
     }
