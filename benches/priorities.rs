@@ -1,4 +1,4 @@
-//! Criterion: DEER's whole-buffer priority sweep (|TD|, DoE, p^alpha) for Hopper-sized transitions
+//! Criterion: DEER's whole-buffer priority refresh (|TD|, DoE, p^alpha) for Hopper-sized transitions
 //! with the paper's networks, on the CPU path and on the WGSL path (whatever adapter wgpu finds:
 //! lavapipe on CI). `deer bench priorities` gives the same figures as JSON at any capacity.
 use criterion::{Criterion, criterion_group, criterion_main};

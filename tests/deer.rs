@@ -1,5 +1,5 @@
 //! DEER: the priority equations against float64 hand computations, DoE right after a snapshot,
-//! the priority sweep against a float64 reference, the detector on synthetic streams, `deer detect`
+//! the priority refresh against a float64 reference, the detector on synthetic streams, `deer detect`
 //! and its bad input, and an end-to-end run whose physics change is detected and switches regimes.
 
 use std::path::{Path, PathBuf};
@@ -91,7 +91,7 @@ fn agent_and_buffer() -> (deer::agent::Agent, deer::replay::ReplayBuffer) {
 }
 
 #[test]
-fn sweep_matches_a_float64_reference_and_doe_is_zero_after_a_snapshot() {
+fn refresh_matches_a_float64_reference_and_doe_is_zero_after_a_snapshot() {
     let (mut agent, buf) = agent_and_buffer();
     // train a little so online and target critics differ
     let mut sampler = deer::replay::Sampler::new(&deer::replay::ReplayConfig::default()).unwrap();

@@ -1,4 +1,4 @@
-//! The WGSL priority sweep against the CPU sweep (burn flex, f32) and the float64 reference, with
+//! The WGSL priority refresh against the CPU refresh (burn flex, f32) and the float64 reference, with
 //! random weights and data at every task's dimensions, at row counts that are not multiples of the
 //! workgroup tile, over several chunks, across ring-buffer wrap-around (incremental upload), and for
 //! every DEER variant. On CI this runs on lavapipe (Debian's mesa-vulkan-drivers); a test skips,
@@ -411,7 +411,7 @@ fn bad_input_is_an_error() {
     let ctx = context().unwrap();
     let mut g = GpuRefresh::new(ctx, &n, od, ad, 100, GpuRefreshOptions::default()).unwrap();
     let data = Data::new(1, 100, od, ad, 0);
-    // sweeping before anything is uploaded, or more rows than uploaded
+    // refreshing before anything is uploaded, or more rows than uploaded
     assert!(g.run(&n, &TD_ONLY, 10).is_err());
     g.sync(&data.view(40), 40).unwrap();
     let err = g.run(&n, &TD_ONLY, 41).unwrap_err();
@@ -466,7 +466,7 @@ fn training_with_gpu_sweeps_matches_the_cpu_path() {
     }
     let out = std::env::temp_dir().join(format!("deer-gpu-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&out);
-    // the ring (capacity 1000) wraps before the end, so later sweeps upload only new rows
+    // the ring (capacity 1000) wraps before the end, so later refreshes upload only new rows
     let run = |backend: &str| {
         let text = format!(
             "seed = 3\ntotal_steps = 1300\n[env]\ntask = \"hopper-v4\"\nnum_envs = 2\n\
@@ -491,7 +491,7 @@ fn training_with_gpu_sweeps_matches_the_cpu_path() {
     let backend = |s: &deer::train::summary::Summary| s.priority_sweeps.clone().unwrap();
     assert!(backend(&gs).starts_with("gpu ("), "{gs:?}");
     assert_eq!(backend(&cs), "cpu");
-    // identical up to the first sweep (step 202): the two paths' priorities for the same buffer
+    // identical up to the first refresh (step 202): the two paths' priorities for the same buffer
     let (g, c) = (priority_log(&gdir, 202), priority_log(&cdir, 202));
     assert_eq!(g.len(), 202);
     assert_eq!(g.len(), c.len());
