@@ -266,7 +266,7 @@ impl Trainer {
         cfg: &Config,
         dir: &Path,
         chosen: &device::Chosen,
-        refresh: RefreshBackend,
+        refresh: RefreshChoice,
         logs: Logs,
         lock: crate::lock::DirLock,
     ) -> Result<Trainer> {
@@ -717,9 +717,9 @@ impl Trainer {
         }
     }
 
-    /// Run from the current state to total_steps (or a stop signal).
-    /// The loop, as CleanRL's: collect, store, sample and update (with the sampler's priorities),
-    /// DEER's hooks, log, evaluate, checkpoint; then the final checkpoint and the summary.
+    /// Run from the current state to total_steps (or a stop signal). The loop, as CleanRL's:
+    /// collect, store, sample and update (with the sampler's priorities), DEER's hooks, log,
+    /// evaluate, checkpoint; then the final checkpoint and the summary.
     fn run(&mut self) -> Result<Outcome> {
         self.warn_if_no_learning();
         let total = self.cfg.total_steps;
@@ -863,23 +863,23 @@ impl Segment {
 }
 
 /// Where DEER's refreshes run: a GPU context or the CPU path, and why.
-struct RefreshBackend {
+struct RefreshChoice {
     context: Option<GpuContext>,
     reason: String,
 }
 
-impl RefreshBackend {
+impl RefreshChoice {
     /// Open a device only for DEER samplers (the others never refresh).
-    fn choose(cfg: &Config) -> Result<RefreshBackend> {
+    fn choose(cfg: &Config) -> Result<RefreshChoice> {
         if cfg.replay.sampler.deer_variant().is_none() {
-            return Ok(RefreshBackend {
+            return Ok(RefreshChoice {
                 context: None,
                 reason: "no refreshes (not a DEER sampler)".into(),
             });
         }
         let (context, reason) = GpuContext::for_backend(cfg.train.priority_backend)?;
         eprintln!("priority refresh: {reason}");
-        Ok(RefreshBackend { context, reason })
+        Ok(RefreshChoice { context, reason })
     }
 }
 
@@ -915,7 +915,7 @@ pub(crate) fn train_locked(cfg: &Config, dir: &Path, lock: crate::lock::DirLock)
     let chosen = device::choose(cfg.train.device)?;
     eprintln!("device: {} ({})", chosen.kind, chosen.reason);
     std::fs::write(dir.join("config.toml"), cfg.to_toml())?;
-    let refresh = RefreshBackend::choose(cfg)?;
+    let refresh = RefreshChoice::choose(cfg)?;
     record_device(dir, &chosen, &refresh.reason)?;
     let logs = Logs::open(dir, cfg, None)?;
     Trainer::build(cfg, dir, &chosen, refresh, logs, lock)?.run()
@@ -953,7 +953,7 @@ pub fn resume(
     // cut each log back to its length at the checkpoint
     let counters: Counters = reader.json("counters")?;
     let logs = Logs::open(dir, &cfg, Some(counters.log_bytes))?;
-    let refresh = RefreshBackend::choose(&cfg)?;
+    let refresh = RefreshChoice::choose(&cfg)?;
     let reason = refresh.reason.clone();
     let mut t = Trainer::build(&cfg, dir, &chosen, refresh, logs, lock)?;
     t.restore(&reader)?;
@@ -1117,7 +1117,7 @@ pub fn branch(trunk: &Path, overrides: &[String], out: &Path) -> Result<Outcome>
         format!("trunk {}\nstep {at}\n", trunk.display()),
     )?;
     let chosen = device::choose(cfg.train.device)?;
-    let refresh = RefreshBackend::choose(&cfg)?;
+    let refresh = RefreshChoice::choose(&cfg)?;
     record_device(&dir, &chosen, &refresh.reason)?;
     let at_bytes = LogBytes {
         detector: 0,
