@@ -407,21 +407,21 @@ fn time_gpu_refresh(fx: &RefreshFixture, capacity: usize, repeats: usize) -> Res
     g.sync(&t, capacity as u64)?;
     g.run(nets, rule, capacity)?; // warm-up (pipeline compile, first touch)
     let upload_ms = t0.elapsed().as_secs_f64() * 1e3;
-    let (mut times, mut timing, mut leaves) = (Vec::new(), Vec::new(), Vec::new());
+    let (mut times, mut timing, mut last) = (Vec::new(), Vec::new(), None);
     for _ in 0..repeats {
         let t0 = Instant::now();
-        let (_, l) = g.run(nets, rule, capacity)?;
+        last = Some(g.run(nets, rule, capacity)?);
         times.push(t0.elapsed().as_secs_f64());
         timing.push(g.last_timing);
-        leaves = l.into_iter().map(f64::from).collect();
     }
+    let (out, l) = last.expect("repeats >= 1");
     let med = |f: fn(&RefreshTiming) -> f64| {
         let mut v: Vec<f64> = timing.iter().map(f).collect();
         v.sort_by(f64::total_cmp);
         v[v.len() / 2]
     };
     let extra = json!({
-        "check_vs_cpu": check_gpu_against_cpu(&mut g, fx, capacity)?,
+        "check_vs_cpu": check_gpu_against_cpu(&out, &l, fx, &t, &g.adapter().to_string())?,
         "first_sweep_with_upload_ms": upload_ms,
         "weights_ms": med(|t| t.weights_ms),
         "gpu_ms": med(|t| t.gpu_ms),
@@ -432,33 +432,25 @@ fn time_gpu_refresh(fx: &RefreshFixture, capacity: usize, repeats: usize) -> Res
     });
     Ok(Timed {
         times,
-        leaves,
+        leaves: l.into_iter().map(f64::from).collect(),
         adapter,
         extra,
     })
 }
 
-/// The WGSL refresh's first rows against the CPU path (the reference): the largest error
+/// The WGSL refresh's first rows (its last timed output) against the CPU path (the reference): the largest error
 /// |g - c| / max(|c|, 1) of |TD|, DoE and the leaf, an error above 1e-4 (or NaN).
 fn check_gpu_against_cpu(
-    g: &mut crate::gpu::GpuRefresh,
+    out: &crate::adapt::refresh::RefreshOutput,
+    l: &[f32],
     fx: &RefreshFixture,
-    capacity: usize,
+    t: &crate::adapt::refresh::Transitions,
+    adapter: &str,
 ) -> Result<serde_json::Value> {
-    use crate::adapt::refresh::{Transitions, refresh_cpu};
-    let (nets, rule, t) = (&fx.nets, &fx.rule, fx.transitions());
-    let (od, ad) = (t.obs_dim, t.act_dim);
-    let k = capacity.min(CHECK_ROWS);
-    let (out, l) = g.run(nets, rule, capacity)?;
-    let part = Transitions {
-        obs: &t.obs[..k * od],
-        action: &t.action[..k * ad],
-        reward: &t.reward[..k],
-        next_obs: &t.next_obs[..k * od],
-        terminated: &t.terminated[..k],
-        step: &t.step[..k],
-        ..t
-    };
+    use crate::adapt::refresh::refresh_cpu;
+    let (nets, rule) = (&fx.nets, &fx.rule);
+    let part = t.head(CHECK_ROWS);
+    let k = part.len();
     let cpu = refresh_cpu(&part, nets, 4096);
     let cpu_leaves = rule.leaves(&cpu, part.step);
     let err = |g: &[f32], c: &[f64]| {
@@ -477,7 +469,7 @@ fn check_gpu_against_cpu(
     if errs.iter().any(|e| !(*e <= 1e-4)) {
         anyhow::bail!(
             "the GPU refresh on {} disagrees with the CPU path: max error |TD| {:.2e}, DoE {:.2e}, leaf {:.2e} (bound 1e-4)",
-            g.adapter(),
+            adapter,
             errs[0],
             errs[1],
             errs[2]
@@ -493,14 +485,10 @@ fn check_gpu_against_cpu(
 
 /// The CPU refresh (burn flex) in the trainer's chunks: one warm-up chunk, `repeats` timed refreshes.
 fn time_cpu_refresh(fx: &RefreshFixture, capacity: usize, repeats: usize) -> Timed {
-    use crate::adapt::refresh::{Transitions, refresh_cpu};
+    use crate::adapt::refresh::refresh_cpu;
     let (nets, rule, t) = (&fx.nets, &fx.rule, fx.transitions());
     let chunk = crate::adapt::DeerConfig::default().refresh_chunk;
-    let warm = Transitions {
-        reward: &t.reward[..chunk.min(capacity)],
-        ..t.clone()
-    };
-    let _ = refresh_cpu(&warm, nets, chunk);
+    let _ = refresh_cpu(&t.head(chunk.min(capacity)), nets, chunk);
     let (mut times, mut leaves) = (Vec::new(), Vec::new());
     for _ in 0..repeats {
         let t0 = Instant::now();

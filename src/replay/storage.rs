@@ -259,9 +259,24 @@ pub struct Transitions<'a> {
     pub act_dim: usize,
 }
 
-impl Transitions<'_> {
+impl<'a> Transitions<'a> {
     pub fn len(&self) -> usize {
         self.reward.len()
+    }
+    /// The first `k` transitions (all of them if there are fewer).
+    pub fn head(&self, k: usize) -> Transitions<'a> {
+        let (k, od, ad) = (k.min(self.len()), self.obs_dim, self.act_dim);
+        Transitions {
+            obs: &self.obs[..k * od],
+            action: &self.action[..k * ad],
+            reward: &self.reward[..k],
+            next_obs: &self.next_obs[..k * od],
+            terminated: &self.terminated[..k],
+            step: &self.step[..k],
+            ids: self.ids[..k.min(self.ids.len())].to_vec(),
+            obs_dim: od,
+            act_dim: ad,
+        }
     }
     pub fn is_empty(&self) -> bool {
         self.reward.is_empty()
