@@ -412,3 +412,33 @@ fn adaptation_tables_match_a_hand_computation() {
     );
     std::fs::remove_dir_all(&root).unwrap();
 }
+
+/// Recovery counts only an episode lived under the new physics. With the change at 10050, in the
+/// middle of a 100-step episode, the episode running then (10000, 10100] scores the pre-change
+/// 1000 on 50 old-physics steps and must not count as recovered; the first episode that starts
+/// after the change and reaches 90 % of `before` ends at 12600, 2550 steps after it.
+#[test]
+fn the_episode_running_at_the_change_is_not_a_recovery() {
+    let root = tmp("straddle");
+    let out = root.join("report");
+    let text = "seed = 0\ntotal_steps = 20000\n[env]\ntask = \"hopper-v4\"\napply = \"immediate\"\n\
+                [[env.changes]]\nat_step = 10050\nfriction_scale = 0.5\n[agent]\nalgo = \"sac\"\n\
+                [replay]\nsampler = \"uniform\"\n";
+    let cfg = Config::parse(text, &[]).unwrap();
+    let ret = |k: usize| match (k + 1) * 100 {
+        end if end <= 10_100 => 1000.0,
+        end if end <= 12_500 => 200.0,
+        _ => 950.0,
+    };
+    write_run(&root, "uniform0", &cfg, 200, ret);
+    let o = Command::new(env!("CARGO_BIN_EXE_deer"))
+        .args(["report", root.to_str().unwrap(), "--out", out.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let t3 = std::fs::read_to_string(out.join("table3_adaptation.csv")).unwrap();
+    let row: Vec<&str> = t3.lines().nth(1).unwrap().split(',').collect();
+    assert_eq!(row[8], "1000", "before: {t3}");
+    assert_eq!((row[12], row[13]), ("2550", "9950"), "recovery, horizon: {t3}");
+    std::fs::remove_dir_all(&root).unwrap();
+}

@@ -8,7 +8,8 @@
 //! run's end and W = (E - T) / 4: `before` is the mean over (T - W, T] of the episodes that ended by
 //! T (the one running at the change is partly the new physics'), `early` over (T, T + W],
 //! `after` over (T, E], `final` over (E - W, E]; `recovery` is the steps from T to the end of the
-//! first episode whose return reaches 90 % of `before` (censored at E - T when none does).
+//! first episode that began after T and whose return reaches 90 % of `before` (censored at E - T
+//! when none does).
 //! Intervals are 95 % percentile bootstraps over seeds (10 000 resamples, fixed seed); the IQM is
 //! the mean of the middle half of the seeds. Table 4 pairs runs of one setting by seed (branches of
 //! one trunk share everything before the change) and bootstraps the mean difference.
@@ -25,7 +26,7 @@ pub struct RunAdaptation {
     pub early: f64,
     pub after: f64,
     pub last: f64,
-    /// Steps from the change to the end of the first episode at 90 % of `before`.
+    /// Steps from the change to the end of the first episode begun after it at 90 % of `before`.
     pub recovery: Option<u64>,
     /// E - T, the recovery's censoring point.
     pub horizon: u64,
@@ -71,11 +72,15 @@ pub(crate) fn of_run(r: &RunData) -> Option<RunAdaptation> {
     let w = ((end - t) / 4).max(1);
     // the episode running at the change is partly the new physics': not part of `before`
     let before = window_mean(r, t.saturating_sub(w), t, Some(t))?;
+    // only an episode lived wholly under the new physics counts: the one running at the change
+    // carries the old physics' return
+    let copies = r.config.env.num_envs as u64;
     let recovery = r
         .episodes
         .iter()
-        .find(|e| e.0 > t && e.1 >= 0.9 * before)
-        .map(|e| e.0 - t);
+        .zip(&r.lengths)
+        .find(|&(&(end, ret), &len)| end.saturating_sub(len * copies) >= t && ret >= 0.9 * before)
+        .map(|(e, _)| e.0 - t);
     Some(RunAdaptation {
         seed: r.seed,
         before,
@@ -214,7 +219,7 @@ pub fn table(groups: &Groups) -> Table {
     t.notes.push(
         "Per-step returns (each step counts its episode's return). T: the first change, E: the end, \
          W = (E - T) / 4. before: (T - W, T], episodes ended by T; early: (T, T + W]; after: (T, E]; final: (E - W, E]. \
-         recovered: seeds with an episode at 90 % of before; steps to 90 % counts a seed that never \
+         recovered: seeds with an episode begun after T at 90 % of before; steps to 90 % counts a seed that never \
          recovered at E - T (\"> \" when half or more did not). declared: DEER runs with a change point \
          in [T - m, T + 2m] (T: where the physics switched). Intervals: 95 % bootstrap over seeds."
             .into(),
