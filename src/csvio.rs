@@ -216,8 +216,11 @@ pub(crate) fn read_rows<R: serde::de::DeserializeOwned>(path: &Path, header: &st
     rd.deserialize()
         .enumerate()
         .map(|(i, r)| {
-            let line = text.lines().nth(i + 1).unwrap_or("");
-            r.map_err(|e| anyhow::anyhow!("{}: line {}: {}", path.display(), i + 2, why(&e, header, line)))
+            // the line's text only for an error: finding it is a scan from the start
+            r.map_err(|e| {
+                let line = text.lines().nth(i + 1).unwrap_or("");
+                anyhow::anyhow!("{}: line {}: {}", path.display(), i + 2, why(&e, header, line))
+            })
         })
         .collect()
 }
