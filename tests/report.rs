@@ -105,6 +105,16 @@ fn write_run(root: &Path, name: &str, cfg: &Config, n: usize, ret: impl Fn(usize
     dir
 }
 
+/// `deer report ROOT --out OUT`, which must succeed; its JSON summary from stdout.
+fn report(root: &Path, out: &Path) -> serde_json::Value {
+    let o = Command::new(env!("CARGO_BIN_EXE_deer"))
+        .args(["report", root.to_str().unwrap(), "--out", out.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    serde_json::from_slice(&o.stdout).unwrap()
+}
+
 fn mean_std(v: &[f64]) -> (f64, f64) {
     let m = v.iter().sum::<f64>() / v.len() as f64;
     let var = v.iter().map(|x| (x - m) * (x - m)).sum::<f64>() / (v.len() - 1) as f64;
@@ -167,13 +177,7 @@ fn report_tables_match_an_independent_computation_and_skip_broken_runs() {
     lines[5] = f.join(",");
     std::fs::write(bad4.join("episodes.csv"), lines.join("\n") + "\n").unwrap();
 
-    let o = Command::new(env!("CARGO_BIN_EXE_deer"))
-        .args(["report", root.to_str().unwrap(), "--out", out.to_str().unwrap()])
-        .output()
-        .unwrap();
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert!(o.status.success(), "{err}");
-    let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let j = report(&root, &out);
     assert_eq!(j["runs"], 10, "{j}");
     // every broken run named with its reason
     let skipped: Vec<String> = j["skipped"]
@@ -325,11 +329,7 @@ fn adaptation_tables_match_a_hand_computation() {
         let ret = move |k: usize| per_ret(k) + if (k + 1) * 100 > 10_000 { 80.0 } else { 0.0 };
         write_run(&root, &format!("deerbuf{s}"), &c, 200, ret);
     }
-    let o = Command::new(env!("CARGO_BIN_EXE_deer"))
-        .args(["report", root.to_str().unwrap(), "--out", out.to_str().unwrap()])
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    report(&root, &out);
     // T = 10000, E = 20000, W = 2500: before (7500, 10000] = 1000; early (10000, 12500] = 200;
     // after = (2500 x 200 + 7500 x 950) / 10000 = 762.5; final = 950; the first episode at 900 or
     // more ends at 12600, 2600 steps after the change
@@ -431,11 +431,7 @@ fn the_episode_running_at_the_change_is_not_a_recovery() {
         _ => 950.0,
     };
     write_run(&root, "uniform0", &cfg, 200, ret);
-    let o = Command::new(env!("CARGO_BIN_EXE_deer"))
-        .args(["report", root.to_str().unwrap(), "--out", out.to_str().unwrap()])
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    report(&root, &out);
     let t3 = std::fs::read_to_string(out.join("table3_adaptation.csv")).unwrap();
     let row: Vec<&str> = t3.lines().nth(1).unwrap().split(',').collect();
     assert_eq!(row[8], "1000", "before: {t3}");
