@@ -52,7 +52,7 @@ struct Params {
     ent_alpha: f32,     // SAC's temperature
     policy_noise: f32,  // TD3's target smoothing noise and its clip (fractions of the scale)
     noise_clip: f32,
-    _pad0: u32,
+    inv_scale: f32,     // 1 / s: Eqs. 15-16 read DoE / s and |TD| / s (1: the paper's rule)
     _pad1: u32,
     _pad2: u32,
     _pad3: u32,
@@ -265,17 +265,19 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) 
         if (params.has_boundary != 0u) {
             let pre = step_hi < params.boundary_hi
                 || (step_hi == params.boundary_hi && step_lo <= params.boundary_lo);
+            let doe_s = doe * params.inv_scale;
+            let td_s = td * params.inv_scale;
             if (pre) {
-                p = 2.0 / (1.0 + exp(doe));  // Eq. 15: 2 sig(-DoE)
+                p = 2.0 / (1.0 + exp(doe_s));  // Eq. 15: 2 sig(-DoE)
             } else if (params.variant == 0u) {
                 let s = params.s_weight;  // Eq. 16
-                p = s * centred_sigmoid(doe) + (1.0 - s) * centred_sigmoid(td);
+                p = s * centred_sigmoid(doe_s) + (1.0 - s) * centred_sigmoid(td_s);
             } else if (params.variant == 1u) {
-                p = 0.5 * centred_sigmoid(doe) + 0.5 * centred_sigmoid(td);
+                p = 0.5 * centred_sigmoid(doe_s) + 0.5 * centred_sigmoid(td_s);
             } else if (params.variant == 2u) {
-                p = centred_sigmoid(td);
+                p = centred_sigmoid(td_s);
             } else {
-                p = centred_sigmoid(doe);
+                p = centred_sigmoid(doe_s);
             }
         }
         out[4u * row] = td;

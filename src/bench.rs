@@ -343,6 +343,7 @@ impl RefreshFixture {
                 s_weight: 0.5,
                 eps: 1e-6,
                 alpha: 0.6,
+                scale: 1.0,
             },
             obs: f(capacity * od),
             action: f(capacity * ad),

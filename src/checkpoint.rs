@@ -324,6 +324,21 @@ pub mod bits {
         }
     }
 
+    /// The same for an optional f64.
+    pub mod opt {
+        use serde::{Deserialize, Deserializer, Serializer};
+
+        pub(crate) fn serialize<S: Serializer>(x: &Option<f64>, s: S) -> Result<S::Ok, S::Error> {
+            match x {
+                Some(v) => s.serialize_some(&v.to_bits()),
+                None => s.serialize_none(),
+            }
+        }
+        pub(crate) fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Option<f64>, D::Error> {
+            Ok(Option::<u64>::deserialize(d)?.map(f64::from_bits))
+        }
+    }
+
     /// The same for a sequence of f64.
     pub mod seq {
         use std::collections::VecDeque;

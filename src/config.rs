@@ -210,10 +210,67 @@ impl Config {
             && self.replay == other.replay
     }
 
+    /// Every setting that can change what the run learns, as dotted key -> value: the whole config
+    /// but the seed, the keys of [`RESULT_NEUTRAL_KEYS`] and the `[replay]` sub-tables the run's
+    /// sampler does not read. Two runs are seeds of one experiment when these are equal.
+    pub fn result_settings(&self) -> std::collections::BTreeMap<String, serde_json::Value> {
+        let reads = self.replay.sampler.reads();
+        let unread = |k: &str| {
+            k.strip_prefix("replay.")
+                .and_then(|rest| rest.split_once('.'))
+                .is_some_and(|(section, _)| !reads.contains(&section))
+        };
+        self.settings()
+            .into_iter()
+            .filter(|(k, _)| k != "seed" && !RESULT_NEUTRAL_KEYS.contains(&k.as_str()) && !unread(k))
+            .collect()
+    }
+
+    /// Every key of the config, dotted, with its value (tables flattened, arrays kept whole).
+    pub fn settings(&self) -> std::collections::BTreeMap<String, serde_json::Value> {
+        fn walk(prefix: &str, v: serde_json::Value, out: &mut std::collections::BTreeMap<String, serde_json::Value>) {
+            match v {
+                serde_json::Value::Object(m) => {
+                    for (k, v) in m {
+                        let key = match prefix {
+                            "" => k,
+                            p => format!("{p}.{k}"),
+                        };
+                        walk(&key, v, out);
+                    }
+                }
+                other => {
+                    out.insert(prefix.to_string(), other);
+                }
+            }
+        }
+        let mut out = std::collections::BTreeMap::new();
+        walk("", serde_json::to_value(self).expect("a config serialises"), &mut out);
+        out
+    }
+
     pub fn to_toml(&self) -> String {
         toml::to_string(self).expect("a config always serialises")
     }
 }
+
+/// The keys that cannot change what a run learns: where it runs and how its work is split, how often
+/// it logs, evaluates (on its own random stream) or checkpoints, and what DEER writes to its priority
+/// logs. `deer report` groups runs by every other key (`Config::result_settings`).
+pub const RESULT_NEUTRAL_KEYS: &[&str] = &[
+    "env.threads",
+    "train.device",
+    "train.priority_backend",
+    "train.log_every",
+    "train.eval_every",
+    "train.eval_episodes",
+    "train.checkpoint_every",
+    "train.log_rewards",
+    "replay.deer.refresh_chunk",
+    "replay.deer.priority_log_steps",
+    "replay.deer.priority_log_after_change",
+    "replay.deer.priority_log_fresh",
+];
 
 /// `[replay]` holds the sampler's keys and `deer`; anything else is an error naming the valid keys.
 fn refuse_unknown_replay_keys(value: &toml::Table) -> Result<()> {

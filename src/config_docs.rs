@@ -94,13 +94,13 @@ pub const KEY_DOCS: &[(&str, &str)] = &[
     ),
     (
         "replay.per.beta_start",
-        "IS exponent of Eq. 18 at the start, annealed linearly (PER: 0.4)",
+        "IS exponent of Eq. 18 at the start, annealed linearly (PER: 0.4; = beta_end: fixed)",
     ),
     ("replay.per.beta_end", "IS exponent at the end (PER: 1.0)"),
     ("replay.per.eps", "added to |TD| so no priority is 0 (PER)"),
     (
         "replay.per.is_normalisation",
-        "Eq. 18's max_i w_i over the batch | the buffer (both in public PER code)",
+        "Eq. 18's max_i w_i over the batch | the buffer (both in public PER code) | mean: the batch mean (extension)",
     ),
     ("replay.la3p.alpha", "LA3P's priority exponent (its code: 0.4)"),
     (
@@ -118,6 +118,10 @@ pub const KEY_DOCS: &[(&str, &str)] = &[
     (
         "replay.deer.snapshot",
         "Q_{i-1} of Eq. 10: change-point (the paper's T_{i-1}) | declaration (extension)",
+    ),
+    (
+        "replay.deer.scale",
+        "what Eqs. 15-16's sigmoids see: none (raw DoE, |TD|; the paper) | median-td (DoE / s, |TD| / s, s the buffer's median |TD| at each refresh; extension)",
     ),
     (
         "replay.deer.priority_refresh_every",
@@ -178,11 +182,15 @@ pub const KEY_DOCS: &[(&str, &str)] = &[
     ),
     (
         "replay.deer.detector.arm",
-        "when a score may declare: always (the paper) | after (default, measured: docs/deer.md) | plateau (extension)",
+        "when a score may declare: always (the paper) | after (default, measured: docs/deer.md) | plateau | first (keep a declaration until the return recovers) (extensions)",
     ),
     (
         "replay.deer.detector.arm_after",
-        "arm = after: rewards before a first declaration, and after each one (3000: past the start of learning)",
+        "arm = after | first: rewards before a first declaration (after: and after each one; 3000: past the start of learning)",
+    ),
+    (
+        "replay.deer.detector.first_hold",
+        "arm = first: re-arm after this many rewards even if the return has not recovered (0: only on recovery)",
     ),
     (
         "replay.deer.detector.plateau_window",

@@ -136,8 +136,21 @@ impl Csv {
         })
     }
 
-    /// Reopen a log for appending after cutting it back to `bytes`.
-    pub fn resume(path: &Path, bytes: u64) -> Result<Csv> {
+    /// Reopen a log for appending after cutting it back to `bytes`; its first line must be
+    /// `header` (a log an older deer wrote with other columns is refused, not extended).
+    pub fn resume(path: &Path, bytes: u64, header: &str) -> Result<Csv> {
+        let mut first = String::new();
+        let opened = File::open(path).with_context(|| format!("opening {} to resume", path.display()))?;
+        std::io::BufRead::read_line(&mut std::io::BufReader::new(opened), &mut first)
+            .with_context(|| format!("reading {}", path.display()))?;
+        if first.trim_end_matches('\n') != header {
+            bail!(
+                "{}: its header is {:?}, but this deer writes {header:?} (a log written by another \
+                 version of deer cannot be continued)",
+                path.display(),
+                first.trim_end()
+            );
+        }
         let f = std::fs::OpenOptions::new()
             .write(true)
             .open(path)

@@ -356,6 +356,16 @@ const H_EVERY: usize = 10;
 
 impl Harness {
     fn new(name: &str, variant: deer::adapt::Variant, snapshot: deer::adapt::SnapshotAt) -> Harness {
+        Harness::with(name, variant, snapshot, |_| {})
+    }
+
+    /// The harness with DEER's settings changed by `tweak`.
+    fn with(
+        name: &str,
+        variant: deer::adapt::Variant,
+        snapshot: deer::adapt::SnapshotAt,
+        tweak: impl Fn(&mut deer::adapt::DeerConfig),
+    ) -> Harness {
         use deer::adapt::detector::Arming;
         let (agent, _) = agent_and_buffer();
         let mut buffer = deer::replay::ReplayBuffer::new(500, 5, 2).unwrap();
@@ -380,6 +390,7 @@ impl Harness {
             arm: Arming::Always,
             ..DetectorConfig::default()
         };
+        tweak(&mut cfg.deer);
         let mut sampler = deer::replay::Sampler::new(&cfg).unwrap();
         let mut d = deer::adapt::Deer::new(&cfg.deer, variant, 3, 500, None).unwrap();
         let mut rng = Rng::new(1, 1);
@@ -581,6 +592,110 @@ fn a_new_score_reaches_every_post_change_leaf() {
         weights.windows(2).any(|w| (w[0] - w[1]).abs() > 1e-3),
         "the score never moved: {weights:?}"
     );
+}
+
+/// The scale-free reading (`replay.deer.scale = "median-td"`): the declaration's refresh measures s,
+/// the median |TD| of the buffer, and from then on Eqs. 15-16 read DoE / s and |TD| / s in every
+/// leaf, the refreshed and the trained ones alike.
+#[test]
+fn the_scale_free_reading_measures_s_at_the_declaration_and_every_leaf_follows_it() {
+    let mut h = Harness::with(
+        "scale",
+        deer::adapt::Variant::Full,
+        deer::adapt::SnapshotAt::ChangePoint,
+        |d| d.scale = deer::adapt::SigmoidScale::MedianTd,
+    );
+    let alpha = h.sampler.alpha();
+    while h.deer.boundary().is_none() {
+        h.step();
+        assert!(h.step < 400, "no change declared");
+    }
+    // the declaration's refresh ran in that step: every slot's |TD| is fresh, s is their median
+    let mut td: Vec<f64> = (0..h.buffer.len()).map(|k| h.deer.cached(k).0.unwrap() as f64).collect();
+    td.sort_by(f64::total_cmp);
+    let s = h.deer.sigmoid_scale();
+    assert_eq!(s, td[td.len() / 2], "s is not the median |TD| of the declaration's refresh");
+    assert!((s - 1.0).abs() > 0.05, "s = {s}: too close to 1 for the test to tell");
+    let boundary = h.deer.boundary().unwrap();
+    let sig = |x: f64| 1.0 / (1.0 + (-x).exp());
+    let mut checked = [0usize; 2];
+    for _ in 0..2 * H_EVERY {
+        h.step();
+        let w = h.deer.score_weight();
+        for k in 0..h.buffer.len() {
+            let (Some(td), Some(doe)) = h.deer.cached(k) else { continue };
+            let (td, doe) = (td as f64 / s, doe as f64 / s);
+            let pre = h.buffer.step[k] <= boundary;
+            let p = match pre {
+                true => 2.0 * sig(-doe),
+                false => w * (2.0 * sig(doe) - 1.0) + (1.0 - w) * (2.0 * sig(td) - 1.0),
+            };
+            let want = (p + 1e-6).powf(alpha);
+            assert!((h.leaf(k) - want).abs() <= 1e-6 * want.max(1.0), "slot {k}: {} vs {want}", h.leaf(k));
+            checked[pre as usize] += 1;
+        }
+    }
+    assert!(checked[0] > 50 && checked[1] > 50, "{checked:?}");
+}
+
+/// What the extension is for: with |TD| and DoE in the tens (as on InvertedDoublePendulum, whose
+/// returns are in the thousands) Eq. 16 is about 1 for every new transition, so the score S and the
+/// variants change nothing; on DoE / s and |TD| / s the priorities spread and the four variants
+/// differ. A rule that ignored the scale fails both.
+#[test]
+fn on_large_td_errors_the_scale_free_reading_spreads_priorities_and_tells_the_variants_apart() {
+    use deer::adapt::Variant;
+    use deer::adapt::refresh::PriorityParams;
+    let mut rng = Rng::new(5, 5);
+    // |TD| log-uniform over [5, 500], DoE within a factor of it (both measure how far the critic
+    // is off a new transition)
+    let rows: Vec<(f64, f64)> = (0..2000)
+        .map(|_| {
+            let td = 5.0 * 100f64.powf(rng.uniform());
+            (td, td * rng.uniform_range(0.5, 1.5))
+        })
+        .collect();
+    let mut tds: Vec<f64> = rows.iter().map(|r| r.0).collect();
+    tds.sort_by(f64::total_cmp);
+    let median = tds[tds.len() / 2];
+    let rule = |variant, scale| PriorityParams {
+        variant,
+        boundary: Some(0),
+        s_weight: 0.9,
+        eps: 1e-6,
+        alpha: 0.6,
+        scale,
+    };
+    let post = |r: &PriorityParams| -> Vec<f64> {
+        let mut p: Vec<f64> = rows.iter().map(|&(td, doe)| r.priority(1, doe, td)).collect();
+        p.sort_by(f64::total_cmp);
+        p
+    };
+    let q = |p: &[f64], f: f64| p[((p.len() - 1) as f64 * f) as usize];
+    let raw = post(&rule(Variant::Full, 1.0));
+    assert!((q(&raw, 0.5) - 1.0).abs() < 0.01, "raw median {}", q(&raw, 0.5));
+    let scaled = post(&rule(Variant::Full, median));
+    assert!(q(&scaled, 0.9) / q(&scaled, 0.1) >= 10.0, "p90/p10 = {}", q(&scaled, 0.9) / q(&scaled, 0.1));
+    let variants = [Variant::Full, Variant::NoDw, Variant::TdOnly, Variant::DoeOnly];
+    let leaves = |scale| -> Vec<Vec<f64>> {
+        variants
+            .iter()
+            .map(|&v| rows.iter().map(|&(td, doe)| rule(v, scale).leaf(1, doe, td)).collect())
+            .collect()
+    };
+    // the median over transitions of the difference between two variants' leaves
+    let gap = |a: &[f64], b: &[f64]| {
+        let mut d: Vec<f64> = a.iter().zip(b).map(|(x, y)| (x - y).abs()).collect();
+        d.sort_by(f64::total_cmp);
+        d[d.len() / 2]
+    };
+    let (raw, scaled) = (leaves(1.0), leaves(median));
+    for i in 0..4 {
+        for j in i + 1..4 {
+            assert!(gap(&raw[i], &raw[j]) < 1e-6, "raw: variants {i} and {j} differ");
+            assert!(gap(&scaled[i], &scaled[j]) > 2e-3, "scaled: variants {i} and {j} agree");
+        }
+    }
 }
 
 /// One TD definition: a whole-buffer refresh's |TD| equals the |TD| the critic step of the next

@@ -127,3 +127,46 @@ fn a_calibrated_threshold_ignores_a_slow_drift_and_finds_a_shift_of_four_episode
     let shifted = (3..6).map(|s| episodes(20_000, 50, s, 0.0, 10_000, 4.0));
     finds_each_shift(&cfg, shifted, 10_000, "episodes + 4 sd");
 }
+
+/// Levels of a stream: (rewards, mean) pieces, with i.i.d. noise of sd 0.3.
+fn piecewise(pieces: &[(usize, f64)], seed: u64) -> Vec<f64> {
+    let mut rng = Rng::new(seed, 3);
+    pieces
+        .iter()
+        .flat_map(|&(n, mean)| (0..n).map(|_| mean).collect::<Vec<_>>())
+        .map(|m| m + 0.3 * rng.normal())
+        .collect()
+}
+
+/// `arm = "first"` keeps the first declaration through the adaptation: a partial recovery (a
+/// step up that is not yet back at 90 % of the level before the change) declares nothing, where
+/// `arm = "after"` declares it; once the return is back, a new change is declared again; and
+/// `first_hold` re-arms after its rewards even without a recovery.
+#[test]
+fn first_arming_keeps_the_first_declaration_until_the_return_recovers() {
+    // 10 -> 7 (the change) -> 8 (learning, not recovered) -> 10 (recovered) -> 7 (a new change)
+    let stream = piecewise(&[(3000, 10.0), (2000, 7.0), (2000, 8.0), (3000, 10.0), (2000, 7.0)], 1);
+    let m = 100;
+    let cfg = |arm, first_hold| DetectorConfig {
+        window: m,
+        segments: 10,
+        score_every: 10,
+        arm,
+        arm_after: 1000,
+        first_hold,
+        ..DetectorConfig::default()
+    };
+    let declared = |c: &DetectorConfig| -> Vec<u64> {
+        scan(&stream, c, 7).unwrap().iter().filter_map(|p| p.change_at).collect()
+    };
+    let near = |d: &[u64], at: u64| d.iter().any(|&c| c.abs_diff(at) <= m as u64);
+    let after = declared(&cfg(Arming::After, 0));
+    assert!(near(&after, 3000) && near(&after, 5000), "after: {after:?}");
+    let first = declared(&cfg(Arming::First, 0));
+    assert!(near(&first, 3000), "first: {first:?}");
+    assert!(!near(&first, 5000), "first declared the partial recovery: {first:?}");
+    assert!(near(&first, 10_000), "first did not re-arm after the recovery: {first:?}");
+    // holding for 1500 rewards only: the step at 5000 (2000 after the change) is declared again
+    let held = declared(&cfg(Arming::First, 1500));
+    assert!(near(&held, 5000), "first_hold = 1500: {held:?}");
+}

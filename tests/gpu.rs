@@ -26,6 +26,7 @@ const TD_ONLY: PriorityParams = PriorityParams {
     s_weight: 0.0,
     eps: 1e-6,
     alpha: 0.6,
+    scale: 1.0,
 };
 
 fn context() -> Option<GpuContext> {
@@ -259,6 +260,7 @@ fn every_task_sac_with_snapshot_matches_cpu_and_f64() {
             s_weight: 0.37,
             eps: 1e-6,
             alpha: 0.6,
+            scale: 1.0,
         };
         let g = check(
             ctx,
@@ -274,6 +276,31 @@ fn every_task_sac_with_snapshot_matches_cpu_and_f64() {
 }
 
 #[test]
+fn the_scale_free_reading_divides_doe_and_td_in_the_shader_as_on_the_cpu() {
+    // replay.deer.scale = "median-td": Eqs. 15-16 on DoE / s and |TD| / s; the leaves must follow s
+    // (a shader that ignored the scale would match the s = 1 leaves, not these)
+    let Some(ctx) = context() else { return };
+    let s = Task::Hopper.spec();
+    let n = nets(11, s.obs_dim, s.act_dim, &[64, 64], true, true);
+    let rows = 901;
+    let data = Data::new(11, rows, s.obs_dim, s.act_dim, 10_000);
+    let rule = PriorityParams {
+        variant: Variant::Full,
+        boundary: Some(10_000 + rows as u64 / 2),
+        s_weight: 0.37,
+        eps: 1e-6,
+        alpha: 0.6,
+        scale: 0.25,
+    };
+    let g = check(ctx, "scale 0.25", &n, &data, rows, &rule, GpuRefreshOptions::default());
+    let mut g = g;
+    let (_, scaled) = g.run(&n, &rule, rows).unwrap();
+    let (_, raw) = g.run(&n, &PriorityParams { scale: 1.0, ..rule }, rows).unwrap();
+    let moved = scaled.iter().zip(&raw).filter(|(a, b)| (**a - **b).abs() > 1e-3).count();
+    assert!(moved > rows / 2, "only {moved} of {rows} leaves moved with the scale");
+}
+
+#[test]
 fn td3_without_snapshot_is_plain_td_error() {
     let Some(ctx) = context() else { return };
     let s = Task::Hopper.spec();
@@ -285,6 +312,7 @@ fn td3_without_snapshot_is_plain_td_error() {
         s_weight: 0.0,
         eps: 1e-6,
         alpha: 0.7,
+        scale: 1.0,
     };
     let _ = check(
         ctx,
@@ -320,6 +348,7 @@ fn variants_odd_widths_small_tiles_and_many_chunks() {
             s_weight: 0.8,
             eps: 1e-6,
             alpha: 0.6,
+            scale: 1.0,
         };
         let opts = GpuRefreshOptions {
             max_chunk_rows: Some(97 + 50 * k),
@@ -350,6 +379,7 @@ fn incremental_upload_follows_the_ring() {
         s_weight: 0.5,
         eps: 1e-6,
         alpha: 0.6,
+        scale: 1.0,
     };
     let opts = GpuRefreshOptions {
         max_chunk_rows: Some(128),

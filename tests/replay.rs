@@ -134,12 +134,13 @@ fn prefix_equal_to_total_and_odd_capacities() {
 
 #[test]
 fn is_weights_equal_eq18_in_float64() {
-    for norm in [IsNormalisation::Buffer, IsNormalisation::Batch] {
+    for norm in [IsNormalisation::Buffer, IsNormalisation::Batch, IsNormalisation::Mean] {
         is_weights_equal_eq18(norm);
     }
 }
 
-/// Eq. 18 with max_i w_i over the buffer or over the sampled batch.
+/// Eq. 18 with max_i w_i over the buffer or over the sampled batch, or (`mean`) divided by the
+/// batch's mean weight instead.
 fn is_weights_equal_eq18(norm: IsNormalisation) {
     let n = 50;
     let mut c = cfg(SamplerKind::Per, 64);
@@ -160,9 +161,17 @@ fn is_weights_equal_eq18(norm: IsNormalisation) {
     let wmax = match norm {
         IsNormalisation::Buffer => w.iter().cloned().fold(0.0, f64::max),
         IsNormalisation::Batch => smp.slots.iter().map(|&k| w[k]).fold(0.0, f64::max),
+        IsNormalisation::Mean => smp.slots.iter().map(|&k| w[k]).sum::<f64>() / smp.len() as f64,
     };
     if norm == IsNormalisation::Batch {
         assert!(smp.weights.contains(&1.0), "{:?}", smp.weights);
+    }
+    if norm == IsNormalisation::Mean {
+        // the batch's weights average 1, and some exceed it (not the max normalisation)
+        let mean = smp.weights.iter().map(|&x| x as f64).sum::<f64>() / smp.len() as f64;
+        assert!((mean - 1.0).abs() < 1e-6, "mean weight {mean}");
+        assert!(smp.weights.iter().any(|&x| x > 1.0), "{:?}", smp.weights);
+        return;
     }
     for (&slot, &got) in smp.slots.iter().zip(&smp.weights) {
         let want = w[slot] / wmax;
@@ -173,6 +182,26 @@ fn is_weights_equal_eq18(norm: IsNormalisation) {
     }
     assert!(smp.weights.iter().all(|&x| x > 0.0 && x <= 1.0));
     assert!((is_weight(2.0, 1.0, 0.5) - 2f64.powf(-0.5)).abs() < 1e-15);
+}
+
+#[test]
+fn a_fixed_beta_does_not_anneal() {
+    // beta_start = beta_end: the same weights for the same batch at the start and at the end
+    let mut c = cfg(SamplerKind::Per, 64);
+    (c.per.beta_start, c.per.beta_end) = (0.7, 0.7);
+    let mut s = Sampler::new(&c).unwrap();
+    let b = filled(64, 50, &mut s);
+    let td: Vec<f32> = (0..50).map(|k| 0.1 + 0.05 * k as f32).collect();
+    s.update(&b, &(0..50).collect::<Vec<_>>(), &td).unwrap();
+    for p in [0.0, 0.3, 1.0] {
+        assert_eq!(s.beta(p), 0.7);
+    }
+    let draw = |s: &mut Sampler, progress| s.sample(&b, 16, progress, &mut Rng::new(9, 9)).unwrap()[0].sample.clone();
+    let (early, late) = (draw(&mut s, 0.0), draw(&mut s, 1.0));
+    assert_eq!(early, late);
+    // and the annealed default moves: the same draw weighs differently at the end
+    let d = Sampler::new(&cfg(SamplerKind::Per, 64)).unwrap();
+    assert!((d.beta(0.0) - 0.4).abs() < 1e-12 && (d.beta(1.0) - 1.0).abs() < 1e-12);
 }
 
 #[test]

@@ -438,3 +438,38 @@ fn the_episode_running_at_the_change_is_not_a_recovery() {
     assert_eq!((row[12], row[13]), ("2550", "9950"), "recovery, horizon: {t3}");
     std::fs::remove_dir_all(&root).unwrap();
 }
+
+/// Runs that differ in anything that can change their results are never one group: not in
+/// `agent.hidden` (the same seed was dropped as "the same experiment"), not in `replay.per.alpha`
+/// (other seeds were averaged in as seeds); a setting the sampler does not read (a uniform run's
+/// alpha) or that cannot change a run (how often it logs) does not split a group.
+#[test]
+fn runs_of_different_experiments_are_never_merged() {
+    let root = tmp("experiments");
+    let with = |sampler: &str, seed: u64, sets: &[&str]| {
+        let base = config("hopper-v4", "sac", sampler, seed, 500);
+        let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
+        Config::parse(&base.to_toml(), &sets).unwrap()
+    };
+    let runs = [
+        ("per-s0", with("per", 0, &[])),
+        ("per-s1-log", with("per", 1, &["train.log_every=10"])),
+        ("per-s0-hidden", with("per", 0, &["agent.hidden=[64, 64]"])),
+        ("per-s1-alpha", with("per", 1, &["replay.per.alpha=0.4"])),
+        ("uniform-s0-alpha", with("uniform", 0, &["replay.per.alpha=0.4"])),
+        ("uniform-s1", with("uniform", 1, &[])),
+    ];
+    for (name, cfg) in &runs {
+        write_run(&root, name, cfg, 40, |k| k as f64);
+    }
+    let out = root.join("report");
+    let j = report(&root, &out);
+    assert_eq!(j["skipped"].as_array().unwrap().len(), 0, "{j}");
+    assert_eq!((j["runs"].as_u64(), j["groups"].as_u64()), (Some(6), Some(4)), "{j}");
+    let t1 = std::fs::read_to_string(out.join("table1_convergence.md")).unwrap();
+    assert!(t1.contains("| per [agent.hidden=[64,64]] |"), "{t1}");
+    assert!(t1.contains("| per [alpha=0.4] |"), "{t1}");
+    assert!(!t1.contains("uniform ["), "a uniform run's alpha split its group: {t1}");
+    assert_eq!((t1.matches("(n=2)").count(), t1.matches("(n=1)").count()), (2, 2), "{t1}");
+    std::fs::remove_dir_all(&root).unwrap();
+}

@@ -13,8 +13,10 @@
 //! Arming (an extension; the paper is silent): Eq. 11 assumes a fixed policy, but early in training
 //! the reward stream moves with learning alone. `arm` decides when a score over the threshold may
 //! declare a change: always (the paper's rule), after a number of rewards (the default: 3000, again
-//! after every declaration, so a recovery is not declared as a change), or once the stream's level
-//! has flattened. On the training streams of docs/deer.md the default removes the declaration that
+//! after every declaration, so a recovery is not declared as a change), once the stream's level
+//! has flattened, or, `first`, after `arm_after` rewards and then not again until the return has
+//! recovered from the declared change (so the first declaration's boundary is kept through the
+//! adaptation). On the training streams of docs/deer.md the default removes the declaration that
 //! the paper's rule makes right after learning starts, and finds the same changes.
 
 use std::collections::VecDeque;
@@ -49,7 +51,11 @@ pub struct DetectorConfig {
     pub arm: Arming,
     /// `arm = "after"`: rewards of the stream before the first declaration may happen, and again
     /// after each declaration (a refractory period, so a recovery is not declared as a change).
+    /// `arm = "first"`: the same wait before the first declaration.
     pub arm_after: u64,
+    /// `arm = "first"`: after a declaration, re-arm after this many rewards even when the return has
+    /// not recovered (0: only on recovery).
+    pub first_hold: u64,
     /// `arm = "plateau"`: the stream is flat when the means of its last two blocks of this many
     /// rewards differ by less than `plateau_tolerance` times the larger block's mean |reward|...
     pub plateau_window: usize,
@@ -69,6 +75,10 @@ pub enum Arming {
     /// Once the stream has flattened (`plateau_window`, `plateau_tolerance`), at the start and after
     /// every declaration.
     Plateau,
+    /// After `arm_after` rewards at the start; after a declaration, once the return has recovered
+    /// (`recovered`) or `first_hold` rewards have passed, so a declaration's boundary stays through
+    /// the adaptation that follows it.
+    First,
 }
 
 impl Arming {
@@ -77,6 +87,7 @@ impl Arming {
             Arming::Always => "always",
             Arming::After => "after",
             Arming::Plateau => "plateau",
+            Arming::First => "first",
         }
     }
 }
@@ -95,6 +106,7 @@ impl Default for DetectorConfig {
             quantiles: 5,
             arm: Arming::default(),
             arm_after: 3000,
+            first_hold: 0,
             plateau_window: 2500,
             plateau_tolerance: 0.05,
         }
@@ -162,6 +174,10 @@ impl DetectorConfig {
 }
 
 use super::classifier::{Mlp, Real};
+
+/// `arm = "first"`: the return has recovered when the stream's level is back within this share of
+/// its level before the change point.
+pub const RECOVERED: f64 = 0.1;
 
 /// Eq. 14: `S = ln 2 + 1/(2 n_te) sum_te log f(r) + 1/(2 n_rf) sum_rf log(1 - f(r))`, with f the
 /// classifier's out-of-sample probability of "test window" and log(p + 1e-3) for safety (roerich).
@@ -351,6 +367,9 @@ pub struct Detector {
     #[serde(default)]
     since: u64,
     plateau: Plateau,
+    /// `arm = "first"`: the mean reward of the m rewards before the latest declared change point.
+    #[serde(default, with = "crate::checkpoint::bits::opt")]
+    level_before: Option<f64>,
     /// The latest score (0 before the first).
     #[serde(with = "crate::checkpoint::bits")]
     last_score: f64,
@@ -368,6 +387,7 @@ impl Detector {
             armed: cfg.arm == Arming::Always,
             since: 0,
             plateau: Plateau::default(),
+            level_before: None,
             last_score: 0.0,
             rng: Rng::new(seed, crate::rng::streams::DETECTOR),
         })
@@ -402,7 +422,31 @@ impl Detector {
                     .push(reward, self.cfg.plateau_window, self.cfg.plateau_tolerance);
                 self.armed |= flat;
             }
+            Arming::First => match self.level_before {
+                // before the first declaration (and once recovered: armed stays set)
+                None => self.armed |= self.t >= self.since + self.cfg.arm_after,
+                Some(level) => {
+                    let hold = self.cfg.first_hold;
+                    let held_enough = hold > 0 && self.t >= self.since + hold;
+                    if held_enough || self.recovered(level) {
+                        self.armed = true;
+                        self.level_before = None;
+                    }
+                }
+            },
         }
+    }
+
+    /// `arm = "first"`: whether the return has come back to 90 % of its level before the change
+    /// point: the latest m rewards, all after the declaration, average at least
+    /// `level - RECOVERED |level|` (the study's recovery rule, on the reward stream).
+    fn recovered(&self, level: f64) -> bool {
+        let m = self.cfg.window;
+        if self.t < self.since + m as u64 || self.recent.len() < m {
+            return false;
+        }
+        let last = self.recent.iter().rev().take(m).sum::<f64>() / m as f64;
+        last >= level - RECOVERED * level.abs()
     }
 
     /// Take in a stream's history without scoring it (a branch of a run without a detector): the
@@ -440,6 +484,9 @@ impl Detector {
         let change_at = fire.then(|| {
             self.armed_at = self.t + 2 * m as u64;
             self.since = self.t;
+            if self.cfg.arm == Arming::First {
+                self.level_before = Some(all[..m].iter().sum::<f64>() / m as f64);
+            }
             if self.cfg.arm != Arming::Always {
                 // wait (for the post-change level to settle, or arm_after rewards) before the next
                 self.armed = false;

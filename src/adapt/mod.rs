@@ -47,6 +47,19 @@ pub enum SnapshotAt {
     Declaration,
 }
 
+/// What Eqs. 15-16's sigmoids see (`[replay.deer] scale`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum SigmoidScale {
+    /// The raw DoE and |TD| (the paper's rule).
+    #[default]
+    None,
+    /// Extension: DoE / s and |TD| / s with s the median |TD| of the buffer, measured at every
+    /// whole-buffer refresh (so at each declaration, whose refresh runs at once), without knowing
+    /// the change.
+    MedianTd,
+}
+
 /// `[replay.deer]`: the detector and the priority refresh (Eqs. 17-18 use `replay.per.alpha` and
 /// `replay.per.beta_*`, as PER).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -55,6 +68,8 @@ pub struct DeerConfig {
     pub detector: DetectorConfig,
     /// Which critic the snapshot Q_{i-1} is (see `SnapshotAt`).
     pub snapshot: SnapshotAt,
+    /// What Eqs. 15-16's sigmoids see (see `SigmoidScale`).
+    pub scale: SigmoidScale,
     /// Extension: recompute every transition's |TD| and DoE (a full refresh) every this many env
     /// steps once learning has started, and at once after each change point.
     pub priority_refresh_every: u64,
@@ -80,6 +95,7 @@ impl Default for DeerConfig {
         DeerConfig {
             detector: DetectorConfig::default(),
             snapshot: SnapshotAt::default(),
+            scale: SigmoidScale::default(),
             priority_refresh_every: 20_000,
             refresh_chunk: 4096,
             eps: 1e-6,
@@ -145,6 +161,9 @@ struct Clock {
     pending_logs: Vec<u64>,
     /// A score came in this vector step (Eq. 16's weight changed).
     scored: bool,
+    /// `scale = "median-td"`: the buffer's median |TD| at the latest refresh.
+    #[serde(default, with = "crate::checkpoint::bits::opt")]
+    scale: Option<f64>,
 }
 
 /// Per slot: the latest |TD|, DoE and snapshot value (NaN: not known since the slot was written).
@@ -201,6 +220,7 @@ impl Deer {
                 logged: 0,
                 pending_logs: Vec::new(),
                 scored: false,
+                scale: None,
             },
             ring: CriticRing::new(d.window, d.score_every),
             cfg,
@@ -248,8 +268,16 @@ impl Deer {
         priority::score_weight(self.clock.detector.last_score())
     }
 
-    /// The plain-data priority rule at this moment (boundary, live score), shared by the CPU and
-    /// the GPU paths.
+    /// The sigmoids' scale s now (1: the paper's rule, or no refresh has measured it yet).
+    pub fn sigmoid_scale(&self) -> f64 {
+        match self.cfg.scale {
+            SigmoidScale::None => 1.0,
+            SigmoidScale::MedianTd => self.clock.scale.unwrap_or(1.0),
+        }
+    }
+
+    /// The plain-data priority rule at this moment (boundary, live score, scale), shared by the CPU
+    /// and the GPU paths.
     pub(crate) fn priority_params(&self, alpha: f64) -> PriorityParams {
         PriorityParams {
             variant: self.variant,
@@ -257,6 +285,7 @@ impl Deer {
             s_weight: self.score_weight(),
             eps: self.cfg.eps,
             alpha,
+            scale: self.sigmoid_scale(),
         }
     }
 
@@ -271,11 +300,17 @@ impl Deer {
     }
 
     /// Warm the detector with a stream's history (a branch of a run that had no detector): the mean
-    /// rewards of the vector steps up to `global_step`, `copies` per vector step.
-    pub fn warm(&mut self, rewards: &[f64], copies: usize, global_step: u64) {
+    /// rewards of the vector steps up to `global_step`, `copies` per vector step. The critic ring
+    /// starts with `critic`, the critic as it is now: a change declared at or after this point then
+    /// finds its snapshot in the ring (a branch that began empty fell back to a copy taken up to m
+    /// rewards after the change point).
+    pub fn warm(&mut self, rewards: &[f64], copies: usize, global_step: u64, critic: TwinCritic) {
         let n = copies.max(1) as u64;
         self.clock.origin = Some(global_step.saturating_sub(rewards.len() as u64 * n));
         self.clock.detector.warm(rewards);
+        if self.cfg.snapshot == SnapshotAt::ChangePoint {
+            self.ring.record(self.clock.detector.len(), critic);
+        }
     }
 
     /// Hook: one vector step's mean reward over its `copies` (`global_step` counts the env steps
@@ -313,8 +348,24 @@ impl Deer {
                 c.pending_logs.sort_unstable();
                 self.snapshot = Some(match self.cfg.snapshot {
                     SnapshotAt::ChangePoint => match self.ring.at_or_before(at) {
-                        Some((_, critic)) => critic.clone(),
-                        None => agent.critic(),
+                        Some((k, critic)) => {
+                            if k > at {
+                                tracing::warn!(
+                                    "DEER: no critic copy at or before the change point (stream index {at}); \
+                                     the snapshot is the oldest held, taken {} rewards after it",
+                                    k - at
+                                );
+                            }
+                            critic.clone()
+                        }
+                        None => {
+                            tracing::warn!(
+                                "DEER: no critic copy held; the snapshot is the critic at the declaration, \
+                                 {} rewards after the change point",
+                                c.detector.len() - at
+                            );
+                            agent.critic()
+                        }
                     },
                     SnapshotAt::Declaration => agent.critic(),
                 });
@@ -406,7 +457,12 @@ impl Deer {
         let alpha = sampler.alpha();
         if step >= self.clock.next_refresh {
             let t0 = std::time::Instant::now();
-            let (out, leaves) = self.compute_refresh(agent, gamma, buffer, alpha)?;
+            let (out, mut leaves) = self.compute_refresh(agent, gamma, buffer, alpha)?;
+            if self.cfg.scale == SigmoidScale::MedianTd {
+                // the scale of this refresh's |TD|, then the leaves under it
+                self.clock.scale = priority::median_scale(&out.abs_td).or(self.clock.scale);
+                leaves = self.priority_params(alpha).leaves(&out, &buffer.step[..buffer.len()]);
+            }
             sampler.rebuild(buffer, &leaves)?;
             self.cache.abs_td[..out.abs_td.len()].copy_from_slice(&out.abs_td);
             self.cache.doe[..out.doe.len()].copy_from_slice(&out.doe);

@@ -29,6 +29,26 @@ pub fn score_weight(score: f64) -> f64 {
     (score / std::f64::consts::LN_2).clamp(0.0, 1.0)
 }
 
+/// Extension (this project's, off by default): Eqs. 15-16's sigmoids read DoE / s and |TD| / s
+/// instead of the raw values, s a scale of the buffer's |TD| (`replay.deer.scale`), so the rule's
+/// shape does not depend on the task's reward scale; s = 1 is the paper's rule.
+pub fn scaled(doe: f64, abs_td: f64, s: f64) -> (f64, f64) {
+    (doe / s, abs_td / s)
+}
+
+/// The scale of the scale-free reading: the median of the finite |TD| values (None when there are
+/// none, or the median is 0).
+pub fn median_scale(abs_td: &[f32]) -> Option<f64> {
+    let mut v: Vec<f32> = abs_td.iter().copied().filter(|x| x.is_finite()).collect();
+    if v.is_empty() {
+        return None;
+    }
+    let mid = v.len() / 2;
+    let (_, m, _) = v.select_nth_unstable_by(mid, f32::total_cmp);
+    let m = *m as f64;
+    (m > 0.0).then_some(m)
+}
+
 /// A transition's DEER priority p_k (before the alpha of Eq. 17): |TD| before any change point;
 /// Eq. 15 for transitions inserted at or before the boundary; the variant's rule after it.
 /// `eps` keeps every priority positive (Eq. 16 can be 0).

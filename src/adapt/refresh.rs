@@ -62,11 +62,19 @@ pub struct PriorityParams {
     pub eps: f64,
     /// Eq. 17's exponent.
     pub alpha: f64,
+    /// What Eqs. 15-16's sigmoids divide DoE and |TD| by: 1 for the paper's rule, the buffer's
+    /// median |TD| for the scale-free reading (`replay.deer.scale`, an extension).
+    pub scale: f64,
 }
 
 impl PriorityParams {
-    /// p_k before the exponent (`deer_priority`).
+    /// p_k before the exponent (`deer_priority`; after a change point on DoE / scale and
+    /// |TD| / scale, `scaled`).
     pub fn priority(&self, inserted_at: u64, doe: f64, abs_td: f64) -> f64 {
+        let (doe, abs_td) = match self.boundary {
+            Some(_) => super::priority::scaled(doe, abs_td, self.scale),
+            None => (doe, abs_td),
+        };
         super::priority::deer_priority(
             self.variant,
             self.boundary,

@@ -45,6 +45,9 @@ pub struct DetectArgs {
     /// --arm after: rewards before the first declaration may happen, and again after each
     #[arg(long, default_value_t = 0)]
     arm_after: u64,
+    /// --arm first: re-arm after this many rewards even without a recovery (0: only on recovery)
+    #[arg(long, default_value_t = 0)]
+    first_hold: u64,
     /// --arm plateau: block length and relative tolerance of the flatness test
     #[arg(long, default_value_t = DetectorConfig::default().plateau_window)]
     plateau_window: usize,
@@ -79,6 +82,7 @@ impl DetectArgs {
             quantiles: self.quantiles,
             arm: self.arm.into(),
             arm_after: self.arm_after,
+            first_hold: self.first_hold,
             plateau_window: self.plateau_window,
             plateau_tolerance: self.plateau_tolerance,
             ..Default::default()

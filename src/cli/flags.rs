@@ -91,6 +91,8 @@ pub enum ArmArg {
     After,
     /// Once the stream's level has flattened (--plateau-window, --plateau-tolerance)
     Plateau,
+    /// After --arm-after rewards; after a declaration, once the return has recovered (--first-hold)
+    First,
 }
 
 impl From<ArmArg> for Arming {
@@ -99,6 +101,7 @@ impl From<ArmArg> for Arming {
             ArmArg::Always => Arming::Always,
             ArmArg::After => Arming::After,
             ArmArg::Plateau => Arming::Plateau,
+            ArmArg::First => Arming::First,
         }
     }
 }

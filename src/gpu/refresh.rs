@@ -453,7 +453,7 @@ impl GpuRefresh {
             } => (0, 0.0, *policy_noise, *noise_clip),
         };
         let mut p = [0u32; 24];
-        p[..19].copy_from_slice(&[
+        p[..20].copy_from_slice(&[
             rows as u32,
             self.shapes.actor.len() as u32,
             self.shapes.critic.len() as u32,
@@ -473,6 +473,7 @@ impl GpuRefresh {
             ent_alpha.to_bits(),
             pn.to_bits(),
             nc.to_bits(),
+            ((1.0 / rule.scale) as f32).to_bits(),
         ]);
         p
     }

@@ -55,6 +55,24 @@ impl SamplerKind {
         }
     }
 
+    /// The `[replay]` sub-tables whose settings this sampler reads (`deer report` leaves the others
+    /// out when it groups runs: a uniform run's `replay.per.alpha` changes nothing).
+    pub fn reads(self) -> &'static [&'static str] {
+        match self {
+            SamplerKind::Uniform | SamplerKind::Cer => &[],
+            SamplerKind::Per => &["per"],
+            SamplerKind::La3p => &["la3p"],
+            SamplerKind::Deer | SamplerKind::DeerNoDw | SamplerKind::DeerTdOnly | SamplerKind::DeerDoeOnly => {
+                &["per", "deer"]
+            }
+        }
+    }
+
+    /// Whether the critic's batches carry Eq. 18's importance weights (PER and DEER; LA3P's are 1).
+    pub fn is_weighted(self) -> bool {
+        self == SamplerKind::Per || self.deer_variant().is_some()
+    }
+
     /// The DEER rule of a DEER sampler (None for the others).
     pub fn deer_variant(self) -> Option<DeerVariant> {
         match self {
@@ -97,7 +115,8 @@ pub struct PerConfig {
 
 /// The normaliser of the importance weights, Eq. 18's max_i w_i: both readings exist in public
 /// PER implementations (OpenAI baselines, cpprb and TorchRL: the whole buffer; Tianshou and
-/// Dopamine: the batch).
+/// Dopamine: the batch). `mean` divides by the batch's mean weight instead (an option for the
+/// study: the weights then average 1 and the loss keeps its scale whatever beta is).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum IsNormalisation {
@@ -106,6 +125,8 @@ pub enum IsNormalisation {
     /// The batch's largest weight: every batch has a weight of exactly 1.
     #[default]
     Batch,
+    /// The batch's mean weight: every batch's weights average exactly 1.
+    Mean,
 }
 
 impl Default for PerConfig {
@@ -325,6 +346,22 @@ pub fn is_weight(p: f64, p_min: f64, beta: f64) -> f64 {
     (p / p_min).powf(-beta)
 }
 
+/// A batch's importance weights from its leaves (Eq. 18, with `norm` choosing what the weights are
+/// divided by; `buffer_min` is the buffer's smallest leaf).
+pub fn is_weights(leaves: &[f64], buffer_min: f64, beta: f64, norm: IsNormalisation) -> Vec<f32> {
+    let batch_min = leaves.iter().copied().fold(f64::INFINITY, f64::min);
+    let p_min = match norm {
+        IsNormalisation::Buffer => buffer_min,
+        IsNormalisation::Batch | IsNormalisation::Mean => batch_min,
+    };
+    let w: Vec<f64> = leaves.iter().map(|&p| is_weight(p, p_min, beta)).collect();
+    let scale = match norm {
+        IsNormalisation::Mean => w.len() as f64 / w.iter().sum::<f64>(),
+        IsNormalisation::Buffer | IsNormalisation::Batch => 1.0,
+    };
+    w.iter().map(|&w| (w * scale) as f32).collect()
+}
+
 impl Sampler {
     pub fn new(cfg: &ReplayConfig) -> Result<Sampler> {
         cfg.validate()?;
@@ -450,17 +487,8 @@ impl Sampler {
             | SamplerKind::DeerDoeOnly => {
                 let tree = self.tree.as_ref().expect("PER and DEER have a tree");
                 let (slots, ids) = stratified(tree, buffer, batch, rng);
-                let beta = self.beta(progress);
-                let p_min = match self.cfg.per.is_normalisation {
-                    IsNormalisation::Buffer => tree.min(),
-                    IsNormalisation::Batch => {
-                        slots.iter().map(|&s| tree.get(s)).fold(f64::INFINITY, f64::min)
-                    }
-                };
-                let weights = slots
-                    .iter()
-                    .map(|&s| is_weight(tree.get(s), p_min, beta) as f32)
-                    .collect();
+                let leaves: Vec<f64> = slots.iter().map(|&s| tree.get(s)).collect();
+                let weights = is_weights(&leaves, tree.min(), self.beta(progress), self.cfg.per.is_normalisation);
                 one(Sample { slots, ids, weights }, true)
             }
             SamplerKind::La3p => {

@@ -229,19 +229,23 @@ pub fn table(groups: &Groups) -> Table {
 
 /// Which differences Table 4 shows: DEER (and each ablation) minus every baseline sampler, DEER minus
 /// each ablation, a knob's variant (`GroupKey::variant`) minus the same sampler at the defaults, and
-/// a DEER variant minus each baseline with the same knob and at the defaults.
-fn compared(k: &GroupKey, b: &GroupKey) -> bool {
+/// a DEER variant minus each baseline with the same knob and at the defaults. A baseline that is the
+/// only group of its sampler in the setting (`alone`: one chosen setting per sampler, as in a
+/// held-out confirmation) is compared with every DEER group, whatever its variant.
+fn compared(k: &GroupKey, b: &GroupKey, alone: bool) -> bool {
+    let deer_vs_alone_baseline = k.window.is_some() && b.window.is_none() && alone;
     if !k.variant.is_empty() {
         let same_sampler = b.sampler == k.sampler && b.window == k.window && b.variant.is_empty();
         // a DEER variant also against each baseline run with the same knob, and as users run it
         let baseline = k.window.is_some() && b.window.is_none();
         let same_knob = baseline && b.variant == k.variant;
         let at_defaults = baseline && b.variant.is_empty();
-        return same_sampler || same_knob || at_defaults;
+        return same_sampler || same_knob || at_defaults || deer_vs_alone_baseline;
     }
-    k.window.is_some()
-        && b.variant.is_empty()
-        && (b.window.is_none() || (k.sampler == "deer" && b.sampler != "deer"))
+    deer_vs_alone_baseline
+        || (k.window.is_some()
+            && b.variant.is_empty()
+            && (b.window.is_none() || (k.sampler == "deer" && b.sampler != "deer")))
 }
 
 /// Table 4: the differences `compared` picks, seed by seed, on `after` and on `early`.
@@ -257,9 +261,15 @@ pub(crate) fn paired_table(groups: &Groups) -> Table {
     };
     let all = groups_with_changes(groups);
     for (k, runs) in &all {
+        let alone = |b: &GroupKey| {
+            all.iter()
+                .filter(|(o, _)| o.setting() == b.setting() && o.sampler == b.sampler)
+                .count()
+                == 1
+        };
         for (b, base) in all
             .iter()
-            .filter(|(b, _)| b.setting() == k.setting() && compared(k, b))
+            .filter(|(b, _)| b.setting() == k.setting() && compared(k, b, alone(b)))
         {
             let pairs: Vec<(&RunAdaptation, &RunAdaptation)> = runs
                 .iter()

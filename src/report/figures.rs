@@ -119,6 +119,7 @@ type Series = (String, RGBColor, Vec<(f64, f64, f64)>);
 struct Panel {
     title: String,
     x_max: f64,
+    x_desc: &'static str,
     y_desc: String,
     series: Vec<Series>,
     /// Dashed red: the physics changes.
@@ -206,7 +207,7 @@ fn draw_panel(area: &Area, p: &Panel) -> Result<()> {
         .map_err(|e| anyhow!("{e:?}"))?;
     chart
         .configure_mesh()
-        .x_desc("env steps")
+        .x_desc(p.x_desc)
         .y_desc(&p.y_desc)
         .x_labels(6)
         .x_label_formatter(&steps_label)
@@ -305,6 +306,7 @@ fn curve_panels(groups: &Groups, keep: &dyn Fn(&GroupKey) -> bool, min_series: u
             Panel {
                 title: format!("{} / {}", pk.task, pk.algo),
                 x_max: pk.total_steps as f64,
+                x_desc: "env steps",
                 y_desc: "episode return".into(),
                 series,
                 changes: pk.change_steps(),
@@ -445,6 +447,8 @@ pub(crate) fn draw_all(groups: &Groups, out: &Path) -> Result<Drawn> {
         "Fig. 6: window sizes",
         "The detector score at each window size m (first seed); dashed red: the physics change.",
     )?;
+    let p = is_weight_panels(groups);
+    d.figure(p.is_empty(), "Fig. 8: no per or deer run after a change logs importance weights (metrics.csv's is_* columns)", || panels_png(&out.join("fig8_is_weights.png"), &p), "fig8_is_weights.png", "Fig. 8: importance weights after the change", "Per metrics row, over the batches drawn since the previous one (mean over seeds, sample std band): the effective sample size (sum w)^2 / sum w^2 of the critic's batch, and the share of its draws and of its summed weight on post-change transitions (DEER: after its declared change point; PER: under the new physics), against env steps since the first physics change.")?;
     let hists = priority_histograms(groups, main_window)?;
     d.figure(hists.is_empty(), "Fig. 7: no deer run has a priority log holding transitions of both physics (set replay.deer.priority_log_steps or priority_log_after_change)", || histograms_png(&out.join("fig7_priority_histograms.png"), &hists), "fig7_priority_histograms.png", "Fig. 7: priorities before and after the change point", "The priority each stored transition holds in the sampler at each logged step (up to four) of the first seed with a log holding transitions of both physics: blue, made before the physics change; red, after it. After a declaration DEER gives the first Eq. 15, the second Eq. 16.")?;
     Ok(d)
@@ -473,6 +477,7 @@ fn score_traces(groups: &Groups, main_window: Option<usize>) -> Vec<Panel> {
             traces.push(Panel {
                 title: format!("{} / {} (seed {})", k.task, k.algo, r.seed),
                 x_max: k.total_steps as f64,
+                x_desc: "env steps",
                 y_desc: "score S".into(),
                 series: vec![trace(r, colour(k))],
                 changes: k.change_steps(),
@@ -511,6 +516,7 @@ fn window_panels(groups: &Groups) -> Vec<Panel> {
             Panel {
                 title: format!("{} / {}", pk.task, pk.algo),
                 x_max: pk.total_steps as f64,
+                x_desc: "env steps",
                 y_desc: "score S".into(),
                 series: rs
                     .iter()
@@ -523,6 +529,67 @@ fn window_panels(groups: &Groups) -> Vec<Panel> {
             }
         })
         .collect()
+}
+
+/// Fig. 8: per setting with a change, three panels (effective sample size, share of draws and of
+/// weight on post-change transitions), one line per PER or DEER group: the mean over seeds of each
+/// metrics row after the change.
+fn is_weight_panels(groups: &Groups) -> Vec<Panel> {
+    let show = super::show_window(groups);
+    type Pick = fn(&super::IsPoint) -> f64;
+    let metrics: [(&str, Pick); 3] = [
+        ("effective sample size", |p| p.ess),
+        ("share of draws post-change", |p| p.new_draws),
+        ("share of weight post-change", |p| p.new_weight),
+    ];
+    let mut settings: Vec<(GroupKey, Vec<(&GroupKey, &Vec<RunData>)>)> = Vec::new();
+    for (k, runs) in groups {
+        let Some(&t) = k.change_steps().first() else { continue };
+        if runs.iter().all(|r| r.is_weights.iter().all(|p| p.step <= t)) {
+            continue;
+        }
+        match settings.iter_mut().find(|(s, _)| *s == k.setting()) {
+            Some(s) => s.1.push((k, runs)),
+            None => settings.push((k.setting(), vec![(k, runs)])),
+        }
+    }
+    let mut panels = Vec::new();
+    for (pk, mut g) in settings {
+        g.sort_by_key(|(k, _)| label_rank(k));
+        let t = pk.change_steps()[0];
+        for (what, pick) in metrics {
+            let series = g
+                .iter()
+                .enumerate()
+                .map(|(i, (k, runs))| {
+                    let same = g[..i].iter().filter(|(o, _)| o.sampler == k.sampler).count();
+                    let mut by_step: std::collections::BTreeMap<u64, Vec<f64>> = Default::default();
+                    for p in runs.iter().flat_map(|r| &r.is_weights).filter(|p| p.step > t) {
+                        by_step.entry(p.step - t).or_default().push(pick(p));
+                    }
+                    let pts = by_step
+                        .into_iter()
+                        .map(|(x, v)| {
+                            let (m, s) = mean_std(&v);
+                            (x as f64, m, s)
+                        })
+                        .collect();
+                    (format!("{} (n={})", k.label(show), runs.len()), shade(colour(k), same), pts)
+                })
+                .collect();
+            panels.push(Panel {
+                title: format!("{} / {}: {what}", pk.task, pk.algo),
+                x_max: (pk.total_steps - t) as f64,
+                x_desc: "env steps since the change",
+                y_desc: what.into(),
+                series,
+                changes: Vec::new(),
+                declared: Vec::new(),
+                hline: None,
+            });
+        }
+    }
+    panels
 }
 
 /// Fig. 7: every priority log (up to four) of each main DEER group's first seed that has one with

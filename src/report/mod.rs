@@ -3,8 +3,10 @@
 //! Runs are read strictly: a run whose config.toml or episodes.csv is missing, unparsable or
 //! truncated, or that has not finished (no summary.json, or an interrupted one), is left out and
 //! named in `skipped.txt` and in report.md, so no table mixes in partial data. Runs are grouped by
-//! task, algorithm, sampler (with DEER's window when it is not the default), budget and physics
-//! schedule; seeds are aggregated (mean and sample standard deviation).
+//! every setting that can change their results (`Config::result_settings`: the whole config but
+//! the seed and the keys that cannot): task, algorithm, sampler (with DEER's window when it is not
+//! the default), budget and physics schedule, and a variant naming every other setting that differs
+//! from the runs beside it; seeds are aggregated (mean and sample standard deviation).
 
 pub mod adaptation;
 pub mod figures;
@@ -17,7 +19,7 @@ use anyhow::{Context, Result, bail};
 
 use crate::config::Config;
 use crate::csvio::read_rows;
-use crate::train::rows::{DETECTOR_HEADER, DetectorRow, EPISODES_HEADER, EpisodeRow};
+use crate::train::rows::{DETECTOR_HEADER, DetectorRow, EPISODES_HEADER, EpisodeRow, METRICS_HEADER, MetricsRow};
 use crate::train::summary::Summary;
 
 /// One finished run, read back.
@@ -37,6 +39,41 @@ pub struct RunData {
     pub declared: Vec<u64>,
     /// DEER runs: the priority logs, (step, file).
     pub priority_logs: Vec<(u64, PathBuf)>,
+    /// PER and DEER runs: the importance weights of each metrics row that has them (none for a run
+    /// written before deer logged them).
+    pub is_weights: Vec<IsPoint>,
+}
+
+/// One metrics row's importance-weight figures (`train::is_weights`).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct IsPoint {
+    pub step: u64,
+    pub ess: f64,
+    pub new_draws: f64,
+    pub new_weight: f64,
+}
+
+/// A PER or DEER run's importance weights from its metrics.csv (nothing for other samplers, or a
+/// metrics.csv in an older layout without them).
+fn read_is_weights(dir: &Path, c: &Config) -> Result<Vec<IsPoint>> {
+    let path = dir.join("metrics.csv");
+    let old_layout = std::fs::read_to_string(&path)
+        .map(|t| t.lines().next() != Some(METRICS_HEADER))
+        .unwrap_or(true);
+    if !c.replay.sampler.is_weighted() || old_layout {
+        return Ok(Vec::new());
+    }
+    Ok(read_rows::<MetricsRow>(&path, METRICS_HEADER)?
+        .into_iter()
+        .filter_map(|r| {
+            Some(IsPoint {
+                step: r.global_step,
+                ess: r.is_ess?,
+                new_draws: r.is_new_draws?,
+                new_weight: r.is_new_weight?,
+            })
+        })
+        .collect())
 }
 
 /// What groups runs: everything but the seed.
@@ -50,8 +87,9 @@ pub struct GroupKey {
     pub total_steps: u64,
     /// The physics changes, as text (`at_step:friction:damping;...`).
     pub schedule: String,
-    /// Settings of the sampler that differ from their defaults (`key=value;...`), so that an
-    /// ablation of one knob is a group of its own.
+    /// The settings where the run differs from the runs beside it (`key=value;...`, against the most
+    /// common value of each), so that runs differing in anything that can change their results
+    /// (an ablation's knob, a hidden size, a buffer size) are never one group.
     pub variant: String,
 }
 
@@ -110,55 +148,63 @@ impl GroupKey {
     }
 }
 
-/// The sampler settings an ablation may vary, as (key, value) where the setting applies to the run's
-/// sampler.
-fn knobs(r: &crate::config::ReplaySection) -> Vec<(&'static str, String)> {
-    let (per, d) = (&r.per, &r.deer);
-    let deer = r.sampler.deer_variant().is_some();
-    let prioritised = deer || r.sampler.name() == "per";
-    let mut out = Vec::new();
-    let mut push = |on: bool, key: &'static str, v: String| {
-        if on {
-            out.push((key, v));
-        }
-    };
-    push(prioritised, "is", text(&per.is_normalisation));
-    push(prioritised, "beta_start", text(&per.beta_start));
-    push(prioritised, "beta_end", text(&per.beta_end));
-    push(deer, "snapshot", text(&d.snapshot));
-    push(deer, "arm", text(&d.detector.arm));
-    push(deer, "mu", text(&d.detector.threshold));
-    out
+/// The settings a group's other fields name (task, algorithm, sampler, DEER's window, budget,
+/// schedule): left out of the variant.
+const NAMED_BY_THE_KEY: [&str; 6] = [
+    "env.task",
+    "agent.algo",
+    "replay.sampler",
+    "replay.deer.detector.window",
+    "total_steps",
+    "env.changes",
+];
+
+/// Short names for the settings that ablations vary, in the order a label lists them; any other
+/// setting is named by its dotted key, after these.
+const SHORT_NAMES: [(&str, &str); 7] = [
+    ("replay.per.is_normalisation", "is"),
+    ("replay.per.beta_start", "beta_start"),
+    ("replay.per.beta_end", "beta_end"),
+    ("replay.per.alpha", "alpha"),
+    ("replay.deer.snapshot", "snapshot"),
+    ("replay.deer.detector.arm", "arm"),
+    ("replay.deer.detector.threshold", "mu"),
+];
+
+/// A run's settings that can tell it apart from another run of the same key fields, as
+/// (label name, rank, value text): every result setting (`Config::result_settings`) but those the
+/// key names.
+fn knobs(c: &Config) -> Vec<(String, String)> {
+    let mut out: Vec<(usize, String, String)> = c
+        .result_settings()
+        .into_iter()
+        .filter(|(k, _)| !NAMED_BY_THE_KEY.contains(&k.as_str()))
+        .map(|(k, v)| match SHORT_NAMES.iter().position(|(full, _)| *full == k) {
+            Some(i) => (i, SHORT_NAMES[i].1.to_string(), text(&v)),
+            None => (SHORT_NAMES.len(), k, text(&v)),
+        })
+        .collect();
+    out.sort();
+    out.into_iter().map(|(_, k, v)| (k, v)).collect()
 }
 
-fn text<T: serde::Serialize>(x: &T) -> String {
-    match serde_json::to_value(x) {
-        Ok(serde_json::Value::String(s)) => s,
-        Ok(other) => other.to_string(),
-        Err(_) => String::new(),
+fn text(x: &serde_json::Value) -> String {
+    match x {
+        serde_json::Value::String(s) => s.clone(),
+        other => other.to_string(),
     }
 }
 
-/// Each knob's reference value: the most common one among the reported runs it applies to (ties:
+/// Each setting's reference value: the most common one among the reported runs it applies to (ties:
 /// the built-in default, else the first in order), so a variant is named against the runs beside
 /// it, not against today's defaults (a study made under older defaults keeps its labels).
-pub(crate) type Reference = std::collections::BTreeMap<&'static str, String>;
+pub(crate) type Reference = std::collections::BTreeMap<String, String>;
 
 pub(crate) fn reference(configs: &[&Config]) -> Reference {
-    // every knob applies to DEER
-    let sampling = crate::replay::ReplayConfig {
-        sampler: crate::replay::SamplerKind::Deer,
-        ..Default::default()
-    };
-    let default = crate::config::ReplaySection {
-        sampling,
-        ..Default::default()
-    };
-    let defaults: Reference = knobs(&default).into_iter().collect();
-    let mut counts: std::collections::BTreeMap<&'static str, std::collections::BTreeMap<String, usize>> =
-        Default::default();
+    let defaults = default_knobs();
+    let mut counts: BTreeMap<String, BTreeMap<String, usize>> = Default::default();
     for c in configs {
-        for (k, v) in knobs(&c.replay) {
+        for (k, v) in knobs(c) {
             *counts.entry(k).or_default().entry(v).or_default() += 1;
         }
     }
@@ -173,16 +219,27 @@ pub(crate) fn reference(configs: &[&Config]) -> Reference {
                 .collect();
             let pick = tied
                 .iter()
-                .find(|v| defaults.get(k) == Some(**v))
+                .find(|v| defaults.get(&k) == Some(**v))
                 .unwrap_or(&tied[0]);
-            (k, (*pick).clone())
+            let pick = (*pick).clone();
+            (k, pick)
         })
         .collect()
 }
 
-/// The knobs where a run differs from the reference (`key=value;...`).
+/// The built-in default of every setting (a DEER config, so that every sampler's settings are in it).
+fn default_knobs() -> BTreeMap<String, String> {
+    let c = Config::parse(
+        "total_steps = 1\n[env]\ntask = \"hopper-v4\"\n[replay]\nsampler = \"deer\"\n",
+        &[],
+    )
+    .expect("the defaults parse");
+    knobs(&c).into_iter().collect()
+}
+
+/// The settings where a run differs from the reference (`key=value;...`).
 fn variant(c: &Config, reference: &Reference) -> String {
-    knobs(&c.replay)
+    knobs(c)
         .into_iter()
         .filter(|(k, v)| reference.get(k) != Some(v))
         .map(|(k, v)| format!("{k}={v}"))
@@ -270,8 +327,10 @@ pub(crate) fn load_run(dir: &Path) -> Result<RunData> {
             priority_logs.sort();
         }
     }
+    let is_weights = read_is_weights(dir, &config)?;
     Ok(RunData {
         dir: dir.to_path_buf(),
+        is_weights,
         seed: config.seed,
         config,
         episodes,

@@ -1,6 +1,7 @@
 //! `deer train`: the off-policy loop over the vector env, with run directories and logs.
 
 pub mod budget;
+pub(crate) mod is_weights;
 pub mod log;
 pub mod rows;
 pub mod run;

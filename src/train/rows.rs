@@ -17,7 +17,8 @@ pub struct EpisodeRow {
 }
 
 /// metrics.csv: the latest update's losses and values (empty before learning starts; TD3 has no
-/// temperature) and the throughput.
+/// temperature), the throughput, and for PER and DEER the importance weights of the batches since
+/// the previous row (`train::is_weights`) and the largest leaf over the smallest.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct MetricsRow {
     pub global_step: u64,
@@ -31,6 +32,11 @@ pub struct MetricsRow {
     pub alpha_loss: Option<f32>,
     pub env_steps_per_s: f64,
     pub grad_steps_per_s: f64,
+    pub is_ess: Option<f64>,
+    pub is_weight_mean: Option<f64>,
+    pub is_new_draws: Option<f64>,
+    pub is_new_weight: Option<f64>,
+    pub leaf_ratio: Option<f64>,
 }
 
 /// eval.csv: one periodic evaluation (deterministic policy).
@@ -64,7 +70,8 @@ pub struct DetectorRow {
 
 pub const EPISODES_HEADER: &str = "global_step,env_id,return,length,phase";
 pub const METRICS_HEADER: &str = "global_step,qf1_loss,qf2_loss,qf_loss,qf1_values,qf2_values,actor_loss,\
-                                  alpha,alpha_loss,env_steps_per_s,grad_steps_per_s";
+                                  alpha,alpha_loss,env_steps_per_s,grad_steps_per_s,is_ess,is_weight_mean,\
+                                  is_new_draws,is_new_weight,leaf_ratio";
 pub const EVAL_HEADER: &str = "global_step,mean_return,episodes,phase";
 pub const REWARDS_HEADER: &str = "global_step,reward";
 pub const DETECTOR_HEADER: &str = "global_step,stream_t,score,weight,detected,change_step";

@@ -105,6 +105,9 @@ struct Counters {
     /// The best evaluation return so far as f64 bits (its policy is `best_policy.safetensors`).
     #[serde(default)]
     best_eval: Option<u64>,
+    /// PER and DEER: the importance weights drawn since the last metrics row.
+    #[serde(default)]
+    is_weights: super::is_weights::IsWeightSums,
 }
 
 struct Logs {
@@ -128,7 +131,7 @@ impl Logs {
     /// to those lengths (a log the checkpoint did not know, length 0, starts afresh).
     fn open(dir: &Path, cfg: &Config, at: Option<LogBytes>) -> Result<Logs> {
         let csv = |name: &str, header: &str, bytes: fn(&LogBytes) -> u64| match at.map(|b| bytes(&b)) {
-            Some(n) if n > 0 => Csv::resume(&dir.join(name), n),
+            Some(n) if n > 0 => Csv::resume(&dir.join(name), n, header),
             _ => Csv::create(&dir.join(name), header),
         };
         Ok(Logs {
@@ -339,6 +342,7 @@ impl Trainer {
                 rngs: RngStates::default(),
                 switches: Vec::new(),
                 best_eval: None,
+                is_weights: Default::default(),
             },
             logs,
             deer,
@@ -401,7 +405,7 @@ impl Trainer {
         self.sampler.on_insert(&self.buffer, held.clone())?;
         if let Some(d) = self.deer.as_mut() {
             d.on_insert(&self.buffer, held);
-            d.warm(rewards, self.vec.num_envs(), self.vec.global_step());
+            d.warm(rewards, self.vec.num_envs(), self.vec.global_step(), self.agent.critic());
         }
         Ok(())
     }
@@ -576,6 +580,7 @@ impl Trainer {
                 progress,
                 &mut self.sample_rng,
             )?;
+            self.note_is_weights(&batches);
             data.resize_with(batches.len(), Batch::default);
             for (b, d) in batches.iter().zip(data.iter_mut()) {
                 self.buffer.gather(&b.sample.slots, d);
@@ -616,6 +621,26 @@ impl Trainer {
         Ok(())
     }
 
+    /// PER and DEER: add the critic batch's importance weights to this row's sums, each draw marked
+    /// post-change as the sampler sees it (DEER: after its newest change point; PER: under the
+    /// newest physics phase, once a change has reached the copies).
+    fn note_is_weights(&mut self, batches: &[crate::replay::TrainBatch]) {
+        if !self.cfg.replay.sampler.is_weighted() {
+            return;
+        }
+        let (buffer, phase) = (&self.buffer, self.vec.max_phase());
+        let boundary = self.deer.as_ref().map(|d| d.boundary());
+        for b in batches.iter().filter(|b| b.update_priorities) {
+            let slots = &b.sample.slots;
+            let new = |i: usize| match boundary {
+                Some(Some(c)) => buffer.step[slots[i]] > c,
+                Some(None) => false,
+                None => phase > 0 && buffer.phase[slots[i]] == phase,
+            };
+            self.c.is_weights.add(&b.sample.weights, new);
+        }
+    }
+
     /// The latest update's figures (the actor and the temperature train every policy_frequency
     /// updates: their latest losses are kept).
     fn keep_stats(&mut self, s: &UpdateStats) {
@@ -638,6 +663,11 @@ impl Trainer {
         }
         self.c.next_log += self.cfg.train.log_every;
         let sac = self.cfg.agent.algo == crate::agent::Algo::Sac;
+        let is = self.c.is_weights.take();
+        let leaf_ratio = match self.cfg.replay.sampler.is_weighted() {
+            true => self.sampler.tree().filter(|t| t.min() > 0.0).map(|t| t.max() / t.min()),
+            false => None,
+        };
         let last = self.c.last.as_ref();
         self.logs.metrics.put(&MetricsRow {
             global_step: step,
@@ -651,8 +681,22 @@ impl Trainer {
             alpha_loss: last.and_then(|s| s.alpha_loss),
             env_steps_per_s: (sps * 10.0).round() / 10.0,
             grad_steps_per_s: (gps * 10.0).round() / 10.0,
+            is_ess: is.map(|w| w.ess),
+            is_weight_mean: is.map(|w| w.mean_weight),
+            is_new_draws: is.map(|w| w.new_draws),
+            is_new_weight: is.map(|w| w.new_weight),
+            leaf_ratio,
         })?;
         let tb = &mut self.logs.tb;
+        if let Some(w) = is {
+            tb.scalar("replay/is_ess", w.ess, step)?;
+            tb.scalar("replay/is_weight_mean", w.mean_weight, step)?;
+            tb.scalar("replay/is_new_draws", w.new_draws, step)?;
+            tb.scalar("replay/is_new_weight", w.new_weight, step)?;
+        }
+        if let Some(r) = leaf_ratio {
+            tb.scalar("replay/leaf_ratio", r, step)?;
+        }
         if let Some(s) = &self.c.last {
             tb.scalar("losses/qf1_loss", s.qf1_loss as f64, step)?;
             tb.scalar("losses/qf2_loss", s.qf2_loss as f64, step)?;
