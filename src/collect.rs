@@ -1,7 +1,6 @@
 //! `deer collect`: run the vector env under a config's physics schedule with a uniform random policy
 //! and log every episode. (The learning `deer train` builds on the same loop.)
 
-use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -9,23 +8,30 @@ use anyhow::{Context, Result};
 use serde_json::json;
 
 use crate::config::Config;
+use crate::csvio::Csv;
 use crate::env::{Env, StepBatch, VecEnv, random_actions};
+use crate::lock::DirLock;
 use crate::rng::Rng;
+use crate::train::logs::EPISODES;
+use crate::train::rows::{EPISODES_HEADER, EpisodeRow};
 
-/// Create `out/<task>__<label>__s<seed>__<unix time>/` (label: `random`, or `<algo>__<sampler>`) and
-/// write the resolved config into it.
-pub(crate) fn make_run_dir(out: &Path, cfg: &Config, label: &str) -> Result<PathBuf> {
+/// Create `out/<task>__<label>__s<seed>__<unix time>/` (label: `random`, or `<algo>__<sampler>`;
+/// `-2`, `-3`, ... appended when another run took the name in the same second) and lock it; the
+/// caller writes into it.
+pub(crate) fn create_run_dir(out: &Path, cfg: &Config, label: &str) -> Result<(PathBuf, DirLock)> {
     let time = std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)?
         .as_secs();
-    let dir = out.join(format!("{}__{label}__s{}__{time}", cfg.env.task, cfg.seed));
-    std::fs::create_dir_all(&dir).with_context(|| format!("creating run directory {}", dir.display()))?;
-    std::fs::write(dir.join("config.toml"), cfg.to_toml())?;
-    Ok(dir)
+    crate::lock::create_unique(out, &format!("{}__{label}__s{}__{time}", cfg.env.task, cfg.seed))
 }
 
+/// Step the copies with uniform random actions for `total_steps`, logging every episode into a new
+/// run directory under `out`; progress goes to stderr, the returned summary is the caller's.
 pub fn collect(cfg: &Config, out: &Path) -> Result<serde_json::Value> {
-    let dir = make_run_dir(out, cfg, "random")?;
+    cfg.validate()?;
+    let (dir, _lock) = create_run_dir(out, cfg, "random")?;
+    std::fs::write(dir.join("config.toml"), cfg.to_toml())
+        .with_context(|| format!("writing {}", dir.join("config.toml").display()))?;
     let mut vec = VecEnv::new(
         cfg.env.task,
         cfg.env.num_envs,
@@ -35,8 +41,7 @@ pub fn collect(cfg: &Config, out: &Path) -> Result<serde_json::Value> {
     )?;
     let probe = Env::new(cfg.env.task)?;
     let mut rng = Rng::new(cfg.seed, crate::rng::streams::COLLECT);
-    let mut w = std::io::BufWriter::new(std::fs::File::create(dir.join("episodes.csv"))?);
-    writeln!(w, "global_step,env_id,return,length,phase")?;
+    let mut w = Csv::create(&dir.join(EPISODES), EPISODES_HEADER)?;
     let phases = vec.schedule().changes.len() + 1;
     let (mut sums, mut counts) = (vec![0.0f64; phases], vec![0u64; phases]);
     let mut batch = StepBatch::default();
@@ -47,26 +52,24 @@ pub fn collect(cfg: &Config, out: &Path) -> Result<serde_json::Value> {
         let actions = random_actions(&probe, vec.num_envs(), 1, &mut rng).remove(0);
         vec.step(&actions, &mut batch)?;
         for e in &batch.episodes {
-            writeln!(
-                w,
-                "{},{},{},{},{}",
-                vec.global_step(),
-                e.env_id,
-                e.ret,
-                e.len,
-                e.phase
-            )?;
+            w.put(&EpisodeRow {
+                global_step: vec.global_step(),
+                env_id: e.env_id,
+                ret: e.ret,
+                length: e.len as u64,
+                phase: e.phase,
+            })?;
             sums[e.phase as usize] += e.ret;
             counts[e.phase as usize] += 1;
         }
         if vec.global_step() >= next_report {
             let sps = vec.global_step() as f64 / t0.elapsed().as_secs_f64();
-            println!(
+            crate::train::log::progress_line(&format!(
                 "step {:>9}/{total}  phase {:?}  episodes {}  SPS {sps:.0}",
                 vec.global_step(),
                 vec.max_phase(),
                 counts.iter().sum::<u64>()
-            );
+            ));
             next_report += (total / 10).max(1);
         }
     }

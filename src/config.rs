@@ -146,6 +146,23 @@ impl Config {
         if self.total_steps == 0 {
             bail!("total_steps must be at least 1");
         }
+        // a TOML integer is a signed 64-bit number: config.toml could not hold a larger one
+        for (name, v) in [("seed", self.seed), ("total_steps", self.total_steps)] {
+            if v > i64::MAX as u64 {
+                bail!(
+                    "{name} = {v} is out of range: at most {} (TOML's largest integer)",
+                    i64::MAX
+                );
+            }
+        }
+        if self.train.learning_starts < self.agent.batch_size as u64 {
+            bail!(
+                "train.learning_starts = {} is below agent.batch_size = {}: the first gradient step would \
+                 sample a batch larger than the buffer holds (raise train.learning_starts or lower the batch)",
+                self.train.learning_starts,
+                self.agent.batch_size
+            );
+        }
         if self.env.num_envs == 0 {
             bail!("env.num_envs must be at least 1");
         }
@@ -228,7 +245,11 @@ impl Config {
 
     /// Every key of the config, dotted, with its value (tables flattened, arrays kept whole).
     pub fn settings(&self) -> std::collections::BTreeMap<String, serde_json::Value> {
-        fn walk(prefix: &str, v: serde_json::Value, out: &mut std::collections::BTreeMap<String, serde_json::Value>) {
+        fn walk(
+            prefix: &str,
+            v: serde_json::Value,
+            out: &mut std::collections::BTreeMap<String, serde_json::Value>,
+        ) {
             match v {
                 serde_json::Value::Object(m) => {
                     for (k, v) in m {
@@ -245,7 +266,11 @@ impl Config {
             }
         }
         let mut out = std::collections::BTreeMap::new();
-        walk("", serde_json::to_value(self).expect("a config serialises"), &mut out);
+        walk(
+            "",
+            serde_json::to_value(self).expect("a config serialises"),
+            &mut out,
+        );
         out
     }
 
@@ -288,15 +313,35 @@ fn refuse_unknown_replay_keys(value: &toml::Table) -> Result<()> {
     Ok(())
 }
 
-/// Set `a.b.c = value` in a TOML table; the value is parsed as TOML, else taken as a string.
+/// Digits only (with a sign): a number TOML could not read as an integer is out of its range.
+fn looks_like_an_integer(s: &str) -> bool {
+    let d = s.strip_prefix(['-', '+']).unwrap_or(s);
+    !d.is_empty() && d.chars().all(|c| c.is_ascii_digit())
+}
+
+/// Set `a.b.c = value` in a TOML table; the value is parsed as TOML, else taken as a string; a
+/// whole table is refused (it would reset the table's other keys).
 fn apply_override(table: &mut toml::Table, kv: &str) -> Result<()> {
     let Some((key, raw)) = kv.split_once('=') else {
         bail!("--set '{kv}': expected key=value (e.g. env.num_envs=8)");
     };
     let value: toml::Value = match toml::from_str::<toml::Table>(&format!("v = {}", raw.trim())) {
         Ok(mut t) => t.remove("v").expect("parsed key"),
+        Err(_) if looks_like_an_integer(raw.trim()) => bail!(
+            "--set '{kv}': {} is out of range for an integer (at most {}, TOML's largest)",
+            raw.trim(),
+            i64::MAX
+        ),
         Err(_) => toml::Value::String(raw.trim().to_string()),
     };
+    if value.is_table() {
+        bail!(
+            "--set '{kv}': a table would replace every key of [{}] (the others back to their defaults); \
+             set its keys one by one, e.g. --set {}.KEY=VALUE",
+            key.trim(),
+            key.trim()
+        );
+    }
     let parts: Vec<&str> = key.trim().split('.').collect();
     let mut cur = table;
     for p in &parts[..parts.len() - 1] {

@@ -232,14 +232,26 @@ pub const KEY_DOCS: &[(&str, &str)] = &[
     ),
 ];
 
-/// The resolved config as TOML, each key with its one-line description.
+/// The resolved config as TOML, each key with its one-line description; a documented key the
+/// config leaves unset (an optional one, such as `agent.target_entropy`) is listed, commented out,
+/// at the end of its table.
 pub fn annotated(cfg: &crate::config::Config) -> String {
     let toml = cfg.to_toml();
     let mut table = String::new();
+    let mut present: Vec<String> = Vec::new();
     let mut out = String::new();
+    let unset = |table: &str, present: &[String], out: &mut String| {
+        for (key, doc) in KEY_DOCS {
+            let (t, k) = key.rsplit_once('.').unwrap_or(("", key));
+            if t == table && !present.iter().any(|p| p == key) && !key.starts_with("env.changes.") {
+                out.push_str(&format!("# {k} = (unset)  # {doc}\n"));
+            }
+        }
+    };
     for line in toml.lines() {
         let t = line.trim();
         if t.starts_with('[') {
+            unset(&table, &present, &mut out);
             table = t.trim_matches(|c| c == '[' || c == ']').to_string();
             out.push_str(line);
             out.push('\n');
@@ -256,6 +268,7 @@ pub fn annotated(cfg: &crate::config::Config) -> String {
                     Some((_, doc)) => out.push_str(&format!("{line}  # {doc}\n")),
                     None => out.push_str(&format!("{line}\n")),
                 }
+                present.push(key);
             }
             None => {
                 out.push_str(line);
@@ -263,6 +276,7 @@ pub fn annotated(cfg: &crate::config::Config) -> String {
             }
         }
     }
+    unset(&table, &present, &mut out);
     out
 }
 

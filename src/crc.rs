@@ -4,16 +4,27 @@
 
 /// CRC-32C of `data`.
 pub(crate) fn crc32c(data: &[u8]) -> u32 {
+    crc32c_extend(0, data)
+}
+
+/// The CRC-32C of `a ++ data` from `crc`, the CRC-32C of `a` (0 for nothing): a running checksum
+/// of a file written piece by piece.
+pub(crate) fn crc32c_extend(crc: u32, data: &[u8]) -> u32 {
     #[cfg(target_arch = "x86_64")]
     if std::is_x86_feature_detected!("sse4.2") {
         // SAFETY: the CPU supports SSE4.2 (checked above).
-        return unsafe { crc32c_sse42(data) };
+        return unsafe { crc32c_sse42(crc, data) };
     }
-    crc32c_table(data)
+    crc32c_table_extend(crc, data)
 }
 
 /// The bytewise-table CRC-32C (any CPU; the reference for the hardware path).
+#[cfg(test)]
 pub(crate) fn crc32c_table(data: &[u8]) -> u32 {
+    crc32c_table_extend(0, data)
+}
+
+fn crc32c_table_extend(crc: u32, data: &[u8]) -> u32 {
     static TABLE: std::sync::OnceLock<[u32; 256]> = std::sync::OnceLock::new();
     let t = TABLE.get_or_init(|| {
         let mut t = [0u32; 256];
@@ -32,14 +43,14 @@ pub(crate) fn crc32c_table(data: &[u8]) -> u32 {
     });
     !data
         .iter()
-        .fold(!0u32, |c, &b| t[((c ^ b as u32) & 0xFF) as usize] ^ (c >> 8))
+        .fold(!crc, |c, &b| t[((c ^ b as u32) & 0xFF) as usize] ^ (c >> 8))
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "sse4.2")]
-unsafe fn crc32c_sse42(data: &[u8]) -> u32 {
+unsafe fn crc32c_sse42(crc: u32, data: &[u8]) -> u32 {
     use std::arch::x86_64::{_mm_crc32_u8, _mm_crc32_u64};
-    let mut c = !0u64;
+    let mut c = !crc as u64;
     let chunks = data.chunks_exact(8);
     let rest = chunks.remainder();
     for w in chunks {
@@ -65,5 +76,9 @@ mod tests {
         }
         let data: Vec<u8> = (0..1003u32).map(|i| (i * 7 + 3) as u8).collect();
         assert_eq!(crc32c(&data), crc32c_table(&data));
+        // extending piece by piece gives the CRC of the whole, on both paths
+        let (a, b) = data.split_at(517);
+        assert_eq!(crc32c_extend(crc32c(a), b), crc32c(&data));
+        assert_eq!(crc32c_table_extend(crc32c_table(a), b), crc32c(&data));
     }
 }

@@ -115,88 +115,144 @@ pub fn read_rewards(path: &Path) -> Result<Vec<f64>> {
     Ok(out)
 }
 
-/// An append-only CSV log that knows its length in bytes (a checkpoint records it, and a resume
-/// cuts the file back to it, so rows written after the checkpoint are not repeated).
+/// An append-only CSV log that knows its length in bytes and the CRC-32C of those bytes (a
+/// checkpoint records both; a resume checks the file still starts with them and cuts it back to
+/// that length, so rows written after the checkpoint are not repeated). Every write error names the
+/// file.
 pub struct Csv {
+    path: std::path::PathBuf,
     w: BufWriter<File>,
     bytes: u64,
+    crc: u32,
     /// One encoded row, kept between rows (`put` runs every env step for rewards.csv).
     line: Vec<u8>,
 }
 
+/// What a resume found after a log's recorded length: the bytes cut off (rows written after the
+/// checkpoint).
+pub struct Cut(pub u64);
+
 impl Csv {
     pub fn create(path: &Path, header: &str) -> Result<Csv> {
-        let mut w =
-            BufWriter::new(File::create(path).with_context(|| format!("creating {}", path.display()))?);
-        writeln!(w, "{header}")?;
-        Ok(Csv {
-            w,
-            bytes: header.len() as u64 + 1,
+        let f = File::create(path).with_context(|| format!("creating {}", path.display()))?;
+        let mut c = Csv {
+            path: path.to_path_buf(),
+            w: BufWriter::new(f),
+            bytes: 0,
+            crc: 0,
             line: Vec::new(),
-        })
+        };
+        c.write(format!("{header}\n").as_bytes())?;
+        Ok(c)
     }
 
     /// Reopen a log for appending after cutting it back to `bytes`; its first line must be
-    /// `header` (a log an older deer wrote with other columns is refused, not extended).
-    pub fn resume(path: &Path, bytes: u64, header: &str) -> Result<Csv> {
-        let mut first = String::new();
-        let opened = File::open(path).with_context(|| format!("opening {} to resume", path.display()))?;
-        std::io::BufRead::read_line(&mut std::io::BufReader::new(opened), &mut first)
-            .with_context(|| format!("reading {}", path.display()))?;
-        if first.trim_end_matches('\n') != header {
+    /// `header` (a log an older deer wrote with other columns is refused, not extended), and its
+    /// first `bytes` must have the CRC-32C `crc` the checkpoint recorded (when it recorded one): a
+    /// log shorter than that, or another log, is refused.
+    pub fn resume(path: &Path, bytes: u64, header: &str, crc: Option<u32>) -> Result<(Csv, Cut)> {
+        let data = std::fs::read(path).with_context(|| format!("opening {} to resume", path.display()))?;
+        let first = data.split(|&b| b == b'\n').next().unwrap_or_default();
+        if first != header.as_bytes() {
             bail!(
                 "{}: its header is {:?}, but this deer writes {header:?} (a log written by another \
                  version of deer cannot be continued)",
                 path.display(),
-                first.trim_end()
+                String::from_utf8_lossy(first)
             );
         }
+        let (have, prefix) = (data.len() as u64, crc32c_prefix(&data, bytes));
+        check_prefix(path, have, bytes, prefix, crc)?;
         let f = std::fs::OpenOptions::new()
             .write(true)
             .open(path)
             .with_context(|| format!("opening {} to resume", path.display()))?;
-        let have = f.metadata()?.len();
-        if have < bytes {
-            bail!(
-                "{} has {have} bytes but the checkpoint recorded {bytes}: the log was cut short",
-                path.display()
-            );
-        }
-        f.set_len(bytes)?;
+        f.set_len(bytes)
+            .with_context(|| format!("cutting {} back to {bytes} bytes", path.display()))?;
         let mut w = BufWriter::new(f);
         use std::io::Seek;
         w.seek(std::io::SeekFrom::End(0))?;
-        Ok(Csv {
+        let c = Csv {
+            path: path.to_path_buf(),
             w,
             bytes,
+            crc: prefix.unwrap_or(0),
             line: Vec::new(),
-        })
+        };
+        Ok((c, Cut(have - bytes)))
+    }
+
+    fn write(&mut self, data: &[u8]) -> Result<()> {
+        self.w
+            .write_all(data)
+            .with_context(|| format!("writing {}", self.path.display()))?;
+        self.bytes += data.len() as u64;
+        self.crc = crate::crc::crc32c_extend(self.crc, data);
+        Ok(())
     }
 
     /// Append one typed row (its fields in the order of the header it was created with).
     pub(crate) fn put<R: serde::Serialize>(&mut self, row: &R) -> Result<()> {
-        self.line.clear();
+        let mut line = std::mem::take(&mut self.line);
+        line.clear();
         let mut w = csv::WriterBuilder::new()
             .has_headers(false)
             .terminator(csv::Terminator::Any(b'\n'))
             .buffer_capacity(256)
-            .from_writer(&mut self.line);
+            .from_writer(&mut line);
         w.serialize(row)?;
         w.flush()?;
         drop(w);
-        self.w.write_all(&self.line)?;
-        self.bytes += self.line.len() as u64;
-        Ok(())
+        let r = self.write(&line);
+        self.line = line;
+        r
     }
 
     pub fn flush(&mut self) -> Result<()> {
-        self.w.flush()?;
-        Ok(())
+        self.w
+            .flush()
+            .with_context(|| format!("writing {}", self.path.display()))
     }
     /// Bytes written so far (header included).
     pub fn bytes(&self) -> u64 {
         self.bytes
     }
+    /// The CRC-32C of those bytes.
+    pub fn crc(&self) -> u32 {
+        self.crc
+    }
+}
+
+/// The CRC-32C of the first `n` bytes of `data` (None when it is shorter).
+pub(crate) fn crc32c_prefix(data: &[u8], n: u64) -> Option<u32> {
+    (data.len() as u64 >= n).then(|| crate::crc::crc32c(&data[..n as usize]))
+}
+
+/// A log about to be resumed at `bytes`: not shorter than that, and its first `bytes` what the
+/// checkpoint recorded (when it recorded a CRC).
+pub(crate) fn check_prefix(
+    path: &Path,
+    have: u64,
+    bytes: u64,
+    prefix: Option<u32>,
+    want: Option<u32>,
+) -> Result<()> {
+    if have < bytes {
+        bail!(
+            "{} has {have} bytes but the checkpoint recorded {bytes}: the log was cut short",
+            path.display()
+        );
+    }
+    if let (Some(got), Some(want)) = (prefix, want)
+        && got != want
+    {
+        bail!(
+            "{}: its first {bytes} bytes are not the ones the checkpoint recorded (CRC-32C {got:08x}, \
+             recorded {want:08x}): the log or the checkpoint is another run's",
+            path.display()
+        );
+    }
+    Ok(())
 }
 
 /// The header a row type writes: its serde field names in order (from a serialised default row).

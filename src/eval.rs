@@ -78,6 +78,7 @@ pub fn eval(run: &Path, which: Which, physics: Physics, episodes: usize, seed: u
     let policy = Policy::load(&path)?;
     let task: Task = serde_json::from_value(serde_json::Value::String(policy.meta.task.clone()))
         .with_context(|| format!("{}: unknown task {}", path.display(), policy.meta.task))?;
+    check_policy_is_the_runs(run, &path, &policy.meta)?;
     let scale = match physics {
         Physics::Scale(s) => s,
         Physics::Phase(k) => {
@@ -130,6 +131,52 @@ pub fn eval(run: &Path, which: Which, physics: Physics, episodes: usize, seed: u
         mean_length: per.iter().map(|e| e.length as f64).sum::<f64>() / n,
         per_episode: per,
     })
+}
+
+/// A policy file in a run directory must be that run's: its task, algorithm and hidden sizes are
+/// config.toml's (a policy copied in from another run is refused). A folder without a config.toml
+/// (a policy on its own) is taken on the policy's own metadata.
+fn check_policy_is_the_runs(run: &Path, path: &Path, meta: &crate::agent::policy::PolicyMeta) -> Result<()> {
+    let cfg_path = run.join("config.toml");
+    if !cfg_path.is_file() {
+        return Ok(());
+    }
+    let cfg = Config::load(&cfg_path, &[])?;
+    let (want_task, want_algo) = (cfg.env.task.name(), cfg.agent.algo.name());
+    let (got_algo, got_task) = (meta.algo.name(), meta.task.as_str());
+    if got_task != want_task || got_algo != want_algo || meta.hidden != cfg.agent.hidden {
+        bail!(
+            "{}: a {got_algo} policy for {got_task} with hidden {:?}, but the run's config.toml is {want_algo} \
+             on {want_task} with hidden {:?}: the policy file is not this run's",
+            path.display(),
+            meta.hidden,
+            cfg.agent.hidden
+        );
+    }
+    Ok(())
+}
+
+/// `--out` of `deer eval` may not be inside the run directory: the run's own files (episodes.csv,
+/// the checkpoint, ...) are not to be overwritten by an evaluation.
+pub fn check_out(run: &Path, out: &Path) -> Result<()> {
+    let abs = |p: &Path| std::path::absolute(p).unwrap_or_else(|_| p.to_path_buf());
+    let parent = out
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    let (dir, at) = (abs(run), abs(parent));
+    let same = match (dir.canonicalize(), at.canonicalize()) {
+        (Ok(a), Ok(b)) => b.starts_with(a),
+        _ => at.starts_with(&dir),
+    };
+    if same {
+        bail!(
+            "--out {}: inside the run directory {}; write the evaluation elsewhere (the run's files are its own)",
+            out.display(),
+            run.display()
+        );
+    }
+    Ok(())
 }
 
 /// `episode,return,length` rows.

@@ -1,7 +1,9 @@
 //! One writer per run directory (and per sweep folder): an exclusive `flock` on `<dir>/.lock` held
 //! for the writer's lifetime, with the holder's PID inside for the message a second writer gets.
 //! The kernel drops the lock when its process ends in any way (kill -9 included), so a lock left by
-//! a dead process is simply taken over.
+//! a dead process is simply taken over. A new run directory is created under a name no other run
+//! holds (`create_dir`, with a suffix when the name is taken) and locked before anything is written
+//! into it.
 
 use std::fs::File;
 use std::io::{Read, Seek, Write};
@@ -14,6 +16,30 @@ use anyhow::{Context, Result, bail};
 #[derive(Debug)]
 pub struct DirLock {
     _file: File,
+}
+
+/// A new directory `parent/<name>` (or `<name>-2`, `-3`, ... when taken: two runs started in the
+/// same second), created atomically and locked before the caller writes into it.
+pub(crate) fn create_unique(parent: &Path, name: &str) -> Result<(std::path::PathBuf, DirLock)> {
+    std::fs::create_dir_all(parent).with_context(|| format!("creating {}", parent.display()))?;
+    for k in 1..10_000u32 {
+        let dir = match k {
+            1 => parent.join(name),
+            k => parent.join(format!("{name}-{k}")),
+        };
+        match std::fs::create_dir(&dir) {
+            Ok(()) => {
+                let lock = DirLock::acquire(&dir, "run directory")?;
+                return Ok((dir, lock));
+            }
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => continue,
+            Err(e) => return Err(e).with_context(|| format!("creating run directory {}", dir.display())),
+        }
+    }
+    bail!(
+        "{}: 10 000 run directories named {name}-*: choose another --out",
+        parent.display()
+    )
 }
 
 impl DirLock {

@@ -30,8 +30,10 @@ impl log::Log for LogToTracing {
 fn init_diagnostics() {
     let filter = tracing_subscriber::EnvFilter::try_from_env("DEER_LOG")
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn"));
+    use std::io::IsTerminal;
     let _ = tracing_subscriber::fmt()
         .with_writer(std::io::stderr)
+        .with_ansi(std::io::stderr().is_terminal())
         .with_env_filter(filter)
         .try_init();
     if log::set_logger(&LogToTracing).is_ok() {

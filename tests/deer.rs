@@ -611,11 +611,20 @@ fn the_scale_free_reading_measures_s_at_the_declaration_and_every_leaf_follows_i
         assert!(h.step < 400, "no change declared");
     }
     // the declaration's refresh ran in that step: every slot's |TD| is fresh, s is their median
-    let mut td: Vec<f64> = (0..h.buffer.len()).map(|k| h.deer.cached(k).0.unwrap() as f64).collect();
+    let mut td: Vec<f64> = (0..h.buffer.len())
+        .map(|k| h.deer.cached(k).0.unwrap() as f64)
+        .collect();
     td.sort_by(f64::total_cmp);
     let s = h.deer.sigmoid_scale();
-    assert_eq!(s, td[td.len() / 2], "s is not the median |TD| of the declaration's refresh");
-    assert!((s - 1.0).abs() > 0.05, "s = {s}: too close to 1 for the test to tell");
+    assert_eq!(
+        s,
+        td[td.len() / 2],
+        "s is not the median |TD| of the declaration's refresh"
+    );
+    assert!(
+        (s - 1.0).abs() > 0.05,
+        "s = {s}: too close to 1 for the test to tell"
+    );
     let boundary = h.deer.boundary().unwrap();
     let sig = |x: f64| 1.0 / (1.0 + (-x).exp());
     let mut checked = [0usize; 2];
@@ -623,7 +632,9 @@ fn the_scale_free_reading_measures_s_at_the_declaration_and_every_leaf_follows_i
         h.step();
         let w = h.deer.score_weight();
         for k in 0..h.buffer.len() {
-            let (Some(td), Some(doe)) = h.deer.cached(k) else { continue };
+            let (Some(td), Some(doe)) = h.deer.cached(k) else {
+                continue;
+            };
             let (td, doe) = (td as f64 / s, doe as f64 / s);
             let pre = h.buffer.step[k] <= boundary;
             let p = match pre {
@@ -631,7 +642,11 @@ fn the_scale_free_reading_measures_s_at_the_declaration_and_every_leaf_follows_i
                 false => w * (2.0 * sig(doe) - 1.0) + (1.0 - w) * (2.0 * sig(td) - 1.0),
             };
             let want = (p + 1e-6).powf(alpha);
-            assert!((h.leaf(k) - want).abs() <= 1e-6 * want.max(1.0), "slot {k}: {} vs {want}", h.leaf(k));
+            assert!(
+                (h.leaf(k) - want).abs() <= 1e-6 * want.max(1.0),
+                "slot {k}: {} vs {want}",
+                h.leaf(k)
+            );
             checked[pre as usize] += 1;
         }
     }
@@ -675,12 +690,20 @@ fn on_large_td_errors_the_scale_free_reading_spreads_priorities_and_tells_the_va
     let raw = post(&rule(Variant::Full, 1.0));
     assert!((q(&raw, 0.5) - 1.0).abs() < 0.01, "raw median {}", q(&raw, 0.5));
     let scaled = post(&rule(Variant::Full, median));
-    assert!(q(&scaled, 0.9) / q(&scaled, 0.1) >= 10.0, "p90/p10 = {}", q(&scaled, 0.9) / q(&scaled, 0.1));
+    assert!(
+        q(&scaled, 0.9) / q(&scaled, 0.1) >= 10.0,
+        "p90/p10 = {}",
+        q(&scaled, 0.9) / q(&scaled, 0.1)
+    );
     let variants = [Variant::Full, Variant::NoDw, Variant::TdOnly, Variant::DoeOnly];
     let leaves = |scale| -> Vec<Vec<f64>> {
         variants
             .iter()
-            .map(|&v| rows.iter().map(|&(td, doe)| rule(v, scale).leaf(1, doe, td)).collect())
+            .map(|&v| {
+                rows.iter()
+                    .map(|&(td, doe)| rule(v, scale).leaf(1, doe, td))
+                    .collect()
+            })
             .collect()
     };
     // the median over transitions of the difference between two variants' leaves
@@ -693,7 +716,10 @@ fn on_large_td_errors_the_scale_free_reading_spreads_priorities_and_tells_the_va
     for i in 0..4 {
         for j in i + 1..4 {
             assert!(gap(&raw[i], &raw[j]) < 1e-6, "raw: variants {i} and {j} differ");
-            assert!(gap(&scaled[i], &scaled[j]) > 2e-3, "scaled: variants {i} and {j} agree");
+            assert!(
+                gap(&scaled[i], &scaled[j]) > 2e-3,
+                "scaled: variants {i} and {j} agree"
+            );
         }
     }
 }

@@ -145,7 +145,10 @@ fn piecewise(pieces: &[(usize, f64)], seed: u64) -> Vec<f64> {
 #[test]
 fn first_arming_keeps_the_first_declaration_until_the_return_recovers() {
     // 10 -> 7 (the change) -> 8 (learning, not recovered) -> 10 (recovered) -> 7 (a new change)
-    let stream = piecewise(&[(3000, 10.0), (2000, 7.0), (2000, 8.0), (3000, 10.0), (2000, 7.0)], 1);
+    let stream = piecewise(
+        &[(3000, 10.0), (2000, 7.0), (2000, 8.0), (3000, 10.0), (2000, 7.0)],
+        1,
+    );
     let m = 100;
     let cfg = |arm, first_hold| DetectorConfig {
         window: m,
@@ -157,15 +160,25 @@ fn first_arming_keeps_the_first_declaration_until_the_return_recovers() {
         ..DetectorConfig::default()
     };
     let declared = |c: &DetectorConfig| -> Vec<u64> {
-        scan(&stream, c, 7).unwrap().iter().filter_map(|p| p.change_at).collect()
+        scan(&stream, c, 7)
+            .unwrap()
+            .iter()
+            .filter_map(|p| p.change_at)
+            .collect()
     };
     let near = |d: &[u64], at: u64| d.iter().any(|&c| c.abs_diff(at) <= m as u64);
     let after = declared(&cfg(Arming::After, 0));
     assert!(near(&after, 3000) && near(&after, 5000), "after: {after:?}");
     let first = declared(&cfg(Arming::First, 0));
     assert!(near(&first, 3000), "first: {first:?}");
-    assert!(!near(&first, 5000), "first declared the partial recovery: {first:?}");
-    assert!(near(&first, 10_000), "first did not re-arm after the recovery: {first:?}");
+    assert!(
+        !near(&first, 5000),
+        "first declared the partial recovery: {first:?}"
+    );
+    assert!(
+        near(&first, 10_000),
+        "first did not re-arm after the recovery: {first:?}"
+    );
     // holding for 1500 rewards only: the step at 5000 (2000 after the change) is declared again
     let held = declared(&cfg(Arming::First, 1500));
     assert!(near(&held, 5000), "first_hold = 1500: {held:?}");

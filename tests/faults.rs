@@ -579,7 +579,7 @@ fn a_killed_sweep_leaves_no_orphans() {
             t.elapsed() < Duration::from_secs(60),
             "child {child} outlived its sweep"
         );
-        std::thread::sleep(Duration::from_millis(50));
+        std::thread::sleep(Duration::from_millis(30));
     }
     assert!(lock.parent().unwrap().join("checkpoint.bin").is_file());
 }
@@ -630,5 +630,388 @@ fn random_kills_and_resumes_give_the_uninterrupted_run() {
     assert_eq!(
         got, want,
         "the killed-and-resumed run differs from the uninterrupted one"
+    );
+}
+
+// ---- The second hostile probe (docs/testing.md, "The probe"): each failed before its mend. ----
+
+/// Wait until a run directory under `out` has a metrics.csv row with a loss in it (learning began).
+fn wait_learning(out: &Path) -> PathBuf {
+    let t = Instant::now();
+    loop {
+        if let Ok(rd) = std::fs::read_dir(out) {
+            for e in rd.flatten() {
+                let rows = std::fs::read_to_string(e.path().join("metrics.csv")).unwrap_or_default();
+                if rows
+                    .lines()
+                    .skip(1)
+                    .any(|l| l.split(',').nth(1).is_some_and(|q| !q.is_empty()))
+                {
+                    return e.path();
+                }
+            }
+        }
+        assert!(
+            t.elapsed() < Duration::from_secs(120),
+            "the run never started learning"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+fn spawn_train(cfg: &Path, out: &Path, set: &[&str]) -> std::process::Child {
+    let mut c = deer();
+    c.args(["train", "--config"]).arg(cfg).arg("--out").arg(out);
+    for s in set {
+        c.args(["--set", s]);
+    }
+    c.stdout(Stdio::null()).stderr(Stdio::piped()).spawn().unwrap()
+}
+
+/// Probe 1 and 2: two runs started together into one --out get a directory each, and neither
+/// rewrites the other's config.toml (they shared one directory when started in the same second).
+#[test]
+fn runs_started_together_never_share_a_directory() {
+    let d = tmp("same-second");
+    let cfg = config(&d, "");
+    let out = d.join("runs");
+    let kids: Vec<_> = ["0.5", "0.9"]
+        .iter()
+        .map(|g| spawn_train(&cfg, &out, &["total_steps=300", &format!("agent.gamma={g}")]))
+        .collect();
+    for k in kids {
+        let o = k.wait_with_output().unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    }
+    let mut gammas: Vec<f64> = std::fs::read_dir(&out)
+        .unwrap()
+        .map(|e| {
+            deer::config::Config::load(&e.unwrap().path().join("config.toml"), &[])
+                .unwrap()
+                .agent
+                .gamma
+        })
+        .collect();
+    gammas.sort_by(f64::total_cmp);
+    assert_eq!(gammas, [0.5, 0.9]);
+}
+
+/// Probe 3: two `deer collect` at once write two well-formed episodes.csv.
+#[test]
+fn concurrent_collects_write_their_own_logs() {
+    let d = tmp("collect");
+    let cfg = config(&d, "");
+    let out = d.join("runs");
+    let kids: Vec<_> = (0..2)
+        .map(|_| {
+            deer()
+                .args(["collect", "--config"])
+                .arg(&cfg)
+                .arg("--out")
+                .arg(&out)
+                .args(["--set", "total_steps=3000"])
+                .output()
+                .unwrap()
+        })
+        .collect();
+    for o in &kids {
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        // stdout is the JSON summary alone (progress goes to stderr)
+        let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+        assert_eq!(j["env_steps"], 3000);
+    }
+    let dirs: Vec<PathBuf> = std::fs::read_dir(&out)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    assert_eq!(dirs.len(), 2, "{dirs:?}");
+    for dir in dirs {
+        let text = std::fs::read_to_string(dir.join("episodes.csv")).unwrap();
+        let steps: Vec<u64> = text
+            .lines()
+            .skip(1)
+            .map(|l| l.split(',').next().unwrap().parse().unwrap())
+            .collect();
+        assert!(
+            steps.windows(2).all(|w| w[0] <= w[1]),
+            "steps go backwards in {}",
+            dir.display()
+        );
+    }
+}
+
+/// Probe 4: a checkpoint copied in from another run is refused, and so are logs that are not the
+/// ones the checkpoint recorded; rows written after a checkpoint are cut back, and said so.
+#[test]
+fn a_foreign_checkpoint_or_log_is_refused() {
+    let d = tmp("foreign");
+    let cfg = config(&d, "");
+    let (a, b) = (d.join("a"), d.join("b"));
+    ok(train(&cfg, &a, &["total_steps=600"]));
+    ok(train(&cfg, &b, &["total_steps=600", "train.log_every=50"]));
+    let (ra, rb) = (only_run(&a), only_run(&b));
+    let mine = std::fs::read(ra.join("checkpoint.bin")).unwrap();
+    std::fs::copy(rb.join("checkpoint.bin"), ra.join("checkpoint.bin")).unwrap();
+    let resume = |set: &str| {
+        deer()
+            .args(["train", "--resume"])
+            .arg(&ra)
+            .args(["--set", set])
+            .output()
+            .unwrap()
+    };
+    let e = fails(resume("total_steps=800"));
+    assert!(e.contains("belongs to another run"), "{e}");
+    // the run's own checkpoint, but an episodes.csv edited before the checkpoint's end
+    std::fs::write(ra.join("checkpoint.bin"), &mine).unwrap();
+    let ep = ra.join("episodes.csv");
+    let good = std::fs::read_to_string(&ep).unwrap();
+    std::fs::write(&ep, good.replacen(",0,", ",1,", 1)).unwrap();
+    let e = fails(resume("total_steps=800"));
+    assert!(
+        e.contains("episodes.csv") && e.contains("not the ones the checkpoint recorded"),
+        "{e}"
+    );
+    // rows after the checkpoint (a crash after it): cut back, with a word on stderr
+    std::fs::write(&ep, format!("{good}601,0,1.0,5,0\n")).unwrap();
+    let o = ok(resume("total_steps=700"));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("cut back to the checkpoint"));
+    assert!(!std::fs::read_to_string(&ep).unwrap().contains("601,0,1.0,5,0"));
+}
+
+/// Probe 5: a closed stderr pipe (`deer train ... 2>&1 | head -2`) does not stop training.
+#[test]
+fn a_closed_progress_pipe_does_not_stop_training() {
+    use std::io::BufRead;
+    let d = tmp("pipe");
+    let cfg = config(&d, "");
+    let out = d.join("runs");
+    let mut child = deer()
+        .args(["train", "--config"])
+        .arg(&cfg)
+        .arg("--out")
+        .arg(&out)
+        .args(["--set", "total_steps=1200"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut lines = std::io::BufReader::new(child.stderr.take().unwrap()).lines();
+    lines.next();
+    drop(lines);
+    let status = child.wait().unwrap();
+    assert!(status.success(), "{status}");
+    let run = only_run(&out);
+    assert!(run.join("checkpoint.bin").is_file() && run.join("summary.json").is_file());
+}
+
+/// Probe 6: GNU timeout signals the process and its group, so one stop can arrive twice at once;
+/// it is one stop request (a checkpoint, exit 130), not a kill.
+#[test]
+fn two_stop_signals_at_once_are_one_stop() {
+    let d = tmp("twice");
+    let cfg = config(&d, "");
+    let out = d.join("runs");
+    // long steps (300 gradient steps each), so the second signal lands while the first is handled
+    let set = [
+        "total_steps=1000000",
+        "train.checkpoint_every=0",
+        "train.replay_ratio=300",
+        "train.learning_starts=16",
+        "train.log_every=20",
+    ];
+    let mut child = spawn_train(&cfg, &out, &set);
+    wait_learning(&out);
+    for _ in 0..2 {
+        // SAFETY: kill(2) on our own child.
+        unsafe { libc::kill(child.id() as libc::pid_t, libc::SIGTERM) };
+        // far apart enough that the kernel does not merge them, well inside signals::SAME_STOP
+        std::thread::sleep(Duration::from_millis(30));
+    }
+    let status = child.wait().unwrap();
+    assert_eq!(status.code(), Some(130), "{status}");
+    assert!(deer::checkpoint::Reader::open(&only_run(&out).join("checkpoint.bin")).is_ok());
+}
+
+/// Probes 7, 8, 10, 11, 15: bad values are refused before a run directory exists, naming the key.
+#[test]
+fn bad_values_of_the_probe_are_refused_naming_the_key() {
+    let d = tmp("values");
+    let cfg = config(&d, "");
+    let out = d.join("runs");
+    for (set, what) in [
+        ("agent={gamma=0.5}", "set its keys one by one"),
+        ("agent.target_entropy=nan", "agent.target_entropy"),
+        (
+            "train.learning_starts=10",
+            "train.learning_starts = 10 is below agent.batch_size = 16",
+        ),
+        ("seed=9223372036854775808", "out of range"),
+    ] {
+        let e = fails(train(&cfg, &out, &[set]));
+        assert!(e.contains(what), "--set {set}: {e}");
+    }
+    let e = fails(
+        deer()
+            .args(["train", "--config"])
+            .arg(&cfg)
+            .arg("--out")
+            .arg(&out)
+            .args(["--seed", "9223372036854775808"])
+            .output()
+            .unwrap(),
+    );
+    assert!(e.contains("seed = 9223372036854775808 is out of range"), "{e}");
+    let e = fails(
+        deer()
+            .args(["collect", "--config"])
+            .arg(&cfg)
+            .arg("--out")
+            .arg(&out)
+            .args(["--seed", "18446744073709551615"])
+            .output()
+            .unwrap(),
+    );
+    assert!(e.contains("out of range"), "{e}");
+    assert!(
+        !out.exists() || std::fs::read_dir(&out).unwrap().next().is_none(),
+        "a run directory was left"
+    );
+    let e = fails(deer().args(["bench", "update", "--steps", "0"]).output().unwrap());
+    assert!(e.contains("at least 1"), "{e}");
+    // a warning on a file carries no colour codes; an uneven budget says where the run ends
+    let o = ok(train(
+        &cfg,
+        &out,
+        &["total_steps=301", "env.num_envs=3", "train.learning_starts=300"],
+    ));
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(e.contains("ends at step 303") && !e.contains('\u{1b}'), "{e}");
+}
+
+/// Probes 9, 13, 14, 15: deer eval runs only the run's own policy, never writes into the run, and
+/// reads --physics strictly; a checkpoint path that is not a file stops a resume at once.
+#[test]
+fn eval_and_resume_refuse_what_is_not_the_runs() {
+    let d = tmp("eval");
+    let cfg = config(&d, "");
+    let (a, b) = (d.join("a"), d.join("b"));
+    ok(train(&cfg, &a, &["total_steps=300"]));
+    ok(train(&cfg, &b, &["total_steps=300", "agent.hidden=[8, 8]"]));
+    let (ra, rb) = (only_run(&a), only_run(&b));
+    let eval = |run: &Path, args: &[&str]| {
+        deer()
+            .arg("eval")
+            .arg(run)
+            .args(["--episodes", "1"])
+            .args(args)
+            .output()
+            .unwrap()
+    };
+    let ep = std::fs::read(ra.join("episodes.csv")).unwrap();
+    let inside = ra.join("episodes.csv");
+    let e = fails(eval(&ra, &["--out", inside.to_str().unwrap()]));
+    assert!(e.contains("inside the run directory"), "{e}");
+    assert_eq!(std::fs::read(&inside).unwrap(), ep);
+    for bad in ["friction=0.5,friction=2", "friction=0.5,,damping=2"] {
+        let e = fails(eval(&ra, &["--physics", bad]));
+        assert!(e.contains("twice") || e.contains("empty item"), "{bad}: {e}");
+    }
+    std::fs::copy(rb.join("policy.safetensors"), ra.join("policy.safetensors")).unwrap();
+    let e = fails(eval(&ra, &[]));
+    assert!(e.contains("not this run's"), "{e}");
+    std::fs::remove_file(ra.join("checkpoint.bin")).unwrap();
+    std::fs::create_dir(ra.join("checkpoint.bin")).unwrap();
+    let e = fails(
+        deer()
+            .args(["train", "--resume"])
+            .arg(&ra)
+            .args(["--set", "total_steps=600"])
+            .output()
+            .unwrap(),
+    );
+    assert!(e.contains("is not a file"), "{e}");
+}
+
+/// Probe 12: a log write that fails (the disk is full) names the file.
+#[test]
+fn a_failing_log_write_names_the_file() {
+    use std::os::unix::process::CommandExt;
+    let d = tmp("full");
+    let cfg = config(&d, "");
+    let out = d.join("runs");
+    ok(train(&cfg, &out, &["total_steps=300"]));
+    let run = only_run(&out);
+    let biggest_log = ["episodes.csv", "metrics.csv"]
+        .iter()
+        .map(|f| std::fs::metadata(run.join(f)).unwrap().len())
+        .max()
+        .unwrap();
+    let mut c = deer();
+    c.args(["train", "--resume"]).arg(&run).args([
+        "--set",
+        "total_steps=100000",
+        "--set",
+        "train.checkpoint_every=0",
+    ]);
+    let limit = (biggest_log + 300) as libc::rlim_t;
+    // SAFETY: setrlimit and signal in the forked child before exec.
+    unsafe {
+        c.pre_exec(move || {
+            libc::signal(libc::SIGXFSZ, libc::SIG_IGN);
+            let r = libc::rlimit {
+                rlim_cur: limit,
+                rlim_max: limit,
+            };
+            libc::setrlimit(libc::RLIMIT_FSIZE, &r);
+            Ok(())
+        });
+    }
+    let e = fails(c.output().unwrap());
+    assert!(e.contains("writing") && e.contains(run.to_str().unwrap()), "{e}");
+}
+
+/// The architecture probe: --device and --priority-backend reach a branch and a resume (a branch
+/// dropped both and kept the trunk's train.*).
+#[test]
+fn every_kind_of_start_takes_the_device_flags() {
+    let d = tmp("flags");
+    let cfg = config(&d, "log_rewards = true\n");
+    let (t, b) = (d.join("t"), d.join("b"));
+    ok(train(&cfg, &t, &["total_steps=300"]));
+    let trunk = only_run(&t);
+    let o = deer()
+        .args(["train", "--branch"])
+        .arg(&trunk)
+        .arg("--out")
+        .arg(&b)
+        .args(["--set", "total_steps=400", "--set", "replay.sampler=deer"])
+        .args([
+            "--set",
+            "train.device=\"wgpu\"",
+            "--set",
+            "train.priority_backend=\"gpu\"",
+        ])
+        .args(["--device", "cpu", "--priority-backend", "cpu"])
+        .output()
+        .unwrap();
+    ok(o);
+    let branch = only_run(&b);
+    let dev = std::fs::read_to_string(branch.join("device.txt")).unwrap();
+    assert!(
+        dev.starts_with("cpu\n") && dev.contains("priority refresh: priority_backend = cpu"),
+        "{dev}"
+    );
+    ok(deer()
+        .args(["train", "--resume"])
+        .arg(&branch)
+        .args(["--set", "total_steps=500", "--set", "train.device=\"wgpu\""])
+        .args(["--device", "cpu", "--priority-backend", "cpu"])
+        .output()
+        .unwrap());
+    let dev = std::fs::read_to_string(branch.join("device.txt")).unwrap();
+    assert!(
+        dev.starts_with("cpu\n") && dev.contains("priority_backend = cpu"),
+        "{dev}"
     );
 }

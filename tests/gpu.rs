@@ -292,12 +292,27 @@ fn the_scale_free_reading_divides_doe_and_td_in_the_shader_as_on_the_cpu() {
         alpha: 0.6,
         scale: 0.25,
     };
-    let g = check(ctx, "scale 0.25", &n, &data, rows, &rule, GpuRefreshOptions::default());
+    let g = check(
+        ctx,
+        "scale 0.25",
+        &n,
+        &data,
+        rows,
+        &rule,
+        GpuRefreshOptions::default(),
+    );
     let mut g = g;
     let (_, scaled) = g.run(&n, &rule, rows).unwrap();
     let (_, raw) = g.run(&n, &PriorityParams { scale: 1.0, ..rule }, rows).unwrap();
-    let moved = scaled.iter().zip(&raw).filter(|(a, b)| (**a - **b).abs() > 1e-3).count();
-    assert!(moved > rows / 2, "only {moved} of {rows} leaves moved with the scale");
+    let moved = scaled
+        .iter()
+        .zip(&raw)
+        .filter(|(a, b)| (**a - **b).abs() > 1e-3)
+        .count();
+    assert!(
+        moved > rows / 2,
+        "only {moved} of {rows} leaves moved with the scale"
+    );
 }
 
 #[test]
@@ -506,7 +521,9 @@ fn training_with_gpu_sweeps_matches_the_cpu_path() {
              [train]\nlearning_starts = 200\ndevice = \"cpu\"\npriority_backend = \"{backend}\"\nlog_every = 100\n"
         );
         let cfg = deer::config::Config::parse(&text, &[]).unwrap();
-        let s = deer::train::run::train(&cfg, &out.join(backend)).unwrap().summary;
+        let s = deer::train::start::train(&cfg, &out.join(backend))
+            .unwrap()
+            .summary;
         assert_eq!(s.env_steps, 1300);
         let dir = std::path::PathBuf::from(&s.run_dir);
         let device = std::fs::read_to_string(dir.join("device.txt")).unwrap();

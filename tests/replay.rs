@@ -134,7 +134,11 @@ fn prefix_equal_to_total_and_odd_capacities() {
 
 #[test]
 fn is_weights_equal_eq18_in_float64() {
-    for norm in [IsNormalisation::Buffer, IsNormalisation::Batch, IsNormalisation::Mean] {
+    for norm in [
+        IsNormalisation::Buffer,
+        IsNormalisation::Batch,
+        IsNormalisation::Mean,
+    ] {
         is_weights_equal_eq18(norm);
     }
 }
@@ -196,7 +200,11 @@ fn a_fixed_beta_does_not_anneal() {
     for p in [0.0, 0.3, 1.0] {
         assert_eq!(s.beta(p), 0.7);
     }
-    let draw = |s: &mut Sampler, progress| s.sample(&b, 16, progress, &mut Rng::new(9, 9)).unwrap()[0].sample.clone();
+    let draw = |s: &mut Sampler, progress| {
+        s.sample(&b, 16, progress, &mut Rng::new(9, 9)).unwrap()[0]
+            .sample
+            .clone()
+    };
     let (early, late) = (draw(&mut s, 0.0), draw(&mut s, 1.0));
     assert_eq!(early, late);
     // and the annealed default moves: the same draw weighs differently at the end

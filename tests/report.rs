@@ -465,11 +465,22 @@ fn runs_of_different_experiments_are_never_merged() {
     let out = root.join("report");
     let j = report(&root, &out);
     assert_eq!(j["skipped"].as_array().unwrap().len(), 0, "{j}");
-    assert_eq!((j["runs"].as_u64(), j["groups"].as_u64()), (Some(6), Some(4)), "{j}");
+    assert_eq!(
+        (j["runs"].as_u64(), j["groups"].as_u64()),
+        (Some(6), Some(4)),
+        "{j}"
+    );
     let t1 = std::fs::read_to_string(out.join("table1_convergence.md")).unwrap();
     assert!(t1.contains("| per [agent.hidden=[64,64]] |"), "{t1}");
     assert!(t1.contains("| per [alpha=0.4] |"), "{t1}");
-    assert!(!t1.contains("uniform ["), "a uniform run's alpha split its group: {t1}");
-    assert_eq!((t1.matches("(n=2)").count(), t1.matches("(n=1)").count()), (2, 2), "{t1}");
+    assert!(
+        !t1.contains("uniform ["),
+        "a uniform run's alpha split its group: {t1}"
+    );
+    assert_eq!(
+        (t1.matches("(n=2)").count(), t1.matches("(n=1)").count()),
+        (2, 2),
+        "{t1}"
+    );
     std::fs::remove_dir_all(&root).unwrap();
 }

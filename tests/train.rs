@@ -42,7 +42,7 @@ fn smoke_every_task_algorithm_and_sampler() {
                 "deer-doe-only",
             ] {
                 let cfg = quick(task, algo, sampler);
-                let s = deer::train::run::train(&cfg, &out)
+                let s = deer::train::start::train(&cfg, &out)
                     .map(|o| o.summary)
                     .unwrap_or_else(|e| panic!("{task} {algo} {sampler}: {e:#}"));
                 assert_eq!(s.env_steps, 300, "{task} {algo} {sampler}");
@@ -118,7 +118,7 @@ fn tensorboard_scalars(dir: &std::path::Path) -> serde_json::Value {
 fn tensorboard_reads_the_same_scalars_as_the_csv_logs() {
     let out = tmp("tb");
     let cfg = quick("hopper-v4", "sac", "uniform");
-    let s = deer::train::run::train(&cfg, &out).unwrap().summary;
+    let s = deer::train::start::train(&cfg, &out).unwrap().summary;
     let dir = PathBuf::from(&s.run_dir);
     let tb = tensorboard_scalars(&dir);
     // charts/episodic_return: one point per episodes.csv row, same step, same return (as f32)
@@ -201,7 +201,7 @@ fn tensorboard_reads_the_same_scalars_as_the_csv_logs() {
 fn eval_runs_the_exported_policies() {
     let out = tmp("eval");
     let cfg = quick("hopper-v4", "td3", "uniform");
-    let s = deer::train::run::train(&cfg, &out).unwrap().summary;
+    let s = deer::train::start::train(&cfg, &out).unwrap().summary;
     let dir = PathBuf::from(&s.run_dir);
     assert!(dir.join("policy.safetensors").is_file() && dir.join("best_policy.safetensors").is_file());
     let deer = |args: &[&str]| {

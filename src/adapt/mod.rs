@@ -461,7 +461,9 @@ impl Deer {
             if self.cfg.scale == SigmoidScale::MedianTd {
                 // the scale of this refresh's |TD|, then the leaves under it
                 self.clock.scale = priority::median_scale(&out.abs_td).or(self.clock.scale);
-                leaves = self.priority_params(alpha).leaves(&out, &buffer.step[..buffer.len()]);
+                leaves = self
+                    .priority_params(alpha)
+                    .leaves(&out, &buffer.step[..buffer.len()]);
             }
             sampler.rebuild(buffer, &leaves)?;
             self.cache.abs_td[..out.abs_td.len()].copy_from_slice(&out.abs_td);

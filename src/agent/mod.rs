@@ -131,6 +131,11 @@ impl AgentConfig {
                 bail!("{name} = {v} must be >= 0");
             }
         }
+        if let Some(t) = self.target_entropy
+            && !t.is_finite()
+        {
+            bail!("agent.target_entropy = {t} must be a finite number (default: -act_dim)");
+        }
         Ok(())
     }
 }

@@ -15,13 +15,13 @@ pub enum BenchCmd {
     Env {
         #[arg(long, default_value = "hopper-v4")]
         task: Task,
-        #[arg(long, default_value_t = 16)]
+        #[arg(long, default_value_t = 16, value_parser = at_least_one)]
         envs: usize,
         /// rayon threads (0 = one per core)
         #[arg(long, default_value_t = 1)]
         threads: usize,
         /// Vector steps to time
-        #[arg(long, default_value_t = 2000)]
+        #[arg(long, default_value_t = 2000, value_parser = at_least_one)]
         steps: usize,
         #[arg(long, default_value_t = 0)]
         seed: u64,
@@ -34,10 +34,10 @@ pub enum BenchCmd {
         task: Task,
         #[arg(long, value_enum, default_value = "cpu")]
         device: DeviceArg,
-        #[arg(long, default_value_t = 256)]
+        #[arg(long, default_value_t = 256, value_parser = at_least_one)]
         batch: usize,
         /// Gradient steps to time (after 10 warm-up steps)
-        #[arg(long, default_value_t = 200)]
+        #[arg(long, default_value_t = 200, value_parser = at_least_one)]
         steps: usize,
     },
     /// DEER's change detector: time per score (classifier fit + Eq. 14) at a window size.
@@ -47,7 +47,7 @@ pub enum BenchCmd {
         #[arg(long, default_value_t = 10)]
         segments: usize,
         /// Scores to time
-        #[arg(long, default_value_t = 200)]
+        #[arg(long, default_value_t = 200, value_parser = at_least_one)]
         scores: usize,
         /// The classifier's float type: f32 (training's fast path) or f64 (the reference)
         #[arg(long, default_value = "f32", value_parser = ["f32", "f64"])]
@@ -67,14 +67,14 @@ pub enum BenchCmd {
         #[arg(long, value_enum, default_value = "gpu")]
         backend: BackendArg,
         /// Timed refreshes (the median is reported)
-        #[arg(long, default_value_t = 5)]
+        #[arg(long, default_value_t = 5, value_parser = at_least_one)]
         repeats: usize,
     },
     /// Prioritised replay: sample, update and rebuild times at a given capacity.
     Replay {
         #[arg(long, default_value_t = 1_000_000)]
         capacity: usize,
-        #[arg(long, default_value_t = 256)]
+        #[arg(long, default_value_t = 256, value_parser = at_least_one)]
         batch: usize,
         /// Transition widths (default: Ant's 27 / 8)
         #[arg(long, default_value_t = 27)]
@@ -82,9 +82,18 @@ pub enum BenchCmd {
         #[arg(long, default_value_t = 8)]
         act_dim: usize,
         /// Sample/update rounds to average over
-        #[arg(long, default_value_t = 2000)]
+        #[arg(long, default_value_t = 2000, value_parser = at_least_one)]
         iters: usize,
     },
+}
+
+/// A count of at least 1 (a benchmark of zero steps measures nothing).
+fn at_least_one(s: &str) -> std::result::Result<usize, String> {
+    match s.parse::<usize>() {
+        Ok(0) => Err("must be at least 1".into()),
+        Ok(n) => Ok(n),
+        Err(e) => Err(e.to_string()),
+    }
 }
 
 /// `deer bench WHAT`

@@ -115,6 +115,14 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
     }
 }
 
+/// A long command's result on stdout. A closed stdout loses only this copy of it: the run has
+/// finished and written it to its directory already (summary.json).
+fn print_result(text: &str) {
+    use std::io::Write;
+    let mut out = std::io::stdout().lock();
+    let _ = writeln!(out, "{text}").and_then(|_| out.flush());
+}
+
 /// 130 (as a shell reports Ctrl-C) for a run stopped by a signal with a checkpoint, else success.
 fn exit_code(interrupted: bool) -> ExitCode {
     if interrupted {

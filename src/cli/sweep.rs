@@ -81,18 +81,15 @@ pub fn sweep(a: SweepArgs) -> Result<ExitCode> {
         return Ok(exit_code(interrupted));
     }
     let s = sweep::sweep_local(&grid, &a.seeds, &a.out, a.jobs)?;
-    println!(
-        "{}",
-        serde_json::to_string_pretty(&serde_json::json!({
-            "grid": grid.name,
-            "runs": grid.runs.len(),
-            "skipped_finished": s.skipped.len(),
-            "finished": s.finished,
-            "resumed_and_finished": s.resumed,
-            "failed": s.failed.iter().map(|(id, why)| format!("{id}: {why}")).collect::<Vec<_>>(),
-            "interrupted": s.interrupted,
-        }))?
-    );
+    super::print_result(&serde_json::to_string_pretty(&serde_json::json!({
+        "grid": grid.name,
+        "runs": grid.runs.len(),
+        "skipped_finished": s.skipped.len(),
+        "finished": s.finished,
+        "resumed_and_finished": s.resumed,
+        "failed": s.failed.iter().map(|(id, why)| format!("{id}: {why}")).collect::<Vec<_>>(),
+        "interrupted": s.interrupted,
+    }))?);
     if !s.failed.is_empty() {
         bail!(
             "{} of {} runs failed (their logs are next to their run directories)",

@@ -76,31 +76,38 @@ pub struct TrainArgs {
     priority_backend: Option<BackendArg>,
 }
 
-/// `deer train`: a new run from a config, a resumed one or a branch.
+/// `deer train`: a new run from a config, a resumed one or a branch; --device and
+/// --priority-backend reach every kind.
 pub fn train(a: TrainArgs) -> Result<ExitCode> {
-    use deer::train::run;
+    use deer::train::start::{Start, StartFlags, start};
     deer::signals::install();
-    let device = a.device.map(Into::into);
-    let backend = a.priority_backend.map(Into::into);
-    let outcome = if let Some(dir) = &a.resume {
-        run::resume(dir, &a.opts.set, device, backend)?
+    let flags = StartFlags {
+        device: a.device.map(Into::into),
+        priority_backend: a.priority_backend.map(Into::into),
+    };
+    let how = if let Some(dir) = &a.resume {
+        Start::Resume {
+            dir: dir.clone(),
+            set: a.opts.set.clone(),
+        }
     } else if let Some(trunk) = &a.branch {
-        run::branch(trunk, &a.opts.set, &a.opts.out)?
+        Start::Branch {
+            trunk: trunk.clone(),
+            set: a.opts.set.clone(),
+            out: a.opts.out.clone(),
+        }
     } else {
         let config = a
             .config
             .as_ref()
             .expect("clap requires --config, --resume or --branch");
-        let mut cfg = a.opts.load(config)?;
-        if let Some(p) = backend {
-            cfg.train.priority_backend = p;
+        Start::Fresh {
+            cfg: a.opts.load(config)?,
+            out: a.opts.out.clone(),
         }
-        if let Some(d) = device {
-            cfg.train.device = d;
-        }
-        run::train(&cfg, &a.opts.out)?
     };
-    println!("{}", serde_json::to_string_pretty(&outcome.summary)?);
+    let outcome = start(how, flags)?;
+    super::print_result(&serde_json::to_string_pretty(&outcome.summary)?);
     Ok(exit_code(outcome.interrupted))
 }
 
@@ -136,6 +143,9 @@ pub fn eval(a: EvalArgs) -> Result<ExitCode> {
         (None, Some(k)) => Physics::Phase(k),
         (None, None) => Physics::Scale(PhysicsScale::DEFAULT),
     };
+    if let Some(p) = &a.out {
+        deer::eval::check_out(&a.run_dir, p)?;
+    }
     let r = deer::eval::eval(&a.run_dir, a.checkpoint.into(), physics, a.episodes, a.seed)?;
     if let Some(p) = &a.out {
         deer::eval::write_csv(p, &r)?;
@@ -174,6 +184,6 @@ pub fn demo(a: DemoArgs) -> Result<ExitCode> {
         out: a.out,
     };
     let result = demo::run(&plan)?;
-    print!("{}", demo::describe(&result));
+    super::print_result(demo::describe(&result).trim_end());
     Ok(ExitCode::SUCCESS)
 }

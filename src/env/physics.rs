@@ -19,7 +19,15 @@ impl PhysicsScale {
     /// Parse `friction=X,damping=Y` (either may be left out; each defaults to 1).
     pub fn parse(s: &str) -> Result<PhysicsScale> {
         let mut p = PhysicsScale::DEFAULT;
-        for part in s.split(',').map(str::trim).filter(|p| !p.is_empty()) {
+        let mut seen: Vec<&str> = Vec::new();
+        let parts: Vec<&str> = s.split(',').map(str::trim).collect();
+        if s.trim().is_empty() {
+            return Ok(p);
+        }
+        for part in parts {
+            if part.is_empty() {
+                bail!("physics '{s}': an empty item between commas (expected friction=X,damping=Y)");
+            }
             let Some((k, v)) = part.split_once('=') else {
                 bail!("physics '{part}': expected key=value with key friction or damping");
             };
@@ -27,6 +35,10 @@ impl PhysicsScale {
                 .trim()
                 .parse()
                 .map_err(|_| anyhow::anyhow!("physics {k}: '{v}' is not a number"))?;
+            if seen.contains(&k.trim()) {
+                bail!("physics '{s}': {} is given twice", k.trim());
+            }
+            seen.push(k.trim());
             match k.trim() {
                 "friction" => p.friction = v,
                 "damping" => p.damping = v,

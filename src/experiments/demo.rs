@@ -84,28 +84,34 @@ impl DemoPlan {
 /// Run the trunk, then the PER and DEER branches, and compare them after the change.
 pub fn run(plan: &DemoPlan) -> Result<DemoResult> {
     plan.check()?;
-    eprintln!(
+    crate::train::log::progress_line(&format!(
         "demo 1/3: the trunk, {} steps of {} on {} without a change",
         plan.trunk.total_steps,
         plan.trunk.agent.algo.name(),
         plan.trunk.env.task.spec().gymnasium_id
-    );
-    let trunk = finished(crate::train::run::train(&plan.trunk, &plan.out.join("trunk"))?.summary)?;
+    ));
+    use crate::train::start::{Start, StartFlags, start};
+    let fresh = Start::Fresh {
+        cfg: plan.trunk.clone(),
+        out: plan.out.join("trunk"),
+    };
+    let trunk = finished(start(fresh, StartFlags::default())?.summary)?;
     let trunk_dir = PathBuf::from(&trunk.run_dir);
     let mut branches = Vec::new();
     for (i, sampler) in ["per", "deer"].into_iter().enumerate() {
-        eprintln!(
+        crate::train::log::progress_line(&format!(
             "demo {}/3: {sampler} from the trunk's checkpoint, friction x{} damping x{} from step {}",
             i + 2,
             plan.change.friction,
             plan.change.damping,
             plan.trunk.total_steps
-        );
-        let o = crate::train::run::branch(
-            &trunk_dir,
-            &plan.branch_overrides(sampler),
-            &plan.out.join(sampler),
-        )?;
+        ));
+        let b = Start::Branch {
+            trunk: trunk_dir.clone(),
+            set: plan.branch_overrides(sampler),
+            out: plan.out.join(sampler),
+        };
+        let o = start(b, StartFlags::default())?;
         branches.push(branch_result(&finished(o.summary)?)?);
     }
     let deer = branches.pop().expect("two branches");

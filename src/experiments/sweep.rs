@@ -10,6 +10,7 @@ use anyhow::{Context, Result, bail};
 
 use super::grid::{Grid, RunSpec};
 use crate::train::run::CHECKPOINT;
+use crate::train::start::{Start, StartFlags, start};
 
 /// Where a run stands on disk.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -64,19 +65,32 @@ pub fn run_one(out: &Path, grid: &Grid, spec: &RunSpec) -> Result<(RunState, boo
     let st = state(&dir, spec)?;
     let outcome = match st {
         RunState::Done => {
-            eprintln!("{}: finished already, skipped", spec.id);
+            crate::train::log::progress_line(&format!("{}: finished already, skipped", spec.id));
             return Ok((st, false));
         }
         RunState::Resumable => {
-            eprintln!("{}: resuming from {}", spec.id, dir.join(CHECKPOINT).display());
+            crate::train::log::progress_line(&format!(
+                "{}: resuming from {}",
+                spec.id,
+                dir.join(CHECKPOINT).display()
+            ));
             let total = format!("total_steps={}", spec.config.total_steps);
-            crate::train::run::resume(&dir, &[total], None, None)?
+            let resume = Start::Resume {
+                dir: dir.clone(),
+                set: vec![total],
+            };
+            start(resume, StartFlags::default())?
         }
         RunState::Fresh => {
             // take the directory's lock before clearing it: a live writer keeps it
             let lock = crate::lock::DirLock::acquire(&dir, "run directory")?;
             clear_except_lock(&dir)?;
-            crate::train::run::train_locked(&spec.config, &dir, lock)?
+            let into = Start::Into {
+                cfg: spec.config.clone(),
+                dir: dir.clone(),
+                lock,
+            };
+            start(into, StartFlags::default())?
         }
     };
     Ok((st, outcome.interrupted))
@@ -150,7 +164,7 @@ pub fn sweep_local(grid: &Grid, seeds: &str, out: &Path, jobs: usize) -> Result<
     let exe = std::env::current_exe().context("finding the deer executable")?;
     let mut summary = SweepSummary::default();
     let pending = pending_runs(grid, out, &mut summary)?;
-    eprintln!(
+    crate::train::log::progress_line(&format!(
         "sweep {}: {} runs, {} finished already, {} to run ({} to resume), {} at a time",
         grid.name,
         grid.runs.len(),
@@ -158,7 +172,7 @@ pub fn sweep_local(grid: &Grid, seeds: &str, out: &Path, jobs: usize) -> Result<
         pending.len(),
         pending.iter().filter(|p| p.2 == RunState::Resumable).count(),
         jobs
-    );
+    ));
     let bar = progress_bar(pending.len());
     let mut queue = pending.into_iter();
     let mut running: Vec<Running> = Vec::new();
@@ -256,7 +270,11 @@ fn spawn_run(
     } else {
         "new"
     };
-    eprintln!("{}: started ({how}; log {})", spec.id, log_path.display());
+    crate::train::log::progress_line(&format!(
+        "{}: started ({how}; log {})",
+        spec.id,
+        log_path.display()
+    ));
     Ok(child)
 }
 
@@ -269,10 +287,10 @@ fn pass_stop_on(running: &[Running]) {
             libc::kill(c.id() as libc::pid_t, libc::SIGTERM);
         }
     }
-    eprintln!(
+    crate::train::log::progress_line(&format!(
         "sweep: interrupted; waiting for {} runs to checkpoint",
         running.len()
-    );
+    ));
 }
 
 /// Record the runs that ended (finished, resumed, interrupted or failed) and return the others.
@@ -297,7 +315,11 @@ fn reap<'g>(
             Some(130) => summary.interrupted = true,
             _ => {
                 let log = out.join(&grid.name).join(format!("{}.log", spec.id));
-                eprintln!("{}: FAILED ({status}); see {}", spec.id, log.display());
+                crate::train::log::progress_line(&format!(
+                    "{}: FAILED ({status}); see {}",
+                    spec.id,
+                    log.display()
+                ));
                 summary.failed.push((spec.id.clone(), status.to_string()));
             }
         }

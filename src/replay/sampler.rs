@@ -62,9 +62,10 @@ impl SamplerKind {
             SamplerKind::Uniform | SamplerKind::Cer => &[],
             SamplerKind::Per => &["per"],
             SamplerKind::La3p => &["la3p"],
-            SamplerKind::Deer | SamplerKind::DeerNoDw | SamplerKind::DeerTdOnly | SamplerKind::DeerDoeOnly => {
-                &["per", "deer"]
-            }
+            SamplerKind::Deer
+            | SamplerKind::DeerNoDw
+            | SamplerKind::DeerTdOnly
+            | SamplerKind::DeerDoeOnly => &["per", "deer"],
         }
     }
 
@@ -488,7 +489,12 @@ impl Sampler {
                 let tree = self.tree.as_ref().expect("PER and DEER have a tree");
                 let (slots, ids) = stratified(tree, buffer, batch, rng);
                 let leaves: Vec<f64> = slots.iter().map(|&s| tree.get(s)).collect();
-                let weights = is_weights(&leaves, tree.min(), self.beta(progress), self.cfg.per.is_normalisation);
+                let weights = is_weights(
+                    &leaves,
+                    tree.min(),
+                    self.beta(progress),
+                    self.cfg.per.is_normalisation,
+                );
                 one(Sample { slots, ids, weights }, true)
             }
             SamplerKind::La3p => {

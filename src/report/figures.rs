@@ -542,9 +542,12 @@ fn is_weight_panels(groups: &Groups) -> Vec<Panel> {
         ("share of draws post-change", |p| p.new_draws),
         ("share of weight post-change", |p| p.new_weight),
     ];
-    let mut settings: Vec<(GroupKey, Vec<(&GroupKey, &Vec<RunData>)>)> = Vec::new();
+    type Setting<'a> = (GroupKey, Vec<(&'a GroupKey, &'a Vec<RunData>)>);
+    let mut settings: Vec<Setting> = Vec::new();
     for (k, runs) in groups {
-        let Some(&t) = k.change_steps().first() else { continue };
+        let Some(&t) = k.change_steps().first() else {
+            continue;
+        };
         if runs.iter().all(|r| r.is_weights.iter().all(|p| p.step <= t)) {
             continue;
         }
@@ -574,7 +577,11 @@ fn is_weight_panels(groups: &Groups) -> Vec<Panel> {
                             (x as f64, m, s)
                         })
                         .collect();
-                    (format!("{} (n={})", k.label(show), runs.len()), shade(colour(k), same), pts)
+                    (
+                        format!("{} (n={})", k.label(show), runs.len()),
+                        shade(colour(k), same),
+                        pts,
+                    )
                 })
                 .collect();
             panels.push(Panel {

@@ -19,7 +19,9 @@ use anyhow::{Context, Result, bail};
 
 use crate::config::Config;
 use crate::csvio::read_rows;
-use crate::train::rows::{DETECTOR_HEADER, DetectorRow, EPISODES_HEADER, EpisodeRow, METRICS_HEADER, MetricsRow};
+use crate::train::rows::{
+    DETECTOR_HEADER, DetectorRow, EPISODES_HEADER, EpisodeRow, METRICS_HEADER, MetricsRow,
+};
 use crate::train::summary::Summary;
 
 /// One finished run, read back.
@@ -179,10 +181,12 @@ fn knobs(c: &Config) -> Vec<(String, String)> {
         .result_settings()
         .into_iter()
         .filter(|(k, _)| !NAMED_BY_THE_KEY.contains(&k.as_str()))
-        .map(|(k, v)| match SHORT_NAMES.iter().position(|(full, _)| *full == k) {
-            Some(i) => (i, SHORT_NAMES[i].1.to_string(), text(&v)),
-            None => (SHORT_NAMES.len(), k, text(&v)),
-        })
+        .map(
+            |(k, v)| match SHORT_NAMES.iter().position(|(full, _)| *full == k) {
+                Some(i) => (i, SHORT_NAMES[i].1.to_string(), text(&v)),
+                None => (SHORT_NAMES.len(), k, text(&v)),
+            },
+        )
         .collect();
     out.sort();
     out.into_iter().map(|(_, k, v)| (k, v)).collect()

@@ -40,9 +40,9 @@ pub(crate) struct IsWeightRow {
 
 /// Kish's effective sample size of one batch's weights.
 pub(crate) fn effective_sample_size(w: &[f32]) -> f64 {
-    let (s, s2) = w
-        .iter()
-        .fold((0.0f64, 0.0f64), |(s, s2), &x| (s + x as f64, s2 + (x as f64).powi(2)));
+    let (s, s2) = w.iter().fold((0.0f64, 0.0f64), |(s, s2), &x| {
+        (s + x as f64, s2 + (x as f64).powi(2))
+    });
     if s2 > 0.0 { s * s / s2 } else { 0.0 }
 }
 
@@ -68,7 +68,11 @@ impl IsWeightSums {
             ess: s.ess / s.batches as f64,
             mean_weight: s.weight / s.draws as f64,
             new_draws: s.new_draws as f64 / s.draws as f64,
-            new_weight: if s.weight > 0.0 { s.new_weight / s.weight } else { 0.0 },
+            new_weight: if s.weight > 0.0 {
+                s.new_weight / s.weight
+            } else {
+                0.0
+            },
         })
     }
 }

@@ -1,7 +1,23 @@
 //! The progress display of a run (a bar on a terminal, plain lines otherwise); the logs themselves
-//! are `csvio::Csv` files.
+//! are `csvio::Csv` files. Progress is a courtesy: once stderr cannot be written (a closed pipe, an
+//! ended `tee`), it stops being written and the run goes on.
 
-use std::io::IsTerminal;
+use std::io::{IsTerminal, Write};
+use std::sync::atomic::{AtomicBool, Ordering};
+
+/// Set once a write to stderr failed.
+static STDERR_GONE: AtomicBool = AtomicBool::new(false);
+
+/// One line of progress on stderr, dropped (with every later one) when stderr cannot take it.
+pub fn progress_line(msg: &str) {
+    if STDERR_GONE.load(Ordering::Relaxed) {
+        return;
+    }
+    let mut e = std::io::stderr().lock();
+    if writeln!(e, "{msg}").and_then(|_| e.flush()).is_err() {
+        STDERR_GONE.store(true, Ordering::Relaxed);
+    }
+}
 
 pub use crate::csvio::Csv;
 
@@ -44,10 +60,10 @@ impl Progress {
             }
             None if step >= self.next_line => {
                 let eta = (self.total.saturating_sub(step)) as f64 / sps.max(1e-9);
-                eprintln!(
+                progress_line(&format!(
                     "step {step}/{}  SPS {sps:.0}  ETA {eta:.0}s  return {ret}  phase {phase}",
                     self.total
-                );
+                ));
                 self.next_line += (self.total / 10).max(1);
             }
             None => {}
@@ -58,7 +74,7 @@ impl Progress {
     pub fn note(&self, msg: &str) {
         match &self.bar {
             Some(b) => b.println(msg),
-            None => eprintln!("{msg}"),
+            None => progress_line(msg),
         }
     }
 

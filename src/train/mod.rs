@@ -3,7 +3,10 @@
 pub mod budget;
 pub(crate) mod is_weights;
 pub mod log;
+pub(crate) mod logs;
 pub mod rows;
 pub mod run;
+pub mod start;
+pub(crate) mod state;
 pub mod summary;
 pub mod tensorboard;

@@ -1,25 +1,24 @@
 //! The training loop, CleanRL's shape: collect from the vector env, store, sample, update, set
 //! priorities, log, evaluate, checkpoint. DEER samplers plug in through the `Deer` component's hooks;
 //! every other sampler never sees DEER's types. Checkpoints every `train.checkpoint_every` steps, on
-//! a stop signal and at the end; `resume` continues a run directory from its checkpoint exactly where
-//! it stopped.
+//! a stop signal and at the end; a resumed run continues from its checkpoint exactly where it
+//! stopped. How a run begins (fresh, resumed, branched) is `train::start`.
 
-use std::collections::VecDeque;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
-use anyhow::{Context, Result, bail};
-use serde::{Deserialize, Serialize};
+use anyhow::{Context, Result};
 
-use super::log::{Csv, Progress};
+use super::log::Progress;
+use super::logs::Logs;
+use super::state::{Counters, Header, LastStats, RngStates};
 use super::summary::{PhysicsSwitch, Summary, TimeSplit};
-use super::tensorboard::EventWriter;
 use crate::adapt::{Deer, Detection};
 use crate::agent::{ActionScale, Agent, UpdateStats, device};
 use crate::checkpoint;
 use crate::config::Config;
 use crate::env::{Env, PhysicsSchedule, StepBatch, VecEnv, random_actions};
-use crate::gpu::{GpuContext, GpuRefresh, GpuRefreshOptions, PriorityBackend};
+use crate::gpu::{GpuContext, GpuRefresh, GpuRefreshOptions};
 use crate::replay::{Batch, ReplayBuffer, Sampler};
 use crate::rng::{Rng, streams};
 
@@ -45,168 +44,9 @@ struct Timers {
     update: Duration,
 }
 
-/// The latest update's figures, as logged in metrics.csv and under CleanRL's TensorBoard tags
-/// (only logged: a checkpoint from an older deer without some of them reads them as 0).
-#[derive(Clone, Debug, Default, Serialize, Deserialize)]
-#[serde(default)]
-struct LastStats {
-    qf1_loss: f32,
-    qf2_loss: f32,
-    qf1_values: f32,
-    qf2_values: f32,
-    actor_loss: Option<f32>,
-    alpha: f32,
-    alpha_loss: Option<f32>,
-}
-
-/// Each log's length in bytes at a checkpoint (0: the log is not written by this run).
-#[derive(Clone, Copy, Debug, Default, Serialize, Deserialize)]
-struct LogBytes {
-    episodes: u64,
-    metrics: u64,
-    eval: u64,
-    tensorboard: u64,
-    detector: u64,
-    rewards: u64,
-}
-
-/// The states of the run's random streams (see `rng::streams`).
-#[derive(Clone, Debug, Default, Serialize, Deserialize)]
-struct RngStates {
-    act: [u64; 4],
-    sample: [u64; 4],
-    update: [u64; 4],
-}
-
-/// The loop's counters and small state, stored as JSON in the checkpoint.
-#[derive(Clone, Debug, Serialize, Deserialize)]
-struct Counters {
-    episodes: u64,
-    grad_steps: u64,
-    /// Gradient steps owed (fractional replay ratios accumulate).
-    #[serde(with = "checkpoint::bits")]
-    owed: f64,
-    next_log: u64,
-    next_eval: u64,
-    next_checkpoint: u64,
-    /// The last 20 episode returns.
-    #[serde(with = "checkpoint::bits::seq")]
-    recent: VecDeque<f64>,
-    last: Option<LastStats>,
-    /// Wall seconds of the earlier segments of this run (before a resume).
-    #[serde(with = "checkpoint::bits")]
-    elapsed_s: f64,
-    /// Time split of the earlier segments.
-    earlier: TimeSplit,
-    log_bytes: LogBytes,
-    rngs: RngStates,
-    /// When each scheduled physics change reached the copies.
-    switches: Vec<PhysicsSwitch>,
-    /// The best evaluation return so far as f64 bits (its policy is `best_policy.safetensors`).
-    #[serde(default)]
-    best_eval: Option<u64>,
-    /// PER and DEER: the importance weights drawn since the last metrics row.
-    #[serde(default)]
-    is_weights: super::is_weights::IsWeightSums,
-}
-
-struct Logs {
-    episodes: Csv,
-    metrics: Csv,
-    evals: Csv,
-    /// The same figures as TensorBoard scalars under CleanRL's tags.
-    tb: EventWriter,
-    /// DEER samplers: every score of the change detector.
-    detector: Option<Csv>,
-    /// `train.log_rewards`: the per-vector-step mean reward (the detector's input stream).
-    rewards: Option<Csv>,
-}
-
 pub use super::rows::{DETECTOR_HEADER, EPISODES_HEADER, EVAL_HEADER, METRICS_HEADER, REWARDS_HEADER};
 use super::rows::{DetectorRow, EpisodeRow, EvalRow, MetricsRow, RewardRow};
 pub use crate::adapt::PRIORITIES_HEADER;
-
-impl Logs {
-    /// Create a run's logs in `dir`, or, given their lengths at a checkpoint, reopen them cut back
-    /// to those lengths (a log the checkpoint did not know, length 0, starts afresh).
-    fn open(dir: &Path, cfg: &Config, at: Option<LogBytes>) -> Result<Logs> {
-        let csv = |name: &str, header: &str, bytes: fn(&LogBytes) -> u64| match at.map(|b| bytes(&b)) {
-            Some(n) if n > 0 => Csv::resume(&dir.join(name), n, header),
-            _ => Csv::create(&dir.join(name), header),
-        };
-        Ok(Logs {
-            episodes: csv("episodes.csv", EPISODES_HEADER, |b| b.episodes)?,
-            metrics: csv("metrics.csv", METRICS_HEADER, |b| b.metrics)?,
-            evals: csv("eval.csv", EVAL_HEADER, |b| b.eval)?,
-            tb: match at {
-                Some(b) => EventWriter::resume(dir, b.tensorboard)?,
-                None => {
-                    let mut tb = EventWriter::create(dir)?;
-                    tb.text("hyperparameters", &hyperparameters(cfg), 0)?;
-                    tb
-                }
-            },
-            detector: match cfg.replay.sampler.deer_variant() {
-                Some(_) => Some(csv("detector.csv", DETECTOR_HEADER, |b| b.detector)?),
-                None => None,
-            },
-            rewards: match cfg.train.log_rewards {
-                true => Some(csv("rewards.csv", REWARDS_HEADER, |b| b.rewards)?),
-                false => None,
-            },
-        })
-    }
-
-    fn flush(&mut self) -> Result<()> {
-        for l in [
-            Some(&mut self.episodes),
-            Some(&mut self.metrics),
-            Some(&mut self.evals),
-        ]
-        .into_iter()
-        .chain([self.detector.as_mut(), self.rewards.as_mut()])
-        .flatten()
-        {
-            l.flush()?;
-        }
-        self.tb.flush()
-    }
-
-    fn bytes(&self) -> LogBytes {
-        LogBytes {
-            episodes: self.episodes.bytes(),
-            metrics: self.metrics.bytes(),
-            eval: self.evals.bytes(),
-            tensorboard: self.tb.bytes(),
-            detector: self.detector.as_ref().map_or(0, |l| l.bytes()),
-            rewards: self.rewards.as_ref().map_or(0, |l| l.bytes()),
-        }
-    }
-}
-
-/// The config as CleanRL's hyperparameter table: `|param|value|` rows of every key, dotted.
-fn hyperparameters(cfg: &Config) -> String {
-    fn walk(prefix: &str, v: &toml::Value, out: &mut Vec<String>) {
-        match v {
-            toml::Value::Table(t) => {
-                for (k, v) in t {
-                    let key = if prefix.is_empty() {
-                        k.clone()
-                    } else {
-                        format!("{prefix}.{k}")
-                    };
-                    walk(&key, v, out);
-                }
-            }
-            toml::Value::String(s) => out.push(format!("|{prefix}|{s}|")),
-            other => out.push(format!("|{prefix}|{other}|")),
-        }
-    }
-    let table: toml::Value = toml::from_str(&cfg.to_toml()).expect("a config serialises to TOML");
-    let mut rows = vec!["|param|value|".to_string(), "|-|-|".to_string()];
-    walk("", &table, &mut rows);
-    rows.join("\n")
-}
 
 /// Mean deterministic return over `episodes` episodes of a fresh copy (same physics schedule phase
 /// as now, its own seed stream).
@@ -242,7 +82,7 @@ fn evaluate(
 }
 
 /// Everything a run holds; a checkpoint stores all of it but the logs' open files.
-struct Trainer {
+pub(crate) struct Trainer {
     cfg: Config,
     dir: PathBuf,
     device_kind: String,
@@ -255,8 +95,13 @@ struct Trainer {
     act_rng: Rng,
     sample_rng: Rng,
     update_rng: Rng,
-    c: Counters,
+    pub(crate) c: Counters,
     logs: Logs,
+    /// The run directory's id, recorded in every checkpoint (None: a directory from before ids).
+    run_id: Option<String>,
+    /// Wall seconds and the time split of the run's earlier segments (before a resume).
+    elapsed_before: f64,
+    earlier: TimeSplit,
     /// DEER samplers: the detector, snapshots, per-slot caches and refreshes.
     deer: Option<Deer>,
     /// The run directory's writer lock, held while the trainer lives.
@@ -265,13 +110,14 @@ struct Trainer {
 
 impl Trainer {
     /// Build a fresh run's state (the logs are the caller's: created or resumed).
-    fn build(
+    pub(crate) fn build(
         cfg: &Config,
         dir: &Path,
         chosen: &device::Chosen,
-        refresh: RefreshChoice,
+        refresh: Option<GpuContext>,
         logs: Logs,
         lock: crate::lock::DirLock,
+        run_id: Option<String>,
     ) -> Result<Trainer> {
         let schedule = cfg.env.schedule()?;
         let vec = VecEnv::new(
@@ -289,7 +135,7 @@ impl Trainer {
         let sampler = Sampler::new(&cfg.replay)?;
         let deer = match cfg.replay.sampler.deer_variant() {
             Some(v) => {
-                let gpu = match refresh.context {
+                let gpu = match refresh {
                     Some(ctx) => {
                         let nets = agent.refresh_nets(None, cfg.agent.gamma);
                         let (od, ad) = (spec.obs_dim, spec.act_dim);
@@ -309,7 +155,6 @@ impl Trainer {
             }
             None => None,
         };
-        let t = &cfg.train;
         Ok(Trainer {
             cfg: cfg.clone(),
             dir: dir.to_path_buf(),
@@ -323,48 +168,41 @@ impl Trainer {
             act_rng: Rng::new(cfg.seed, streams::ACT),
             sample_rng: Rng::new(cfg.seed, streams::SAMPLE),
             update_rng: Rng::new(cfg.seed, streams::UPDATE),
-            c: Counters {
-                episodes: 0,
-                grad_steps: 0,
-                owed: 0.0,
-                next_log: t.log_every,
-                next_eval: t.eval_every,
-                next_checkpoint: if t.checkpoint_every > 0 {
-                    t.checkpoint_every
-                } else {
-                    u64::MAX
-                },
-                recent: VecDeque::new(),
-                last: None,
-                elapsed_s: 0.0,
-                earlier: TimeSplit::default(),
-                log_bytes: LogBytes::default(),
-                rngs: RngStates::default(),
-                switches: Vec::new(),
-                best_eval: None,
-                is_weights: Default::default(),
-            },
+            c: Counters::new(&cfg.train),
             logs,
+            run_id,
+            elapsed_before: 0.0,
+            earlier: TimeSplit::default(),
             deer,
             _lock: lock,
         })
     }
 
-    /// Write the checkpoint atomically (logs flushed first, their lengths recorded).
+    /// The global env step now.
+    pub(crate) fn global_step(&self) -> u64 {
+        self.vec.global_step()
+    }
+
+    /// Write the checkpoint atomically (logs flushed first, their lengths and checksums recorded).
     fn checkpoint(&mut self, elapsed_s: f64, split: TimeSplit) -> Result<u64> {
         self.logs.flush()?;
-        let mut c = self.c.clone();
-        c.elapsed_s = elapsed_s;
-        c.earlier = split;
-        c.log_bytes = self.logs.bytes();
-        c.rngs = RngStates {
-            act: self.act_rng.state(),
-            sample: self.sample_rng.state(),
-            update: self.update_rng.state(),
+        let (log_bytes, log_crcs) = self.logs.marks();
+        let header = Header {
+            counters: self.c.clone(),
+            elapsed_s,
+            earlier: split,
+            log_bytes,
+            log_crcs: Some(log_crcs),
+            rngs: RngStates {
+                act: self.act_rng.state(),
+                sample: self.sample_rng.state(),
+                update: self.update_rng.state(),
+            },
+            run_id: self.run_id.clone(),
         };
         let mut w = checkpoint::Writer::new();
         w.bytes("config.toml", self.cfg.to_toml().into_bytes());
-        w.json("counters", &c)?;
+        w.json("counters", &header)?;
         self.vec.save(&mut w, "env");
         self.buffer.save(&mut w, "buffer");
         self.sampler.save(&mut w, "sampler");
@@ -378,16 +216,10 @@ impl Trainer {
         Ok(bytes)
     }
 
-    /// Restore everything from the run directory's checkpoint (the caller opens the logs, cut back
-    /// to the lengths the checkpoint's counters record).
-    fn restore(&mut self, r: &checkpoint::Reader) -> Result<()> {
-        if !checkpoint_config(r)?.same_experiment(&self.cfg) {
-            bail!(
-                "the checkpoint was written under another config (env, agent, replay or seed differ from \
-                 config.toml)"
-            );
-        }
-        self.restore_learning(r)?;
+    /// Restore everything from the run directory's checkpoint (`start` has checked it is the
+    /// run's own and opened the logs at the lengths it records).
+    pub(crate) fn restore(&mut self, r: &checkpoint::Reader, h: Header) -> Result<()> {
+        self.restore_learning(r, h)?;
         self.sampler.load(r, "sampler")?;
         if let Some(d) = self.deer.as_mut() {
             d.load(r, &self.agent.critic())?;
@@ -399,24 +231,37 @@ impl Trainer {
     /// optimizers, random streams. The sampler starts as it defines for data already held (PER and
     /// LA3P: every transition at the initial maximum priority; DEER: a full refresh at the first
     /// learning step), and DEER's detector is warmed with the trunk's reward stream.
-    fn restore_branch(&mut self, r: &checkpoint::Reader, rewards: &[f64]) -> Result<()> {
-        self.restore_learning(r)?;
+    pub(crate) fn restore_branch(
+        &mut self,
+        r: &checkpoint::Reader,
+        h: Header,
+        rewards: &[f64],
+    ) -> Result<()> {
+        self.restore_learning(r, h)?;
         let held = self.buffer.inserted() - self.buffer.len() as u64..self.buffer.inserted();
         self.sampler.on_insert(&self.buffer, held.clone())?;
         if let Some(d) = self.deer.as_mut() {
             d.on_insert(&self.buffer, held);
-            d.warm(rewards, self.vec.num_envs(), self.vec.global_step(), self.agent.critic());
+            d.warm(
+                rewards,
+                self.vec.num_envs(),
+                self.vec.global_step(),
+                self.agent.critic(),
+            );
         }
         Ok(())
     }
 
-    fn restore_learning(&mut self, r: &checkpoint::Reader) -> Result<()> {
-        self.c = r.json("counters")?;
+    /// The counters (and the wall time of the earlier segments), env copies, buffer, networks and
+    /// random streams.
+    fn restore_learning(&mut self, r: &checkpoint::Reader, h: Header) -> Result<()> {
+        self.c = h.counters;
+        (self.earlier, self.elapsed_before) = (h.earlier, h.elapsed_s);
         self.vec.load(r, "env")?;
         self.buffer.load(r, "buffer")?;
         self.check_counters()?;
         self.agent.load(r)?;
-        let g = &self.c.rngs;
+        let g = &h.rngs;
         (self.act_rng, self.sample_rng, self.update_rng) = (
             Rng::from_state(g.act),
             Rng::from_state(g.sample),
@@ -446,8 +291,9 @@ impl Trainer {
                 c.grad_steps, self.cfg.train.replay_ratio
             )));
         }
-        if !(c.elapsed_s.is_finite() && c.elapsed_s >= 0.0 && (0.0..1.0 + 1e-9).contains(&c.owed.fract())) {
-            return Err(bad(format!("elapsed {} s, owed {}", c.elapsed_s, c.owed)));
+        let elapsed = self.elapsed_before;
+        if !(elapsed.is_finite() && elapsed >= 0.0 && (0.0..1.0 + 1e-9).contains(&c.owed.fract())) {
+            return Err(bad(format!("elapsed {elapsed} s, owed {}", c.owed)));
         }
         Ok(())
     }
@@ -665,7 +511,11 @@ impl Trainer {
         let sac = self.cfg.agent.algo == crate::agent::Algo::Sac;
         let is = self.c.is_weights.take();
         let leaf_ratio = match self.cfg.replay.sampler.is_weighted() {
-            true => self.sampler.tree().filter(|t| t.min() > 0.0).map(|t| t.max() / t.min()),
+            true => self
+                .sampler
+                .tree()
+                .filter(|t| t.min() > 0.0)
+                .map(|t| t.max() / t.min()),
             false => None,
         };
         let last = self.c.last.as_ref();
@@ -748,7 +598,7 @@ impl Trainer {
 
     /// The time split of the whole run so far (earlier segments plus this one).
     fn split(&self, timers: &Timers) -> TimeSplit {
-        let e = &self.c.earlier;
+        let e = &self.earlier;
         let d = self.deer.as_ref().map(|d| d.times).unwrap_or_default();
         TimeSplit {
             env: e.env + timers.env.as_secs_f64(),
@@ -764,7 +614,7 @@ impl Trainer {
     /// Run from the current state to total_steps (or a stop signal). The loop, as CleanRL's:
     /// collect, store, sample and update (with the sampler's priorities), DEER's hooks, log,
     /// evaluate, checkpoint; then the final checkpoint and the summary.
-    fn run(&mut self) -> Result<Outcome> {
+    pub(crate) fn run(&mut self) -> Result<Outcome> {
         self.warn_if_no_learning();
         let total = self.cfg.total_steps;
         let mut progress = Progress::new(total, self.vec.global_step());
@@ -793,6 +643,14 @@ impl Trainer {
     }
 
     fn warn_if_no_learning(&self) {
+        let (total, n) = (self.cfg.total_steps, self.cfg.env.num_envs as u64);
+        if !total.is_multiple_of(n) {
+            tracing::warn!(
+                "total_steps = {total} is not a multiple of env.num_envs = {n}: the copies step together, \
+                 so the run ends at step {}",
+                total.div_ceil(n) * n
+            );
+        }
         if self.cfg.train.learning_starts >= self.cfg.total_steps {
             tracing::warn!(
                 "train.learning_starts = {} >= total_steps = {}: no gradient step will be taken",
@@ -829,21 +687,21 @@ impl Trainer {
         }
         let every = self.cfg.train.checkpoint_every.max(1);
         self.c.next_checkpoint += (step - self.c.next_checkpoint) / every * every + every;
-        self.checkpoint(self.c.elapsed_s + seg.secs(), self.split(timers))?;
+        self.checkpoint(self.elapsed_before + seg.secs(), self.split(timers))?;
         Ok(())
     }
 
     /// The final checkpoint and the run's summary.json.
     fn finish(&mut self, seg: &Segment, timers: &Timers, interrupted: bool) -> Result<Outcome> {
-        let secs = self.c.elapsed_s + seg.secs();
+        let secs = self.elapsed_before + seg.secs();
         let split = self.split(timers);
         let bytes = self.checkpoint(secs, split)?;
         let step = self.vec.global_step();
         if interrupted {
-            eprintln!(
+            crate::train::log::progress_line(&format!(
                 "interrupted at step {step}: checkpoint written; continue with `deer train --resume {}`",
                 self.dir.display()
-            );
+            ));
         }
         let (sps, gps) = seg.rates(step, self.c.grad_steps);
         let d = self.deer.as_ref();
@@ -904,288 +762,4 @@ impl Segment {
             (grad - self.start_grad) as f64 / t,
         )
     }
-}
-
-/// Where DEER's refreshes run: a GPU context or the CPU path, and why.
-struct RefreshChoice {
-    context: Option<GpuContext>,
-    reason: String,
-}
-
-impl RefreshChoice {
-    /// Open a device only for DEER samplers (the others never refresh).
-    fn choose(cfg: &Config) -> Result<RefreshChoice> {
-        if cfg.replay.sampler.deer_variant().is_none() {
-            return Ok(RefreshChoice {
-                context: None,
-                reason: "no refreshes (not a DEER sampler)".into(),
-            });
-        }
-        let (context, reason) = GpuContext::for_backend(cfg.train.priority_backend)?;
-        eprintln!("priority refresh: {reason}");
-        Ok(RefreshChoice { context, reason })
-    }
-}
-
-fn record_device(dir: &Path, chosen: &device::Chosen, reason: &str) -> Result<()> {
-    std::fs::write(
-        dir.join("device.txt"),
-        format!("{}\n{}\npriority refresh: {reason}\n", chosen.kind, chosen.reason),
-    )?;
-    Ok(())
-}
-
-/// Train from a config into a new run directory under `out`.
-pub fn train(cfg: &Config, out: &Path) -> Result<Outcome> {
-    super::budget::check(cfg)?;
-    let dir = crate::collect::make_run_dir(
-        out,
-        cfg,
-        &format!("{}__{}", cfg.agent.algo.name(), cfg.replay.sampler.name()),
-    )?;
-    train_in(cfg, &dir)
-}
-
-/// Train from a config into the given (new or empty) run directory.
-pub(crate) fn train_in(cfg: &Config, dir: &Path) -> Result<Outcome> {
-    super::budget::check(cfg)?;
-    let lock = crate::lock::DirLock::acquire(dir, "run directory")?;
-    train_locked(cfg, dir, lock)
-}
-
-/// `train_in` with the directory's lock already held.
-pub(crate) fn train_locked(cfg: &Config, dir: &Path, lock: crate::lock::DirLock) -> Result<Outcome> {
-    super::budget::check(cfg)?;
-    let chosen = device::choose(cfg.train.device)?;
-    eprintln!("device: {} ({})", chosen.kind, chosen.reason);
-    std::fs::write(dir.join("config.toml"), cfg.to_toml())?;
-    let refresh = RefreshChoice::choose(cfg)?;
-    record_device(dir, &chosen, &refresh.reason)?;
-    let logs = Logs::open(dir, cfg, None)?;
-    Trainer::build(cfg, dir, &chosen, refresh, logs, lock)?.run()
-}
-
-/// Continue the run in `dir` from its checkpoint. `overrides` (`key=value`) may change only
-/// `total_steps` and `train.*` (e.g. to extend a finished run or move to another device).
-pub fn resume(
-    dir: &Path,
-    overrides: &[String],
-    device: Option<device::DeviceChoice>,
-    priority_backend: Option<PriorityBackend>,
-) -> Result<Outcome> {
-    if !dir.is_dir() {
-        bail!("--resume {}: no such run directory", dir.display());
-    }
-    let lock = crate::lock::DirLock::acquire(dir, "run directory")?;
-    let reader = open_checkpoint(dir, "--resume")?;
-    let path = dir.join("config.toml");
-    let text = crate::csvio::read_text(&path, "config")?;
-    let stored = Config::parse(&text, &[]).with_context(|| format!("config {}", path.display()))?;
-    let mut cfg = Config::parse(&text, overrides).with_context(|| format!("config {}", path.display()))?;
-    if let Some(d) = device {
-        cfg.train.device = d;
-    }
-    if let Some(p) = priority_backend {
-        cfg.train.priority_backend = p;
-    }
-    if !cfg.same_experiment(&stored) {
-        bail!("--set on --resume may change only total_steps and train.* keys");
-    }
-    super::budget::check(&cfg)?;
-    let chosen = device::choose(cfg.train.device)?;
-    eprintln!("device: {} ({})", chosen.kind, chosen.reason);
-    // cut each log back to its length at the checkpoint
-    let counters: Counters = reader.json("counters")?;
-    let logs = Logs::open(dir, &cfg, Some(counters.log_bytes))?;
-    let refresh = RefreshChoice::choose(&cfg)?;
-    let reason = refresh.reason.clone();
-    let mut t = Trainer::build(&cfg, dir, &chosen, refresh, logs, lock)?;
-    t.restore(&reader)?;
-    if t.vec.global_step() > cfg.total_steps {
-        bail!(
-            "--resume {}: the run is at step {} already; total_steps = {} would end it before that",
-            dir.display(),
-            t.vec.global_step(),
-            cfg.total_steps
-        );
-    }
-    drop(reader);
-    // train.checkpoint_every may have changed with --set
-    t.c.next_checkpoint = match cfg.train.checkpoint_every {
-        0 => u64::MAX,
-        every if t.c.next_checkpoint == u64::MAX => t.vec.global_step() + every,
-        _ => t.c.next_checkpoint,
-    };
-    if cfg != stored {
-        std::fs::write(dir.join("config.toml"), cfg.to_toml())?;
-    }
-    record_device(dir, &chosen, &reason)?;
-    eprintln!("resuming {} at step {}", dir.display(), t.vec.global_step());
-    t.run()
-}
-
-/// A run directory's checkpoint: `checkpoint.bin`, or, when that one is missing or corrupt, the
-/// previous one kept beside it (with a warning naming what was wrong).
-pub(crate) fn open_checkpoint(dir: &Path, what: &str) -> Result<checkpoint::Reader> {
-    let main = dir.join(CHECKPOINT);
-    let prev = checkpoint::previous(&main);
-    if !main.is_file() && !prev.is_file() {
-        bail!(
-            "{what} {}: no {CHECKPOINT} in it (checkpoints are written every train.checkpoint_every steps, \
-             on a stop signal and at the end)",
-            dir.display()
-        );
-    }
-    let first = match main.is_file() {
-        true => checkpoint::Reader::open(&main),
-        false => Err(anyhow::anyhow!("{} is missing", main.display())),
-    };
-    match first {
-        Ok(r) => Ok(r),
-        Err(e) if prev.is_file() => {
-            let r = checkpoint::Reader::open(&prev)
-                .with_context(|| format!("{what}: {e:#}; the previous checkpoint is not usable either"))?;
-            tracing::warn!("{e:#}; using the previous checkpoint {}", prev.display());
-            Ok(r)
-        }
-        Err(e) => Err(e),
-    }
-}
-
-/// The config a checkpoint was written under.
-fn checkpoint_config(r: &checkpoint::Reader) -> Result<Config> {
-    let text = std::str::from_utf8(r.bytes("config.toml")?).context("checkpoint config is not UTF-8")?;
-    Config::parse(text, &[]).context("the checkpoint's config")
-}
-
-/// What a branch may change against its trunk: the replay sampler and its settings, total_steps,
-/// train.*, and physics changes scheduled after the branch point. Everything that made the trunk's
-/// history (seed, task, copies, agent, buffer size, earlier changes) must be the trunk's.
-fn check_branch(trunk: &Config, branch: &Config, at: u64) -> Result<()> {
-    let past = |c: &Config| -> Vec<crate::env::PhysicsChange> {
-        c.env
-            .changes
-            .iter()
-            .filter(|ch| ch.at_step < at)
-            .cloned()
-            .collect()
-    };
-    let (te, be) = (&trunk.env, &branch.env);
-    let differs = [
-        ("seed", trunk.seed != branch.seed),
-        ("env.task", te.task != be.task),
-        ("env.num_envs", te.num_envs != be.num_envs),
-        ("env.apply", te.apply != be.apply),
-        ("env.changes before the branch point", past(trunk) != past(branch)),
-    ];
-    if let Some((what, _)) = differs.iter().find(|d| d.1) {
-        bail!(
-            "--branch: {what} differs from the trunk's; a branch keeps the trunk's history (the seed, \
-             env.task, env.num_envs, env.apply and the physics changes before step {at}); changes from \
-             step {at} on may differ"
-        );
-    }
-    if trunk.agent != branch.agent || trunk.replay.capacity != branch.replay.capacity {
-        bail!(
-            "--branch: agent.* and replay.capacity must be the trunk's (the networks and the buffer carry over)"
-        );
-    }
-    if branch.total_steps <= at {
-        bail!(
-            "--branch: total_steps = {} must be past the branch point (step {at})",
-            branch.total_steps
-        );
-    }
-    Ok(())
-}
-
-/// Copy a trunk log into the branch's directory, cut to its length at the checkpoint.
-fn copy_log(from: &Path, to: &Path, bytes: u64) -> Result<()> {
-    if bytes == 0 {
-        return Ok(());
-    }
-    let data = std::fs::read(from).with_context(|| format!("--branch: reading {}", from.display()))?;
-    if (data.len() as u64) < bytes {
-        bail!(
-            "--branch: {} is shorter than its checkpoint recorded",
-            from.display()
-        );
-    }
-    std::fs::write(to, &data[..bytes as usize]).with_context(|| format!("writing {}", to.display()))
-}
-
-/// `deer train --branch TRUNK`: continue a trunk run from its checkpoint into a new run directory
-/// under `out`, with `overrides` applied to the trunk's config (for example another sampler and the
-/// physics change right after the branch point). The branch starts with the trunk's logs up to the
-/// checkpoint, networks, optimizers, buffer, env copies and random streams, so branches of one trunk
-/// differ only by what was changed. DEER branches need the trunk's rewards.csv
-/// (`train.log_rewards = true`) to warm their detector.
-pub fn branch(trunk: &Path, overrides: &[String], out: &Path) -> Result<Outcome> {
-    let reader = open_checkpoint(trunk, "--branch")?;
-    let trunk_cfg = checkpoint_config(&reader)?;
-    let cfg = Config::parse(&trunk_cfg.to_toml(), overrides).context("--branch: the branch's config")?;
-    let counters: Counters = reader.json("counters")?;
-    let at = env_step_of(&reader)?;
-    check_branch(&trunk_cfg, &cfg, at)?;
-    super::budget::check(&cfg)?;
-    let rewards = match cfg.replay.sampler.deer_variant() {
-        Some(_) => {
-            let path = trunk.join("rewards.csv");
-            let rows: Vec<RewardRow> = crate::csvio::read_rows(&path, REWARDS_HEADER).with_context(|| {
-                "--branch: a DEER branch warms its detector with the trunk's rewards.csv (train.log_rewards = true)"
-            })?;
-            let learning = |r: &&RewardRow| r.global_step > cfg.train.learning_starts && r.global_step <= at;
-            rows.iter().filter(learning).map(|r| r.reward).collect()
-        }
-        None => Vec::new(),
-    };
-    let dir = crate::collect::make_run_dir(
-        out,
-        &cfg,
-        &format!("{}__{}__branch", cfg.agent.algo.name(), cfg.replay.sampler.name()),
-    )?;
-    let lock = crate::lock::DirLock::acquire(&dir, "run directory")?;
-    let b = counters.log_bytes;
-    for (name, bytes) in [
-        ("episodes.csv", b.episodes),
-        ("metrics.csv", b.metrics),
-        ("eval.csv", b.eval),
-        ("rewards.csv", b.rewards),
-    ] {
-        copy_log(&trunk.join(name), &dir.join(name), bytes)?;
-    }
-    crate::train::tensorboard::copy_events(trunk, &dir, b.tensorboard)?;
-    std::fs::write(dir.join("config.toml"), cfg.to_toml())?;
-    std::fs::write(
-        dir.join("branch.txt"),
-        format!("trunk {}\nstep {at}\n", trunk.display()),
-    )?;
-    let chosen = device::choose(cfg.train.device)?;
-    let refresh = RefreshChoice::choose(&cfg)?;
-    record_device(&dir, &chosen, &refresh.reason)?;
-    let at_bytes = LogBytes {
-        detector: 0,
-        rewards: if cfg.train.log_rewards { b.rewards } else { 0 },
-        ..b
-    };
-    let logs = Logs::open(&dir, &cfg, Some(at_bytes))?;
-    let mut t = Trainer::build(&cfg, &dir, &chosen, refresh, logs, lock)?;
-    t.restore_branch(&reader, &rewards)?;
-    t.c.next_checkpoint = match cfg.train.checkpoint_every {
-        0 => u64::MAX,
-        every => at + every,
-    };
-    drop(reader);
-    eprintln!(
-        "branching {} at step {at} into {}",
-        trunk.display(),
-        dir.display()
-    );
-    t.run()
-}
-
-/// The global env step a checkpoint was written at.
-fn env_step_of(r: &checkpoint::Reader) -> Result<u64> {
-    let [step] = r.fixed::<u64, 1>("env.global_step")?;
-    Ok(step)
 }

@@ -83,6 +83,8 @@ pub struct EventWriter {
     path: PathBuf,
     w: BufWriter<File>,
     bytes: u64,
+    /// CRC-32C of the bytes written (a checkpoint records it, as for `Csv`).
+    crc: u32,
 }
 
 fn now() -> f64 {
@@ -126,31 +128,48 @@ impl EventWriter {
             path,
             w: BufWriter::new(f),
             bytes: 0,
+            crc: 0,
         };
         let first = event(now(), 0, |e| length_delimited(3, b"brain.Event:2", e));
         w.record(&first)?;
         Ok(w)
     }
 
-    /// Reopen the event file in `dir` after cutting it back to `bytes` (see `Csv::resume`).
-    pub fn resume(dir: &Path, bytes: u64) -> Result<EventWriter> {
+    /// Reopen the event file in `dir` after cutting it back to `bytes`, checked as `Csv::resume`
+    /// checks a log.
+    pub fn resume(dir: &Path, bytes: u64, crc: Option<u32>) -> Result<(EventWriter, crate::csvio::Cut)> {
         let path = event_file(dir)?;
-        let f = std::fs::OpenOptions::new().write(true).open(&path)?;
-        if f.metadata()?.len() < bytes {
-            anyhow::bail!("{} is shorter than the checkpoint recorded", path.display());
-        }
-        f.set_len(bytes)?;
+        let data = std::fs::read(&path).with_context(|| format!("opening {} to resume", path.display()))?;
+        let (have, prefix) = (data.len() as u64, crate::csvio::crc32c_prefix(&data, bytes));
+        crate::csvio::check_prefix(&path, have, bytes, prefix, crc)?;
+        let f = std::fs::OpenOptions::new()
+            .write(true)
+            .open(&path)
+            .with_context(|| format!("opening {} to resume", path.display()))?;
+        f.set_len(bytes)
+            .with_context(|| format!("cutting {} back to {bytes} bytes", path.display()))?;
         let mut w = BufWriter::new(f);
         w.seek(std::io::SeekFrom::End(0))?;
-        Ok(EventWriter { path, w, bytes })
+        let crc = prefix.unwrap_or(0);
+        Ok((
+            EventWriter { path, w, bytes, crc },
+            crate::csvio::Cut(have - bytes),
+        ))
     }
 
     fn record(&mut self, payload: &[u8]) -> Result<()> {
         let len = (payload.len() as u64).to_le_bytes();
-        self.w.write_all(&len)?;
-        self.w.write_all(&masked_crc(&len).to_le_bytes())?;
-        self.w.write_all(payload)?;
-        self.w.write_all(&masked_crc(payload).to_le_bytes())?;
+        for part in [
+            &len[..],
+            &masked_crc(&len).to_le_bytes(),
+            payload,
+            &masked_crc(payload).to_le_bytes(),
+        ] {
+            self.w
+                .write_all(part)
+                .with_context(|| format!("writing {}", self.path.display()))?;
+            self.crc = crate::crc::crc32c_extend(self.crc, part);
+        }
         self.bytes += 16 + payload.len() as u64;
         Ok(())
     }
@@ -162,7 +181,6 @@ impl EventWriter {
         let s = scalar_summary(tag, value as f32);
         let e = event(now(), step as i64, |e| length_delimited(5, &s, e));
         self.record(&e)
-            .with_context(|| format!("writing {}", self.path.display()))
     }
 
     /// A text summary (CleanRL's `hyperparameters` Markdown table of the config).
@@ -170,15 +188,18 @@ impl EventWriter {
         let s = text_summary(tag, text);
         let e = event(now(), step as i64, |e| length_delimited(5, &s, e));
         self.record(&e)
-            .with_context(|| format!("writing {}", self.path.display()))
     }
 
     pub fn flush(&mut self) -> Result<()> {
-        self.w.flush()?;
-        Ok(())
+        self.w
+            .flush()
+            .with_context(|| format!("writing {}", self.path.display()))
     }
     pub fn bytes(&self) -> u64 {
         self.bytes
+    }
+    pub fn crc(&self) -> u32 {
+        self.crc
     }
 }
 

@@ -1,0 +1,179 @@
+//! A run directory's logs (episodes.csv, metrics.csv, eval.csv, the TensorBoard event file, and for
+//! DEER detector.csv, with `train.log_rewards` rewards.csv), opened together: created for a new run,
+//! or reopened at the lengths and checksums a checkpoint recorded.
+
+use std::path::Path;
+
+use anyhow::Result;
+use serde::{Deserialize, Serialize};
+
+use super::log::Csv;
+use super::rows::{DETECTOR_HEADER, EPISODES_HEADER, EVAL_HEADER, METRICS_HEADER, REWARDS_HEADER};
+use super::tensorboard::EventWriter;
+use crate::config::Config;
+
+/// The file names of a run directory's logs (and of what `deer eval --out` must not overwrite).
+pub const EPISODES: &str = "episodes.csv";
+pub const METRICS: &str = "metrics.csv";
+pub const EVAL: &str = "eval.csv";
+pub const DETECTOR: &str = "detector.csv";
+pub const REWARDS: &str = "rewards.csv";
+
+/// Each log's length in bytes at a checkpoint (0: the log is not written by this run).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub(crate) struct LogBytes {
+    pub episodes: u64,
+    pub metrics: u64,
+    pub eval: u64,
+    pub tensorboard: u64,
+    pub detector: u64,
+    pub rewards: u64,
+}
+
+/// Each log's CRC-32C over those bytes (checkpoints since the run identity was added record them).
+pub(crate) type LogCrcs = LogBytes;
+
+/// Where a log is reopened: its length and, when known, the CRC of that much of it.
+#[derive(Clone, Copy, Debug, Default)]
+pub(crate) struct LogMarks {
+    pub bytes: LogBytes,
+    pub crcs: Option<LogCrcs>,
+}
+
+pub(crate) struct Logs {
+    pub episodes: Csv,
+    pub metrics: Csv,
+    pub evals: Csv,
+    /// The same figures as TensorBoard scalars under CleanRL's tags.
+    pub tb: EventWriter,
+    /// DEER samplers: every score of the change detector.
+    pub detector: Option<Csv>,
+    /// `train.log_rewards`: the per-vector-step mean reward (the detector's input stream).
+    pub rewards: Option<Csv>,
+}
+
+impl Logs {
+    /// Create a run's logs in `dir`, or, given their marks at a checkpoint, reopen them cut back to
+    /// those lengths after checking they hold what the checkpoint recorded (a log the checkpoint
+    /// did not know, length 0, starts afresh). Bytes cut off (rows written after the checkpoint)
+    /// are reported on stderr.
+    pub fn open(dir: &Path, cfg: &Config, at: Option<LogMarks>) -> Result<Logs> {
+        let mut cut = Vec::new();
+        let mut csv = |name: &'static str, header: &str, pick: fn(&LogBytes) -> u64| -> Result<Csv> {
+            match at.map(|m| (pick(&m.bytes), m.crcs.as_ref().map(pick))) {
+                Some((n, crc)) if n > 0 => {
+                    let (log, c) = Csv::resume(&dir.join(name), n, header, crc.map(|c| c as u32))?;
+                    cut.push((name, c.0));
+                    Ok(log)
+                }
+                _ => Csv::create(&dir.join(name), header),
+            }
+        };
+        let episodes = csv(EPISODES, EPISODES_HEADER, |b| b.episodes)?;
+        let metrics = csv(METRICS, METRICS_HEADER, |b| b.metrics)?;
+        let evals = csv(EVAL, EVAL_HEADER, |b| b.eval)?;
+        let detector = match cfg.replay.sampler.deer_variant() {
+            Some(_) => Some(csv(DETECTOR, DETECTOR_HEADER, |b| b.detector)?),
+            None => None,
+        };
+        let rewards = match cfg.train.log_rewards {
+            true => Some(csv(REWARDS, REWARDS_HEADER, |b| b.rewards)?),
+            false => None,
+        };
+        let tb = match at {
+            Some(m) => {
+                let crc = m.crcs.map(|c| c.tensorboard as u32);
+                let (tb, c) = EventWriter::resume(dir, m.bytes.tensorboard, crc)?;
+                cut.push(("the TensorBoard event file", c.0));
+                tb
+            }
+            None => {
+                let mut tb = EventWriter::create(dir)?;
+                tb.text("hyperparameters", &hyperparameters(cfg), 0)?;
+                tb
+            }
+        };
+        let cut: Vec<String> = cut
+            .into_iter()
+            .filter(|c| c.1 > 0)
+            .map(|(name, n)| format!("{name} ({n} bytes)"))
+            .collect();
+        if !cut.is_empty() {
+            crate::train::log::progress_line(&format!(
+                "cut back to the checkpoint (rows written after it): {}",
+                cut.join(", ")
+            ));
+        }
+        Ok(Logs {
+            episodes,
+            metrics,
+            evals,
+            tb,
+            detector,
+            rewards,
+        })
+    }
+
+    fn csvs(&mut self) -> impl Iterator<Item = &mut Csv> {
+        [
+            Some(&mut self.episodes),
+            Some(&mut self.metrics),
+            Some(&mut self.evals),
+        ]
+        .into_iter()
+        .chain([self.detector.as_mut(), self.rewards.as_mut()])
+        .flatten()
+    }
+
+    pub fn flush(&mut self) -> Result<()> {
+        for l in self.csvs() {
+            l.flush()?;
+        }
+        self.tb.flush()
+    }
+
+    /// Each log's length and CRC now (after `flush`: what is on disk).
+    pub fn marks(&self) -> (LogBytes, LogCrcs) {
+        let of = |f: &dyn Fn(&Csv) -> u64| LogBytes {
+            episodes: f(&self.episodes),
+            metrics: f(&self.metrics),
+            eval: f(&self.evals),
+            tensorboard: 0,
+            detector: self.detector.as_ref().map_or(0, f),
+            rewards: self.rewards.as_ref().map_or(0, f),
+        };
+        let bytes = LogBytes {
+            tensorboard: self.tb.bytes(),
+            ..of(&|c| c.bytes())
+        };
+        let crcs = LogCrcs {
+            tensorboard: self.tb.crc() as u64,
+            ..of(&|c| c.crc() as u64)
+        };
+        (bytes, crcs)
+    }
+}
+
+/// The config as CleanRL's hyperparameter table: `|param|value|` rows of every key, dotted.
+fn hyperparameters(cfg: &Config) -> String {
+    fn walk(prefix: &str, v: &toml::Value, out: &mut Vec<String>) {
+        match v {
+            toml::Value::Table(t) => {
+                for (k, v) in t {
+                    let key = if prefix.is_empty() {
+                        k.clone()
+                    } else {
+                        format!("{prefix}.{k}")
+                    };
+                    walk(&key, v, out);
+                }
+            }
+            toml::Value::String(s) => out.push(format!("|{prefix}|{s}|")),
+            other => out.push(format!("|{prefix}|{other}|")),
+        }
+    }
+    let table: toml::Value = toml::from_str(&cfg.to_toml()).expect("a config serialises to TOML");
+    let mut rows = vec!["|param|value|".to_string(), "|-|-|".to_string()];
+    walk("", &table, &mut rows);
+    rows.join("\n")
+}

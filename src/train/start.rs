@@ -1,0 +1,465 @@
+//! How a run begins, in one path for every kind of start: a fresh run from a config, a resumed one
+//! from its checkpoint, and a branch from another run's checkpoint. Each resolves its config (the
+//! command line's flags applied to every kind), checks the memory budget once, holds the run
+//! directory's lock before writing anything into it, records the device, opens the logs at the
+//! right place and builds the trainer; a resumed run's checkpoint must be the run's own.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+
+use super::logs::{self, LogBytes, LogMarks, Logs};
+use super::rows::{REWARDS_HEADER, RewardRow};
+use super::run::{CHECKPOINT, Outcome, Trainer};
+use super::state::{Header, next_checkpoint};
+use crate::agent::device::{self, DeviceChoice};
+use crate::checkpoint;
+use crate::config::Config;
+use crate::gpu::{GpuContext, PriorityBackend};
+use crate::lock::DirLock;
+
+/// The file holding a run directory's identity (a checkpoint records the same id).
+pub const RUN_ID: &str = "run_id";
+
+/// How a run begins.
+pub enum Start {
+    /// A new run from a config, in a new directory under `out`.
+    Fresh { cfg: Config, out: PathBuf },
+    /// A new run from a config in `dir` (a sweep's run directory), whose lock the caller holds.
+    Into {
+        cfg: Config,
+        dir: PathBuf,
+        lock: DirLock,
+    },
+    /// Continue the run in `dir` from its checkpoint; `set` may change total_steps and train.*.
+    Resume { dir: PathBuf, set: Vec<String> },
+    /// A new run under `out` from `trunk`'s checkpoint, `set` applied to the trunk's config.
+    Branch {
+        trunk: PathBuf,
+        set: Vec<String>,
+        out: PathBuf,
+    },
+}
+
+/// What the command line sets for every kind of start (over the config's `train.*`).
+#[derive(Clone, Copy, Debug, Default)]
+pub struct StartFlags {
+    pub device: Option<DeviceChoice>,
+    pub priority_backend: Option<PriorityBackend>,
+}
+
+impl StartFlags {
+    fn apply(&self, cfg: &mut Config) {
+        if let Some(d) = self.device {
+            cfg.train.device = d;
+        }
+        if let Some(p) = self.priority_backend {
+            cfg.train.priority_backend = p;
+        }
+    }
+}
+
+/// Where the run's state comes from.
+enum Origin {
+    Fresh,
+    Resume(checkpoint::Reader, Header),
+    /// The trunk's checkpoint and header, its reward stream (DEER), the branch point.
+    Branch(checkpoint::Reader, Header, Vec<f64>, u64),
+}
+
+/// A run directory, locked, with its resolved config and where its state comes from.
+struct Opened {
+    cfg: Config,
+    dir: PathBuf,
+    lock: DirLock,
+    origin: Origin,
+}
+
+/// Start a run and train it to its end (or a stop signal).
+pub fn start(s: Start, flags: StartFlags) -> Result<Outcome> {
+    let o = match s {
+        Start::Fresh { mut cfg, out } => {
+            flags.apply(&mut cfg);
+            check_fresh(&cfg)?;
+            let (dir, lock) = new_run_dir(&out, &cfg, "")?;
+            fresh(cfg, dir, lock)?
+        }
+        Start::Into { mut cfg, dir, lock } => {
+            flags.apply(&mut cfg);
+            check_fresh(&cfg)?;
+            fresh(cfg, dir, lock)?
+        }
+        Start::Resume { dir, set } => resume(&dir, &set, flags)?,
+        Start::Branch { trunk, set, out } => branch(&trunk, &set, &out, flags)?,
+    };
+    let mut t = build(o)?;
+    t.run()
+}
+
+/// A fresh run from `cfg` under `out`, with the config's own device settings (library users, tests).
+pub fn train(cfg: &Config, out: &Path) -> Result<Outcome> {
+    let fresh = Start::Fresh {
+        cfg: cfg.clone(),
+        out: out.to_path_buf(),
+    };
+    start(fresh, StartFlags::default())
+}
+
+/// A new run's config, checked before its directory exists: valid, and within the memory budget.
+fn check_fresh(cfg: &Config) -> Result<()> {
+    cfg.validate()?;
+    super::budget::check(cfg)
+}
+
+/// A new run in a locked, empty directory: its identity and config written.
+fn fresh(cfg: Config, dir: PathBuf, lock: DirLock) -> Result<Opened> {
+    write_identity(&dir)?;
+    write(&dir.join("config.toml"), &cfg.to_toml())?;
+    Ok(Opened {
+        cfg,
+        dir,
+        lock,
+        origin: Origin::Fresh,
+    })
+}
+
+/// `out/<task>__<algo>__<sampler>[suffix]__s<seed>__<unix time>[-k]`, created and locked.
+fn new_run_dir(out: &Path, cfg: &Config, suffix: &str) -> Result<(PathBuf, DirLock)> {
+    let label = format!("{}__{}{suffix}", cfg.agent.algo.name(), cfg.replay.sampler.name());
+    crate::collect::create_run_dir(out, cfg, &label)
+}
+
+/// A new run's identity: an id no other run has (time, process, a counter), in `run_id`.
+fn write_identity(dir: &Path) -> Result<String> {
+    static COUNT: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+    let t = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH)?;
+    let k = COUNT.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    let id = format!(
+        "{:x}-{:08x}-{:x}-{k}",
+        t.as_secs(),
+        t.subsec_nanos(),
+        std::process::id()
+    );
+    write(&dir.join(RUN_ID), &format!("{id}\n"))?;
+    Ok(id)
+}
+
+/// A run directory's id (None for one written before runs had ids).
+pub(crate) fn read_identity(dir: &Path) -> Result<Option<String>> {
+    let p = dir.join(RUN_ID);
+    match std::fs::read_to_string(&p) {
+        Ok(s) => Ok(Some(s.trim().to_string())),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
+        Err(e) => Err(e).with_context(|| format!("reading {}", p.display())),
+    }
+}
+
+fn write(path: &Path, text: &str) -> Result<()> {
+    std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))
+}
+
+/// `--resume DIR`: lock the directory first, then read its checkpoint and config.
+fn resume(dir: &Path, set: &[String], flags: StartFlags) -> Result<Opened> {
+    if !dir.is_dir() {
+        bail!("--resume {}: no such run directory", dir.display());
+    }
+    let lock = DirLock::acquire(dir, "run directory")?;
+    let reader = open_checkpoint(dir, "--resume")?;
+    let path = dir.join("config.toml");
+    let text = crate::csvio::read_text(&path, "config")?;
+    let what = || format!("config {}", path.display());
+    let stored = Config::parse(&text, &[]).with_context(what)?;
+    let mut cfg = Config::parse(&text, set).with_context(what)?;
+    flags.apply(&mut cfg);
+    if !cfg.same_experiment(&stored) {
+        bail!("--set on --resume may change only total_steps and train.* keys");
+    }
+    let header: Header = reader.json("counters")?;
+    check_identity(dir, &reader, &header, &stored)?;
+    let at = env_step_of(&reader)?;
+    if at > cfg.total_steps {
+        bail!(
+            "--resume {}: the run is at step {at} already; total_steps = {} would end it before that",
+            dir.display(),
+            cfg.total_steps
+        );
+    }
+    super::budget::check(&cfg)?;
+    if cfg != stored {
+        write(&path, &cfg.to_toml())?;
+    }
+    Ok(Opened {
+        cfg,
+        dir: dir.to_path_buf(),
+        lock,
+        origin: Origin::Resume(reader, header),
+    })
+}
+
+/// A checkpoint to resume must be this run's: the run id it records is the directory's, and it was
+/// written under the directory's experiment (seed, env, agent, replay). Checkpoints and run
+/// directories from before runs had ids carry none; they resume as before.
+fn check_identity(dir: &Path, r: &checkpoint::Reader, h: &Header, stored: &Config) -> Result<()> {
+    let mine = read_identity(dir)?;
+    if mine != h.run_id {
+        let name = |id: &Option<String>| id.clone().unwrap_or_else(|| "none".into());
+        bail!(
+            "--resume {}: the checkpoint belongs to another run (run id {}, this directory's is {}): \
+             was {CHECKPOINT} copied in from another run directory?",
+            dir.display(),
+            name(&h.run_id),
+            name(&mine)
+        );
+    }
+    if !checkpoint_config(r)?.same_experiment(stored) {
+        bail!(
+            "--resume {}: the checkpoint was written under another config (env, agent, replay or seed \
+             differ from config.toml)",
+            dir.display()
+        );
+    }
+    Ok(())
+}
+
+/// `--branch TRUNK`: the trunk's checkpoint and config, the branch's checks, then a new directory
+/// holding the trunk's logs up to the checkpoint.
+fn branch(trunk: &Path, set: &[String], out: &Path, flags: StartFlags) -> Result<Opened> {
+    let reader = open_checkpoint(trunk, "--branch")?;
+    let trunk_cfg = checkpoint_config(&reader)?;
+    let mut cfg = Config::parse(&trunk_cfg.to_toml(), set).context("--branch: the branch's config")?;
+    flags.apply(&mut cfg);
+    let header: Header = reader.json("counters")?;
+    let at = env_step_of(&reader)?;
+    check_branch(&trunk_cfg, &cfg, at)?;
+    super::budget::check(&cfg)?;
+    let rewards = match cfg.replay.sampler.deer_variant() {
+        Some(_) => trunk_rewards(trunk, &cfg, at)?,
+        None => Vec::new(),
+    };
+    let (dir, lock) = new_run_dir(out, &cfg, "__branch")?;
+    write_identity(&dir)?;
+    copy_trunk_logs(trunk, &dir, &header)?;
+    write(&dir.join("config.toml"), &cfg.to_toml())?;
+    write(
+        &dir.join("branch.txt"),
+        &format!("trunk {}\nstep {at}\n", trunk.display()),
+    )?;
+    Ok(Opened {
+        cfg,
+        dir,
+        lock,
+        origin: Origin::Branch(reader, header, rewards, at),
+    })
+}
+
+/// The trunk's reward stream from learning's start to the branch point (a DEER branch warms its
+/// detector with it).
+fn trunk_rewards(trunk: &Path, cfg: &Config, at: u64) -> Result<Vec<f64>> {
+    let path = trunk.join(logs::REWARDS);
+    let rows: Vec<RewardRow> = crate::csvio::read_rows(&path, REWARDS_HEADER).with_context(|| {
+        "--branch: a DEER branch warms its detector with the trunk's rewards.csv (train.log_rewards = true)"
+    })?;
+    let learning = |r: &&RewardRow| r.global_step > cfg.train.learning_starts && r.global_step <= at;
+    Ok(rows.iter().filter(learning).map(|r| r.reward).collect())
+}
+
+fn copy_trunk_logs(trunk: &Path, dir: &Path, h: &Header) -> Result<()> {
+    let b = h.log_bytes;
+    for (name, bytes) in [
+        (logs::EPISODES, b.episodes),
+        (logs::METRICS, b.metrics),
+        (logs::EVAL, b.eval),
+        (logs::REWARDS, b.rewards),
+    ] {
+        copy_log(&trunk.join(name), &dir.join(name), bytes)?;
+    }
+    super::tensorboard::copy_events(trunk, dir, b.tensorboard)
+}
+
+/// The device, the refresh backend, the logs and the trainer, then the state the origin holds.
+fn build(o: Opened) -> Result<Trainer> {
+    let Opened {
+        cfg,
+        dir,
+        lock,
+        origin,
+    } = o;
+    let chosen = device::choose(cfg.train.device)?;
+    crate::train::log::progress_line(&format!("device: {} ({})", chosen.kind, chosen.reason));
+    let refresh = RefreshChoice::choose(&cfg)?;
+    record_device(&dir, &chosen, &refresh.reason)?;
+    let marks = match &origin {
+        Origin::Fresh => None,
+        Origin::Resume(_, h) => Some(LogMarks {
+            bytes: h.log_bytes,
+            crcs: h.log_crcs,
+        }),
+        // the branch's copies of the trunk's logs (rewards.csv only when the branch logs it too);
+        // DEER's detector.csv starts afresh
+        Origin::Branch(_, h, _, _) => Some(LogMarks {
+            bytes: LogBytes {
+                detector: 0,
+                rewards: if cfg.train.log_rewards {
+                    h.log_bytes.rewards
+                } else {
+                    0
+                },
+                ..h.log_bytes
+            },
+            crcs: h.log_crcs.map(|c| LogBytes { detector: 0, ..c }),
+        }),
+    };
+    let logs = Logs::open(&dir, &cfg, marks)?;
+    let run_id = read_identity(&dir)?;
+    let every = cfg.train.checkpoint_every;
+    let mut t = Trainer::build(&cfg, &dir, &chosen, refresh.context, logs, lock, run_id)?;
+    match origin {
+        Origin::Fresh => {}
+        Origin::Resume(r, h) => {
+            t.restore(&r, h)?;
+            let (step, stored) = (t.global_step(), t.c.next_checkpoint);
+            t.c.next_checkpoint = next_checkpoint(every, step, Some(stored));
+            crate::train::log::progress_line(&format!("resuming {} at step {step}", dir.display()));
+        }
+        Origin::Branch(r, h, rewards, at) => {
+            t.restore_branch(&r, h, &rewards)?;
+            t.c.next_checkpoint = next_checkpoint(every, at, None);
+            crate::train::log::progress_line(&format!("branching at step {at} into {}", dir.display()));
+        }
+    }
+    Ok(t)
+}
+
+/// Where DEER's refreshes run: a GPU context or the CPU path, and why.
+struct RefreshChoice {
+    context: Option<GpuContext>,
+    reason: String,
+}
+
+impl RefreshChoice {
+    /// Open a device only for DEER samplers (the others never refresh).
+    fn choose(cfg: &Config) -> Result<RefreshChoice> {
+        if cfg.replay.sampler.deer_variant().is_none() {
+            return Ok(RefreshChoice {
+                context: None,
+                reason: "no refreshes (not a DEER sampler)".into(),
+            });
+        }
+        let (context, reason) = GpuContext::for_backend(cfg.train.priority_backend)?;
+        crate::train::log::progress_line(&format!("priority refresh: {reason}"));
+        Ok(RefreshChoice { context, reason })
+    }
+}
+
+fn record_device(dir: &Path, chosen: &device::Chosen, reason: &str) -> Result<()> {
+    write(
+        &dir.join("device.txt"),
+        &format!("{}\n{}\npriority refresh: {reason}\n", chosen.kind, chosen.reason),
+    )
+}
+
+/// A run directory's checkpoint: `checkpoint.bin`, or, when that one is missing or corrupt, the
+/// previous one kept beside it (with a warning naming what was wrong). Something at the
+/// checkpoint's path that is not a file is an error: the run could not write its checkpoints.
+pub(crate) fn open_checkpoint(dir: &Path, what: &str) -> Result<checkpoint::Reader> {
+    let main = dir.join(CHECKPOINT);
+    let prev = checkpoint::previous(&main);
+    for p in [&main, &prev] {
+        if p.exists() && !p.is_file() {
+            bail!(
+                "{what} {}: {} is not a file (a directory?): move it away; checkpoints are written there",
+                dir.display(),
+                p.display()
+            );
+        }
+    }
+    if !main.is_file() && !prev.is_file() {
+        bail!(
+            "{what} {}: no {CHECKPOINT} in it (checkpoints are written every train.checkpoint_every steps, \
+             on a stop signal and at the end)",
+            dir.display()
+        );
+    }
+    let first = match main.is_file() {
+        true => checkpoint::Reader::open(&main),
+        false => Err(anyhow::anyhow!("{} is missing", main.display())),
+    };
+    match first {
+        Ok(r) => Ok(r),
+        Err(e) if prev.is_file() => {
+            let r = checkpoint::Reader::open(&prev)
+                .with_context(|| format!("{what}: {e:#}; the previous checkpoint is not usable either"))?;
+            tracing::warn!("{e:#}; using the previous checkpoint {}", prev.display());
+            Ok(r)
+        }
+        Err(e) => Err(e),
+    }
+}
+
+/// The config a checkpoint was written under.
+pub(crate) fn checkpoint_config(r: &checkpoint::Reader) -> Result<Config> {
+    let text = std::str::from_utf8(r.bytes("config.toml")?).context("checkpoint config is not UTF-8")?;
+    Config::parse(text, &[]).context("the checkpoint's config")
+}
+
+/// What a branch may change against its trunk: the replay sampler and its settings, total_steps,
+/// train.*, and physics changes scheduled after the branch point. Everything that made the trunk's
+/// history (seed, task, copies, agent, buffer size, earlier changes) must be the trunk's.
+fn check_branch(trunk: &Config, branch: &Config, at: u64) -> Result<()> {
+    let past = |c: &Config| -> Vec<crate::env::PhysicsChange> {
+        c.env
+            .changes
+            .iter()
+            .filter(|ch| ch.at_step < at)
+            .cloned()
+            .collect()
+    };
+    let (te, be) = (&trunk.env, &branch.env);
+    let differs = [
+        ("seed", trunk.seed != branch.seed),
+        ("env.task", te.task != be.task),
+        ("env.num_envs", te.num_envs != be.num_envs),
+        ("env.apply", te.apply != be.apply),
+        ("env.changes before the branch point", past(trunk) != past(branch)),
+    ];
+    if let Some((what, _)) = differs.iter().find(|d| d.1) {
+        bail!(
+            "--branch: {what} differs from the trunk's; a branch keeps the trunk's history (the seed, \
+             env.task, env.num_envs, env.apply and the physics changes before step {at}); changes from \
+             step {at} on may differ"
+        );
+    }
+    if trunk.agent != branch.agent || trunk.replay.capacity != branch.replay.capacity {
+        bail!(
+            "--branch: agent.* and replay.capacity must be the trunk's (the networks and the buffer carry over)"
+        );
+    }
+    if branch.total_steps <= at {
+        bail!(
+            "--branch: total_steps = {} must be past the branch point (step {at})",
+            branch.total_steps
+        );
+    }
+    Ok(())
+}
+
+/// Copy a trunk log into the branch's directory, cut to its length at the checkpoint.
+fn copy_log(from: &Path, to: &Path, bytes: u64) -> Result<()> {
+    if bytes == 0 {
+        return Ok(());
+    }
+    let data = std::fs::read(from).with_context(|| format!("--branch: reading {}", from.display()))?;
+    if (data.len() as u64) < bytes {
+        bail!(
+            "--branch: {} is shorter than its checkpoint recorded",
+            from.display()
+        );
+    }
+    std::fs::write(to, &data[..bytes as usize]).with_context(|| format!("writing {}", to.display()))
+}
+
+/// The global env step a checkpoint was written at.
+pub(crate) fn env_step_of(r: &checkpoint::Reader) -> Result<u64> {
+    let [step] = r.fixed::<u64, 1>("env.global_step")?;
+    Ok(step)
+}
