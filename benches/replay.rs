@@ -1,6 +1,6 @@
 //! Criterion: PER sample (indices + IS weights), priority update and whole-tree rebuild at 1M.
 use criterion::{Criterion, criterion_group, criterion_main};
-use deer::replay::{ReplayBuffer, ReplayConfig, Sampler, SamplerKind, SumTree};
+use deer::replay::{ReplayBuffer, ReplayConfig, SamplerKind, SumTree};
 use deer::rng::Rng;
 
 const CAP: usize = 1_000_000;
@@ -11,7 +11,7 @@ fn per(c: &mut Criterion) {
         sampler: SamplerKind::Per,
         ..ReplayConfig::default()
     };
-    let mut s = Sampler::new(&cfg).unwrap();
+    let mut s = deer::replay::sampler::new(&cfg).unwrap();
     let mut b = ReplayBuffer::new(CAP, 1, 1).unwrap();
     let n = 10_000;
     let (x, t, p) = (vec![0.0f32; n], vec![false; n], vec![0u32; n]);
@@ -21,7 +21,7 @@ fn per(c: &mut Criterion) {
     }
     let mut rng = Rng::new(0, 0);
     let leaves: Vec<f64> = (0..CAP).map(|_| rng.uniform_range(0.01, 10.0)).collect();
-    s.rebuild(&b, &leaves).unwrap();
+    s.priorities().unwrap().rebuild(&b, &leaves).unwrap();
     c.bench_function("per/sample_256", |bench| {
         bench.iter(|| s.sample(&b, 256, 0.5, &mut rng).unwrap())
     });

@@ -2,7 +2,7 @@
 
 use std::time::{Duration, Instant};
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 use serde_json::json;
 
 pub use crate::env::random_actions;
@@ -104,7 +104,7 @@ pub fn bench_replay(
     act_dim: usize,
     iters: usize,
 ) -> Result<serde_json::Value> {
-    use crate::replay::{Batch, ReplayBuffer, ReplayConfig, Sampler, SamplerKind, SumTree};
+    use crate::replay::{Batch, ReplayBuffer, ReplayConfig, SamplerKind, SumTree};
     crate::mem::check_fits(
         "bench replay",
         &[
@@ -120,7 +120,7 @@ pub fn bench_replay(
         sampler: SamplerKind::Per,
         ..ReplayConfig::default()
     };
-    let mut sampler = Sampler::new(&cfg)?;
+    let mut sampler = crate::replay::sampler::new(&cfg)?;
     let mut buf = ReplayBuffer::new(capacity, obs_dim, act_dim)?;
     let mut rng = Rng::new(0, 3);
     let chunk = 1000.min(capacity);
@@ -136,11 +136,12 @@ pub fn bench_replay(
     }
     let leaves: Vec<f64> = (0..capacity).map(|_| rng.uniform_range(0.01, 10.0)).collect();
     let t0 = Instant::now();
-    sampler.rebuild(&buf, &leaves)?;
+    let tree = sampler.priorities().context("PER keeps priorities")?;
+    tree.rebuild(&buf, &leaves)?;
     let mut rebuild = t0.elapsed().as_secs_f64();
     for _ in 0..4 {
         let t0 = Instant::now();
-        sampler.rebuild(&buf, &leaves)?;
+        tree.rebuild(&buf, &leaves)?;
         rebuild = rebuild.min(t0.elapsed().as_secs_f64());
     }
     // 10 rounds; each figure is the median of the rounds' means (this VM's speed wanders).
@@ -177,7 +178,7 @@ pub fn bench_replay(
         median(&mut r_update),
         median(&mut r_gather),
     );
-    let tree_bytes = sampler.tree().map_or(0, |t| t.memory_bytes());
+    let tree_bytes = sampler.memory_bytes();
     Ok(json!({
         "bench": "replay",
         "capacity": capacity,

@@ -9,11 +9,12 @@ use serde_json::json;
 
 use crate::config::Config;
 use crate::csvio::Csv;
+use crate::csvio::Row;
 use crate::env::{Env, StepBatch, VecEnv, random_actions};
 use crate::lock::DirLock;
 use crate::rng::Rng;
 use crate::train::logs::EPISODES;
-use crate::train::rows::{EPISODES_HEADER, EpisodeRow};
+use crate::train::rows::EpisodeRow;
 
 /// Create `out/<task>__<label>__s<seed>__<unix time>/` (label: `random`, or `<algo>__<sampler>`;
 /// `-2`, `-3`, ... appended when another run took the name in the same second) and lock it; the
@@ -41,7 +42,7 @@ pub fn collect(cfg: &Config, out: &Path) -> Result<serde_json::Value> {
     )?;
     let probe = Env::new(cfg.env.task)?;
     let mut rng = Rng::new(cfg.seed, crate::rng::streams::COLLECT);
-    let mut w = Csv::create(&dir.join(EPISODES), EPISODES_HEADER)?;
+    let mut w = Csv::create(&dir.join(EPISODES), EpisodeRow::header())?;
     let phases = vec.schedule().changes.len() + 1;
     let (mut sums, mut counts) = (vec![0.0f64; phases], vec![0u64; phases]);
     let mut batch = StepBatch::default();

@@ -255,9 +255,28 @@ pub(crate) fn check_prefix(
     Ok(())
 }
 
+/// A log's row type: one struct per log, whose serde fields give the CSV header (`header`) and,
+/// through `TAGS`, the TensorBoard scalars (`scalars`), so a metric has one name, its field's.
+pub trait Row: serde::Serialize + serde::de::DeserializeOwned + Default {
+    /// (field, TensorBoard tag) of the fields that are also scalars (CleanRL's tags where it has
+    /// them); the other fields are CSV only.
+    const TAGS: &'static [(&'static str, &'static str)] = &[];
+    /// The CSV header: the field names in order (from a serialised default row), computed once.
+    fn header() -> &'static str;
+
+    /// The row's scalars for TensorBoard: each tagged field that holds a number (empty fields, as
+    /// a loss before learning starts, are left out).
+    fn scalars(&self) -> Vec<(&'static str, f64)> {
+        let v = serde_json::to_value(self).expect("a row serialises");
+        Self::TAGS
+            .iter()
+            .filter_map(|&(field, tag)| v.get(field).and_then(serde_json::Value::as_f64).map(|x| (tag, x)))
+            .collect()
+    }
+}
+
 /// The header a row type writes: its serde field names in order (from a serialised default row).
-#[cfg(test)]
-pub(crate) fn header_of<R: serde::Serialize + Default>() -> String {
+pub fn header_of<R: serde::Serialize + Default>() -> String {
     let mut w = csv::WriterBuilder::new().from_writer(Vec::new());
     w.serialize(R::default()).expect("a default row serialises");
     let bytes = w.into_inner().expect("an in-memory writer");
@@ -265,9 +284,25 @@ pub(crate) fn header_of<R: serde::Serialize + Default>() -> String {
     text.lines().next().unwrap_or_default().to_string()
 }
 
-/// Read a log of typed rows with this exact header (the writer's), each row by the header's names.
-/// A file that does not end in a newline was cut off mid-write: an error naming the last line.
-pub(crate) fn read_rows<R: serde::de::DeserializeOwned>(path: &Path, header: &str) -> Result<Vec<R>> {
+/// `impl Row` for row types: `rows!(Type => [("field", "tag"), ...], ...)`.
+#[macro_export]
+macro_rules! rows {
+    ($($t:ty => [$(($f:literal, $tag:literal)),* $(,)?]),* $(,)?) => {$(
+        impl $crate::csvio::Row for $t {
+            const TAGS: &'static [(&'static str, &'static str)] = &[$(($f, $tag)),*];
+            fn header() -> &'static str {
+                static H: std::sync::OnceLock<String> = std::sync::OnceLock::new();
+                H.get_or_init($crate::csvio::header_of::<$t>)
+            }
+        }
+    )*};
+}
+
+/// Read a log of typed rows with its row type's header (the writer's), each row by the header's
+/// names. A file that does not end in a newline was cut off mid-write: an error naming the last
+/// line.
+pub(crate) fn read_rows<R: Row>(path: &Path) -> Result<Vec<R>> {
+    let header = R::header();
     let text = std::fs::read_to_string(path)
         .with_context(|| format!("{}: missing or unreadable", path.display()))?;
     let first = text.lines().next().unwrap_or("");

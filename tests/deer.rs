@@ -94,7 +94,7 @@ fn agent_and_buffer() -> (deer::agent::Agent, deer::replay::ReplayBuffer) {
 fn refresh_matches_a_float64_reference_and_doe_is_zero_after_a_snapshot() {
     let (mut agent, buf) = agent_and_buffer();
     // train a little so online and target critics differ
-    let mut sampler = deer::replay::Sampler::new(&deer::replay::ReplayConfig::default()).unwrap();
+    let mut sampler = deer::replay::sampler::new(&deer::replay::ReplayConfig::default()).unwrap();
     let mut rng = Rng::new(2, 2);
     let mut data = vec![deer::replay::Batch::default()];
     for _ in 0..20 {
@@ -340,7 +340,7 @@ fn end_to_end_hopper_physics_change_is_detected_and_switches_regimes() {
 struct Harness {
     agent: deer::agent::Agent,
     buffer: deer::replay::ReplayBuffer,
-    sampler: deer::replay::Sampler,
+    sampler: Box<dyn deer::replay::Sampler>,
     deer: deer::adapt::Deer,
     data: Vec<deer::replay::Batch>,
     rng: Rng,
@@ -391,7 +391,7 @@ impl Harness {
             ..DetectorConfig::default()
         };
         tweak(&mut cfg.deer);
-        let mut sampler = deer::replay::Sampler::new(&cfg).unwrap();
+        let mut sampler = deer::replay::sampler::new(&cfg).unwrap();
         let mut d = deer::adapt::Deer::new(&cfg.deer, variant, 3, 500, None).unwrap();
         let mut rng = Rng::new(1, 1);
         let mut f = |k: usize| -> Vec<f32> { (0..k).map(|_| rng.normal() as f32).collect() };
@@ -428,7 +428,13 @@ impl Harness {
         self.buffer.gather(&b[0].sample.slots, &mut self.data[0]);
         let stats = self.agent.update(&b, &self.data, &mut self.rng).unwrap();
         self.deer
-            .after_update(&b, &self.data, &stats, &self.buffer, &mut self.sampler)
+            .after_update(
+                &b,
+                &self.data,
+                &stats,
+                &self.buffer,
+                self.sampler.priorities().unwrap(),
+            )
             .unwrap();
         self.deer
             .after_step(
@@ -436,7 +442,7 @@ impl Harness {
                 &self.agent,
                 0.99,
                 &self.buffer,
-                &mut self.sampler,
+                self.sampler.priorities().unwrap(),
                 &self.dir,
             )
             .unwrap();
@@ -444,7 +450,7 @@ impl Harness {
     }
 
     fn leaf(&self, slot: usize) -> f64 {
-        self.sampler.tree().unwrap().get(slot)
+        self.sampler.priorities_ref().unwrap().tree().get(slot)
     }
 }
 
@@ -462,7 +468,7 @@ fn after_a_declaration_pre_change_leaves_follow_eq_15_with_the_live_critic() {
         deer::adapt::Variant::Full,
         deer::adapt::SnapshotAt::ChangePoint,
     );
-    let alpha = h.sampler.alpha();
+    let alpha = h.sampler.priorities_ref().unwrap().alpha();
     let mut critics = Vec::new();
     while h.deer.boundary().is_none() {
         let (before, _) = h.step();
@@ -553,7 +559,7 @@ fn a_new_score_reaches_every_post_change_leaf() {
         deer::adapt::Variant::Full,
         deer::adapt::SnapshotAt::ChangePoint,
     );
-    let alpha = h.sampler.alpha();
+    let alpha = h.sampler.priorities_ref().unwrap().alpha();
     while h.deer.boundary().is_none() {
         h.step();
         assert!(h.step < 400, "no change declared");
@@ -605,7 +611,7 @@ fn the_scale_free_reading_measures_s_at_the_declaration_and_every_leaf_follows_i
         deer::adapt::SnapshotAt::ChangePoint,
         |d| d.scale = deer::adapt::SigmoidScale::MedianTd,
     );
-    let alpha = h.sampler.alpha();
+    let alpha = h.sampler.priorities_ref().unwrap().alpha();
     while h.deer.boundary().is_none() {
         h.step();
         assert!(h.step < 400, "no change declared");
@@ -739,7 +745,7 @@ fn refresh_td_equals_the_batch_td_of_the_same_step() {
         let scale = ActionScale::from_bounds(&[[-1.0, 1.0], [-0.5, 2.0]]);
         let mut agent = Agent::new(&cfg, 5, scale, &burn::prelude::Device::flex(), 7).unwrap();
         let (_, buf) = agent_and_buffer();
-        let mut sampler = deer::replay::Sampler::new(&deer::replay::ReplayConfig::default()).unwrap();
+        let mut sampler = deer::replay::sampler::new(&deer::replay::ReplayConfig::default()).unwrap();
         let mut rng = Rng::new(2, 2);
         let mut data = vec![deer::replay::Batch::default()];
         for round in 0..12 {

@@ -488,7 +488,10 @@ fn backend_choice() {
 fn priority_log(dir: &std::path::Path, step: u64) -> Vec<Vec<f64>> {
     let text = std::fs::read_to_string(dir.join(format!("priorities/step_{step}.csv"))).unwrap();
     let mut lines = text.lines();
-    assert_eq!(lines.next().unwrap(), deer::adapt::PRIORITIES_HEADER);
+    assert_eq!(
+        lines.next().unwrap(),
+        <deer::adapt::PriorityRow as deer::csvio::Row>::header()
+    );
     lines
         .map(|l| {
             l.split(',')

@@ -3,7 +3,8 @@
 //! total, a running max stuck at its start value, batch and buffer IS normalisation swapped, a
 //! priority written to a slot overwritten since it was sampled) and against naive O(n) references.
 
-use deer::replay::sampler::{IsNormalisation, is_weight};
+use deer::replay::IsNormalisation;
+use deer::replay::sampler::{beta, is_weight, new as new_sampler};
 use deer::replay::{CriticLoss, ReplayBuffer, ReplayConfig, Sampler, SamplerKind, SumTree};
 use deer::rng::Rng;
 use proptest::prelude::*;
@@ -17,7 +18,7 @@ fn cfg(kind: SamplerKind, capacity: usize) -> ReplayConfig {
 }
 
 /// A buffer of `n` one-dimensional transitions whose reward is their insertion id.
-fn filled(capacity: usize, n: usize, sampler: &mut Sampler) -> ReplayBuffer {
+fn filled(capacity: usize, n: usize, sampler: &mut Box<dyn Sampler>) -> ReplayBuffer {
     let mut b = ReplayBuffer::new(capacity, 1, 1).unwrap();
     for i in 0..n {
         let x = i as f32;
@@ -42,7 +43,7 @@ fn chi2(counts: &[u64], probs: &[f64]) -> f64 {
 #[test]
 fn per_frequencies_match_p_alpha_by_chi_square() {
     let n = 37; // not a power of two
-    let mut s = Sampler::new(&cfg(SamplerKind::Per, n)).unwrap();
+    let mut s = new_sampler(&cfg(SamplerKind::Per, n)).unwrap();
     let b = filled(n, n, &mut s);
     let mut rng = Rng::new(1, 1);
     let td: Vec<f32> = (0..n).map(|_| rng.uniform_range(0.0, 5.0) as f32).collect();
@@ -149,7 +150,7 @@ fn is_weights_equal_eq18(norm: IsNormalisation) {
     let n = 50;
     let mut c = cfg(SamplerKind::Per, 64);
     c.per.is_normalisation = norm;
-    let mut s = Sampler::new(&c).unwrap();
+    let mut s = new_sampler(&c).unwrap();
     let b = filled(64, n, &mut s);
     let mut rng = Rng::new(3, 3);
     let td: Vec<f32> = (0..n).map(|_| rng.uniform_range(0.0, 3.0) as f32).collect();
@@ -193,14 +194,14 @@ fn a_fixed_beta_does_not_anneal() {
     // beta_start = beta_end: the same weights for the same batch at the start and at the end
     let mut c = cfg(SamplerKind::Per, 64);
     (c.per.beta_start, c.per.beta_end) = (0.7, 0.7);
-    let mut s = Sampler::new(&c).unwrap();
+    let mut s = new_sampler(&c).unwrap();
     let b = filled(64, 50, &mut s);
     let td: Vec<f32> = (0..50).map(|k| 0.1 + 0.05 * k as f32).collect();
     s.update(&b, &(0..50).collect::<Vec<_>>(), &td).unwrap();
     for p in [0.0, 0.3, 1.0] {
-        assert_eq!(s.beta(p), 0.7);
+        assert_eq!(beta(&c.per, p), 0.7);
     }
-    let draw = |s: &mut Sampler, progress| {
+    let draw = |s: &mut Box<dyn Sampler>, progress| {
         s.sample(&b, 16, progress, &mut Rng::new(9, 9)).unwrap()[0]
             .sample
             .clone()
@@ -208,15 +209,15 @@ fn a_fixed_beta_does_not_anneal() {
     let (early, late) = (draw(&mut s, 0.0), draw(&mut s, 1.0));
     assert_eq!(early, late);
     // and the annealed default moves: the same draw weighs differently at the end
-    let d = Sampler::new(&cfg(SamplerKind::Per, 64)).unwrap();
-    assert!((d.beta(0.0) - 0.4).abs() < 1e-12 && (d.beta(1.0) - 1.0).abs() < 1e-12);
+    let d = cfg(SamplerKind::Per, 64).per;
+    assert!((beta(&d, 0.0) - 0.4).abs() < 1e-12 && (beta(&d, 1.0) - 1.0).abs() < 1e-12);
 }
 
 #[test]
 fn new_transitions_get_the_current_max_priority() {
-    let mut s = Sampler::new(&cfg(SamplerKind::Per, 10)).unwrap();
+    let mut s = new_sampler(&cfg(SamplerKind::Per, 10)).unwrap();
     let b = filled(10, 4, &mut s);
-    let t = s.tree().unwrap();
+    let t = s.priorities_ref().unwrap().tree();
     assert_eq!(t.get(0), 1.0); // nothing known yet: 1
     // all TD errors small: the max must follow them down, not stay stuck at 1 (the TorchRL bug)
     s.update(&b, &[0, 1, 2, 3], &[0.01, 0.02, 0.03, 0.04]).unwrap();
@@ -227,15 +228,15 @@ fn new_transitions_get_the_current_max_priority() {
     s.on_insert(&b, ids).unwrap();
     let want = (0.04f32 as f64 + 1e-6).powf(0.6);
     assert!(
-        (s.tree().unwrap().get(4) - want).abs() < 1e-12,
+        (s.priorities_ref().unwrap().tree().get(4) - want).abs() < 1e-12,
         "{}",
-        s.tree().unwrap().get(4)
+        s.priorities_ref().unwrap().tree().get(4)
     );
 }
 
 #[test]
 fn wrap_around_and_stale_updates_are_dropped() {
-    let mut s = Sampler::new(&cfg(SamplerKind::Per, 5)).unwrap();
+    let mut s = new_sampler(&cfg(SamplerKind::Per, 5)).unwrap();
     let mut b = filled(5, 5, &mut s);
     let mut rng = Rng::new(4, 4);
     let batch = s.sample(&b, 5, 0.0, &mut rng).unwrap().remove(0).sample;
@@ -247,13 +248,13 @@ fn wrap_around_and_stale_updates_are_dropped() {
     }
     assert_eq!((b.id_at(0), b.id_at(1), b.id_at(2)), (5, 6, 2));
     assert_eq!(b.reward[0], 5.0);
-    let before0 = s.tree().unwrap().get(0);
+    let before0 = s.priorities_ref().unwrap().tree().get(0);
     let applied = s.update(&b, &batch.ids, &vec![100.0; batch.len()]).unwrap();
     let stale = batch.ids.iter().filter(|&&id| id < 2).count();
     assert_eq!(applied, batch.len() - stale);
     if stale > 0 {
         assert_eq!(
-            s.tree().unwrap().get(0),
+            s.priorities_ref().unwrap().tree().get(0),
             before0,
             "slot 0 now holds id 5; its priority must not change"
         );
@@ -263,7 +264,7 @@ fn wrap_around_and_stale_updates_are_dropped() {
 
 #[test]
 fn cer_batches_contain_the_newest_transitions() {
-    let mut s = Sampler::new(&cfg(SamplerKind::Cer, 100)).unwrap();
+    let mut s = new_sampler(&cfg(SamplerKind::Cer, 100)).unwrap();
     let mut b = filled(100, 50, &mut s);
     let mut rng = Rng::new(5, 5);
     let first = s.sample(&b, 32, 0.0, &mut rng).unwrap().remove(0).sample;
@@ -294,7 +295,7 @@ fn cer_batches_contain_the_newest_transitions() {
 #[test]
 fn la3p_inverse_sampling_covers_the_filled_buffer_after_wrap() {
     let cap = 20;
-    let mut s = Sampler::new(&cfg(SamplerKind::La3p, cap)).unwrap();
+    let mut s = new_sampler(&cfg(SamplerKind::La3p, cap)).unwrap();
     // 27 insertions: the write pointer is at slot 7, but all 20 slots are filled
     let b = filled(cap, 27, &mut s);
     let mut rng = Rng::new(6, 6);
@@ -326,12 +327,15 @@ fn la3p_inverse_sampling_covers_the_filled_buffer_after_wrap() {
     let x = chi2(&counts, &probs);
     assert!(x < 43.82, "chi-square {x} (19 dof, 0.999 quantile 43.82)");
     // LA3P clamps priorities at 1 before the exponent
-    assert_eq!(s.leaf_for(0.3), 1.0);
+    assert_eq!(
+        deer::replay::sampler::la3p_leaf(&cfg(SamplerKind::La3p, cap).la3p, 0.3),
+        1.0
+    );
 }
 
 #[test]
 fn bad_input_is_an_error_and_leaves_the_tree_intact() {
-    let mut s = Sampler::new(&cfg(SamplerKind::Per, 10)).unwrap();
+    let mut s = new_sampler(&cfg(SamplerKind::Per, 10)).unwrap();
     let empty = ReplayBuffer::new(10, 1, 1).unwrap();
     let mut rng = Rng::new(7, 7);
     assert!(
@@ -347,13 +351,13 @@ fn bad_input_is_an_error_and_leaves_the_tree_intact() {
             .to_string()
             .contains("holding 3")
     );
-    let total = s.tree().unwrap().total();
+    let total = s.priorities_ref().unwrap().tree().total();
     for bad in [f32::NAN, f32::INFINITY, -1.0] {
         assert!(s.update(&b, &[0, 1], &[0.5, bad]).is_err());
-        assert_eq!(s.tree().unwrap().total(), total);
+        assert_eq!(s.priorities_ref().unwrap().tree().total(), total);
     }
     assert!(
-        Sampler::new(&ReplayConfig {
+        new_sampler(&ReplayConfig {
             capacity: 0,
             ..ReplayConfig::default()
         })
@@ -362,8 +366,9 @@ fn bad_input_is_an_error_and_leaves_the_tree_intact() {
     let mut c = cfg(SamplerKind::Per, 10);
     c.per.alpha = 1.5;
     assert!(
-        Sampler::new(&c)
-            .unwrap_err()
+        new_sampler(&c)
+            .err()
+            .unwrap()
             .to_string()
             .contains("replay.per.alpha")
     );

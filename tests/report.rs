@@ -71,7 +71,7 @@ fn write_run(root: &Path, name: &str, cfg: &Config, n: usize, ret: impl Fn(usize
     }
     std::fs::write(dir.join("episodes.csv"), ep).unwrap();
     summary(20000, false, n as u64).write(&dir).unwrap();
-    if cfg.replay.sampler.deer_variant().is_some() {
+    if cfg.replay.sampler.is_deer() {
         let mut d = String::from("global_step,stream_t,score,weight,detected,change_step\n");
         for k in 0..200u64 {
             let step = 2000 + k * 90;
@@ -88,7 +88,7 @@ fn write_run(root: &Path, name: &str, cfg: &Config, n: usize, ret: impl Fn(usize
         }
         std::fs::write(dir.join("detector.csv"), d).unwrap();
         std::fs::create_dir_all(dir.join("priorities")).unwrap();
-        let mut p = format!("{}\n", deer::adapt::PRIORITIES_HEADER);
+        let mut p = format!("{}\n", <deer::adapt::PriorityRow as deer::csvio::Row>::header());
         for k in 0..500 {
             let pre = k < 300;
             let prio = if pre { 0.9 } else { 0.2 + k as f64 * 1e-3 };
@@ -318,14 +318,14 @@ fn adaptation_tables_match_a_hand_computation() {
     // one knob varied: PER with buffer-wide IS normalisation, 20 higher after the change
     for s in 0..3u64 {
         let mut c = config("hopper-v4", "sac", "per", s, 500);
-        c.replay.per.is_normalisation = deer::replay::sampler::IsNormalisation::Buffer;
+        c.replay.per.is_normalisation = deer::replay::IsNormalisation::Buffer;
         let ret = move |k: usize| per_ret(k) + if (k + 1) * 100 > 10_000 { 20.0 } else { 0.0 };
         write_run(&root, &format!("perbuf{s}"), &c, 200, ret);
     }
     // the same knob on DEER, 80 higher than PER after the change
     for s in 0..3u64 {
         let mut c = config("hopper-v4", "sac", "deer", s, 500);
-        c.replay.per.is_normalisation = deer::replay::sampler::IsNormalisation::Buffer;
+        c.replay.per.is_normalisation = deer::replay::IsNormalisation::Buffer;
         let ret = move |k: usize| per_ret(k) + if (k + 1) * 100 > 10_000 { 80.0 } else { 0.0 };
         write_run(&root, &format!("deerbuf{s}"), &c, 200, ret);
     }

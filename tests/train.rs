@@ -56,7 +56,10 @@ fn smoke_every_task_algorithm_and_sampler() {
                 );
                 let metrics = std::fs::read_to_string(dir.join("metrics.csv")).unwrap();
                 let rows: Vec<&str> = metrics.lines().collect();
-                assert_eq!(rows[0], deer::train::run::METRICS_HEADER);
+                assert_eq!(
+                    rows[0],
+                    <deer::train::rows::MetricsRow as deer::csvio::Row>::header()
+                );
                 let last: Vec<&str> = rows.last().unwrap().split(',').collect();
                 assert!(
                     last[1].parse::<f64>().unwrap().is_finite(),

@@ -28,7 +28,7 @@ use serde::{Deserialize, Serialize};
 use crate::agent::nets::TwinCritic;
 use crate::agent::{Agent, UpdateStats};
 use crate::checkpoint::{Reader, Writer};
-use crate::replay::{Batch, ReplayBuffer, Sampler, TrainBatch};
+use crate::replay::{Batch, Priorities, ReplayBuffer, TrainBatch};
 use detector::{Detector, DetectorConfig, ScorePoint};
 pub use priority::Variant;
 use refresh::{PriorityParams, RefreshOutput, refresh_cpu};
@@ -391,7 +391,7 @@ impl Deer {
         data: &[Batch],
         stats: &UpdateStats,
         buffer: &ReplayBuffer,
-        sampler: &mut Sampler,
+        sampler: &mut dyn Priorities,
     ) -> Result<()> {
         let t0 = std::time::Instant::now();
         let rule = self.priority_params(1.0);
@@ -451,7 +451,7 @@ impl Deer {
         agent: &Agent,
         gamma: f64,
         buffer: &ReplayBuffer,
-        sampler: &mut Sampler,
+        sampler: &mut dyn Priorities,
         run_dir: &Path,
     ) -> Result<()> {
         let alpha = sampler.alpha();
@@ -496,9 +496,13 @@ impl Deer {
 
     /// Eq. 16 weighs DoE and |TD| by the live score: when it moves, every post-change leaf with
     /// known |TD| and DoE is recomputed from the caches (arithmetic only) and the tree rebuilt.
-    fn recompute_post_change_leaves(&self, buffer: &ReplayBuffer, sampler: &mut Sampler) -> Result<()> {
+    fn recompute_post_change_leaves(
+        &self,
+        buffer: &ReplayBuffer,
+        sampler: &mut dyn Priorities,
+    ) -> Result<()> {
         let rule = self.priority_params(sampler.alpha());
-        let tree = sampler.tree().expect("DEER samplers keep a tree");
+        let tree = sampler.tree();
         let boundary = self.clock.boundary.expect("called after a change point");
         let leaves: Vec<f64> = (0..buffer.len())
             .map(|s| {
@@ -551,16 +555,19 @@ impl Deer {
         run_dir: &Path,
         step: u64,
         buffer: &ReplayBuffer,
-        sampler: &Sampler,
+        sampler: &dyn Priorities,
         fresh: Option<&RefreshOutput>,
     ) -> Result<()> {
         let dir = run_dir.join("priorities");
         std::fs::create_dir_all(&dir)?;
-        let tree = sampler.tree().expect("DEER samplers keep a tree");
+        let tree = sampler.tree();
         let alpha = sampler.alpha();
         let rule = self.priority_params(alpha);
         let known = |x: f32| (!x.is_nan()).then_some(x);
-        let mut w = crate::csvio::Csv::create(&dir.join(format!("step_{step}.csv")), PRIORITIES_HEADER)?;
+        let mut w = crate::csvio::Csv::create(
+            &dir.join(format!("step_{step}.csv")),
+            <PriorityRow as crate::csvio::Row>::header(),
+        )?;
         for s in 0..buffer.len() {
             let pre = self.clock.boundary.is_some_and(|b| buffer.step[s] <= b);
             let leaf = tree.get(s);
@@ -636,8 +643,7 @@ pub struct PriorityRow {
     pub fresh_priority: Option<f64>,
 }
 
-pub const PRIORITIES_HEADER: &str =
-    "slot,inserted_step,phase,pre_change,abs_td,doe,priority,leaf,fresh_abs_td,fresh_doe,fresh_priority";
+crate::rows!(PriorityRow => []);
 
 /// min(Q1s, Q2s)(s, a) of a critic for `n` rows, on its (inner) device.
 pub fn snapshot_values(snapshot: &TwinCritic, obs: &[f32], act: &[f32], n: usize) -> Vec<f32> {

@@ -5,7 +5,33 @@
 
 use super::classifier::sigmoid;
 
-pub use crate::replay::DeerVariant as Variant;
+use crate::replay::SamplerKind;
+
+/// Which post-change rule a DEER sampler uses (paper section 3.5).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub enum Variant {
+    /// Eq. 16 with the live score S as the weight.
+    Full,
+    /// "w/o DW": Eq. 16 with fixed weights 0.5 / 0.5.
+    NoDw,
+    /// "TD-only": 2 sig(|TD|) - 1.
+    TdOnly,
+    /// "DoE-only": 2 sig(DoE) - 1.
+    DoeOnly,
+}
+
+impl Variant {
+    /// The rule of a DEER sampler (None for the others).
+    pub fn of(kind: SamplerKind) -> Option<Variant> {
+        match kind {
+            SamplerKind::Deer => Some(Variant::Full),
+            SamplerKind::DeerNoDw => Some(Variant::NoDw),
+            SamplerKind::DeerTdOnly => Some(Variant::TdOnly),
+            SamplerKind::DeerDoeOnly => Some(Variant::DoeOnly),
+            SamplerKind::Uniform | SamplerKind::Per | SamplerKind::Cer | SamplerKind::La3p => None,
+        }
+    }
+}
 
 /// Eq. 10: DoE(s, a) = |Q_i(s, a) - Q_{i-1}(s, a)|, live critic against the snapshot.
 pub fn doe(q_live: f64, q_snapshot: f64) -> f64 {

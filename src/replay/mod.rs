@@ -1,11 +1,12 @@
-//! Experience replay: the ring storage, the exact sum tree and the samplers (uniform, PER, CER, LA3P).
+//! Experience replay: the ring storage, the exact sum tree and the samplers (uniform, PER, CER,
+//! LA3P, and the tree DEER prioritises through), with `[replay]`'s settings.
 
+pub mod config;
 pub mod sampler;
 pub mod storage;
 pub mod sum_tree;
 
-pub use sampler::{
-    CriticLoss, DeerVariant, La3pConfig, PerConfig, ReplayConfig, Sample, Sampler, SamplerKind, TrainBatch,
-};
+pub use config::{IsNormalisation, La3pConfig, PerConfig, ReplayConfig};
+pub use sampler::{CriticLoss, Family, Priorities, Sample, Sampler, SamplerKind, TrainBatch};
 pub use storage::{Batch, ReplayBuffer, Transitions};
 pub use sum_tree::SumTree;

@@ -16,6 +16,7 @@
 
 use super::tables::{Table, label_rank};
 use super::{GroupKey, Groups, RunData};
+use crate::replay::SamplerKind;
 use crate::rng::Rng;
 
 /// What one run did around its first physics change.
@@ -89,7 +90,7 @@ pub(crate) fn of_run(r: &RunData) -> Option<RunAdaptation> {
         last: window_mean(r, end - w, end, None)?,
         recovery,
         horizon: end - t,
-        declared: r.config.replay.sampler.deer_variant().and_then(|_| {
+        declared: r.config.replay.sampler.is_deer().then_some(()).and_then(|_| {
             let m = r.config.replay.deer.detector.window as u64;
             let c = *r.declared.iter().find(|&&c| c + m >= t && c <= t + 2 * m)?;
             Some(c as i64 - t as i64)
@@ -245,7 +246,7 @@ fn compared(k: &GroupKey, b: &GroupKey, alone: bool) -> bool {
     deer_vs_alone_baseline
         || (k.window.is_some()
             && b.variant.is_empty()
-            && (b.window.is_none() || (k.sampler == "deer" && b.sampler != "deer")))
+            && (b.window.is_none() || (k.kind() == SamplerKind::Deer && b.kind() != SamplerKind::Deer)))
 }
 
 /// Table 4: the differences `compared` picks, seed by seed, on `after` and on `early`.

@@ -9,6 +9,7 @@ use plotters::prelude::*;
 
 use super::tables::label_rank;
 use super::{GroupKey, Groups, RunData, mean_std};
+use crate::replay::{Family, SamplerKind};
 
 /// Learning-curve resolution: returns are averaged in this many equal bins of env steps.
 pub const BINS: usize = 40;
@@ -53,20 +54,11 @@ fn font() -> Result<()> {
     .map_err(|e| anyhow!(e))
 }
 
-/// A sampler's colour (the same in every figure); windows of one sampler get lighter shades.
+/// A sampler's colour (the same in every figure, `SamplerKind::colour`); windows of one sampler
+/// get lighter shades.
 fn colour(k: &GroupKey) -> RGBColor {
-    const C: [RGBColor; 9] = [
-        RGBColor(120, 120, 120), // uniform
-        RGBColor(31, 119, 180),  // per
-        RGBColor(44, 160, 44),   // cer
-        RGBColor(255, 127, 14),  // la3p
-        RGBColor(214, 39, 40),   // deer
-        RGBColor(148, 103, 189), // deer-no-dw
-        RGBColor(140, 86, 75),   // deer-td-only
-        RGBColor(227, 119, 194), // deer-doe-only
-        RGBColor(23, 190, 207),
-    ];
-    C[label_rank(k).0.min(8)]
+    let (r, g, b) = k.kind().colour();
+    RGBColor(r, g, b)
 }
 
 /// Colours for a few series of one sampler (window sizes): dark to light.
@@ -378,9 +370,9 @@ fn histograms_png(path: &Path, panels: &[Histogram]) -> Result<()> {
 
 /// A priority log's (pre-change, post-change) priorities.
 fn read_priorities(path: &Path) -> Result<(Vec<f64>, Vec<f64>)> {
-    use crate::adapt::{PRIORITIES_HEADER, PriorityRow};
+    use crate::adapt::PriorityRow;
     let (mut pre, mut post) = (Vec::new(), Vec::new());
-    for r in crate::csvio::read_rows::<PriorityRow>(path, PRIORITIES_HEADER)? {
+    for r in crate::csvio::read_rows::<PriorityRow>(path)? {
         // split by the physics that made the transition (phase 0: before the first change)
         match r.phase {
             0 => pre.push(r.priority),
@@ -423,10 +415,14 @@ impl Drawn {
 pub(crate) fn draw_all(groups: &Groups, out: &Path) -> Result<Drawn> {
     let mut d = Drawn::default();
     let main_window = main_window(groups);
-    let main = |k: &GroupKey| label_rank(k).0 < 4 || (k.sampler == "deer" && k.window == main_window);
+    let main = |k: &GroupKey| match k.kind().family() {
+        Family::Baseline => true,
+        Family::Deer => k.window == main_window,
+        Family::DeerAblation => false,
+    };
     let p = curve_panels(groups, &main, 1);
     d.figure(p.is_empty(), "Fig. 3: no runs with the uniform, per, cer, la3p or deer samplers", || panels_png(&out.join("fig3_learning_curves.png"), &p), "fig3_learning_curves.png", "Fig. 3: learning curves", &format!("Episode return, mean (line) and sample std (band) over seeds of each seed's mean in {BINS} equal step bins; dashed red: the physics change."))?;
-    let ablation = |k: &GroupKey| (4..8).contains(&label_rank(k).0) && k.window == main_window;
+    let ablation = |k: &GroupKey| k.kind().is_deer() && k.window == main_window;
     let p = curve_panels(groups, &ablation, 2);
     d.figure(
         p.is_empty(),
@@ -472,7 +468,7 @@ fn main_window(groups: &Groups) -> Option<usize> {
 fn score_traces(groups: &Groups, main_window: Option<usize>) -> Vec<Panel> {
     let mut traces = Vec::new();
     for (k, runs) in groups {
-        if k.sampler == "deer" && k.window == main_window && !runs[0].scores.is_empty() {
+        if k.kind() == SamplerKind::Deer && k.window == main_window && !runs[0].scores.is_empty() {
             let r = &runs[0];
             traces.push(Panel {
                 title: format!("{} / {} (seed {})", k.task, k.algo, r.seed),
@@ -493,7 +489,7 @@ fn score_traces(groups: &Groups, main_window: Option<usize>) -> Vec<Panel> {
 fn window_panels(groups: &Groups) -> Vec<Panel> {
     let mut by_setting: Vec<(GroupKey, Vec<&RunData>)> = Vec::new();
     for (k, runs) in groups {
-        if k.sampler != "deer" || runs[0].scores.is_empty() {
+        if k.kind() != SamplerKind::Deer || runs[0].scores.is_empty() {
             continue;
         }
         match by_setting.iter_mut().find(|t| t.0 == k.setting()) {
@@ -604,7 +600,7 @@ fn is_weight_panels(groups: &Groups) -> Vec<Panel> {
 fn priority_histograms(groups: &Groups, main_window: Option<usize>) -> Result<Vec<Histogram>> {
     let mut hists = Vec::new();
     for (k, runs) in groups {
-        if k.sampler != "deer" || k.window != main_window || !k.variant.is_empty() {
+        if k.kind() != SamplerKind::Deer || k.window != main_window || !k.variant.is_empty() {
             continue;
         }
         for r in runs {

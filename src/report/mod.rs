@@ -19,9 +19,7 @@ use anyhow::{Context, Result, bail};
 
 use crate::config::Config;
 use crate::csvio::read_rows;
-use crate::train::rows::{
-    DETECTOR_HEADER, DetectorRow, EPISODES_HEADER, EpisodeRow, METRICS_HEADER, MetricsRow,
-};
+use crate::train::rows::{DetectorRow, EpisodeRow, MetricsRow};
 use crate::train::summary::Summary;
 
 /// One finished run, read back.
@@ -60,12 +58,12 @@ pub struct IsPoint {
 fn read_is_weights(dir: &Path, c: &Config) -> Result<Vec<IsPoint>> {
     let path = dir.join("metrics.csv");
     let old_layout = std::fs::read_to_string(&path)
-        .map(|t| t.lines().next() != Some(METRICS_HEADER))
+        .map(|t| t.lines().next() != Some(<MetricsRow as crate::csvio::Row>::header()))
         .unwrap_or(true);
     if !c.replay.sampler.is_weighted() || old_layout {
         return Ok(Vec::new());
     }
-    Ok(read_rows::<MetricsRow>(&path, METRICS_HEADER)?
+    Ok(read_rows::<MetricsRow>(&path)?
         .into_iter()
         .filter_map(|r| {
             Some(IsPoint {
@@ -104,8 +102,8 @@ impl GroupKey {
             window: c
                 .replay
                 .sampler
-                .deer_variant()
-                .map(|_| c.replay.deer.detector.window),
+                .is_deer()
+                .then_some(c.replay.deer.detector.window),
             total_steps: c.total_steps,
             schedule: c
                 .env
@@ -116,6 +114,11 @@ impl GroupKey {
                 .join(";"),
             variant: variant(c, reference),
         }
+    }
+
+    /// The sampler (its properties: family, colour, rank).
+    pub fn kind(&self) -> crate::replay::SamplerKind {
+        crate::replay::SamplerKind::of_name(&self.sampler).expect("a group's sampler is a sampler's name")
     }
 
     /// The column or legend name: the sampler, with `m=<window>` when the report holds DEER runs at
@@ -281,7 +284,7 @@ pub(crate) fn load_run(dir: &Path) -> Result<RunData> {
     let ep_path = dir.join("episodes.csv");
     let mut episodes: Vec<(u64, f64)> = Vec::new();
     let mut lengths = Vec::new();
-    for r in read_rows::<EpisodeRow>(&ep_path, EPISODES_HEADER)? {
+    for r in read_rows::<EpisodeRow>(&ep_path)? {
         episodes.push((r.global_step, r.ret));
         lengths.push(r.length);
     }
@@ -313,9 +316,9 @@ pub(crate) fn load_run(dir: &Path) -> Result<RunData> {
         );
     }
     let (mut scores, mut declared, mut priority_logs) = (Vec::new(), Vec::new(), Vec::new());
-    if config.replay.sampler.deer_variant().is_some() {
+    if config.replay.sampler.is_deer() {
         let p = dir.join("detector.csv");
-        for r in read_rows::<DetectorRow>(&p, DETECTOR_HEADER)? {
+        for r in read_rows::<DetectorRow>(&p)? {
             scores.push((r.global_step, r.score));
             declared.extend(r.change_step);
         }

@@ -5,7 +5,7 @@
 use anyhow::Result;
 
 use crate::config::Config;
-use crate::replay::{ReplayBuffer, SamplerKind, SumTree};
+use crate::replay::{ReplayBuffer, SumTree};
 
 /// Multiply-adds of an MLP `input -> hidden... -> output`: its weight count (biases aside).
 fn weights(input: usize, hidden: &[usize], output: usize) -> u64 {
@@ -32,7 +32,7 @@ pub fn plan(cfg: &Config) -> Result<Vec<(&'static str, u64)>> {
             ad
         },
     );
-    let deer = cfg.replay.sampler.deer_variant().is_some();
+    let deer = cfg.replay.sampler.is_deer();
     // online and target copies, Adam's two moments, a gradient; DEER's critic ring and snapshot
     let copies = 5 + if deer {
         cfg.replay
@@ -51,11 +51,7 @@ pub fn plan(cfg: &Config) -> Result<Vec<(&'static str, u64)>> {
     );
     let widest = h.iter().copied().max().unwrap_or(1) as u64;
     let activations = 4 * 16 * (cfg.agent.batch_size as u64).saturating_mul(widest);
-    let trees = match cfg.replay.sampler {
-        SamplerKind::Uniform | SamplerKind::Cer => 0,
-        SamplerKind::La3p => 2,
-        _ => 1,
-    };
+    let trees = cfg.replay.sampler.trees() as u64;
     let model = crate::env::sim::load_model(spec)?;
     let per_copy = (model.narena() as u64)
         .saturating_add(model.nbuffer() as u64)

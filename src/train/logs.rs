@@ -8,9 +8,10 @@ use anyhow::Result;
 use serde::{Deserialize, Serialize};
 
 use super::log::Csv;
-use super::rows::{DETECTOR_HEADER, EPISODES_HEADER, EVAL_HEADER, METRICS_HEADER, REWARDS_HEADER};
+use super::rows::{DetectorRow, EpisodeRow, EvalRow, MetricsRow, RewardRow};
 use super::tensorboard::EventWriter;
 use crate::config::Config;
+use crate::csvio::Row;
 
 /// The file names of a run directory's logs (and of what `deer eval --out` must not overwrite).
 pub const EPISODES: &str = "episodes.csv";
@@ -38,6 +39,16 @@ pub(crate) type LogCrcs = LogBytes;
 pub(crate) struct LogMarks {
     pub bytes: LogBytes,
     pub crcs: Option<LogCrcs>,
+}
+
+/// Which log a row goes to.
+#[derive(Clone, Copy, Debug)]
+pub(crate) enum Log {
+    Episodes,
+    Metrics,
+    Eval,
+    Detector,
+    Rewards,
 }
 
 pub(crate) struct Logs {
@@ -69,15 +80,15 @@ impl Logs {
                 _ => Csv::create(&dir.join(name), header),
             }
         };
-        let episodes = csv(EPISODES, EPISODES_HEADER, |b| b.episodes)?;
-        let metrics = csv(METRICS, METRICS_HEADER, |b| b.metrics)?;
-        let evals = csv(EVAL, EVAL_HEADER, |b| b.eval)?;
-        let detector = match cfg.replay.sampler.deer_variant() {
-            Some(_) => Some(csv(DETECTOR, DETECTOR_HEADER, |b| b.detector)?),
-            None => None,
+        let episodes = csv(EPISODES, EpisodeRow::header(), |b| b.episodes)?;
+        let metrics = csv(METRICS, MetricsRow::header(), |b| b.metrics)?;
+        let evals = csv(EVAL, EvalRow::header(), |b| b.eval)?;
+        let detector = match cfg.replay.sampler.is_deer() {
+            true => Some(csv(DETECTOR, DetectorRow::header(), |b| b.detector)?),
+            false => None,
         };
         let rewards = match cfg.train.log_rewards {
-            true => Some(csv(REWARDS, REWARDS_HEADER, |b| b.rewards)?),
+            true => Some(csv(REWARDS, RewardRow::header(), |b| b.rewards)?),
             false => None,
         };
         let tb = match at {
@@ -112,6 +123,24 @@ impl Logs {
             detector,
             rewards,
         })
+    }
+
+    /// Write one row to its log and its tagged fields (`Row::TAGS`) to TensorBoard at `step`.
+    pub fn put<R: Row>(&mut self, log: Log, row: &R, step: u64) -> Result<()> {
+        let csv = match log {
+            Log::Episodes => Some(&mut self.episodes),
+            Log::Metrics => Some(&mut self.metrics),
+            Log::Eval => Some(&mut self.evals),
+            Log::Detector => self.detector.as_mut(),
+            Log::Rewards => self.rewards.as_mut(),
+        };
+        if let Some(c) = csv {
+            c.put(row)?;
+        }
+        for (tag, v) in row.scalars() {
+            self.tb.scalar(tag, v, step)?;
+        }
+        Ok(())
     }
 
     fn csvs(&mut self) -> impl Iterator<Item = &mut Csv> {

@@ -68,29 +68,76 @@ pub struct DetectorRow {
     pub change_step: Option<u64>,
 }
 
-pub const EPISODES_HEADER: &str = "global_step,env_id,return,length,phase";
-pub const METRICS_HEADER: &str = "global_step,qf1_loss,qf2_loss,qf_loss,qf1_values,qf2_values,actor_loss,\
-                                  alpha,alpha_loss,env_steps_per_s,grad_steps_per_s,is_ess,is_weight_mean,\
-                                  is_new_draws,is_new_weight,leaf_ratio";
-pub const EVAL_HEADER: &str = "global_step,mean_return,episodes,phase";
-pub const REWARDS_HEADER: &str = "global_step,reward";
-pub const DETECTOR_HEADER: &str = "global_step,stream_t,score,weight,detected,change_step";
+crate::rows!(
+    EpisodeRow => [("return", "charts/episodic_return"), ("length", "charts/episodic_length")],
+    MetricsRow => [
+        ("qf1_loss", "losses/qf1_loss"),
+        ("qf2_loss", "losses/qf2_loss"),
+        ("qf_loss", "losses/qf_loss"),
+        ("qf1_values", "losses/qf1_values"),
+        ("qf2_values", "losses/qf2_values"),
+        ("actor_loss", "losses/actor_loss"),
+        ("alpha", "losses/alpha"),
+        ("alpha_loss", "losses/alpha_loss"),
+        ("env_steps_per_s", "charts/SPS"),
+        ("grad_steps_per_s", "charts/grad_steps_per_s"),
+        ("is_ess", "replay/is_ess"),
+        ("is_weight_mean", "replay/is_weight_mean"),
+        ("is_new_draws", "replay/is_new_draws"),
+        ("is_new_weight", "replay/is_new_weight"),
+        ("leaf_ratio", "replay/leaf_ratio"),
+    ],
+    EvalRow => [("mean_return", "eval/episodic_return")],
+    RewardRow => [],
+    DetectorRow => [("score", "deer/score"), ("change_step", "deer/change_point")],
+);
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::csvio::{Csv, header_of, read_rows};
+    use crate::csvio::{Csv, Row, read_rows};
+
+    /// Every tag names a field of its row (a renamed field would silently drop its scalar).
+    fn tags_name_fields<R: Row>() {
+        let fields: Vec<&str> = R::header().split(',').collect();
+        for (f, _) in R::TAGS {
+            assert!(
+                fields.contains(f),
+                "tag of a missing field {f} in {}",
+                R::header()
+            );
+        }
+    }
 
     #[test]
     fn each_row_writes_its_header_and_reads_back_as_written() {
-        assert_eq!(header_of::<EpisodeRow>(), EPISODES_HEADER);
-        assert_eq!(header_of::<MetricsRow>(), METRICS_HEADER);
-        assert_eq!(header_of::<EvalRow>(), EVAL_HEADER);
-        assert_eq!(header_of::<RewardRow>(), REWARDS_HEADER);
-        assert_eq!(header_of::<DetectorRow>(), DETECTOR_HEADER);
+        // the logs' layouts as deer report and older run directories read them
+        assert_eq!(EpisodeRow::header(), "global_step,env_id,return,length,phase");
         assert_eq!(
-            header_of::<crate::adapt::PriorityRow>(),
-            crate::adapt::PRIORITIES_HEADER
+            DetectorRow::header(),
+            "global_step,stream_t,score,weight,detected,change_step"
+        );
+        tags_name_fields::<EpisodeRow>();
+        tags_name_fields::<MetricsRow>();
+        tags_name_fields::<EvalRow>();
+        tags_name_fields::<DetectorRow>();
+        // every metrics field but the step is a scalar, under CleanRL's tag where it has one
+        assert_eq!(
+            MetricsRow::TAGS.len(),
+            MetricsRow::header().split(',').count() - 1
+        );
+        let row = MetricsRow {
+            qf1_loss: Some(2.0),
+            env_steps_per_s: 10.0,
+            ..MetricsRow::default()
+        };
+        assert_eq!(
+            row.scalars(),
+            [
+                ("losses/qf1_loss", 2.0),
+                ("charts/SPS", 10.0),
+                ("charts/grad_steps_per_s", 0.0)
+            ]
         );
         let dir = std::env::temp_dir().join(format!("deer-rows-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
@@ -113,15 +160,15 @@ mod tests {
                 change_step: Some(4),
             },
         ];
-        let mut w = Csv::create(&p, DETECTOR_HEADER).unwrap();
+        let mut w = Csv::create(&p, DetectorRow::header()).unwrap();
         for r in &rows {
             w.put(r).unwrap();
         }
         w.flush().unwrap();
         assert_eq!(w.bytes(), std::fs::metadata(&p).unwrap().len());
-        assert_eq!(read_rows::<DetectorRow>(&p, DETECTOR_HEADER).unwrap(), rows);
-        std::fs::write(&p, format!("{DETECTOR_HEADER}\n1,2,x,0,0,\n")).unwrap();
-        let e = format!("{:#}", read_rows::<DetectorRow>(&p, DETECTOR_HEADER).unwrap_err());
+        assert_eq!(read_rows::<DetectorRow>(&p).unwrap(), rows);
+        std::fs::write(&p, format!("{}\n1,2,x,0,0,\n", DetectorRow::header())).unwrap();
+        let e = format!("{:#}", read_rows::<DetectorRow>(&p).unwrap_err());
         assert!(e.contains("line 2") && e.contains("score"), "{e}");
         std::fs::remove_dir_all(&dir).unwrap();
     }

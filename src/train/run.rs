@@ -10,7 +10,7 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result};
 
 use super::log::Progress;
-use super::logs::Logs;
+use super::logs::{Log, Logs};
 use super::state::{Counters, Header, LastStats, RngStates};
 use super::summary::{PhysicsSwitch, Summary, TimeSplit};
 use crate::adapt::{Deer, Detection};
@@ -44,9 +44,7 @@ struct Timers {
     update: Duration,
 }
 
-pub use super::rows::{DETECTOR_HEADER, EPISODES_HEADER, EVAL_HEADER, METRICS_HEADER, REWARDS_HEADER};
 use super::rows::{DetectorRow, EpisodeRow, EvalRow, MetricsRow, RewardRow};
-pub use crate::adapt::PRIORITIES_HEADER;
 
 /// Mean deterministic return over `episodes` episodes of a fresh copy (same physics schedule phase
 /// as now, its own seed stream).
@@ -91,7 +89,7 @@ pub(crate) struct Trainer {
     probe: Env,
     agent: Agent,
     buffer: ReplayBuffer,
-    sampler: Sampler,
+    sampler: Box<dyn Sampler>,
     act_rng: Rng,
     sample_rng: Rng,
     update_rng: Rng,
@@ -132,8 +130,8 @@ impl Trainer {
         let scale = ActionScale::from_bounds(&probe.action_bounds());
         let agent = Agent::new(&cfg.agent, spec.obs_dim, scale, &chosen.device, cfg.seed)?;
         let buffer = ReplayBuffer::new(cfg.replay.capacity, spec.obs_dim, spec.act_dim)?;
-        let sampler = Sampler::new(&cfg.replay)?;
-        let deer = match cfg.replay.sampler.deer_variant() {
+        let sampler = crate::replay::sampler::new(&cfg.replay)?;
+        let deer = match crate::adapt::Variant::of(cfg.replay.sampler) {
             Some(v) => {
                 let gpu = match refresh {
                     Some(ctx) => {
@@ -358,11 +356,12 @@ impl Trainer {
     fn record(&mut self, step: u64, sb: &StepBatch, progress: &mut Progress) -> Result<()> {
         let n = sb.reward.len();
         let mean_reward = sb.reward.iter().map(|&r| r as f64).sum::<f64>() / n as f64;
-        if let Some(l) = self.logs.rewards.as_mut() {
-            l.put(&RewardRow {
+        if self.cfg.train.log_rewards {
+            let row = RewardRow {
                 global_step: step,
                 reward: mean_reward,
-            })?;
+            };
+            self.logs.put(Log::Rewards, &row, step)?;
         }
         if self.learning(step)
             && let Some(d) = self.deer.as_mut()
@@ -371,17 +370,14 @@ impl Trainer {
             self.log_detection(step, &det, progress)?;
         }
         for e in &sb.episodes {
-            self.logs.episodes.put(&EpisodeRow {
+            let row = EpisodeRow {
                 global_step: step,
                 env_id: e.env_id,
                 ret: e.ret,
                 length: e.len as u64,
                 phase: e.phase,
-            })?;
-            self.logs.tb.scalar("charts/episodic_return", e.ret, step)?;
-            self.logs
-                .tb
-                .scalar("charts/episodic_length", e.len as f64, step)?;
+            };
+            self.logs.put(Log::Episodes, &row, step)?;
             self.c.recent.push_back(e.ret);
             if self.c.recent.len() > 20 {
                 self.c.recent.pop_front();
@@ -392,18 +388,16 @@ impl Trainer {
     }
 
     fn log_detection(&mut self, step: u64, det: &Detection, progress: &mut Progress) -> Result<()> {
-        let log = self.logs.detector.as_mut().expect("DEER runs log detector.csv");
-        log.put(&DetectorRow {
+        let row = DetectorRow {
             global_step: step,
             stream_t: det.point.t,
             score: det.point.score,
             weight: det.weight,
             detected: det.change_step.is_some() as u8,
             change_step: det.change_step,
-        })?;
-        self.logs.tb.scalar("deer/score", det.point.score, step)?;
+        };
+        self.logs.put(Log::Detector, &row, step)?;
         if let Some(c) = det.change_step {
-            self.logs.tb.scalar("deer/change_point", c as f64, step)?;
             progress.note(&format!("change point at step {c} (declared at {step})"));
         }
         Ok(())
@@ -451,7 +445,13 @@ impl Trainer {
             timers.update += tu.elapsed();
             let ts = Instant::now();
             match self.deer.as_mut() {
-                Some(d) => d.after_update(&batches, data, &stats, &self.buffer, &mut self.sampler)?,
+                Some(d) => d.after_update(
+                    &batches,
+                    data,
+                    &stats,
+                    &self.buffer,
+                    priorities(&mut self.sampler)?,
+                )?,
                 None => {
                     for (b, td) in batches.iter().zip(&stats.abs_td) {
                         if b.update_priorities && !td.is_empty() {
@@ -490,40 +490,42 @@ impl Trainer {
     /// The latest update's figures (the actor and the temperature train every policy_frequency
     /// updates: their latest losses are kept).
     fn keep_stats(&mut self, s: &UpdateStats) {
-        let last = self.c.last.as_ref();
-        self.c.last = Some(LastStats {
-            qf1_loss: s.qf1_loss,
-            qf2_loss: s.qf2_loss,
-            qf1_values: s.qf1_values,
-            qf2_values: s.qf2_values,
-            actor_loss: s.actor_loss.or(last.and_then(|l| l.actor_loss)),
-            alpha: s.alpha,
-            alpha_loss: s.alpha_loss.or(last.and_then(|l| l.alpha_loss)),
-        });
+        self.c.last = Some(LastStats::of(s, self.c.last.as_ref()));
     }
 
-    /// metrics.csv and the TensorBoard scalars, every `train.log_every` steps.
+    /// metrics.csv and its TensorBoard scalars (`MetricsRow`'s tags), every `train.log_every` steps.
     fn log_metrics(&mut self, step: u64, sps: f64, gps: f64) -> Result<()> {
         if step < self.c.next_log {
             return Ok(());
         }
         self.c.next_log += self.cfg.train.log_every;
+        let row = self.metrics_row(step, sps, gps);
+        self.logs.put(Log::Metrics, &row, step)?;
+        self.logs.tb.flush()?;
+        self.logs.episodes.flush()?;
+        self.logs.metrics.flush()
+    }
+
+    /// The metrics row now: the latest losses, the throughput, and for PER and DEER the importance
+    /// weights since the last row and the leaves' spread.
+    fn metrics_row(&mut self, step: u64, sps: f64, gps: f64) -> MetricsRow {
         let sac = self.cfg.agent.algo == crate::agent::Algo::Sac;
         let is = self.c.is_weights.take();
         let leaf_ratio = match self.cfg.replay.sampler.is_weighted() {
             true => self
                 .sampler
-                .tree()
+                .priorities_ref()
+                .map(|p| p.tree())
                 .filter(|t| t.min() > 0.0)
                 .map(|t| t.max() / t.min()),
             false => None,
         };
         let last = self.c.last.as_ref();
-        self.logs.metrics.put(&MetricsRow {
+        MetricsRow {
             global_step: step,
             qf1_loss: last.map(|s| s.qf1_loss),
             qf2_loss: last.map(|s| s.qf2_loss),
-            qf_loss: last.map(|s| 0.5 * (s.qf1_loss + s.qf2_loss)),
+            qf_loss: last.map(LastStats::qf_loss),
             qf1_values: last.map(|s| s.qf1_values),
             qf2_values: last.map(|s| s.qf2_values),
             actor_loss: last.and_then(|s| s.actor_loss),
@@ -536,38 +538,7 @@ impl Trainer {
             is_new_draws: is.map(|w| w.new_draws),
             is_new_weight: is.map(|w| w.new_weight),
             leaf_ratio,
-        })?;
-        let tb = &mut self.logs.tb;
-        if let Some(w) = is {
-            tb.scalar("replay/is_ess", w.ess, step)?;
-            tb.scalar("replay/is_weight_mean", w.mean_weight, step)?;
-            tb.scalar("replay/is_new_draws", w.new_draws, step)?;
-            tb.scalar("replay/is_new_weight", w.new_weight, step)?;
         }
-        if let Some(r) = leaf_ratio {
-            tb.scalar("replay/leaf_ratio", r, step)?;
-        }
-        if let Some(s) = &self.c.last {
-            tb.scalar("losses/qf1_loss", s.qf1_loss as f64, step)?;
-            tb.scalar("losses/qf2_loss", s.qf2_loss as f64, step)?;
-            tb.scalar("losses/qf_loss", 0.5 * (s.qf1_loss + s.qf2_loss) as f64, step)?;
-            tb.scalar("losses/qf1_values", s.qf1_values as f64, step)?;
-            tb.scalar("losses/qf2_values", s.qf2_values as f64, step)?;
-            if let Some(a) = s.actor_loss {
-                tb.scalar("losses/actor_loss", a as f64, step)?;
-            }
-            if sac {
-                tb.scalar("losses/alpha", s.alpha as f64, step)?;
-            }
-            if let Some(a) = s.alpha_loss {
-                tb.scalar("losses/alpha_loss", a as f64, step)?;
-            }
-        }
-        tb.scalar("charts/SPS", sps, step)?;
-        tb.scalar("charts/grad_steps_per_s", gps, step)?;
-        tb.flush()?;
-        self.logs.episodes.flush()?;
-        self.logs.metrics.flush()
     }
 
     /// eval.csv: deterministic episodes under the newest physics, every `train.eval_every` steps.
@@ -580,12 +551,13 @@ impl Trainer {
         let phase = self.vec.max_phase() as usize;
         let (episodes, seed) = (t.eval_episodes, self.cfg.seed ^ step);
         let r = evaluate(&self.cfg, &mut self.agent, &self.schedule, phase, episodes, seed)?;
-        self.logs.evals.put(&EvalRow {
+        let row = EvalRow {
             global_step: step,
             mean_return: r,
             episodes,
             phase,
-        })?;
+        };
+        self.logs.put(Log::Eval, &row, step)?;
         self.logs.evals.flush()?;
         if self.c.best_eval.is_none_or(|b| r > f64::from_bits(b)) {
             // as Stable-Baselines3's EvalCallback keeps best_model
@@ -593,7 +565,7 @@ impl Trainer {
             self.agent
                 .export_policy(self.cfg.env.task, &self.dir.join(BEST_POLICY))?;
         }
-        self.logs.tb.scalar("eval/episodic_return", r, step)
+        Ok(())
     }
 
     /// The time split of the whole run so far (earlier segments plus this one).
@@ -674,7 +646,7 @@ impl Trainer {
             &self.agent,
             self.cfg.agent.gamma,
             &self.buffer,
-            &mut self.sampler,
+            priorities(&mut self.sampler)?,
             &self.dir,
         )
     }
@@ -731,6 +703,13 @@ impl Trainer {
         summary.write(&self.dir)?;
         Ok(Outcome { interrupted, summary })
     }
+}
+
+/// The priorities a DEER run sets (its sampler keeps them: `replay::sampler::new`).
+fn priorities(s: &mut Box<dyn Sampler>) -> Result<&mut dyn crate::replay::Priorities> {
+    let kind = s.kind();
+    s.priorities()
+        .with_context(|| format!("the {} sampler keeps no priorities for DEER to set", kind.name()))
 }
 
 /// This process's part of a run (a resumed run has several): when it started, and the env and

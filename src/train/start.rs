@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result, bail};
 
 use super::logs::{self, LogBytes, LogMarks, Logs};
-use super::rows::{REWARDS_HEADER, RewardRow};
+use super::rows::RewardRow;
 use super::run::{CHECKPOINT, Outcome, Trainer};
 use super::state::{Header, next_checkpoint};
 use crate::agent::device::{self, DeviceChoice};
@@ -232,9 +232,9 @@ fn branch(trunk: &Path, set: &[String], out: &Path, flags: StartFlags) -> Result
     let at = env_step_of(&reader)?;
     check_branch(&trunk_cfg, &cfg, at)?;
     super::budget::check(&cfg)?;
-    let rewards = match cfg.replay.sampler.deer_variant() {
-        Some(_) => trunk_rewards(trunk, &cfg, at)?,
-        None => Vec::new(),
+    let rewards = match cfg.replay.sampler.is_deer() {
+        true => trunk_rewards(trunk, &cfg, at)?,
+        false => Vec::new(),
     };
     let (dir, lock) = new_run_dir(out, &cfg, "__branch")?;
     write_identity(&dir)?;
@@ -256,7 +256,7 @@ fn branch(trunk: &Path, set: &[String], out: &Path, flags: StartFlags) -> Result
 /// detector with it).
 fn trunk_rewards(trunk: &Path, cfg: &Config, at: u64) -> Result<Vec<f64>> {
     let path = trunk.join(logs::REWARDS);
-    let rows: Vec<RewardRow> = crate::csvio::read_rows(&path, REWARDS_HEADER).with_context(|| {
+    let rows: Vec<RewardRow> = crate::csvio::read_rows(&path).with_context(|| {
         "--branch: a DEER branch warms its detector with the trunk's rewards.csv (train.log_rewards = true)"
     })?;
     let learning = |r: &&RewardRow| r.global_step > cfg.train.learning_starts && r.global_step <= at;
@@ -339,7 +339,7 @@ struct RefreshChoice {
 impl RefreshChoice {
     /// Open a device only for DEER samplers (the others never refresh).
     fn choose(cfg: &Config) -> Result<RefreshChoice> {
-        if cfg.replay.sampler.deer_variant().is_none() {
+        if !cfg.replay.sampler.is_deer() {
             return Ok(RefreshChoice {
                 context: None,
                 reason: "no refreshes (not a DEER sampler)".into(),

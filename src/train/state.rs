@@ -25,6 +25,27 @@ pub(crate) struct LastStats {
     pub alpha_loss: Option<f32>,
 }
 
+impl LastStats {
+    /// The figures of update `s`, the actor's and the temperature's losses kept from `before` when
+    /// this update did not train them (they train every policy_frequency updates).
+    pub fn of(s: &crate::agent::UpdateStats, before: Option<&LastStats>) -> LastStats {
+        LastStats {
+            qf1_loss: s.qf1_loss,
+            qf2_loss: s.qf2_loss,
+            qf1_values: s.qf1_values,
+            qf2_values: s.qf2_values,
+            actor_loss: s.actor_loss.or(before.and_then(|l| l.actor_loss)),
+            alpha: s.alpha,
+            alpha_loss: s.alpha_loss.or(before.and_then(|l| l.alpha_loss)),
+        }
+    }
+
+    /// CleanRL's `losses/qf_loss`, as `UpdateStats::qf_loss`.
+    pub fn qf_loss(&self) -> f32 {
+        0.5 * (self.qf1_loss + self.qf2_loss)
+    }
+}
+
 /// The states of the run's random streams (see `rng::streams`).
 #[derive(Clone, Debug, Default, Serialize, Deserialize)]
 pub(crate) struct RngStates {

@@ -1,0 +1,349 @@
+//! The samplers: uniform, PER (Schaul et al. 2016), CER (Zhang and Sutton 2017), LA3P (Saglam et
+//! al., following its official code), and the tree DEER prioritises through (PER's sampling with
+//! DEER's priorities). One file each; `new` is the factory, one line per sampler.
+//!
+//! A sampler hands the agent a list of [`TrainBatch`]es: which transitions, their importance weights,
+//! which critic loss to use on them, whether the actor trains on them and whether their priorities
+//! are to be refreshed. Uniform, PER and CER give one batch; LA3P gives its three. As in
+//! Stable-Baselines3 (`ReplayBuffer`, `PrioritizedReplayBuffer`), a sampler inserts, samples and
+//! takes priority feedback; one that keeps priorities DEER can set exposes them (`Priorities`).
+
+mod cer;
+mod la3p;
+mod per;
+mod uniform;
+
+use std::ops::Range;
+
+use anyhow::{Result, bail};
+use serde::{Deserialize, Serialize};
+
+use super::config::ReplayConfig;
+use super::storage::ReplayBuffer;
+use super::sum_tree::SumTree;
+use crate::rng::Rng;
+pub use la3p::la3p_leaf;
+pub use per::{beta, is_weight, is_weights};
+
+/// Every sampler by name (`replay.sampler`); its properties (name, the settings it reads, whether
+/// its batches carry IS weights, its family and colour in the report) are here, in one place.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum SamplerKind {
+    #[default]
+    Uniform,
+    Per,
+    Cer,
+    La3p,
+    /// DEER (Eq. 16 with the live score) and its section 3.5 ablations.
+    Deer,
+    DeerNoDw,
+    DeerTdOnly,
+    DeerDoeOnly,
+}
+
+/// How the report groups samplers: the baselines and DEER (Fig. 3), DEER's ablations (Fig. 4).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Family {
+    Baseline,
+    Deer,
+    DeerAblation,
+}
+
+impl SamplerKind {
+    /// Every sampler: the baselines, DEER, then its ablations (the report's column order).
+    pub const ALL: [SamplerKind; 8] = [
+        SamplerKind::Uniform,
+        SamplerKind::Per,
+        SamplerKind::Cer,
+        SamplerKind::La3p,
+        SamplerKind::Deer,
+        SamplerKind::DeerNoDw,
+        SamplerKind::DeerTdOnly,
+        SamplerKind::DeerDoeOnly,
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            SamplerKind::Uniform => "uniform",
+            SamplerKind::Per => "per",
+            SamplerKind::Cer => "cer",
+            SamplerKind::La3p => "la3p",
+            SamplerKind::Deer => "deer",
+            SamplerKind::DeerNoDw => "deer-no-dw",
+            SamplerKind::DeerTdOnly => "deer-td-only",
+            SamplerKind::DeerDoeOnly => "deer-doe-only",
+        }
+    }
+
+    /// The sampler of a name (`name`'s inverse).
+    pub fn of_name(name: &str) -> Option<SamplerKind> {
+        SamplerKind::ALL.into_iter().find(|k| k.name() == name)
+    }
+
+    pub fn family(self) -> Family {
+        match self {
+            SamplerKind::Uniform | SamplerKind::Per | SamplerKind::Cer | SamplerKind::La3p => {
+                Family::Baseline
+            }
+            SamplerKind::Deer => Family::Deer,
+            SamplerKind::DeerNoDw | SamplerKind::DeerTdOnly | SamplerKind::DeerDoeOnly => {
+                Family::DeerAblation
+            }
+        }
+    }
+
+    /// DEER or one of its ablations (DEER's component runs beside the sampler).
+    pub fn is_deer(self) -> bool {
+        self.family() != Family::Baseline
+    }
+
+    /// The `[replay]` sub-tables whose settings this sampler reads (`deer report` leaves the others
+    /// out when it groups runs: a uniform run's `replay.per.alpha` changes nothing).
+    pub fn reads(self) -> &'static [&'static str] {
+        match self {
+            SamplerKind::Uniform | SamplerKind::Cer => &[],
+            SamplerKind::Per => &["per"],
+            SamplerKind::La3p => &["la3p"],
+            SamplerKind::Deer
+            | SamplerKind::DeerNoDw
+            | SamplerKind::DeerTdOnly
+            | SamplerKind::DeerDoeOnly => &["per", "deer"],
+        }
+    }
+
+    /// Whether the critic's batches carry Eq. 18's importance weights (PER and DEER; LA3P's are 1).
+    pub fn is_weighted(self) -> bool {
+        self == SamplerKind::Per || self.is_deer()
+    }
+
+    /// Sum trees it keeps over the buffer (the memory plan).
+    pub fn trees(self) -> usize {
+        match self {
+            SamplerKind::Uniform | SamplerKind::Cer => 0,
+            SamplerKind::La3p => 2,
+            SamplerKind::Per
+            | SamplerKind::Deer
+            | SamplerKind::DeerNoDw
+            | SamplerKind::DeerTdOnly
+            | SamplerKind::DeerDoeOnly => 1,
+        }
+    }
+
+    /// Its colour in every figure (matplotlib's tab10, grey for uniform).
+    pub fn colour(self) -> (u8, u8, u8) {
+        match self {
+            SamplerKind::Uniform => (120, 120, 120),
+            SamplerKind::Per => (31, 119, 180),
+            SamplerKind::Cer => (44, 160, 44),
+            SamplerKind::La3p => (255, 127, 14),
+            SamplerKind::Deer => (214, 39, 40),
+            SamplerKind::DeerNoDw => (148, 103, 189),
+            SamplerKind::DeerTdOnly => (140, 86, 75),
+            SamplerKind::DeerDoeOnly => (227, 119, 194),
+        }
+    }
+}
+
+/// The sampler of a `[replay]` config: one line per sampler.
+pub fn new(cfg: &ReplayConfig) -> Result<Box<dyn Sampler>> {
+    cfg.validate()?;
+    Ok(match cfg.sampler {
+        SamplerKind::Uniform => Box::new(uniform::Uniform),
+        SamplerKind::Cer => Box::new(cer::Cer::default()),
+        SamplerKind::La3p => Box::new(la3p::La3p::new(cfg)?),
+        SamplerKind::Per => Box::new(per::Per::new(cfg, SamplerKind::Per)?),
+        // DEER samples as PER does, from priorities DEER sets (`Priorities`)
+        k @ (SamplerKind::Deer
+        | SamplerKind::DeerNoDw
+        | SamplerKind::DeerTdOnly
+        | SamplerKind::DeerDoeOnly) => Box::new(per::Per::new(cfg, k)?),
+    })
+}
+
+/// What the training loop does with a sampler.
+pub trait Sampler: Send {
+    fn kind(&self) -> SamplerKind;
+    /// Register freshly inserted transitions (`ids` from `ReplayBuffer::push_*`).
+    fn on_insert(&mut self, buffer: &ReplayBuffer, ids: Range<u64>) -> Result<()>;
+    /// Draw this update's batches (`progress` in [0, 1]: the share of training done).
+    fn sample(
+        &mut self,
+        buffer: &ReplayBuffer,
+        batch: usize,
+        progress: f64,
+        rng: &mut Rng,
+    ) -> Result<Vec<TrainBatch>>;
+    /// Feed back |TD| (LA3P: max over the twin critics) for sampled ids. Ids overwritten since they
+    /// were sampled are dropped; returns how many were applied. A NaN, infinite or negative value is
+    /// an error and nothing is changed.
+    fn update(&mut self, buffer: &ReplayBuffer, ids: &[u64], abs_td: &[f32]) -> Result<usize> {
+        check_feedback(ids, abs_td)?;
+        let _ = buffer;
+        Ok(0)
+    }
+    /// Store its state under `prefix` (checkpoints), and restore it.
+    fn save(&self, w: &mut crate::checkpoint::Writer, prefix: &str);
+    fn load(&mut self, r: &crate::checkpoint::Reader, prefix: &str) -> Result<()>;
+    /// Bytes it holds beside the buffer.
+    fn memory_bytes(&self) -> usize {
+        0
+    }
+    /// The priorities another component (DEER) sets, for a sampler that keeps them as PER does.
+    fn priorities(&mut self) -> Option<&mut dyn Priorities> {
+        None
+    }
+    /// The same, to read.
+    fn priorities_ref(&self) -> Option<&dyn Priorities> {
+        None
+    }
+}
+
+/// PER's priorities, as DEER reads and sets them: a sum tree of leaves p^alpha (Eq. 17).
+pub trait Priorities {
+    fn tree(&self) -> &SumTree;
+    /// Eq. 17's exponent.
+    fn alpha(&self) -> f64;
+    /// Set already computed priorities p_k for sampled ids: leaves p^alpha. Ids overwritten since
+    /// they were sampled are dropped; returns how many were applied.
+    fn set_priorities(&mut self, buffer: &ReplayBuffer, ids: &[u64], p: &[f64]) -> Result<usize>;
+    /// Replace every leaf at once for slots [0, buffer.len()) (a whole-buffer refresh).
+    fn rebuild(&mut self, buffer: &ReplayBuffer, leaves: &[f64]) -> Result<()>;
+}
+
+/// Sampled transitions: buffer slots, their insertion ids (for priority updates) and IS weights.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Sample {
+    pub slots: Vec<usize>,
+    pub ids: Vec<u64>,
+    pub weights: Vec<f32>,
+}
+
+impl Sample {
+    pub fn len(&self) -> usize {
+        self.slots.len()
+    }
+    pub fn is_empty(&self) -> bool {
+        self.slots.is_empty()
+    }
+}
+
+/// The critic loss a batch asks for (applied to each TD error x, times the IS weight).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum CriticLoss {
+    /// 0.5 x^2 (or MSE), weighted by the IS weights.
+    Mse,
+    /// LA3P's prioritised-approximation loss on uniform batches: 0.5 x^2 if |x| < 1 else
+    /// |x|^(1+alpha)/(1+alpha), divided by mean(max(|d1|,|d2|).clamp(min=1)^alpha).
+    Pal { alpha: f64 },
+    /// LAP's Huber loss on prioritised batches: 0.5 x^2 if |x| < 1 else |x|.
+    Huber,
+}
+
+#[derive(Clone, Debug, PartialEq)]
+pub struct TrainBatch {
+    pub sample: Sample,
+    /// `None`: the critic does not train on this batch.
+    pub critic_loss: Option<CriticLoss>,
+    pub train_actor: bool,
+    /// Feed this batch's |TD| back through [`Sampler::update`].
+    pub update_priorities: bool,
+}
+
+impl TrainBatch {
+    /// Slots 0..n with unit weights, MSE loss, the actor training, no priority feedback: a batch
+    /// laid out by hand (benchmarks, tests).
+    pub fn whole(n: usize) -> TrainBatch {
+        TrainBatch {
+            sample: Sample {
+                slots: (0..n).collect(),
+                ids: (0..n as u64).collect(),
+                weights: vec![1.0; n],
+            },
+            critic_loss: Some(CriticLoss::Mse),
+            train_actor: true,
+            update_priorities: false,
+        }
+    }
+
+    /// One MSE batch the actor trains on too.
+    fn one(sample: Sample, update_priorities: bool) -> Vec<TrainBatch> {
+        vec![TrainBatch {
+            sample,
+            critic_loss: Some(CriticLoss::Mse),
+            train_actor: true,
+            update_priorities,
+        }]
+    }
+}
+
+fn check_batch(buffer: &ReplayBuffer, batch: usize) -> Result<()> {
+    if buffer.is_empty() {
+        bail!("cannot sample from an empty replay buffer");
+    }
+    if batch == 0 || batch > buffer.len() {
+        bail!(
+            "batch of {batch} from a buffer holding {}: need 1 <= batch <= size",
+            buffer.len()
+        );
+    }
+    Ok(())
+}
+
+/// Priority feedback must be one finite, non-negative value per id.
+fn check_feedback(ids: &[u64], abs_td: &[f32]) -> Result<()> {
+    if ids.len() != abs_td.len() {
+        bail!("priority update: {} ids but {} values", ids.len(), abs_td.len());
+    }
+    if let Some(i) = abs_td.iter().position(|x| !x.is_finite() || *x < 0.0) {
+        bail!(
+            "priority update: value {i} is {}; |TD| must be finite and >= 0",
+            abs_td[i]
+        );
+    }
+    Ok(())
+}
+
+fn uniform_sample(buffer: &ReplayBuffer, n: usize, rng: &mut Rng) -> Sample {
+    let len = buffer.len() as u64;
+    let slots: Vec<usize> = (0..n).map(|_| rng.below(len) as usize).collect();
+    let ids = buffer.ids_of(&slots);
+    Sample {
+        slots,
+        ids,
+        weights: vec![1.0; n],
+    }
+}
+
+/// Stratified sampling (one draw in each of n equal slices of the total).
+fn stratified(tree: &SumTree, buffer: &ReplayBuffer, n: usize, rng: &mut Rng) -> (Vec<usize>, Vec<u64>) {
+    let seg = tree.total() / n as f64;
+    let us: Vec<f64> = (0..n).map(|j| (j as f64 + rng.uniform()) * seg).collect();
+    let mut slots = vec![0; n];
+    tree.find_batch(&us, &mut slots);
+    let ids = buffer.ids_of(&slots);
+    (slots, ids)
+}
+
+/// The slots of the ids still held (a batch larger than the ring overwrote its own first ones),
+/// paired with their values.
+fn held<T: Copy>(buffer: &ReplayBuffer, ids: &[u64], values: &[T]) -> (Vec<usize>, Vec<T>) {
+    ids.iter()
+        .zip(values)
+        .filter(|(id, _)| buffer.holds(**id))
+        .map(|(&id, &v)| (buffer.slot_of(id), v))
+        .unzip()
+}
+
+/// The leaf a new transition gets: the largest priority in the buffer now (1 when none yet), so
+/// each is likely to be replayed once before its TD error is known.
+fn max_leaf(tree: &SumTree) -> f64 {
+    if tree.max() > 0.0 { tree.max() } else { 1.0 }
+}
+
+/// The slots of freshly inserted ids still held.
+fn inserted_slots(buffer: &ReplayBuffer, ids: Range<u64>) -> Vec<usize> {
+    ids.filter(|&id| buffer.holds(id))
+        .map(|id| buffer.slot_of(id))
+        .collect()
+}
