@@ -3,21 +3,11 @@
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-fn deer(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_deer"))
-        .args(args)
-        .output()
-        .unwrap()
-}
+mod common;
+use common::{run as deer, tmp};
 
 fn stderr(o: &Output) -> String {
     String::from_utf8_lossy(&o.stderr).into_owned()
-}
-
-fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("deer-cli-{}-{name}", std::process::id()));
-    std::fs::create_dir_all(&d).unwrap();
-    d
 }
 
 #[test]

@@ -3,7 +3,9 @@
 //! and its bad input, and an end-to-end run whose physics change is detected and switches regimes.
 
 use std::path::{Path, PathBuf};
-use std::process::Command;
+
+mod common;
+use common::{run as deer_cli, tmp};
 
 use deer::adapt::detector::{DetectorConfig, js_score, scan};
 use deer::adapt::priority::{
@@ -13,13 +15,6 @@ use deer::rng::Rng;
 
 fn sig(x: f64) -> f64 {
     1.0 / (1.0 + (-x).exp())
-}
-
-fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("deer-deer-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
 }
 
 #[test]
@@ -194,13 +189,6 @@ fn mean_and_variance_shifts_are_detected_within_a_window() {
         );
         assert!(at.abs_diff(t0) <= m, "{what}: change point {at}");
     }
-}
-
-fn deer_cli(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_deer"))
-        .args(args)
-        .output()
-        .unwrap()
 }
 
 #[test]

@@ -5,23 +5,13 @@
 //! randomised byte-flip loop on checkpoints.
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output, Stdio};
+use std::process::{Output, Stdio};
 use std::time::{Duration, Instant};
 
+mod common;
+use common::{deer, tmp};
+
 use deer::rng::Rng;
-
-fn deer() -> Command {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_deer"));
-    c.env_remove("RUST_BACKTRACE");
-    c
-}
-
-fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("deer-faults-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
 
 /// A small, fast Hopper run: 1200 steps, checkpoints every 300.
 fn config(dir: &Path, extra: &str) -> PathBuf {

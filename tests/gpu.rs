@@ -17,6 +17,9 @@ use deer::gpu::{GpuContext, GpuRefresh, GpuRefreshOptions, PriorityBackend};
 use deer::replay::ReplayBuffer;
 use deer::rng::{Rng, TargetNoise};
 
+mod common;
+use common::run as deer_cli;
+
 const BOUND: f64 = 1e-4;
 
 /// Plain |TD| priorities (no change point yet).
@@ -555,13 +558,6 @@ fn training_with_gpu_sweeps_matches_the_cpu_path() {
     // after the wrap: a full buffer's log from the GPU path
     assert_eq!(priority_log(&gdir, 1300).len(), 1000);
     std::fs::remove_dir_all(&out).unwrap();
-}
-
-fn deer_cli(args: &[&str]) -> std::process::Output {
-    std::process::Command::new(env!("CARGO_BIN_EXE_deer"))
-        .args(args)
-        .output()
-        .unwrap()
 }
 
 #[test]

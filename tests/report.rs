@@ -5,14 +5,10 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use deer::config::Config;
+mod common;
+use common::tmp;
 
-fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("deer-report-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
+use deer::config::Config;
 
 fn config(task: &str, algo: &str, sampler: &str, seed: u64, window: usize) -> Config {
     let text = format!(

@@ -2,19 +2,11 @@
 //! writes the same episodes.csv as one that ran straight through; bad resume requests are refused.
 
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Output};
+use std::process::{Child, Output};
 use std::time::{Duration, Instant};
 
-fn deer() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_deer"))
-}
-
-fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("deer-resume-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
+mod common;
+use common::{deer, tmp};
 
 fn config(dir: &Path, task: &str, algo: &str, sampler: &str, total: u64) -> PathBuf {
     let body = format!(

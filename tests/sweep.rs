@@ -3,22 +3,11 @@
 //! uninterrupted run writes, `--emit slurm` writes an array script, and bad grids are refused by name.
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Command;
 use std::time::{Duration, Instant};
 
-fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("deer-sweep-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
-
-fn deer(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_deer"))
-        .args(args)
-        .output()
-        .unwrap()
-}
+mod common;
+use common::{run as deer, tmp};
 
 /// A grid of Hopper SAC runs (per and deer, 2 seeds) of `steps` env steps, checkpointing every 300.
 pub fn write_grid(dir: &Path, steps: u64) -> PathBuf {

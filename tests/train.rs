@@ -4,13 +4,10 @@
 
 use std::path::PathBuf;
 
-use deer::config::Config;
+mod common;
+use common::tmp;
 
-fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("deer-train-{}-{name}", std::process::id()));
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
+use deer::config::Config;
 
 fn quick(task: &str, algo: &str, sampler: &str) -> Config {
     let text = format!(

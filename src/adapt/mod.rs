@@ -31,7 +31,7 @@ use crate::checkpoint::{Reader, Writer};
 use crate::replay::{Batch, Priorities, ReplayBuffer, TrainBatch};
 use detector::{Detector, DetectorConfig, ScorePoint};
 pub use priority::Variant;
-use refresh::{PriorityParams, RefreshOutput, refresh_cpu};
+use refresh::{CpuRefresh, PriorityParams, RefreshBackend, RefreshOutput};
 use snapshots::CriticRing;
 
 /// Which critic is Q_{i-1} of Eq. 10 (`[replay.deer] snapshot`).
@@ -192,8 +192,8 @@ pub struct Deer {
     cache: SlotCache,
     snapshot: Option<TwinCritic>,
     ring: CriticRing,
-    /// Refreshes elsewhere than the CPU path (the WGSL one of `gpu`, `train.priority_backend`).
-    gpu: Option<Box<dyn refresh::RefreshBackend>>,
+    /// Where refreshes run (the CPU path, or the WGSL one of `gpu`: `train.priority_backend`).
+    backend: Box<dyn RefreshBackend>,
     pub times: DeerTimes,
 }
 
@@ -203,10 +203,11 @@ impl Deer {
         variant: Variant,
         seed: u64,
         capacity: usize,
-        gpu: Option<Box<dyn refresh::RefreshBackend>>,
+        backend: Option<Box<dyn RefreshBackend>>,
     ) -> Result<Deer> {
         cfg.validate()?;
         let mut cfg = cfg.clone();
+        let chunk = cfg.refresh_chunk;
         cfg.priority_log_steps.sort_unstable();
         let d = &cfg.detector;
         Ok(Deer {
@@ -227,7 +228,7 @@ impl Deer {
             variant,
             cache: SlotCache::new(capacity),
             snapshot: None,
-            gpu,
+            backend: backend.unwrap_or_else(|| Box::new(CpuRefresh { chunk })),
             times: DeerTimes::default(),
         })
     }
@@ -257,10 +258,7 @@ impl Deer {
 
     /// Where refreshes run ("cpu" or the GPU adapter).
     pub fn backend(&self) -> String {
-        match &self.gpu {
-            Some(g) => g.name(),
-            None => "cpu".into(),
-        }
+        self.backend.name()
     }
 
     /// Eq. 16's weight: the live score mapped into [0, 1].
@@ -529,17 +527,8 @@ impl Deer {
         let nets = agent.refresh_nets(self.snapshot.as_ref(), gamma);
         let rule = self.priority_params(alpha);
         let t = buffer.transitions();
-        Ok(match &mut self.gpu {
-            Some(g) => {
-                let (out, leaves) = g.refresh(&t, buffer.inserted(), &nets, &rule, buffer.len())?;
-                (out, leaves.into_iter().map(f64::from).collect())
-            }
-            None => {
-                let out = refresh_cpu(&t, &nets, self.cfg.refresh_chunk);
-                let leaves = rule.leaves(&out, &buffer.step[..buffer.len()]);
-                (out, leaves)
-            }
-        })
+        self.backend
+            .refresh(&t, buffer.inserted(), &nets, &rule, buffer.len())
     }
 
     fn priority_log_due(&self, step: u64) -> bool {

@@ -18,11 +18,11 @@ pub use crate::agent::weights::{ActorWeights, Dense, MlpWeights, RefreshNets, Ta
 use crate::agent::{matrix, to_vec};
 pub use crate::replay::Transitions;
 
-/// A whole-buffer refresh that runs elsewhere than `refresh_cpu` (the WGSL one in `gpu`): it keeps its
-/// own mirror of the transitions, brought up to date before each refresh, and gives the same
-/// numbers as the CPU path (tests/gpu.rs).
+/// Where a whole-buffer refresh runs: on the CPU (`CpuRefresh`, here) or elsewhere (the WGSL one in
+/// `gpu`, which keeps its own mirror of the transitions, brought up to date before each refresh);
+/// every backend gives the same numbers (tests/gpu.rs).
 pub trait RefreshBackend: Send {
-    /// Where it runs, for logs ("gpu (adapter name)").
+    /// Where it runs, for logs ("cpu", "gpu (adapter name)").
     fn name(&self) -> String;
     /// Rows [0, n) of the buffer after `inserted` insertions: |TD|, DoE and the leaves p^alpha.
     fn refresh(
@@ -32,7 +32,30 @@ pub trait RefreshBackend: Send {
         nets: &RefreshNets,
         rule: &PriorityParams,
         n: usize,
-    ) -> anyhow::Result<(RefreshOutput, Vec<f32>)>;
+    ) -> anyhow::Result<(RefreshOutput, Vec<f64>)>;
+}
+
+/// The CPU path (`refresh_cpu`), `chunk` transitions per forward pass.
+pub struct CpuRefresh {
+    pub chunk: usize,
+}
+
+impl RefreshBackend for CpuRefresh {
+    fn name(&self) -> String {
+        "cpu".into()
+    }
+    fn refresh(
+        &mut self,
+        t: &Transitions,
+        _inserted: u64,
+        nets: &RefreshNets,
+        rule: &PriorityParams,
+        n: usize,
+    ) -> anyhow::Result<(RefreshOutput, Vec<f64>)> {
+        let out = refresh_cpu(t, nets, self.chunk);
+        let leaves = rule.leaves(&out, &t.step[..n]);
+        Ok((out, leaves))
+    }
 }
 
 /// Floating-point operations per transition of one refresh (2 per multiply-add): the actor at s', the

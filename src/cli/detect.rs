@@ -12,23 +12,25 @@ use deer::adapt::detector::{DetectorConfig, ScorePoint, scan};
 
 use super::flags::ArmArg;
 
+/// The detector's settings, each flag's default the config's (`[replay.deer.detector]`), so a
+/// stream scored here is scored as in training.
 #[derive(clap::Args)]
 pub struct DetectArgs {
     /// One reward per line, or a CSV with a `reward` column
     #[arg(long)]
     rewards: PathBuf,
     /// Window size m (reference and test windows of m rewards each)
-    #[arg(long, default_value_t = 500)]
+    #[arg(long, default_value_t = DetectorConfig::default().window)]
     window: usize,
     /// Segments (samples) per window
-    #[arg(long, default_value_t = 10)]
+    #[arg(long, default_value_t = DetectorConfig::default().segments)]
     segments: usize,
-    /// Detection threshold mu on the score (0 < mu < ln 2) [default: the paper's rule's 0.25, or with
+    /// Detection threshold mu on the score (0 < mu < ln 2) [default: the config's 0.25, or with
     /// --null-steps the calibrated one]
     #[arg(long)]
     threshold: Option<f64>,
     /// Score every this many rewards
-    #[arg(long, default_value_t = 50)]
+    #[arg(long, default_value_t = DetectorConfig::default().score_every)]
     score_every: usize,
     /// Classifier learning rate (Adam) and L2 penalty
     #[arg(long, default_value_t = DetectorConfig::default().lr)]
@@ -38,15 +40,16 @@ pub struct DetectArgs {
     /// Features per segment: this many empirical quantiles (0 = the raw rewards in time order)
     #[arg(long, default_value_t = DetectorConfig::default().quantiles)]
     quantiles: usize,
-    /// When a score over the threshold may declare (replay.deer.detector.arm; here the paper's
-    /// `always` by default, in training `after`)
-    #[arg(long, value_enum, default_value = "always")]
+    /// When a score over the threshold may declare (replay.deer.detector.arm; `always` is the
+    /// paper's rule)
+    #[arg(long, value_enum, default_value_t = ArmArg::of(DetectorConfig::default().arm))]
     arm: ArmArg,
-    /// --arm after: rewards before the first declaration may happen, and again after each
-    #[arg(long, default_value_t = 0)]
+    /// --arm after | first: rewards before the first declaration may happen (after: and again
+    /// after each)
+    #[arg(long, default_value_t = DetectorConfig::default().arm_after)]
     arm_after: u64,
     /// --arm first: re-arm after this many rewards even without a recovery (0: only on recovery)
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = DetectorConfig::default().first_hold)]
     first_hold: u64,
     /// --arm plateau: block length and relative tolerance of the flatness test
     #[arg(long, default_value_t = DetectorConfig::default().plateau_window)]

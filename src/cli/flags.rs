@@ -95,6 +95,18 @@ pub enum ArmArg {
     First,
 }
 
+impl ArmArg {
+    /// The flag of a config's arming (the default of `deer detect --arm`).
+    pub fn of(a: Arming) -> ArmArg {
+        match a {
+            Arming::Always => ArmArg::Always,
+            Arming::After => ArmArg::After,
+            Arming::Plateau => ArmArg::Plateau,
+            Arming::First => ArmArg::First,
+        }
+    }
+}
+
 impl From<ArmArg> for Arming {
     fn from(a: ArmArg) -> Self {
         match a {

@@ -18,6 +18,41 @@ use crate::agent::weights::TargetPolicy;
 const SHADER: &str = include_str!("../../shaders/priority_refresh.wgsl");
 const THREADS: usize = 256;
 
+/// The shader's uniform block `Params` (shaders/priority_refresh.wgsl), field for field: 24
+/// four-byte words, a multiple of 16 bytes as WGSL's uniform layout asks.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default)]
+struct Params {
+    rows: u32,
+    actor_layers: u32,
+    critic_layers: u32,
+    has_snapshot: u32,
+    gamma: f32,
+    alpha: f32,
+    eps: f32,
+    s_weight: f32,
+    variant: u32,
+    has_boundary: u32,
+    boundary_lo: u32,
+    boundary_hi: u32,
+    scale: u32,
+    bias: u32,
+    sac: u32,
+    noise_base: u32,
+    ent_alpha: f32,
+    policy_noise: f32,
+    noise_clip: f32,
+    inv_scale: f32,
+    _pad: [u32; 4],
+}
+
+const _: () = assert!(std::mem::size_of::<Params>() == 96);
+// SAFETY: repr(C), every field a 4-byte integer or float (any bit pattern valid), no padding
+// (the size check above), so the all-zero pattern is valid and the bytes are plain data.
+unsafe impl bytemuck::Zeroable for Params {}
+// SAFETY: as above.
+unsafe impl bytemuck::Pod for Params {}
+
 /// Knobs for tests and tuning; the defaults follow the adapter's limits.
 #[derive(Clone, Copy, Debug, Default)]
 pub struct GpuRefreshOptions {
@@ -403,7 +438,7 @@ impl GpuRefresh {
             .map(|c| (c, (n - c.start).min(c.rows)))
             .collect();
         for &(c, rows) in &active {
-            q.write_buffer(&c.params, 0, bytemuck::cast_slice(&self.params(nets, rule, rows)));
+            q.write_buffer(&c.params, 0, bytemuck::bytes_of(&self.params(nets, rule, rows)));
         }
         let t1 = Instant::now();
         self.dispatch_and_wait(&active)?;
@@ -436,46 +471,45 @@ impl GpuRefresh {
         Ok(())
     }
 
-    /// One chunk's uniform block, in the order the shader's `Params` declares it.
-    fn params(&self, nets: &RefreshNets, rule: &PriorityParams, rows: usize) -> [u32; 24] {
-        let (blo, bhi) = rule.boundary.map_or((0, 0), |b| (b as u32, (b >> 32) as u32));
+    /// One chunk's uniform block.
+    fn params(&self, nets: &RefreshNets, rule: &PriorityParams, rows: usize) -> Params {
         let variant = match rule.variant {
             crate::adapt::Variant::Full => 0u32,
             crate::adapt::Variant::NoDw => 1,
             crate::adapt::Variant::TdOnly => 2,
             crate::adapt::Variant::DoeOnly => 3,
         };
-        let (sac, ent_alpha, pn, nc) = match &nets.actor.policy {
+        let (sac, ent_alpha, policy_noise, noise_clip) = match &nets.actor.policy {
             TargetPolicy::Sac { alpha, .. } => (1u32, *alpha, 0.0f32, 0.0f32),
             TargetPolicy::Td3 {
                 policy_noise,
                 noise_clip,
             } => (0, 0.0, *policy_noise, *noise_clip),
         };
-        let mut p = [0u32; 24];
-        p[..20].copy_from_slice(&[
-            rows as u32,
-            self.shapes.actor.len() as u32,
-            self.shapes.critic.len() as u32,
-            u32::from(nets.snapshot.is_some()),
-            nets.gamma.to_bits(),
-            (rule.alpha as f32).to_bits(),
-            (rule.eps as f32).to_bits(),
-            (rule.s_weight as f32).to_bits(),
+        let b = rule.boundary.unwrap_or(0);
+        Params {
+            rows: rows as u32,
+            actor_layers: self.shapes.actor.len() as u32,
+            critic_layers: self.shapes.critic.len() as u32,
+            has_snapshot: u32::from(nets.snapshot.is_some()),
+            gamma: nets.gamma,
+            alpha: rule.alpha as f32,
+            eps: rule.eps as f32,
+            s_weight: rule.s_weight as f32,
             variant,
-            u32::from(rule.boundary.is_some()),
-            blo,
-            bhi,
-            self.packing.scale as u32,
-            self.packing.bias as u32,
+            has_boundary: u32::from(rule.boundary.is_some()),
+            boundary_lo: b as u32,
+            boundary_hi: (b >> 32) as u32,
+            scale: self.packing.scale as u32,
+            bias: self.packing.bias as u32,
             sac,
-            nets.noise.base(),
-            ent_alpha.to_bits(),
-            pn.to_bits(),
-            nc.to_bits(),
-            ((1.0 / rule.scale) as f32).to_bits(),
-        ]);
-        p
+            noise_base: nets.noise.base(),
+            ent_alpha,
+            policy_noise,
+            noise_clip,
+            inv_scale: (1.0 / rule.scale) as f32,
+            _pad: [0; 4],
+        }
     }
 
     /// One dispatch per chunk, the results copied to the staging buffers, mapped, and waited for.
@@ -556,8 +590,9 @@ impl RefreshBackend for GpuRefresh {
         nets: &RefreshNets,
         rule: &PriorityParams,
         n: usize,
-    ) -> Result<(RefreshOutput, Vec<f32>)> {
+    ) -> Result<(RefreshOutput, Vec<f64>)> {
         self.sync(t, inserted)?;
-        self.run(nets, rule, n)
+        let (out, leaves) = self.run(nets, rule, n)?;
+        Ok((out, leaves.into_iter().map(f64::from).collect()))
     }
 }

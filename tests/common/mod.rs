@@ -1,0 +1,28 @@
+//! What the integration tests share: a fresh scratch folder per test and the `deer` binary.
+#![allow(dead_code)]
+
+use std::path::PathBuf;
+use std::process::{Command, Output};
+
+/// A fresh, empty folder for one test: `deer-<test file>-<pid>-<name>` in the temp dir.
+pub fn tmp(name: &str) -> PathBuf {
+    let exe = std::env::current_exe().expect("the test binary's path");
+    let stem = exe.file_stem().and_then(|s| s.to_str()).unwrap_or("test");
+    let area = stem.split('-').next().unwrap_or(stem);
+    let d = std::env::temp_dir().join(format!("deer-{area}-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+/// The `deer` binary this build made, with backtraces off (an error must read as one).
+pub fn deer() -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_deer"));
+    c.env_remove("RUST_BACKTRACE");
+    c
+}
+
+/// `deer ARGS...`, run to its end.
+pub fn run(args: &[&str]) -> Output {
+    deer().args(args).output().unwrap()
+}
