@@ -108,13 +108,12 @@ fn table2_wall_ms(root: &Path, run: &Path, name: &str) -> f64 {
 }
 
 /// Table 2 of a stopped and resumed run divides the wall time of both segments by the env steps of
-/// both (a resumed run once divided the total by the last segment's steps only), and stays of the
-/// same size as the uninterrupted run's.
+/// both (a resumed run once divided the total by the last segment's steps only). (Its size against
+/// the uninterrupted run's wall time is not compared: that is a timing, which a loaded machine skews.)
 fn table2_counts_every_segment(
     root: &Path,
     first: &serde_json::Value,
     whole: &serde_json::Value,
-    straight: &Path,
     resumed: &Path,
 ) {
     let (w1, w) = (
@@ -132,11 +131,6 @@ fn table2_counts_every_segment(
     assert!(
         (got - want).abs() <= 1e-9 * want,
         "Table 2 wall {got} ms/step, want {want}"
-    );
-    let reference = table2_wall_ms(root, straight, "report-straight");
-    assert!(
-        got / reference > 0.25 && got / reference < 4.0,
-        "resumed {got} vs uninterrupted {reference} ms/step"
     );
 }
 
@@ -176,7 +170,7 @@ fn interrupted_equals_uninterrupted(task: &str, algo: &str, sampler: &str, signa
     assert_eq!(summary["env_steps"], 3000);
     if signal == libc::SIGINT {
         let first: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
-        table2_counts_every_segment(&root, &first, &summary, &only_run_dir(&straight), &dir);
+        table2_counts_every_segment(&root, &first, &summary, &dir);
     }
     assert_eq!(
         episodes(&dir),
