@@ -9,6 +9,56 @@ pub use crate::env::random_actions;
 use crate::env::{Env, PhysicsSchedule, StepBatch, Task, VecEnv};
 use crate::rng::Rng;
 
+/// Render `frames` frames of `task` (random actions, the env stepped between frames, not timed),
+/// then encode them as APNG and GIF: frames per second of each.
+pub fn bench_render(task: Task, width: usize, height: usize, frames: usize) -> Result<serde_json::Value> {
+    let mut r = crate::env::render::Renderer::new(task, width, height, false)?;
+    let mut env = Env::new(task)?;
+    let mut rng = Rng::new(0, 7);
+    env.reset(&mut rng);
+    let actions = random_actions(&env, 1, frames, &mut rng);
+    let mut shots = Vec::with_capacity(frames);
+    let mut render = Duration::ZERO;
+    for a in &actions {
+        let a: Vec<f64> = a.iter().map(|&x| x as f64).collect();
+        let o = env.step(&a)?;
+        if o.terminated || o.truncated {
+            env.reset(&mut rng);
+        }
+        let t0 = Instant::now();
+        shots.push(r.frame(&mut env)?);
+        render += t0.elapsed();
+    }
+    let dir = std::env::temp_dir().join(format!("deer-bench-render-{}", std::process::id()));
+    std::fs::create_dir_all(&dir)?;
+    let encode = |name: &str| -> Result<(f64, u64)> {
+        let path = dir.join(name);
+        let t0 = Instant::now();
+        let mut w = crate::video::VideoWriter::create(&path, width, height, frames, 20.0)?;
+        for f in &shots {
+            w.push(f)?;
+        }
+        w.finish()?;
+        let secs = t0.elapsed().as_secs_f64();
+        Ok((frames as f64 / secs, std::fs::metadata(&path)?.len()))
+    };
+    let (apng_fps, apng_bytes) = encode("v.png")?;
+    let (gif_fps, gif_bytes) = encode("v.gif")?;
+    let _ = std::fs::remove_dir_all(&dir);
+    Ok(json!({
+        "bench": "render",
+        "task": task.name(),
+        "width": width,
+        "height": height,
+        "frames": frames,
+        "render_fps": frames as f64 / render.as_secs_f64(),
+        "apng_encode_fps": apng_fps,
+        "apng_bytes_per_frame": apng_bytes / frames as u64,
+        "gif_encode_fps": gif_fps,
+        "gif_bytes_per_frame": gif_bytes / frames as u64,
+    }))
+}
+
 /// Vector-env throughput against plain `mj_step` on the same model.
 ///
 /// `raw_mj_steps_per_s` times only the `mj_step` calls of one copy driven by the same random controls

@@ -73,6 +73,9 @@ pub struct TrainConfig {
     /// Deterministic evaluation every this many env steps (0 = never), over eval_episodes episodes.
     pub eval_every: u64,
     pub eval_episodes: usize,
+    /// Render each evaluation's first episode into TensorBoard (`videos`, an animated GIF of
+    /// 240 x 240 frames); needs the offscreen renderer (`deer eval --video`).
+    pub eval_video: bool,
     /// Write the checkpoint every this many env steps (0 = only on Ctrl-C and at the end).
     pub checkpoint_every: u64,
     /// Write rewards.csv: each vector step's mean reward over the copies (the stream DEER's
@@ -90,6 +93,7 @@ impl Default for TrainConfig {
             log_every: 1000,
             eval_every: 0,
             eval_episodes: 5,
+            eval_video: false,
             checkpoint_every: 50_000,
             log_rewards: false,
         }
@@ -289,6 +293,7 @@ pub const RESULT_NEUTRAL_KEYS: &[&str] = &[
     "train.log_every",
     "train.eval_every",
     "train.eval_episodes",
+    "train.eval_video",
     "train.checkpoint_every",
     "train.log_rewards",
     "replay.deer.refresh_chunk",

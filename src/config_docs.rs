@@ -223,6 +223,10 @@ pub const KEY_DOCS: &[(&str, &str)] = &[
     ),
     ("train.eval_episodes", "episodes per evaluation"),
     (
+        "train.eval_video",
+        "the first evaluation episode as an animated GIF in TensorBoard (tag `videos` as CleanRL; needs EGL)",
+    ),
+    (
         "train.checkpoint_every",
         "checkpoint (and policy.safetensors) every this many env steps (0: only at stops)",
     ),

@@ -48,6 +48,9 @@ pub struct EvalResult {
     pub std_return: f64,
     pub mean_length: f64,
     pub per_episode: Vec<Episode>,
+    /// `--video`: the file written.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub video: Option<VideoInfo>,
 }
 
 /// The policy file of a run.
@@ -58,11 +61,57 @@ pub(crate) fn policy_path(run: &Path, which: Which) -> PathBuf {
     })
 }
 
-/// Run `episodes` deterministic episodes (resets from `seed`'s evaluation stream).
-pub fn eval(run: &Path, which: Which, physics: Physics, episodes: usize, seed: u64) -> Result<EvalResult> {
-    if episodes == 0 {
-        bail!("--episodes must be at least 1");
+/// A video of the evaluated episodes (`deer eval --video`).
+#[derive(Clone, Debug)]
+pub struct VideoSpec {
+    pub path: PathBuf,
+    pub width: usize,
+    pub height: usize,
+    /// Frames per second (None: the env's real-time rate, divided by the stride).
+    pub fps: Option<f64>,
+    /// Render every this many env steps.
+    pub stride: usize,
+    /// Follow the robot with a tracking camera (Gymnasium's v4 camera is fixed).
+    pub track: bool,
+}
+
+impl VideoSpec {
+    /// What can be checked before any episode runs: the format, the size, the folder, the stride.
+    fn check(&self) -> Result<()> {
+        crate::video::Format::of(&self.path)?;
+        if self.width == 0 || self.height == 0 || self.width > 8192 || self.height > 8192 {
+            bail!(
+                "--width {} --height {}: each must be 1-8192 pixels",
+                self.width,
+                self.height
+            );
+        }
+        let dir = self
+            .path
+            .parent()
+            .filter(|p| !p.as_os_str().is_empty())
+            .unwrap_or(Path::new("."));
+        if !dir.is_dir() {
+            bail!(
+                "--video {}: no such folder {}",
+                self.path.display(),
+                dir.display()
+            );
+        }
+        if self.stride == 0 {
+            bail!("--stride must be at least 1");
+        }
+        if let Some(f) = self.fps
+            && !(f > 0.0 && f.is_finite())
+        {
+            bail!("--fps {f} must be a positive number");
+        }
+        Ok(())
     }
+}
+
+/// A run's policy file, loaded and checked to be the run's, with its task.
+fn load_policy(run: &Path, which: Which) -> Result<(Policy, Task, PathBuf)> {
     let path = policy_path(run, which);
     if !path.is_file() {
         bail!(
@@ -79,6 +128,11 @@ pub fn eval(run: &Path, which: Which, physics: Physics, episodes: usize, seed: u
     let task: Task = serde_json::from_value(serde_json::Value::String(policy.meta.task.clone()))
         .with_context(|| format!("{}: unknown task {}", path.display(), policy.meta.task))?;
     check_policy_is_the_runs(run, &path, &policy.meta)?;
+    Ok((policy, task, path))
+}
+
+/// The physics scales to evaluate under.
+fn scale_of(run: &Path, physics: Physics, task: Task) -> Result<PhysicsScale> {
     let scale = match physics {
         Physics::Scale(s) => s,
         Physics::Phase(k) => {
@@ -94,18 +148,30 @@ pub fn eval(run: &Path, which: Which, physics: Physics, episodes: usize, seed: u
         }
     };
     scale.check_for(task, "--physics")?;
-    let mut env = Env::new(task)?;
-    env.set_physics(scale);
+    Ok(scale)
+}
+
+/// `episodes` deterministic episodes of `policy` on `env` (resets from `seed`'s evaluation stream),
+/// at most `max_steps` steps each; `on_step` sees the env after every step.
+pub fn run_episodes(
+    policy: &Policy,
+    env: &mut Env,
+    seed: u64,
+    episodes: usize,
+    max_steps: u32,
+    mut on_step: impl FnMut(&mut Env, u32) -> Result<()>,
+) -> Result<Vec<Episode>> {
     let mut rng = Rng::new(seed, streams::EVAL);
     let mut per = Vec::with_capacity(episodes);
     for e in 0..episodes {
         env.reset(&mut rng);
         let (mut ret, mut len) = (0.0, 0u32);
-        loop {
+        while len < max_steps {
             let obs: Vec<f32> = env.observation().iter().map(|&x| x as f32).collect();
             let a: Vec<f64> = policy.act(&obs, 1)?.iter().map(|&x| x as f64).collect();
             let o = env.step(&a).with_context(|| format!("episode {e}, step {len}"))?;
             (ret, len) = (ret + o.reward, len + 1);
+            on_step(env, len)?;
             if o.terminated || o.truncated {
                 break;
             }
@@ -116,6 +182,34 @@ pub fn eval(run: &Path, which: Which, physics: Physics, episodes: usize, seed: u
             length: len,
         });
     }
+    Ok(per)
+}
+
+/// Run `episodes` deterministic episodes (resets from `seed`'s evaluation stream), and with `video`
+/// render them: every `stride`-th step's frame, in order, into one video.
+pub fn eval(
+    run: &Path,
+    which: Which,
+    physics: Physics,
+    episodes: usize,
+    seed: u64,
+    video: Option<&VideoSpec>,
+) -> Result<EvalResult> {
+    if episodes == 0 {
+        bail!("--episodes must be at least 1");
+    }
+    if let Some(v) = video {
+        v.check()?;
+    }
+    let (policy, task, path) = load_policy(run, which)?;
+    let scale = scale_of(run, physics, task)?;
+    let mut env = Env::new(task)?;
+    env.set_physics(scale);
+    let per = run_episodes(&policy, &mut env, seed, episodes, u32::MAX, |_, _| Ok(()))?;
+    let video_out = match video {
+        Some(v) => Some(render_video(v, &policy, &mut env, seed, &per)?),
+        None => None,
+    };
     let n = per.len() as f64;
     let mean = per.iter().map(|e| e.ret).sum::<f64>() / n;
     let var = per.iter().map(|e| (e.ret - mean).powi(2)).sum::<f64>() / n;
@@ -130,7 +224,82 @@ pub fn eval(run: &Path, which: Which, physics: Physics, episodes: usize, seed: u
         std_return: var.sqrt(),
         mean_length: per.iter().map(|e| e.length as f64).sum::<f64>() / n,
         per_episode: per,
+        video: video_out,
     })
+}
+
+/// The episodes again (they are deterministic: the same returns), rendered into `v.path`.
+fn render_video(
+    v: &VideoSpec,
+    policy: &Policy,
+    env: &mut Env,
+    seed: u64,
+    per: &[Episode],
+) -> Result<VideoInfo> {
+    let frames: usize = per.iter().map(|e| (e.length as usize).div_ceil(v.stride)).sum();
+    let fps = v.fps.unwrap_or(env.real_time_fps() / v.stride as f64);
+    let mut r = crate::env::render::Renderer::new(env.task, v.width, v.height, v.track)?;
+    let mut w = crate::video::VideoWriter::create(&v.path, v.width, v.height, frames, fps)?;
+    let again = run_episodes(policy, env, seed, per.len(), u32::MAX, |env, step| {
+        // the steps 1, 1 + stride, ... of each episode
+        if (step as usize - 1).is_multiple_of(v.stride) {
+            w.push(&r.frame(env)?)?;
+        }
+        Ok(())
+    })?;
+    if again
+        .iter()
+        .zip(per)
+        .any(|(a, b)| a.length != b.length || a.ret != b.ret)
+    {
+        bail!("the episodes rendered for the video differ from the evaluated ones (not deterministic)");
+    }
+    let path = w.finish()?;
+    Ok(VideoInfo {
+        path: path.display().to_string(),
+        frames,
+        fps,
+        width: v.width,
+        height: v.height,
+    })
+}
+
+/// `steps` env steps of a run's policy under `scale`, episode after episode (a new one when one
+/// ends), each step's frame at `width` x `height` (the demo's side-by-side clip).
+pub fn clip(
+    run: &Path,
+    which: Which,
+    scale: PhysicsScale,
+    steps: usize,
+    (width, height): (usize, usize),
+    seed: u64,
+) -> Result<Vec<Vec<u8>>> {
+    let (policy, task, _) = load_policy(run, which)?;
+    scale.check_for(task, "the clip's physics")?;
+    let mut env = Env::new(task)?;
+    env.set_physics(scale);
+    let mut r = crate::env::render::Renderer::new(task, width, height, false)?;
+    let mut frames = Vec::with_capacity(steps);
+    let mut k = 0;
+    while frames.len() < steps {
+        let left = (steps - frames.len()) as u32;
+        run_episodes(&policy, &mut env, seed + k, 1, left, |env, _| {
+            frames.push(r.frame(env)?);
+            Ok(())
+        })?;
+        k += 1;
+    }
+    Ok(frames)
+}
+
+/// What `--video` wrote.
+#[derive(Clone, Debug, Serialize)]
+pub struct VideoInfo {
+    pub path: String,
+    pub frames: usize,
+    pub fps: f64,
+    pub width: usize,
+    pub height: usize,
 }
 
 /// A policy file in a run directory must be that run's: its task, algorithm and hidden sizes are

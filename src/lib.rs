@@ -24,3 +24,4 @@ pub mod rng;
 pub mod rollout;
 pub mod signals;
 pub mod train;
+pub mod video;

@@ -283,6 +283,34 @@ fn demo_branches_per_and_deer_through_one_change() {
     assert!((j["deer_minus_per"].as_f64().unwrap() - (d - p)).abs() < 1e-9);
     // both branches share the trunk, so the return before the change is one number
     assert_eq!(j["per"]["before"], j["deer"]["before"]);
+    // the side-by-side clip: three panels of 160 px, 100 frames (200 steps, every 2nd), the
+    // panels differing (the trunk under the old physics, the branches under the new); or, with no
+    // EGL context, the reason and no file (unless CI requires the renderer)
+    match (j["clip"].get("Ok"), j["clip"].get("Err")) {
+        (Some(p), _) => {
+            assert!(text.contains("side by side"), "{text}");
+            let (w, h, frames) = deer::video::read_frames(Path::new(p.as_str().unwrap())).unwrap();
+            assert_eq!((w, h, frames.len()), (480, 160, 100));
+            // panel k of every frame, below its 22-pixel label band
+            let panel = |k: usize| -> Vec<u8> {
+                let rows = |f: &Vec<u8>| -> Vec<u8> {
+                    (22..h)
+                        .flat_map(|y| f[(y * w + k * 160) * 3..(y * w + (k + 1) * 160) * 3].to_vec())
+                        .collect()
+                };
+                frames.iter().flat_map(rows).collect()
+            };
+            assert!(
+                panel(0) != panel(1) && panel(1) != panel(2),
+                "two panels show the same pictures"
+            );
+        }
+        (None, Some(e)) => {
+            assert!(std::env::var("DEER_REQUIRE_RENDER").is_err(), "no clip: {e}");
+            assert!(!out.join("demo.png").exists());
+        }
+        _ => panic!("demo.json's clip is neither Ok nor Err: {j}"),
+    }
     for k in ["per", "deer"] {
         for f in ["early", "final"] {
             assert!(j[k][f].as_f64().is_some_and(f64::is_finite), "{k}.{f}: {j}");

@@ -5,7 +5,16 @@ use std::path::Path;
 
 /// The layers, lowest first, and the top-level modules in each.
 const LAYERS: &[&[&str]] = &[
-    &["rng", "crc", "csvio", "mem", "lock", "signals", "checkpoint"],
+    &[
+        "rng",
+        "crc",
+        "csvio",
+        "mem",
+        "lock",
+        "signals",
+        "checkpoint",
+        "video",
+    ],
     &["env"],
     &["replay"],
     &["agent"],

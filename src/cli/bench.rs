@@ -70,6 +70,19 @@ pub enum BenchCmd {
         #[arg(long, default_value_t = 5, value_parser = at_least_one)]
         repeats: usize,
     },
+    /// Offscreen rendering (deer eval --video): frames per second of one task, and the APNG and
+    /// GIF encoders' frames per second on them.
+    Render {
+        #[arg(long, default_value = "hopper-v4")]
+        task: Task,
+        #[arg(long, default_value_t = 480, value_parser = at_least_one)]
+        width: usize,
+        #[arg(long, default_value_t = 480, value_parser = at_least_one)]
+        height: usize,
+        /// Frames to time
+        #[arg(long, default_value_t = 200, value_parser = at_least_one)]
+        frames: usize,
+    },
     /// Prioritised replay: sample, update and rebuild times at a given capacity.
     Replay {
         #[arg(long, default_value_t = 1_000_000)]
@@ -127,6 +140,12 @@ pub fn bench(what: BenchCmd) -> Result<ExitCode> {
             backend,
             repeats,
         } => bench_priorities(task, algo.into(), capacity, backend.into(), repeats)?,
+        BenchCmd::Render {
+            task,
+            width,
+            height,
+            frames,
+        } => bench_render(task, width, height, frames)?,
         BenchCmd::Replay {
             capacity,
             batch,

@@ -133,6 +133,23 @@ pub struct EvalArgs {
     /// Also write episode,return,length rows here
     #[arg(long)]
     out: Option<PathBuf>,
+    /// Render the episodes into this video: .png or .apng (animated PNG), .gif; headless (EGL)
+    #[arg(long, value_name = "FILE")]
+    video: Option<PathBuf>,
+    /// Video frame size in pixels (Gymnasium's default 480 x 480)
+    #[arg(long, default_value_t = 480, requires = "video")]
+    width: usize,
+    #[arg(long, default_value_t = 480, requires = "video")]
+    height: usize,
+    /// Frames per second [default: the env's real-time rate, 1 / (frame_skip x timestep), over --stride]
+    #[arg(long, requires = "video")]
+    fps: Option<f64>,
+    /// Render every this many env steps
+    #[arg(long, default_value_t = 1, requires = "video")]
+    stride: usize,
+    /// Follow the robot with a tracking camera (Gymnasium's v4 camera stays where it starts)
+    #[arg(long, requires = "video")]
+    track: bool,
 }
 
 /// `deer eval`
@@ -146,7 +163,22 @@ pub fn eval(a: EvalArgs) -> Result<ExitCode> {
     if let Some(p) = &a.out {
         deer::eval::check_out(&a.run_dir, p)?;
     }
-    let r = deer::eval::eval(&a.run_dir, a.checkpoint.into(), physics, a.episodes, a.seed)?;
+    let video = a.video.as_ref().map(|p| deer::eval::VideoSpec {
+        path: p.clone(),
+        width: a.width,
+        height: a.height,
+        fps: a.fps,
+        stride: a.stride,
+        track: a.track,
+    });
+    let r = deer::eval::eval(
+        &a.run_dir,
+        a.checkpoint.into(),
+        physics,
+        a.episodes,
+        a.seed,
+        video.as_ref(),
+    )?;
     if let Some(p) = &a.out {
         deer::eval::write_csv(p, &r)?;
     }

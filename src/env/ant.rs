@@ -1,6 +1,6 @@
 //! Ant-v4 (gymnasium/envs/mujoco/ant_v4.py, default arguments: contact forces off).
 use super::sim::Sim;
-use super::task::TaskSpec;
+use super::task::{CameraConfig, TaskSpec};
 
 pub const SPEC: TaskSpec = TaskSpec {
     name: "ant-v4",
@@ -12,6 +12,12 @@ pub const SPEC: TaskSpec = TaskSpec {
     reset_noise: 0.1,
     normal_qvel_noise: true,
     max_damping_scale: 200.0,
+    camera: CameraConfig {
+        distance: Some(4.0),
+        lookat: None,
+        elevation: None,
+        trackbodyid: None,
+    },
 };
 const CTRL_COST_WEIGHT: f64 = 0.5;
 const HEALTHY_REWARD: f64 = 1.0;

@@ -1,6 +1,6 @@
 //! HalfCheetah-v4 (gymnasium/envs/mujoco/half_cheetah_v4.py, default arguments).
 use super::sim::Sim;
-use super::task::TaskSpec;
+use super::task::{CameraConfig, TaskSpec};
 
 pub const SPEC: TaskSpec = TaskSpec {
     name: "half-cheetah-v4",
@@ -12,6 +12,12 @@ pub const SPEC: TaskSpec = TaskSpec {
     reset_noise: 0.1,
     normal_qvel_noise: true,
     max_damping_scale: 1000.0,
+    camera: CameraConfig {
+        distance: Some(4.0),
+        lookat: None,
+        elevation: None,
+        trackbodyid: None,
+    },
 };
 const CTRL_COST_WEIGHT: f64 = 0.1;
 

@@ -1,6 +1,6 @@
 //! Hopper-v4 (gymnasium/envs/mujoco/hopper_v4.py, default arguments).
 use super::sim::Sim;
-use super::task::TaskSpec;
+use super::task::{CameraConfig, TaskSpec};
 
 pub const SPEC: TaskSpec = TaskSpec {
     name: "hopper-v4",
@@ -12,6 +12,12 @@ pub const SPEC: TaskSpec = TaskSpec {
     reset_noise: 5e-3,
     normal_qvel_noise: false,
     max_damping_scale: 1000.0,
+    camera: CameraConfig {
+        distance: Some(3.0),
+        lookat: Some([0.0, 0.0, 1.15]),
+        elevation: Some(-20.0),
+        trackbodyid: Some(2),
+    },
 };
 const CTRL_COST_WEIGHT: f64 = 1e-3;
 const HEALTHY_REWARD: f64 = 1.0;

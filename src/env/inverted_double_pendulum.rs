@@ -1,6 +1,6 @@
 //! InvertedDoublePendulum-v4 (gymnasium/envs/mujoco/inverted_double_pendulum_v4.py).
 use super::sim::Sim;
-use super::task::TaskSpec;
+use super::task::{CameraConfig, TaskSpec};
 
 pub const SPEC: TaskSpec = TaskSpec {
     name: "inverted-double-pendulum-v4",
@@ -12,6 +12,12 @@ pub const SPEC: TaskSpec = TaskSpec {
     reset_noise: 0.1,
     normal_qvel_noise: true,
     max_damping_scale: 1000.0,
+    camera: CameraConfig {
+        distance: Some(4.1225),
+        lookat: Some([0.0, 0.0, 0.12250000000000005]),
+        elevation: None,
+        trackbodyid: Some(0),
+    },
 };
 
 /// `qpos[:1], sin(qpos[1:]), cos(qpos[1:]), clip(qvel, -10, 10), clip(qfrc_constraint, -10, 10)`.

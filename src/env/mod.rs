@@ -7,6 +7,7 @@ pub mod hopper;
 pub mod inverted_double_pendulum;
 pub mod physics;
 pub mod pool;
+pub mod render;
 pub mod sim;
 pub mod task;
 pub mod vec_env;
@@ -68,6 +69,14 @@ impl Env {
     pub fn spec(&self) -> &'static TaskSpec {
         self.spec
     }
+    /// Frames per second at the env's real-time rate: 1 / (frame_skip * timestep), Gymnasium's
+    /// `render_fps`.
+    pub fn real_time_fps(&self) -> f64 {
+        1.0 / self.dt
+    }
+    pub(crate) fn sim_mut(&mut self) -> &mut Sim {
+        &mut self.sim
+    }
     pub fn nq(&self) -> usize {
         self.sim.nq()
     }
@@ -97,7 +106,7 @@ impl Env {
         self.sim.friction_damping()
     }
 
-    pub(crate) fn set_physics(&mut self, scale: PhysicsScale) {
+    pub fn set_physics(&mut self, scale: PhysicsScale) {
         self.physics = scale;
         self.sim.set_physics(scale);
     }

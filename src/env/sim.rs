@@ -72,6 +72,10 @@ impl Sim {
     pub fn nq(&self) -> usize {
         self.init_qpos.len()
     }
+    /// The MuJoCo data (the renderer draws from it).
+    pub(crate) fn data_mut(&mut self) -> &mut MjData<Box<MjModel>> {
+        &mut self.data
+    }
     pub(crate) fn nv(&self) -> usize {
         self.init_qvel.len()
     }

@@ -38,6 +38,20 @@ pub struct TaskSpec {
     /// (measured with `deer rollout`: Ant, Euler at 0.01 s, jumps out of its healthy range from x300;
     /// IDP's simulation diverges at x3000; Hopper's body jumps at once at x3000).
     pub max_damping_scale: f64,
+    /// Gymnasium's `DEFAULT_CAMERA_CONFIG` of the v4 env (the videos' camera, `env::render`).
+    pub camera: CameraConfig,
+}
+
+/// A v4 env's `DEFAULT_CAMERA_CONFIG`: the keys it sets on Gymnasium's free camera (the others keep
+/// Gymnasium's start: lookat the median geom position, distance the model's extent).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CameraConfig {
+    pub distance: Option<f64>,
+    pub lookat: Option<[f64; 3]>,
+    pub elevation: Option<f64>,
+    /// The body a tracking camera follows (Gymnasium sets it on a free camera, where MuJoCo ignores
+    /// it; `--track` uses it).
+    pub trackbodyid: Option<i32>,
 }
 
 impl Task {

@@ -49,6 +49,8 @@ pub struct DemoResult {
     pub deer: BranchResult,
     /// DEER's minus PER's `after`.
     pub deer_minus_per: f64,
+    /// The side-by-side clip (`OUT/demo.png`), or why there is none (no offscreen renderer).
+    pub clip: Result<String, String>,
 }
 
 impl DemoPlan {
@@ -117,6 +119,9 @@ pub fn run(plan: &DemoPlan) -> Result<DemoResult> {
     let deer = branches.pop().expect("two branches");
     let per = branches.pop().expect("two branches");
     let deer_minus_per = deer.after - per.after;
+    let clip = write_clip(plan, &trunk_dir, &per.run_dir, &deer.run_dir)
+        .map(|p| p.display().to_string())
+        .map_err(|e| format!("{e:#}"));
     let result = DemoResult {
         task: plan.trunk.env.task.spec().gymnasium_id.to_string(),
         algo: plan.trunk.agent.algo.name().to_string(),
@@ -126,12 +131,63 @@ pub fn run(plan: &DemoPlan) -> Result<DemoResult> {
         per,
         deer,
         deer_minus_per,
+        clip,
     };
     crate::checkpoint::write_atomic(
         &plan.out.join("demo.json"),
         serde_json::to_string_pretty(&result)?.as_bytes(),
     )?;
     Ok(result)
+}
+
+/// The clip's panels: each a square of this many pixels, for this many env steps (IDP: 10 s), every
+/// `CLIP_STRIDE`-th step a frame.
+const CLIP_SIZE: usize = 160;
+const CLIP_STEPS: usize = 200;
+const CLIP_STRIDE: usize = 2;
+
+/// `OUT/demo.png`: the trunk's policy under the old physics, then PER's and DEER's at the ends of
+/// their branches under the new physics, side by side and labelled, at the env's real-time rate.
+fn write_clip(plan: &DemoPlan, trunk: &Path, per: &str, deer: &str) -> Result<PathBuf> {
+    use crate::eval::{Which, clip};
+    let c = plan.change;
+    let mut new = Vec::new();
+    if c.friction != 1.0 {
+        new.push(format!("friction x{}", c.friction));
+    }
+    if c.damping != 1.0 {
+        new.push(format!("damping x{}", c.damping));
+    }
+    let new = new.join(" ");
+    let panels = [
+        (
+            trunk.to_path_buf(),
+            PhysicsScale::DEFAULT,
+            "before (trunk)".to_string(),
+        ),
+        (PathBuf::from(per), c, format!("PER, {new}")),
+        (PathBuf::from(deer), c, format!("DEER, {new}")),
+    ];
+    let size = (CLIP_SIZE, CLIP_SIZE);
+    let mut clips = Vec::new();
+    for (dir, scale, label) in &panels {
+        let all = clip(dir, Which::Last, *scale, CLIP_STEPS, size, plan.trunk.seed)?;
+        let mut frames: Vec<Vec<u8>> = all.into_iter().step_by(CLIP_STRIDE).collect();
+        for f in &mut frames {
+            crate::report::figures::label_frame(f, CLIP_SIZE, CLIP_SIZE, label)?;
+        }
+        clips.push(frames);
+    }
+    let fps = crate::env::Env::new(plan.trunk.env.task)?.real_time_fps() / CLIP_STRIDE as f64;
+    let path = plan.out.join("demo.png");
+    let widths = [CLIP_SIZE; 3];
+    let n = clips[0].len();
+    let mut w = crate::video::VideoWriter::create(&path, 3 * CLIP_SIZE, CLIP_SIZE, n, fps)?;
+    for k in 0..n {
+        let row: Vec<&[u8]> = clips.iter().map(|c| c[k].as_slice()).collect();
+        w.push(&crate::video::side_by_side(&row, &widths, CLIP_SIZE))?;
+    }
+    w.finish()
 }
 
 fn finished(s: Summary) -> Result<Summary> {
@@ -206,6 +262,10 @@ pub fn describe(r: &DemoResult) -> String {
          One seed and one change: a demonstration, not evidence (docs/study.md compares samplers over seeds).\n",
         r.deer_minus_per
     );
+    match &r.clip {
+        Ok(p) => s += &format!("The trunk before the change, PER and DEER after it, side by side: {p}\n"),
+        Err(e) => s += &format!("No clip: {e}\n"),
+    }
     s
 }
 

@@ -54,6 +54,25 @@ fn font() -> Result<()> {
     .map_err(|e| anyhow!(e))
 }
 
+/// Write `text` into the top left of an RGB frame (`width` x `height`), white on a dark band.
+pub(crate) fn label_frame(rgb: &mut [u8], width: usize, height: usize, text: &str) -> Result<()> {
+    font()?;
+    let root = BitMapBackend::with_buffer(rgb, (width as u32, height as u32)).into_drawing_area();
+    let band = (width as i32, 22.min(height as i32));
+    root.draw(&Rectangle::new(
+        [(0, 0), band],
+        RGBColor(20, 20, 20).mix(0.7).filled(),
+    ))
+    .map_err(|e| anyhow!("{e:?}"))?;
+    root.draw(&Text::new(
+        text.to_string(),
+        (6, 4),
+        ("sans-serif", 14).into_font().color(&WHITE),
+    ))
+    .map_err(|e| anyhow!("{e:?}"))?;
+    root.present().map_err(|e| anyhow!("{e:?}"))
+}
+
 /// A sampler's colour (the same in every figure, `SamplerKind::colour`); windows of one sampler
 /// get lighter shades.
 fn colour(k: &GroupKey) -> RGBColor {

@@ -46,8 +46,11 @@ struct Timers {
 
 use super::rows::{DetectorRow, EpisodeRow, EvalRow, MetricsRow, RewardRow};
 
+/// The size of `train.eval_video`'s frames.
+pub const EVAL_VIDEO_SIZE: usize = 240;
+
 /// Mean deterministic return over `episodes` episodes of a fresh copy (same physics schedule phase
-/// as now, its own seed stream).
+/// as now, its own seed stream); with a renderer, the first episode as an animated GIF too.
 fn evaluate(
     cfg: &Config,
     agent: &mut Agent,
@@ -55,12 +58,21 @@ fn evaluate(
     phase: usize,
     episodes: usize,
     seed: u64,
-) -> Result<f64> {
+    mut renderer: Option<&mut crate::env::render::Renderer>,
+) -> Result<(f64, Option<Vec<u8>>)> {
     let mut env = Env::new(cfg.env.task)?;
     env.set_physics(schedule.scale(phase));
     let mut rng = Rng::new(seed, streams::EVAL);
     let mut total = 0.0;
-    for _ in 0..episodes {
+    let mut gif = match renderer {
+        Some(_) => Some(crate::video::GifBytes::new(
+            EVAL_VIDEO_SIZE,
+            EVAL_VIDEO_SIZE,
+            env.real_time_fps(),
+        )?),
+        None => None,
+    };
+    for k in 0..episodes {
         env.reset(&mut rng);
         loop {
             let obs: Vec<f32> = env.observation().iter().map(|&x| x as f32).collect();
@@ -71,12 +83,16 @@ fn evaluate(
                 .collect();
             let o = env.step(&a)?;
             total += o.reward;
+            if let (0, Some(r), Some(g)) = (k, renderer.as_deref_mut(), gif.as_mut()) {
+                g.push(&r.frame(&mut env)?)?;
+            }
             if o.terminated || o.truncated {
                 break;
             }
         }
     }
-    Ok(total / episodes as f64)
+    let gif = gif.map(|g| g.finish()).transpose()?;
+    Ok((total / episodes as f64, gif))
 }
 
 /// Everything a run holds; a checkpoint stores all of it but the logs' open files.
@@ -97,6 +113,8 @@ pub(crate) struct Trainer {
     logs: Logs,
     /// The run directory's id, recorded in every checkpoint (None: a directory from before ids).
     run_id: Option<String>,
+    /// `train.eval_video`: the offscreen renderer of the evaluations.
+    renderer: Option<crate::env::render::Renderer>,
     /// Wall seconds and the time split of the run's earlier segments (before a resume).
     elapsed_before: f64,
     earlier: TimeSplit,
@@ -169,6 +187,13 @@ impl Trainer {
             c: Counters::new(&cfg.train),
             logs,
             run_id,
+            renderer: match cfg.train.eval_video {
+                true => Some(
+                    crate::env::render::Renderer::new(cfg.env.task, EVAL_VIDEO_SIZE, EVAL_VIDEO_SIZE, false)
+                        .context("train.eval_video")?,
+                ),
+                false => None,
+            },
             elapsed_before: 0.0,
             earlier: TimeSplit::default(),
             deer,
@@ -550,7 +575,21 @@ impl Trainer {
         self.c.next_eval += t.eval_every;
         let phase = self.vec.max_phase() as usize;
         let (episodes, seed) = (t.eval_episodes, self.cfg.seed ^ step);
-        let r = evaluate(&self.cfg, &mut self.agent, &self.schedule, phase, episodes, seed)?;
+        let renderer = self.renderer.as_mut();
+        let (r, gif) = evaluate(
+            &self.cfg,
+            &mut self.agent,
+            &self.schedule,
+            phase,
+            episodes,
+            seed,
+            renderer,
+        )?;
+        if let Some(g) = gif {
+            // CleanRL's W&B key for its videos
+            let n = EVAL_VIDEO_SIZE;
+            self.logs.tb.image("videos", n, n, &g, step)?;
+        }
         let row = EvalRow {
             global_step: step,
             mean_return: r,

@@ -54,6 +54,26 @@ fn scalar_summary(tag: &str, value: f32) -> Vec<u8> {
     s
 }
 
+/// An image summary (an animated GIF plays in TensorBoard's images tab, as torch's `add_video`
+/// writes it): `Value { tag = 1; image = 4 (Image { height = 1; width = 2; colorspace = 3 (3: RGB);
+/// encoded_image_string = 4 }) }`.
+fn image_summary(tag: &str, width: usize, height: usize, encoded: &[u8]) -> Vec<u8> {
+    let mut img = Vec::new();
+    img.push(0x08);
+    varint(height as u64, &mut img);
+    img.push(0x10);
+    varint(width as u64, &mut img);
+    img.push(0x18);
+    varint(3, &mut img);
+    length_delimited(4, encoded, &mut img);
+    let mut v = Vec::new();
+    length_delimited(1, tag.as_bytes(), &mut v);
+    length_delimited(4, &img, &mut v);
+    let mut s = Vec::new();
+    length_delimited(1, &v, &mut s);
+    s
+}
+
 /// A text summary as TensorBoard's text plugin reads it: `Value { tag = 1; metadata = 9
 /// (SummaryMetadata { plugin_data = 1 (PluginData { plugin_name = 1 }) }); tensor = 8 (TensorProto {
 /// dtype = 1 (DT_STRING = 7); tensor_shape = 2 (one dim of size 1); string_val = 8 }) }`.
@@ -179,6 +199,13 @@ impl EventWriter {
             return Ok(());
         }
         let s = scalar_summary(tag, value as f32);
+        let e = event(now(), step as i64, |e| length_delimited(5, &s, e));
+        self.record(&e)
+    }
+
+    /// An image (here an animated GIF of an evaluation) under `tag`.
+    pub fn image(&mut self, tag: &str, width: usize, height: usize, encoded: &[u8], step: u64) -> Result<()> {
+        let s = image_summary(tag, width, height, encoded);
         let e = event(now(), step as i64, |e| length_delimited(5, &s, e));
         self.record(&e)
     }
