@@ -480,3 +480,40 @@ fn runs_of_different_experiments_are_never_merged() {
     );
     std::fs::remove_dir_all(&root).unwrap();
 }
+
+/// A figure with more series than fit a legend inside the plot (a grid's 20-odd settings) draws
+/// the legend in a panel of its own beside the plot; with few series the legend stays inside.
+#[test]
+fn many_series_get_their_legend_beside_the_plot() {
+    let size_and_right_half = |settings: usize| {
+        let root = tmp(&format!("legend-{settings}"));
+        for k in 0..settings {
+            let base = config("hopper-v4", "sac", "per", 0, 500);
+            let alpha = format!("replay.per.alpha={}", 0.1 + 0.05 * k as f64);
+            let cfg = Config::parse(&base.to_toml(), &[alpha]).unwrap();
+            write_run(&root, &format!("per-{k}"), &cfg, 40, |e| (e * (k + 1)) as f64);
+        }
+        let out = root.join("report");
+        report(&root, &out);
+        let file = std::fs::File::open(out.join("fig3_learning_curves.png")).unwrap();
+        let mut r = png::Decoder::new(std::io::BufReader::new(file))
+            .read_info()
+            .unwrap();
+        let mut buf = vec![0; r.output_buffer_size().unwrap()];
+        let info = r.next_frame(&mut buf).unwrap();
+        let (w, h, ch) = (
+            info.width as usize,
+            info.height as usize,
+            info.color_type.samples(),
+        );
+        let inked = (0..h)
+            .flat_map(|y| (w / 2..w).map(move |x| (y * w + x) * ch))
+            .any(|i| buf[i..i + 3] != [255, 255, 255]);
+        std::fs::remove_dir_all(&root).unwrap();
+        (w, h, inked)
+    };
+    // one panel; with 9 series a second panel, the legend, is drawn beside it
+    assert_eq!(size_and_right_half(9), (1280, 420, true));
+    let (w, h, _) = size_and_right_half(8);
+    assert_eq!((w, h), (640, 420));
+}

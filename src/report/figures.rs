@@ -167,14 +167,48 @@ fn legend<'a, 'b: 'a>(chart: &mut Chart<'a, 'b>, pos: SeriesLabelPosition) -> Re
         .map_err(|e| anyhow!("{e:?}"))
 }
 
+/// A panel's legend stays inside its plot up to this many series; with more (a grid's 20-odd
+/// settings would cover the plot), every legend moves to one panel of its own after the others.
+const LEGEND_INSIDE_MAX: usize = 8;
+
 fn panels_png(path: &Path, panels: &[Panel]) -> Result<()> {
     font()?;
-    let (root, areas) = canvas(path, panels.len())?;
-    for (p, area) in panels.iter().zip(areas) {
-        draw_panel(&area, p)?;
+    let apart = panels.iter().any(|p| p.series.len() > LEGEND_INSIDE_MAX);
+    let (root, areas) = canvas(path, panels.len() + apart as usize)?;
+    for (p, area) in panels.iter().zip(&areas) {
+        draw_panel(area, p, !apart)?;
+    }
+    if apart {
+        legend_panel(&areas[panels.len()], panels)?;
     }
     root.present()
         .with_context(|| format!("writing {}", path.display()))?;
+    Ok(())
+}
+
+/// Every panel's series labels (each once, in order) with their colours, in columns.
+fn legend_panel(area: &Area, panels: &[Panel]) -> Result<()> {
+    let mut seen = std::collections::HashSet::new();
+    let items: Vec<(&str, RGBColor)> = panels
+        .iter()
+        .flat_map(|p| p.series.iter())
+        .filter(|s| seen.insert(s.0.as_str()))
+        .map(|s| (s.0.as_str(), s.1))
+        .collect();
+    let (w, h) = area.dim_in_pixel();
+    let per_col = ((h as usize).saturating_sub(20) / 17).max(1);
+    let col_w = (w as usize / items.len().div_ceil(per_col)) as i32;
+    for (k, (label, c)) in items.iter().enumerate() {
+        let (x, y) = (10 + (k / per_col) as i32 * col_w, 20 + (k % per_col) as i32 * 17);
+        area.draw(&PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)))
+            .map_err(|e| anyhow!("{e:?}"))?;
+        area.draw(&Text::new(
+            label.to_string(),
+            (x + 26, y - 7),
+            ("sans-serif", 13).into_font(),
+        ))
+        .map_err(|e| anyhow!("{e:?}"))?;
+    }
     Ok(())
 }
 
@@ -205,9 +239,9 @@ fn steps_label(x: &f64) -> String {
     }
 }
 
-/// One panel: axes, each series' band and line, the change, declaration and threshold lines, the
-/// legend.
-fn draw_panel(area: &Area, p: &Panel) -> Result<()> {
+/// One panel: axes, each series' band and line, the change, declaration and threshold lines, and
+/// with `legend` the legend.
+fn draw_panel(area: &Area, p: &Panel, legend_inside: bool) -> Result<()> {
     let (lo, hi) = y_range(p);
     let mut chart = ChartBuilder::on(area)
         .caption(&p.title, ("sans-serif", 18))
@@ -248,7 +282,7 @@ fn draw_panel(area: &Area, p: &Panel) -> Result<()> {
     if let Some(h) = p.hline {
         dashed(&mut chart, (0.0, h), (p.x_max, h), (6, 4), BLACK)?;
     }
-    if !p.series.is_empty() {
+    if legend_inside && !p.series.is_empty() {
         let pos = if p.y_desc == "episode return" {
             SeriesLabelPosition::UpperLeft
         } else {
