@@ -30,6 +30,30 @@ fn renderer(task: Task, w: usize, h: usize, track: bool) -> Option<Renderer> {
     }
 }
 
+/// A tiny IDP SAC run of `total_steps` steps under `d/runs`; its run directory.
+fn tiny_idp_run(d: &Path, total_steps: u64) -> String {
+    let cfg = d.join("c.toml");
+    std::fs::write(
+        &cfg,
+        format!(
+            "total_steps = {total_steps}\n[env]\ntask = \"inverted-double-pendulum-v4\"\n[agent]\n\
+             hidden = [16, 16]\nbatch_size = 16\n[replay]\ncapacity = 1000\n[train]\nlearning_starts = 100\n\
+             device = \"cpu\"\n"
+        ),
+    )
+    .unwrap();
+    let o = run(&[
+        "train",
+        "--config",
+        cfg.to_str().unwrap(),
+        "--out",
+        d.join("runs").to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    j["run_dir"].as_str().unwrap().to_string()
+}
+
 /// Per-pixel agreement of two RGB frames: (largest channel difference, mean difference, share of
 /// channels off by more than 8).
 fn compare(a: &[u8], b: &[u8]) -> (u8, f64, f64) {
@@ -145,23 +169,7 @@ fn a_video_has_a_frame_per_step_and_shows_the_physics_change() {
 
     // the CLI: a run's policy, one episode, every step and every third step
     let d = tmp("video");
-    let cfg = d.join("c.toml");
-    std::fs::write(
-        &cfg,
-        "total_steps = 300\n[env]\ntask = \"inverted-double-pendulum-v4\"\n[agent]\nhidden = [16, 16]\n\
-         batch_size = 16\n[replay]\ncapacity = 1000\n[train]\nlearning_starts = 100\ndevice = \"cpu\"\n",
-    )
-    .unwrap();
-    let o = run(&[
-        "train",
-        "--config",
-        cfg.to_str().unwrap(),
-        "--out",
-        d.join("runs").to_str().unwrap(),
-    ]);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
-    let runs = j["run_dir"].as_str().unwrap().to_string();
+    let runs = tiny_idp_run(&d, 300);
     for (stride, name) in [(1, "v.png"), (3, "v.gif")] {
         let video = d.join(name);
         let o = run(&[
@@ -203,23 +211,7 @@ fn a_video_has_a_frame_per_step_and_shows_the_physics_change() {
 #[test]
 fn bad_video_requests_are_refused_and_leave_no_file() {
     let d = tmp("badvideo");
-    let cfg = d.join("c.toml");
-    std::fs::write(
-        &cfg,
-        "total_steps = 200\n[env]\ntask = \"inverted-double-pendulum-v4\"\n[agent]\nhidden = [16, 16]\n\
-         batch_size = 16\n[replay]\ncapacity = 1000\n[train]\nlearning_starts = 100\ndevice = \"cpu\"\n",
-    )
-    .unwrap();
-    let o = run(&[
-        "train",
-        "--config",
-        cfg.to_str().unwrap(),
-        "--out",
-        d.join("runs").to_str().unwrap(),
-    ]);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
-    let runs = j["run_dir"].as_str().unwrap().to_string();
+    let runs = tiny_idp_run(&d, 200);
     let bad = |args: &[&str], what: &str| {
         let o = run(&[&["eval", runs.as_str(), "--episodes", "1"], args].concat());
         let e = String::from_utf8_lossy(&o.stderr).to_string();

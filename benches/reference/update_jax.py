@@ -86,6 +86,17 @@ def critic_loss(qs, b, y):
     return sum(((q_value(q, b["obs"], b["act"]) - y) ** 2).mean() for q in qs)
 
 
+def jit_critic_only(critic_step):
+    """The compiled step of the odd steps: the critic update alone (both algorithms)."""
+    @jax.jit
+    def step_critic(st, buf, key):
+        key, kc = jax.random.split(key)
+        st, _, loss = critic_step(st, buf, kc)
+        return st, key, loss
+
+    return step_critic
+
+
 def make_sac(opt, n, batch, gamma, tau, act):
     target_entropy = -float(act)
 
@@ -119,12 +130,6 @@ def make_sac(opt, n, batch, gamma, tau, act):
                 "al_opt": al_opt}
 
     @jax.jit
-    def step_critic(st, buf, key):
-        key, kc = jax.random.split(key)
-        st, _, loss = critic_step(st, buf, kc)
-        return st, key, loss
-
-    @jax.jit
     def step_all(st, buf, key):
         key, kc, k1, k2 = jax.random.split(key, 4)
         st, b, loss = critic_step(st, buf, kc)
@@ -132,7 +137,7 @@ def make_sac(opt, n, batch, gamma, tau, act):
         st = actor_and_alpha(st, b, k1)
         return actor_and_alpha(st, b, k2), key, loss
 
-    return step_critic, step_all
+    return jit_critic_only(critic_step), step_all
 
 
 def make_td3(opt, n, batch, gamma, tau):
@@ -148,12 +153,6 @@ def make_td3(opt, n, batch, gamma, tau):
         return {**st, "q": optax.apply_updates(st["q"], upd), "q_opt": q_opt}, b, loss
 
     @jax.jit
-    def step_critic(st, buf, key):
-        key, kc = jax.random.split(key)
-        st, _, loss = critic_step(st, buf, kc)
-        return st, key, loss
-
-    @jax.jit
     def step_all(st, buf, key):
         key, kc = jax.random.split(key)
         st, b, loss = critic_step(st, buf, kc)
@@ -163,7 +162,7 @@ def make_td3(opt, n, batch, gamma, tau):
         return {**st, "actor": actor, "a_opt": a_opt, "actor_t": soft(st["actor_t"], actor, tau),
                 "q_t": soft(st["q_t"], st["q"], tau)}, key, loss
 
-    return step_critic, step_all
+    return jit_critic_only(critic_step), step_all
 
 
 def main():
