@@ -229,6 +229,63 @@ fn gradients_from_two_halves_equal_the_whole_batch_gradient() {
     assert!(a != base, "the gradient step changed nothing");
 }
 
+/// The fused Adam is burn's Adam bit for bit: 30 steps of real gradients on an MLP (moments grown
+/// from zero, bias corrections changing each step), on the CPU backend where the fused pass runs;
+/// and its record loads into burn's Adam (and back), so checkpoints are the same either way.
+#[test]
+fn fused_adam_is_burns_adam_bit_for_bit() {
+    use burn::optim::{AdamConfig, GradientsParams};
+    use deer::agent::adam::FusedAdam;
+    let device = Device::flex().autodiff();
+    device.seed(11);
+    let net = Mlp::new(5, &[64, 32], 2, &device);
+    let mut rng = Rng::new(3, 3);
+    let mut v = |k: usize| -> Vec<f32> { (0..k).map(|_| rng.normal() as f32).collect() };
+    let data: Vec<(Vec<f32>, Vec<f32>)> = (0..30).map(|_| (v(40 * 5), v(40 * 2))).collect();
+    let grads = |m: &Mlp, (x, t): &(Vec<f32>, Vec<f32>)| {
+        let xs = deer::agent::matrix(x, 40, &device);
+        let ts = deer::agent::matrix(t, 40, &device);
+        let loss = (m.forward(xs) - ts).powf_scalar(2.0).mean();
+        GradientsParams::from_grads(loss.backward(), m)
+    };
+    let train = |mut opt: burn::optim::ModuleOptimizer, steps: std::ops::Range<usize>, mut m: Mlp| {
+        for d in &data[steps] {
+            let g = grads(&m, d);
+            m = opt.step(1e-3, m, g);
+        }
+        (m, opt)
+    };
+    let burn_adam = || AdamConfig::new().with_epsilon(1e-8).init();
+    let (want, _) = train(burn_adam(), 0..30, net.clone());
+    let (got, _) = train(FusedAdam::module_optimizer(), 0..30, net.clone());
+    let (want, got) = (flat_params(&want), flat_params(&got));
+    assert_ne!(want, flat_params(&net), "Adam changed nothing");
+    let differ = want
+        .iter()
+        .zip(&got)
+        .filter(|(a, b)| a.to_bits() != b.to_bits())
+        .count();
+    assert_eq!(
+        differ,
+        0,
+        "{differ} of {} parameters differ from burn's Adam",
+        want.len()
+    );
+    // 10 fused steps, the record into burn's Adam for 10 more, back into the fused one for 10
+    let (m, fused) = train(FusedAdam::module_optimizer(), 0..10, net.clone());
+    let (m, plain) = train(burn_adam().load_record(fused.to_record()), 10..20, m);
+    let (m, _) = train(
+        FusedAdam::module_optimizer().load_record(plain.to_record()),
+        20..30,
+        m,
+    );
+    assert_eq!(
+        flat_params(&m),
+        want,
+        "optimizer records differ between the fused and burn's Adam"
+    );
+}
+
 /// The exported policy acts as the agent does (deterministic action, exactly), and a numpy-only
 /// reader of the file (safetensors + its metadata, float64 arithmetic) agrees within 1e-5.
 #[test]

@@ -3,6 +3,7 @@
 //! Training modules live on an autodiff device; everything that needs no gradient (targets, rollout
 //! inference, priority refreshes) runs on its inner device, so no autodiff graph is ever left dangling.
 
+pub mod adam;
 pub mod device;
 pub mod losses;
 pub mod nets;
@@ -354,10 +355,12 @@ impl Agent {
 
     /// One gradient step over the sampler's batches (each gathered into `data`).
     pub fn update(&mut self, batches: &[TrainBatch], data: &[Batch], rng: &mut Rng) -> Result<UpdateStats> {
-        let s = match self {
+        // on a worker of rayon's pool: the update's joins (twin critics, batch halves) then hand
+        // work to the other worker directly, not each one through the pool's queue from outside
+        let s = rayon::scope(|_| match self {
             Agent::Sac(a) => a.update(batches, data, rng),
             Agent::Td3(a) => a.update(batches, data, rng),
-        }?;
+        })?;
         if !s.qf_loss().is_finite() || s.actor_loss.is_some_and(|l| !l.is_finite()) {
             let actor = s
                 .actor_loss

@@ -4,9 +4,10 @@
 
 use anyhow::Result;
 use burn::module::{Module, Param};
-use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::optim::{GradientsParams, ModuleOptimizer};
 use burn::prelude::*;
 
+use super::adam::FusedAdam;
 use super::nets::{ActionScale, GaussianActor, TwinCritic};
 use super::params::{flat_params, load_module, load_optimizer, save_module, save_optimizer, soft_update};
 use super::weights::{ActorWeights, TwinWeights};
@@ -59,9 +60,9 @@ impl Sac {
             critic,
             critic_target,
             log_alpha,
-            actor_opt: AdamConfig::new().with_epsilon(1e-8).init(),
-            critic_opt: AdamConfig::new().with_epsilon(1e-8).init(),
-            alpha_opt: AdamConfig::new().with_epsilon(1e-8).init(),
+            actor_opt: FusedAdam::module_optimizer(),
+            critic_opt: FusedAdam::module_optimizer(),
+            alpha_opt: FusedAdam::module_optimizer(),
             target_entropy: cfg.target_entropy.unwrap_or(-(act_dim as f64)),
             updates: 0,
             seed,

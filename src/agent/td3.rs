@@ -3,9 +3,10 @@
 
 use anyhow::Result;
 use burn::module::Module;
-use burn::optim::{AdamConfig, ModuleOptimizer};
+use burn::optim::ModuleOptimizer;
 use burn::prelude::*;
 
+use super::adam::FusedAdam;
 use super::nets::{ActionScale, DetActor, TwinCritic};
 use super::params::{flat_params, load_module, load_optimizer, save_module, save_optimizer, soft_update};
 use super::weights::{ActorWeights, TwinWeights};
@@ -45,8 +46,8 @@ impl Td3 {
             critic_target: critic.valid(),
             actor,
             critic,
-            actor_opt: AdamConfig::new().with_epsilon(1e-8).init(),
-            critic_opt: AdamConfig::new().with_epsilon(1e-8).init(),
+            actor_opt: FusedAdam::module_optimizer(),
+            critic_opt: FusedAdam::module_optimizer(),
             updates: 0,
             seed,
             actor_infer: None,
