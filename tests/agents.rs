@@ -286,6 +286,28 @@ fn fused_adam_is_burns_adam_bit_for_bit() {
     );
 }
 
+/// Building an agent makes every rayon worker (where updates run) flush subnormals, as XLA does:
+/// a subnormal product is zero there, and stays subnormal on a thread outside the pool.
+#[test]
+#[cfg(target_arch = "x86_64")]
+fn updates_run_on_threads_that_flush_subnormals() {
+    let c = cfg(Algo::Sac);
+    let _a = agent(3, 2, &c);
+    let tiny = std::hint::black_box(1e-20f32);
+    let on_workers = rayon::broadcast(|_| {
+        (
+            deer::agent::denormals::flushing_here(),
+            std::hint::black_box(tiny) * std::hint::black_box(tiny),
+        )
+    });
+    assert!(on_workers.iter().all(|&(f, p)| f && p == 0.0), "{on_workers:?}");
+    let outside = std::thread::spawn(move || std::hint::black_box(tiny) * std::hint::black_box(tiny));
+    assert!(
+        outside.join().unwrap() > 0.0,
+        "a thread outside the pool keeps IEEE subnormals"
+    );
+}
+
 /// The exported policy acts as the agent does (deterministic action, exactly), and a numpy-only
 /// reader of the file (safetensors + its metadata, float64 arithmetic) agrees within 1e-5.
 #[test]

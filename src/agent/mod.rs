@@ -4,6 +4,7 @@
 //! inference, priority refreshes) runs on its inner device, so no autodiff graph is ever left dangling.
 
 pub mod adam;
+pub mod denormals;
 pub mod device;
 pub mod losses;
 pub mod nets;
@@ -338,6 +339,8 @@ impl Agent {
     ) -> Result<Agent> {
         cfg.validate()?;
         device.seed(seed);
+        // the update runs on rayon's workers (below), which flush subnormals as XLA does
+        denormals::flush_on_workers();
         Ok(match cfg.algo {
             Algo::Sac => Agent::Sac(Box::new(sac::Sac::new(cfg, obs_dim, scale, device, seed))),
             Algo::Td3 => Agent::Td3(Box::new(td3::Td3::new(cfg, obs_dim, scale, device, seed))),
