@@ -259,15 +259,7 @@ fn end_to_end_hopper_physics_change_is_detected_and_switches_regimes() {
         [train]\nlearning_starts = 1000\ndevice = \"cpu\"\nlog_every = 500\ncheckpoint_every = 0\n";
     let path = dir.join("c.toml");
     std::fs::write(&path, cfg).unwrap();
-    let o = deer_cli(&[
-        "train",
-        "--config",
-        path.to_str().unwrap(),
-        "--out",
-        dir.join("runs").to_str().unwrap(),
-    ]);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let s: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let s = common::train(&path, &dir.join("runs"), &[]);
     let run = PathBuf::from(s["run_dir"].as_str().unwrap());
     let changes: Vec<u64> = s["change_points"]
         .as_array()

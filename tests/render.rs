@@ -9,7 +9,7 @@ mod common;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use common::{run, tmp};
+use common::{run, tmp, train};
 use deer::env::render::Renderer;
 use deer::env::{Env, PhysicsScale, Task};
 use deer::rng::Rng;
@@ -42,16 +42,10 @@ fn tiny_idp_run(d: &Path, total_steps: u64) -> String {
         ),
     )
     .unwrap();
-    let o = run(&[
-        "train",
-        "--config",
-        cfg.to_str().unwrap(),
-        "--out",
-        d.join("runs").to_str().unwrap(),
-    ]);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
-    j["run_dir"].as_str().unwrap().to_string()
+    train(&cfg, &d.join("runs"), &[])["run_dir"]
+        .as_str()
+        .unwrap()
+        .to_string()
 }
 
 /// Per-pixel agreement of two RGB frames: (largest channel difference, mean difference, share of
@@ -263,18 +257,7 @@ fn evaluations_put_a_clip_into_tensorboard_when_asked() {
     )
     .unwrap();
     let tb = |set: &str| -> serde_json::Value {
-        let out = d.join(set.replace(['=', '.'], "_"));
-        let o = run(&[
-            "train",
-            "--config",
-            cfg.to_str().unwrap(),
-            "--out",
-            out.to_str().unwrap(),
-            "--set",
-            set,
-        ]);
-        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-        let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+        let j = train(&cfg, &d.join(set.replace(['=', '.'], "_")), &[set]);
         let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/reference/tb_scalars.py");
         let o = Command::new(python())
             .arg(script)

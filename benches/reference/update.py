@@ -12,13 +12,13 @@ TD3: actor and targets every second update), soft target updates with tau 0.005 
 The batch is drawn from a 100k-transition buffer held as torch tensors (random contents), as
 CleanRL's ReplayBuffer.sample hands tensors to the update.
 """
-import argparse
 import json
 import time
 
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
+import shapes  # the shared arguments, beside this file
 
 LOG_STD_MAX, LOG_STD_MIN = 2, -5
 
@@ -68,13 +68,7 @@ def soft(target, net, tau):
 
 
 def main():
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--algo", choices=["sac", "td3"], default="sac")
-    ap.add_argument("--obs", type=int, default=11)
-    ap.add_argument("--act", type=int, default=3)
-    ap.add_argument("--hidden", type=int, default=256)
-    ap.add_argument("--batch", type=int, default=256)
-    ap.add_argument("--steps", type=int, default=300)
+    ap = shapes.parser()
     ap.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
     a = ap.parse_args()
     if a.threads:

@@ -20,13 +20,13 @@ compiled call with no Python inside it:
 The step's random draws (batch indices, the policy's noise) come from a JAX key that the compiled
 step splits and returns, as CleanRL's jitted updates carry theirs.
 """
-import argparse
 import json
 import time
 
 import jax
 import jax.numpy as jnp
 import optax
+import shapes  # the shared arguments, beside this file
 
 LOG_STD_MAX, LOG_STD_MIN = 2.0, -5.0
 
@@ -166,13 +166,7 @@ def make_td3(opt, n, batch, gamma, tau):
 
 
 def main():
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--algo", choices=["sac", "td3"], default="sac")
-    ap.add_argument("--obs", type=int, default=11)
-    ap.add_argument("--act", type=int, default=3)
-    ap.add_argument("--hidden", type=int, default=256)
-    ap.add_argument("--batch", type=int, default=256)
-    ap.add_argument("--steps", type=int, default=300)
+    ap = shapes.parser()
     a = ap.parse_args()
     o, ac, h, B, gamma, tau, n = a.obs, a.act, a.hidden, a.batch, 0.99, 0.005, 100_000
     key = jax.random.PRNGKey(0)

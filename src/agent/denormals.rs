@@ -13,6 +13,10 @@ use std::sync::Once;
 
 static WORKERS: Once = Once::new();
 
+/// MXCSR's flush-to-zero (bit 15) and denormals-are-zero (bit 6) bits.
+#[cfg(target_arch = "x86_64")]
+const FTZ_DAZ: u32 = 0x8040;
+
 /// Set flush-to-zero and denormals-are-zero on every thread of rayon's global pool (once per
 /// process; the pool's threads live as long as the process).
 pub fn flush_on_workers() {
@@ -26,8 +30,6 @@ pub fn flush_on_workers() {
 #[allow(deprecated)] // _mm_getcsr / _mm_setcsr: deprecated in favour of inline assembly, still exact
 fn flush_here() {
     use std::arch::x86_64::{_mm_getcsr, _mm_setcsr};
-    // FTZ (bit 15) and DAZ (bit 6)
-    const FTZ_DAZ: u32 = 0x8040;
     // SAFETY: only the two flush bits change; the rounding mode and exception masks are kept
     unsafe { _mm_setcsr(_mm_getcsr() | FTZ_DAZ) };
 }
@@ -41,7 +43,7 @@ fn flush_here() {}
 pub fn flushing_here() -> bool {
     // SAFETY: reads the register
     let csr = unsafe { std::arch::x86_64::_mm_getcsr() };
-    csr & 0x8040 == 0x8040
+    csr & FTZ_DAZ == FTZ_DAZ
 }
 
 #[cfg(not(target_arch = "x86_64"))]

@@ -36,31 +36,9 @@ impl ModuleMapper for Blend {
         let tau = self.tau;
         param.map(|p| {
             let shape = p.shape();
-            if p.device() == Device::flex() {
-                return blend_in_place(p, q, tau);
-            }
             (p.detach().mul_scalar(1.0 - tau) + q.reshape(shape).mul_scalar(tau)).detach()
         })
     }
-}
-
-/// `(1 - tau) p + tau q` in one pass over the CPU buffer, with the tensor expression's f32
-/// operations in its order (so the same bits as the expression above).
-fn blend_in_place<const D: usize>(p: Tensor<D>, q: Tensor<1>, tau: f64) -> Tensor<D> {
-    let device = p.device();
-    let (keep, take) = ((1.0 - tau) as f32, tau as f32);
-    let mut data = p.into_data();
-    let q = q.into_data();
-    let q = q.as_slice::<f32>().expect("f32 parameter");
-    for (p, &q) in data
-        .as_mut_slice::<f32>()
-        .expect("f32 parameter")
-        .iter_mut()
-        .zip(q)
-    {
-        *p = *p * keep + q * take;
-    }
-    Tensor::from_data(data, &device)
 }
 
 /// `target <- tau * online + (1 - tau) * target` for every parameter (the target stays detached).

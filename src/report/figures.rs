@@ -240,7 +240,7 @@ fn steps_label(x: &f64) -> String {
 }
 
 /// One panel: axes, each series' band and line, the change, declaration and threshold lines, and
-/// with `legend` the legend.
+/// with `legend_inside` the legend.
 fn draw_panel(area: &Area, p: &Panel, legend_inside: bool) -> Result<()> {
     let (lo, hi) = y_range(p);
     let mut chart = ChartBuilder::on(area)

@@ -1,7 +1,7 @@
 //! What the integration tests share: a fresh scratch folder per test and the `deer` binary.
 #![allow(dead_code)]
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
 /// A fresh, empty folder for one test: `deer-<test file>-<pid>-<name>` in the temp dir.
@@ -25,4 +25,21 @@ pub fn deer() -> Command {
 /// `deer ARGS...`, run to its end.
 pub fn run(args: &[&str]) -> Output {
     deer().args(args).output().unwrap()
+}
+
+/// `deer train --config CONFIG --out OUT [--set ...]`, which must succeed; its summary (stdout).
+pub fn train(config: &Path, out: &Path, sets: &[&str]) -> serde_json::Value {
+    let mut args = vec![
+        "train",
+        "--config",
+        config.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ];
+    for s in sets {
+        args.extend(["--set", s]);
+    }
+    let o = run(&args);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    serde_json::from_slice(&o.stdout).unwrap()
 }
