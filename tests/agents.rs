@@ -392,3 +392,45 @@ fn exported_policies_match_the_agent_and_a_numpy_reader() {
     }
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// `while_awake` (the other workers poll for an update's forks) gives `f`'s result and always
+/// ends: with forks inside, from many threads at once (as the test harness runs agents), in a pool
+/// of one thread, when `f` panics, and a helper gives up once no work comes.
+#[test]
+fn keeping_workers_awake_always_ends() {
+    use deer::agent::workers::{IDLE_LIMIT, poll_until_done, while_awake};
+    use std::sync::atomic::AtomicBool;
+    use std::sync::mpsc;
+    use std::time::Duration;
+    fn fib(n: u64) -> u64 {
+        if n < 2 {
+            n
+        } else {
+            let (a, b) = rayon::join(|| fib(n - 1), || fib(n - 2));
+            a + b
+        }
+    }
+    let (tx, rx) = mpsc::channel();
+    std::thread::spawn(move || {
+        let many: Vec<u64> = (0..8)
+            .map(|_| std::thread::spawn(|| (0..40).map(|_| while_awake(|| fib(16))).sum::<u64>()))
+            .map(|h| h.join().unwrap())
+            .collect();
+        let one = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
+        let single = one.install(|| while_awake(|| fib(12)));
+        let panicked = std::panic::catch_unwind(|| while_awake(|| -> u64 { panic!("inside") })).is_err();
+        // busy stays set: the helper must still return, on a worker that is not the owner
+        let busy = AtomicBool::new(true);
+        let t0 = std::time::Instant::now();
+        rayon::scope(|_| poll_until_done(&busy, None, IDLE_LIMIT));
+        tx.send((many, single, panicked, t0.elapsed())).unwrap();
+    });
+    let (many, single, panicked, gave_up) = rx.recv_timeout(Duration::from_secs(60)).expect("hung");
+    assert!(many.iter().all(|&s| s == 40 * 987), "{many:?}");
+    assert_eq!(single, 144);
+    assert!(panicked, "the panic reaches the caller");
+    assert!(
+        gave_up >= IDLE_LIMIT && gave_up < Duration::from_secs(5),
+        "{gave_up:?}"
+    );
+}

@@ -39,11 +39,28 @@ struct Cluster {
 }
 
 impl Drop for Cluster {
+    /// Stop both daemons and wait (up to 10 s) until they have exited: slurmctld writes its state
+    /// files as it shuts down, so removing the test's folder before then can fail.
     fn drop(&mut self) {
-        for pid in ["slurmd.pid", "slurmctld.pid"] {
-            if let Ok(p) = std::fs::read_to_string(self.dir.join(pid)) {
-                let _ = Command::new("kill").arg(p.trim()).status();
+        let pids: Vec<String> = ["slurmd.pid", "slurmctld.pid"]
+            .iter()
+            .filter_map(|f| std::fs::read_to_string(self.dir.join(f)).ok())
+            .map(|p| p.trim().to_string())
+            .collect();
+        for p in &pids {
+            let _ = Command::new("kill").arg(p).status();
+        }
+        let alive = |p: &String| {
+            Command::new("kill")
+                .args(["-0", p])
+                .status()
+                .is_ok_and(|s| s.success())
+        };
+        for _ in 0..100 {
+            if !pids.iter().any(alive) {
+                return;
             }
+            std::thread::sleep(std::time::Duration::from_millis(100));
         }
     }
 }

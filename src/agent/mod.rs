@@ -13,6 +13,7 @@ pub mod policy;
 pub mod sac;
 pub mod td3;
 pub mod weights;
+pub mod workers;
 
 use anyhow::{Result, bail};
 use burn::module::Module;
@@ -360,7 +361,7 @@ impl Agent {
     pub fn update(&mut self, batches: &[TrainBatch], data: &[Batch], rng: &mut Rng) -> Result<UpdateStats> {
         // on a worker of rayon's pool: the update's joins (twin critics, batch halves) then hand
         // work to the other worker directly, not each one through the pool's queue from outside
-        let s = rayon::scope(|_| match self {
+        let s = workers::while_awake(|| match self {
             Agent::Sac(a) => a.update(batches, data, rng),
             Agent::Td3(a) => a.update(batches, data, rng),
         })?;
