@@ -412,10 +412,11 @@ fn keeping_workers_awake_always_ends() {
     }
     let (tx, rx) = mpsc::channel();
     std::thread::spawn(move || {
-        let many: Vec<u64> = (0..8)
+        // eight threads at once (all spawned before any is joined)
+        let threads: Vec<_> = (0..8)
             .map(|_| std::thread::spawn(|| (0..40).map(|_| while_awake(|| fib(16))).sum::<u64>()))
-            .map(|h| h.join().unwrap())
             .collect();
+        let many: Vec<u64> = threads.into_iter().map(|h| h.join().unwrap()).collect();
         let one = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
         let single = one.install(|| while_awake(|| fib(12)));
         let panicked = std::panic::catch_unwind(|| while_awake(|| -> u64 { panic!("inside") })).is_err();

@@ -359,8 +359,8 @@ impl Agent {
 
     /// One gradient step over the sampler's batches (each gathered into `data`).
     pub fn update(&mut self, batches: &[TrainBatch], data: &[Batch], rng: &mut Rng) -> Result<UpdateStats> {
-        // on a worker of rayon's pool: the update's joins (twin critics, batch halves) then hand
-        // work to the other worker directly, not each one through the pool's queue from outside
+        // on a worker of rayon's pool, the other workers polling for its joins (twin critics,
+        // batch halves) instead of sleeping between them (`workers`)
         let s = workers::while_awake(|| match self {
             Agent::Sac(a) => a.update(batches, data, rng),
             Agent::Td3(a) => a.update(batches, data, rng),
