@@ -5,7 +5,10 @@
 //! alone, rayon's idle workers go to sleep in each serial gap and the next fork wakes them
 //! through the kernel: about ten sleeps per worker per SAC update, each wake-up tens of
 //! microseconds on a virtual machine's idle vCPU. `while_awake` keeps them polling the pool for
-//! the update's forks instead, for the update's length only.
+//! the update's forks instead, for the update's length only. Between polls a helper yields its
+//! core to the OS scheduler (`sched_yield`), so another process on the same cores (the study runs
+//! two trainings at once) still gets them: spinning instead cost each of two concurrent
+//! processes 10 % against sleeping, yielding gained them 10 %.
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
@@ -38,8 +41,8 @@ impl Drop for Clear<'_> {
     }
 }
 
-/// Run the pool's pending jobs while `busy` is set, until none turns up for `idle_limit`;
-/// returns at once on the `owner` thread (which runs the update itself).
+/// Run the pool's pending jobs while `busy` is set, yielding the core between polls, until none
+/// turns up for `idle_limit`; returns at once on the `owner` thread (which runs the update).
 pub fn poll_until_done(busy: &AtomicBool, owner: Option<usize>, idle_limit: Duration) {
     if rayon::current_thread_index() == owner {
         return;
@@ -51,7 +54,7 @@ pub fn poll_until_done(busy: &AtomicBool, owner: Option<usize>, idle_limit: Dura
         } else if idle_since.elapsed() > idle_limit {
             return;
         } else {
-            std::hint::spin_loop();
+            std::thread::yield_now();
         }
     }
 }
