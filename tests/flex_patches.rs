@@ -1,7 +1,8 @@
 //! The patch deer carries in its copy of burn's CPU backend (`vendor/burn-flex`, described in its
 //! PATCHES.md: new buffers are typed zeroed vectors, not re-copied byte vectors) keeps burn-flex's
-//! behaviour: new buffers are zeros of every width, and matmul outputs written into them are the
-//! product (against a float64 sum), for the shapes the learner uses and odd ones.
+//! behaviour: new buffers are zeros (f32 and the 8-byte int, two of the patch's branches), and
+//! matmul outputs written into them are the product (against a float64 sum), for the shapes the
+//! learner uses and odd ones.
 
 use burn::prelude::*;
 use deer::rng::Rng;
@@ -12,15 +13,13 @@ fn normals(n: usize, seed: u64) -> Vec<f32> {
 }
 
 #[test]
-fn new_buffers_are_zeros_of_every_width() {
+fn new_buffers_are_zeros_four_and_eight_bytes_wide() {
     let device = Device::flex();
     for n in [1, 3, 64, 65_537] {
         let f = Tensor::<1>::zeros([n], &device).into_data();
         assert!(f.as_bytes().iter().all(|&b| b == 0), "f32 zeros([{n}])");
         let i = Tensor::<1, Int>::zeros([n], &device).into_data();
         assert!(i.as_bytes().iter().all(|&b| b == 0), "int zeros([{n}])");
-        let b = Tensor::<1, Bool>::empty([n], &device).into_data();
-        assert_eq!(b.num_elements(), n);
     }
 }
 

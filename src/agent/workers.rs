@@ -7,8 +7,8 @@
 //! microseconds on a virtual machine's idle vCPU. `while_awake` keeps them polling the pool for
 //! the update's forks instead, for the update's length only. Between polls a helper yields its
 //! core to the OS scheduler (`sched_yield`), so another process on the same cores (the study runs
-//! two trainings at once) still gets them: spinning instead cost each of two concurrent
-//! processes 10 % against sleeping, yielding gained them 10 %.
+//! two trainings at once) still gets them (spinning there was slower than sleeping; measured in
+//! docs/training.md, "Speed").
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
