@@ -68,6 +68,11 @@ fn default_sigpipe() {
     unsafe { libc::signal(libc::SIGPIPE, libc::SIG_DFL) };
 }
 
+/// mimalloc instead of glibc's malloc: a gradient step allocates and frees a few hundred tensors
+/// of 1-256 KiB, and glibc's free lists were 5 % of its CPU time (docs/training.md, "Speed").
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 fn main() -> ExitCode {
     default_sigpipe();
     quiet_mesa();

@@ -238,7 +238,8 @@ fn fused_adam_is_burns_adam_bit_for_bit() {
     use deer::agent::adam::FusedAdam;
     let device = Device::flex().autodiff();
     device.seed(11);
-    let net = Mlp::new(5, &[64, 32], 2, &device);
+    // a 64 x 257 layer: long enough for the update in two halves on two threads
+    let net = Mlp::new(5, &[64, 257], 2, &device);
     let mut rng = Rng::new(3, 3);
     let mut v = |k: usize| -> Vec<f32> { (0..k).map(|_| rng.normal() as f32).collect() };
     let data: Vec<(Vec<f32>, Vec<f32>)> = (0..30).map(|_| (v(40 * 5), v(40 * 2))).collect();

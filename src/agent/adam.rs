@@ -102,8 +102,59 @@ impl FusedAdam {
         let bias_correction2_sqrt = (1.0 - b2.powi(t)).sqrt();
         let combined = bias_correction2_sqrt / (1.0 - b1.powi(t));
         let eps = self.epsilon * bias_correction2_sqrt;
-        let lr = lr as f32;
-        let first = time == 1;
+        let c = StepConstants {
+            b1,
+            b2,
+            f1,
+            f2,
+            combined,
+            eps,
+            lr: lr as f32,
+            first: time == 1,
+        };
+        c.apply_split(p, g, m, v);
+    }
+}
+
+/// One step's scalars, shared by every element.
+#[derive(Clone, Copy)]
+struct StepConstants {
+    b1: f32,
+    b2: f32,
+    f1: f32,
+    f2: f32,
+    combined: f32,
+    eps: f32,
+    lr: f32,
+    first: bool,
+}
+
+/// Parameters at least this long are updated in two halves on two threads (element-wise, so the
+/// result is the same): a hidden layer's weights (256 x 256) are most of a network.
+const SPLIT_LEN: usize = 1 << 14;
+
+impl StepConstants {
+    fn apply_split(self, p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32]) {
+        if p.len() < SPLIT_LEN {
+            return self.apply(p, g, m, v);
+        }
+        let h = p.len() / 2;
+        let ((p1, p2), (g1, g2)) = (p.split_at_mut(h), g.split_at(h));
+        let ((m1, m2), (v1, v2)) = (m.split_at_mut(h), v.split_at_mut(h));
+        rayon::join(|| self.apply(p1, g1, m1, v1), || self.apply(p2, g2, m2, v2));
+    }
+
+    fn apply(self, p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32]) {
+        let StepConstants {
+            b1,
+            b2,
+            f1,
+            f2,
+            combined,
+            eps,
+            lr,
+            first,
+        } = self;
         for (((p, &g), m), v) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
             let g2 = g * g;
             (*m, *v) = if first {

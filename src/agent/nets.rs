@@ -6,6 +6,7 @@ use burn::nn::{Linear, LinearConfig};
 use burn::prelude::*;
 use burn::tensor::activation::{relu, tanh};
 
+use super::params::soft_update;
 use super::weights::{ActorWeights, Dense, MlpWeights, TargetPolicy, TwinWeights};
 
 /// SAC's log-std range (CleanRL).
@@ -93,6 +94,17 @@ impl TwinCritic {
         (self.q1, self.q2)
     }
     pub(crate) fn from_parts(q1: Mlp, q2: Mlp) -> TwinCritic {
+        TwinCritic { q1, q2 }
+    }
+
+    /// The Polyak update `self <- tau * online + (1 - tau) * self` (`params::soft_update`), one
+    /// critic per thread.
+    pub(crate) fn soft_update(self, online: &TwinCritic, tau: f64) -> TwinCritic {
+        let (t1, t2) = (self.q1, self.q2);
+        let (q1, q2) = rayon::join(
+            || soft_update(t1, &online.q1, tau),
+            || soft_update(t2, &online.q2, tau),
+        );
         TwinCritic { q1, q2 }
     }
 

@@ -9,7 +9,7 @@ use burn::prelude::*;
 
 use super::adam::FusedAdam;
 use super::nets::{ActionScale, GaussianActor, TwinCritic};
-use super::params::{flat_params, load_module, load_optimizer, save_module, save_optimizer, soft_update};
+use super::params::{flat_params, load_module, load_optimizer, save_module, save_optimizer};
 use super::weights::{ActorWeights, TwinWeights};
 use super::{AgentConfig, Tensors, UpdateStats, critic_step, in_halves, matrix, normal_noise, to_vec};
 use crate::checkpoint::{Reader, Writer};
@@ -160,7 +160,7 @@ impl Sac {
             .updates
             .is_multiple_of(self.cfg.target_network_frequency as u64)
         {
-            self.critic_target = soft_update(self.critic_target.clone(), &self.critic, self.cfg.tau);
+            self.critic_target = self.critic_target.clone().soft_update(&self.critic, self.cfg.tau);
         }
         stats.alpha = self.alpha();
         Ok(stats)

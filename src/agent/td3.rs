@@ -152,8 +152,10 @@ impl Td3 {
             }
         }
         if actor_trained {
-            self.actor_target = soft_update(self.actor_target.clone(), &self.actor, self.cfg.tau);
-            self.critic_target = soft_update(self.critic_target.clone(), &self.critic, self.cfg.tau);
+            let (actor, critic, tau) = (&self.actor, &self.critic, self.cfg.tau);
+            let (at, ct) = (self.actor_target.clone(), self.critic_target.clone());
+            (self.actor_target, self.critic_target) =
+                rayon::join(|| soft_update(at, actor, tau), || ct.soft_update(critic, tau));
         }
         self.updates += 1;
         Ok(stats)
