@@ -6,6 +6,7 @@
 //! computed on a rayon worker (no gemm threads there) is bit for bit the one computed off it.
 
 use burn::prelude::*;
+use burn::tensor::{DType, f16};
 use deer::rng::Rng;
 
 fn normals(n: usize, seed: u64) -> Vec<f32> {
@@ -99,4 +100,46 @@ fn matmul_on_a_rayon_worker_is_bit_for_bit_the_same() {
         let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
         assert_eq!(bits(&off), bits(&on), "[{m},{k},{n}]");
     }
+}
+
+#[test]
+fn shared_and_narrowed_tensors_read_out_their_values() {
+    let device = Device::flex();
+    let v = normals(6 * 5, 7);
+    let x = Tensor::<2>::from_data(TensorData::new(v.clone(), [6, 5]), &device);
+    // shared: the clone still holds the buffer, so reading copies it
+    let shared = x.clone().into_data().try_to_vec::<f32>().unwrap();
+    assert_eq!(shared, v);
+    // narrowed: contiguous at offset 0 in a longer buffer
+    let top = x.clone().slice(0..2).into_data().try_to_vec::<f32>().unwrap();
+    assert_eq!(top, v[..10]);
+    drop(x);
+    let ints: Vec<i64> = (0..12).map(|i| i * 1_000_007 - 5).collect();
+    let xi = Tensor::<1, Int>::from_data(TensorData::new(ints.clone(), [12]), &device).cast(DType::I64);
+    let keep = xi.clone();
+    let got = xi.into_data();
+    assert_eq!(got.dtype(), DType::I64);
+    assert_eq!(got.try_to_vec::<i64>().unwrap(), ints);
+    assert_eq!(
+        keep.slice(0..3).into_data().try_to_vec::<i64>().unwrap(),
+        ints[..3]
+    );
+    let xh = Tensor::<1>::from_data(TensorData::new(v.clone(), [30]), &device).cast(DType::F16);
+    let want = xh
+        .clone()
+        .cast(DType::F32)
+        .into_data()
+        .try_to_vec::<f32>()
+        .unwrap();
+    let keep = xh.clone();
+    let got = xh.into_data();
+    assert_eq!(got.dtype(), DType::F16);
+    let got: Vec<f32> = got
+        .as_slice::<f16>()
+        .unwrap()
+        .iter()
+        .map(|h| h.to_f32())
+        .collect();
+    assert_eq!(got, want);
+    drop(keep);
 }
