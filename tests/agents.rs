@@ -421,10 +421,12 @@ fn keeping_workers_awake_always_ends() {
         let one = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
         let single = one.install(|| while_awake(|| fib(12)));
         let panicked = std::panic::catch_unwind(|| while_awake(|| -> u64 { panic!("inside") })).is_err();
-        // busy stays set: the helper must still return, on a worker that is not the owner
+        // busy stays set: the helper must still return, on a worker that is not the owner; in a
+        // pool of its own, since in the global one the other tests' jobs keep feeding it
         let busy = AtomicBool::new(true);
+        let quiet = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap();
         let t0 = std::time::Instant::now();
-        rayon::scope(|_| poll_until_done(&busy, None, IDLE_LIMIT));
+        quiet.install(|| rayon::scope(|_| poll_until_done(&busy, None, IDLE_LIMIT)));
         tx.send((many, single, panicked, t0.elapsed())).unwrap();
     });
     let (many, single, panicked, gave_up) = rx.recv_timeout(Duration::from_secs(60)).expect("hung");
