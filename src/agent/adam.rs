@@ -73,9 +73,7 @@ impl Optimizer for FusedAdam {
             Some(mv) => mv,
             None => [(); 2].map(|_| TensorData::new(vec![0f32; g.len()], shape.clone())),
         };
-        self.update(
-            lr,
-            time,
+        StepConstants::new(self, lr, time).apply_split(
             param.as_mut_slice::<f32>().expect("f32 parameter"),
             g,
             m.as_mut_slice::<f32>().expect("f32 moment"),
@@ -91,38 +89,11 @@ impl Optimizer for FusedAdam {
     }
 }
 
-impl FusedAdam {
-    /// One Adam step of every element at step `time` (1 for the first), with burn's order of
-    /// operations: m = b1 m + (1 - b1) g, v = b2 v + (1 - b2) g^2 (at the first step m = (1 - b1) g,
-    /// v = (1 - b2) g^2), p -= lr (m c) / (sqrt(v) + eps sqrt(1 - b2^t)), c = sqrt(1 - b2^t) / (1 - b1^t).
-    fn update(&self, lr: LearningRate, time: usize, p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32]) {
-        let (b1, b2) = (self.beta_1, self.beta_2);
-        let (f1, f2) = (1.0 - b1, 1.0 - b2);
-        let t = time as i32;
-        let bias_correction2_sqrt = (1.0 - b2.powi(t)).sqrt();
-        let combined = bias_correction2_sqrt / (1.0 - b1.powi(t));
-        let eps = self.epsilon * bias_correction2_sqrt;
-        let c = StepConstants {
-            b1,
-            b2,
-            f1,
-            f2,
-            combined,
-            eps,
-            lr: lr as f32,
-            first: time == 1,
-        };
-        c.apply_split(p, g, m, v);
-    }
-}
-
-/// One step's scalars, shared by every element.
+/// One Adam step's scalars, shared by every element of a parameter.
 #[derive(Clone, Copy)]
 struct StepConstants {
     b1: f32,
     b2: f32,
-    f1: f32,
-    f2: f32,
     combined: f32,
     eps: f32,
     lr: f32,
@@ -134,6 +105,23 @@ struct StepConstants {
 const SPLIT_LEN: usize = 1 << 14;
 
 impl StepConstants {
+    /// Step `time` (1 for the first) of `adam`: c = sqrt(1 - b2^t) / (1 - b1^t) and the epsilon
+    /// scaled by sqrt(1 - b2^t), as burn computes them.
+    fn new(adam: &FusedAdam, lr: LearningRate, time: usize) -> StepConstants {
+        let (b1, b2) = (adam.beta_1, adam.beta_2);
+        let t = time as i32;
+        let bias_correction2_sqrt = (1.0 - b2.powi(t)).sqrt();
+        StepConstants {
+            b1,
+            b2,
+            combined: bias_correction2_sqrt / (1.0 - b1.powi(t)),
+            eps: adam.epsilon * bias_correction2_sqrt,
+            lr: lr as f32,
+            first: time == 1,
+        }
+    }
+
+    /// `apply` over the whole parameter, in two halves on two threads if it is long.
     fn apply_split(self, p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32]) {
         if p.len() < SPLIT_LEN {
             return self.apply(p, g, m, v);
@@ -144,25 +132,19 @@ impl StepConstants {
         rayon::join(|| self.apply(p1, g1, m1, v1), || self.apply(p2, g2, m2, v2));
     }
 
+    /// One Adam step of every element, with burn's order of operations: m = b1 m + (1 - b1) g,
+    /// v = b2 v + (1 - b2) g^2 (at the first step m = (1 - b1) g, v = (1 - b2) g^2),
+    /// p -= lr (m c) / (sqrt(v) + eps).
     fn apply(self, p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32]) {
-        let StepConstants {
-            b1,
-            b2,
-            f1,
-            f2,
-            combined,
-            eps,
-            lr,
-            first,
-        } = self;
+        let (f1, f2) = (1.0 - self.b1, 1.0 - self.b2);
         for (((p, &g), m), v) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
             let g2 = g * g;
-            (*m, *v) = if first {
+            (*m, *v) = if self.first {
                 (g * f1, g2 * f2)
             } else {
-                (*m * b1 + g * f1, *v * b2 + g2 * f2)
+                (*m * self.b1 + g * f1, *v * self.b2 + g2 * f2)
             };
-            *p -= (*m * combined) / (v.sqrt() + eps) * lr;
+            *p -= (*m * self.combined) / (v.sqrt() + self.eps) * self.lr;
         }
     }
 }
