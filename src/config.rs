@@ -128,6 +128,49 @@ impl EnvConfig {
     }
 }
 
+/// A named list of `--set` overrides (`deer train --preset NAME`, applied before `--set`).
+#[derive(Clone, Copy, Debug)]
+pub struct Preset {
+    pub name: &'static str,
+    pub sets: &'static [&'static str],
+    /// What it is and where it comes from.
+    pub about: &'static str,
+}
+
+/// Every preset. `replay.sampler = "deer"` alone is the paper's reading (Eqs. 17-18 at PER's
+/// alpha 0.6 and beta annealed 0.4 -> 1); `deer-study` is DEER at the importance-sampling setting
+/// the evidence study chose on InvertedDoublePendulum and confirmed on HalfCheetah (docs/study.md).
+pub const PRESETS: [Preset; 1] = [Preset {
+    name: "deer-study",
+    sets: &[
+        "replay.sampler=\"deer\"",
+        "replay.per.alpha=0.4",
+        "replay.per.beta_start=0.4",
+        "replay.per.beta_end=0.4",
+        "replay.per.is_normalisation=\"batch\"",
+    ],
+    about: "DEER with alpha 0.4 and beta fixed at 0.4 (batch-max IS normalisation): the setting the evidence \
+            study chose on InvertedDoublePendulum and confirmed on held-out HalfCheetah seeds (docs/study.md)",
+}];
+
+/// The preset of a name, or an error naming the presets.
+pub fn preset(name: &str) -> Result<&'static Preset> {
+    PRESETS.iter().find(|p| p.name == name).with_context(|| {
+        let all: Vec<&str> = PRESETS.iter().map(|p| p.name).collect();
+        format!("--preset: unknown preset '{name}' (one of {})", all.join(", "))
+    })
+}
+
+/// A preset's overrides (none without one), then `set`.
+pub fn with_preset(name: Option<&str>, set: &[String]) -> Result<Vec<String>> {
+    let mut out: Vec<String> = match name {
+        Some(n) => preset(n)?.sets.iter().map(|s| s.to_string()).collect(),
+        None => Vec::new(),
+    };
+    out.extend(set.iter().cloned());
+    Ok(out)
+}
+
 impl Config {
     /// Read a config file and apply `key=value` overrides (dotted keys, TOML values).
     pub fn load(path: &Path, overrides: &[String]) -> Result<Config> {

@@ -86,7 +86,7 @@ pub const KEY_DOCS: &[(&str, &str)] = &[
     ("replay.capacity", "transitions the buffer holds (the paper: 1e6)"),
     (
         "replay.sampler",
-        "uniform | per | cer | la3p | deer | deer-no-dw | deer-td-only | deer-doe-only",
+        "uniform | per | cer | la3p | deer | deer-no-dw | deer-td-only | deer-doe-only | deer-flat (DEER's part masses, uniform inside each part: the study's mechanism control)",
     ),
     (
         "replay.per.alpha",

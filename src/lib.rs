@@ -18,6 +18,7 @@ pub mod experiments;
 pub mod gpu;
 pub mod lock;
 pub mod mem;
+pub mod provenance;
 pub mod replay;
 pub mod report;
 pub mod rng;

@@ -238,6 +238,7 @@ fn config_show_documents_every_key() {
 /// history.
 #[test]
 fn demo_branches_per_and_deer_through_one_change() {
+    // three branches: PER, DEER at the paper's reading, DEER at the study's setting (the preset)
     let dir = tmp("demo");
     let cfg = write_config(
         &dir,
@@ -265,6 +266,7 @@ fn demo_branches_per_and_deer_through_one_change() {
         "physics change: friction x1 damping x15 at step 1500",
         "DEER declared change points:",
         "DEER - PER",
+        "deer-study",
     ] {
         assert!(text.contains(want), "{want:?} missing from\n{text}");
     }
@@ -272,10 +274,27 @@ fn demo_branches_per_and_deer_through_one_change() {
         serde_json::from_str(&std::fs::read_to_string(out.join("demo.json")).unwrap()).unwrap();
     assert_eq!(j["change_step"], 1500);
     assert_eq!(
-        (j["per"]["sampler"].as_str(), j["deer"]["sampler"].as_str()),
-        (Some("per"), Some("deer"))
+        (
+            j["per"]["sampler"].as_str(),
+            j["deer"]["sampler"].as_str(),
+            j["deer_study"]["sampler"].as_str()
+        ),
+        (Some("per"), Some("deer"), Some("deer"))
     );
     assert!(j["per"]["change_points"].is_null() && j["deer"]["change_points"].is_array());
+    // the study's branch runs at the preset's importance-sampling setting, the other at the paper's
+    let cfg_of = |k: &str| {
+        let dir = Path::new(j[k]["run_dir"].as_str().unwrap());
+        deer::config::Config::load(&dir.join("config.toml"), &[]).unwrap()
+    };
+    let (paper, study) = (
+        cfg_of("deer").replay.per.clone(),
+        cfg_of("deer_study").replay.per.clone(),
+    );
+    assert_eq!((paper.alpha, paper.beta_start, paper.beta_end), (0.6, 0.4, 1.0));
+    assert_eq!((study.alpha, study.beta_start, study.beta_end), (0.4, 0.4, 0.4));
+    let ds = j["deer_study"]["after"].as_f64().unwrap() - j["per"]["after"].as_f64().unwrap();
+    assert!((j["deer_study_minus_per"].as_f64().unwrap() - ds).abs() < 1e-9);
     let (p, d) = (
         j["per"]["after"].as_f64().unwrap(),
         j["deer"]["after"].as_f64().unwrap(),
@@ -290,7 +309,7 @@ fn demo_branches_per_and_deer_through_one_change() {
         (Some(p), _) => {
             assert!(text.contains("side by side"), "{text}");
             let (w, h, frames) = deer::video::read_frames(Path::new(p.as_str().unwrap())).unwrap();
-            assert_eq!((w, h, frames.len()), (480, 160, 100));
+            assert_eq!((w, h, frames.len()), (640, 160, 100));
             // panel k of every frame, below its 22-pixel label band
             let panel = |k: usize| -> Vec<u8> {
                 let rows = |f: &Vec<u8>| -> Vec<u8> {
@@ -301,7 +320,7 @@ fn demo_branches_per_and_deer_through_one_change() {
                 frames.iter().flat_map(rows).collect()
             };
             assert!(
-                panel(0) != panel(1) && panel(1) != panel(2),
+                panel(0) != panel(1) && panel(1) != panel(2) && panel(2) != panel(3),
                 "two panels show the same pictures"
             );
         }
@@ -311,7 +330,7 @@ fn demo_branches_per_and_deer_through_one_change() {
         }
         _ => panic!("demo.json's clip is neither Ok nor Err: {j}"),
     }
-    for k in ["per", "deer"] {
+    for k in ["per", "deer", "deer_study"] {
         for f in ["early", "final"] {
             assert!(j[k][f].as_f64().is_some_and(f64::is_finite), "{k}.{f}: {j}");
         }
@@ -439,6 +458,53 @@ fn detect_calibrates_mu_on_a_bootstrapped_null_and_names_bad_flags() {
     assert!(
         err(&["--block", "10"]).contains("--null-steps"),
         "--block without --null-steps"
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// `--preset NAME` applies its overrides before `--set` (so `--set` wins); an unknown name is
+/// refused naming the presets.
+#[test]
+fn a_preset_sets_its_keys_before_set_and_an_unknown_one_is_refused() {
+    let dir = tmp("preset");
+    let cfg = write_config(
+        &dir,
+        "seed = 1\ntotal_steps = 300\n[env]\ntask = \"inverted-double-pendulum-v4\"\n\
+         [agent]\nhidden = [16, 16]\nbatch_size = 32\n[replay]\ncapacity = 1000\n\
+         [train]\nlearning_starts = 100\nlog_every = 100\neval_every = 0\ncheckpoint_every = 0\n",
+    );
+    let (c, o) = (cfg.to_str().unwrap(), dir.join("runs"));
+    let r = deer(&[
+        "train",
+        "--config",
+        c,
+        "--preset",
+        "deer-study",
+        "--set",
+        "replay.per.beta_end=0.5",
+        "--out",
+        o.to_str().unwrap(),
+    ]);
+    assert!(r.status.success(), "{}", stderr(&r));
+    let s: serde_json::Value = serde_json::from_slice(&r.stdout).unwrap();
+    let run = Path::new(s["run_dir"].as_str().unwrap());
+    let got = deer::config::Config::load(&run.join("config.toml"), &[]).unwrap();
+    assert_eq!(got.replay.sampler, deer::replay::SamplerKind::Deer);
+    let p = got.replay.per.clone();
+    assert_eq!((p.alpha, p.beta_start, p.beta_end), (0.4, 0.4, 0.5));
+    let r = deer(&[
+        "train",
+        "--config",
+        c,
+        "--preset",
+        "deer-best",
+        "--out",
+        o.to_str().unwrap(),
+    ]);
+    assert!(
+        !r.status.success() && stderr(&r).contains("one of deer-study"),
+        "{}",
+        stderr(&r)
     );
     std::fs::remove_dir_all(&dir).unwrap();
 }

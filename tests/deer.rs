@@ -346,15 +346,27 @@ impl Harness {
         snapshot: deer::adapt::SnapshotAt,
         tweak: impl Fn(&mut deer::adapt::DeerConfig),
     ) -> Harness {
+        let kind = match variant {
+            deer::adapt::Variant::Full => deer::replay::SamplerKind::Deer,
+            _ => deer::replay::SamplerKind::DeerNoDw,
+        };
+        Harness::of_kind(name, kind, variant, snapshot, tweak)
+    }
+
+    /// The harness with the sampler `kind` (DEER's component running `variant`).
+    fn of_kind(
+        name: &str,
+        kind: deer::replay::SamplerKind,
+        variant: deer::adapt::Variant,
+        snapshot: deer::adapt::SnapshotAt,
+        tweak: impl Fn(&mut deer::adapt::DeerConfig),
+    ) -> Harness {
         use deer::adapt::detector::Arming;
         let (agent, _) = agent_and_buffer();
         let mut buffer = deer::replay::ReplayBuffer::new(500, 5, 2).unwrap();
         let sampling = deer::replay::ReplayConfig {
             capacity: 500,
-            sampler: match variant {
-                deer::adapt::Variant::Full => deer::replay::SamplerKind::Deer,
-                _ => deer::replay::SamplerKind::DeerNoDw,
-            },
+            sampler: kind,
             ..Default::default()
         };
         let mut cfg = deer::config::ReplaySection {
@@ -578,6 +590,52 @@ fn a_new_score_reaches_every_post_change_leaf() {
         weights.windows(2).any(|w| (w[0] - w[1]).abs() > 1e-3),
         "the score never moved: {weights:?}"
     );
+}
+
+/// The mechanism control through DEER's hooks: uniform over the buffer until the declaration, then
+/// (from the end of the declaring step on, when DEER's refreshed tree stands for the new boundary)
+/// DEER's mass on the post-change part, which here differs from that part's share of the buffer.
+#[test]
+fn the_mechanism_control_samples_deers_part_masses_from_the_declaration_on() {
+    let mut h = Harness::of_kind(
+        "flat",
+        deer::replay::SamplerKind::DeerFlat,
+        deer::adapt::Variant::Full,
+        deer::adapt::SnapshotAt::ChangePoint,
+        |_| {},
+    );
+    let mut rng = Rng::new(7, 7);
+    while h.deer.boundary().is_none() {
+        let b = h.sampler.sample(&h.buffer, 64, 0.5, &mut rng).unwrap();
+        assert!(
+            b[0].sample.weights.iter().all(|&w| w == 1.0),
+            "not uniform before a change"
+        );
+        h.step();
+        assert!(h.step < 400, "no change declared");
+    }
+    let boundary = h.deer.boundary().unwrap();
+    for _ in 0..5 {
+        let tree = h.sampler.priorities_ref().unwrap().tree();
+        let is_post = |k: usize| h.buffer.step[k] > boundary;
+        let post_mass: f64 = (0..h.buffer.len())
+            .filter(|&k| is_post(k))
+            .map(|k| tree.get(k))
+            .sum();
+        let q = post_mass / tree.total();
+        let share = (0..h.buffer.len()).filter(|&k| is_post(k)).count() as f64 / h.buffer.len() as f64;
+        assert!(
+            (q - share).abs() > 0.05,
+            "DEER's mass {q} is the buffer's share {share}: no test"
+        );
+        let b = h.sampler.sample(&h.buffer, 64, 0.5, &mut rng).unwrap();
+        let post = b[0].sample.slots.iter().filter(|&&k| is_post(k)).count() as f64;
+        assert!(
+            post >= (64.0 * q).floor() && post <= (64.0 * q).ceil(),
+            "{post} of 64 post, q = {q}"
+        );
+        h.step();
+    }
 }
 
 /// The scale-free reading (`replay.deer.scale = "median-td"`): the declaration's refresh measures s,

@@ -14,6 +14,7 @@ const LAYERS: &[&[&str]] = &[
         "signals",
         "checkpoint",
         "video",
+        "provenance",
     ],
     &["env"],
     &["replay"],

@@ -441,3 +441,95 @@ proptest! {
         }
     }
 }
+
+/// DEER's tree and the mechanism control's over the same wrapped buffer and priorities: 80
+/// transitions in a ring of 50 (ids 30..80 held, steps = ids), a boundary at step 60, so the
+/// post-change part is ids 61..80 and the pre-change part 30..61, across the ring's seam.
+fn deer_and_flat() -> (ReplayBuffer, Box<dyn Sampler>, Box<dyn Sampler>, Vec<f64>) {
+    let (cap, n) = (50, 80);
+    let mut deer_s = new_sampler(&cfg(SamplerKind::Deer, cap)).unwrap();
+    let mut flat = new_sampler(&cfg(SamplerKind::DeerFlat, cap)).unwrap();
+    let b = filled(cap, n, &mut deer_s);
+    let _ = filled(cap, n, &mut flat);
+    let mut rng = Rng::new(9, 9);
+    let ids: Vec<u64> = (30..80).collect();
+    // priorities as DEER sets them, uneven inside each part
+    let p: Vec<f64> = ids.iter().map(|_| 0.05 + rng.uniform()).collect();
+    for s in [&mut deer_s, &mut flat] {
+        let pr = s.priorities().unwrap();
+        assert_eq!(pr.set_priorities(&b, &ids, &p).unwrap(), 50);
+        pr.set_boundary(Some(60));
+    }
+    (b, deer_s, flat, p)
+}
+
+#[test]
+fn deer_flat_gives_each_part_deers_mass_and_is_uniform_inside_it() {
+    let (b, mut deer_s, mut flat, p) = deer_and_flat();
+    let alpha = 0.6;
+    // DEER's mass on the post-change part, by hand in float64 (leaves p^alpha)
+    let leaf: Vec<f64> = p.iter().map(|x| x.powf(alpha)).collect();
+    let q = leaf[31..].iter().sum::<f64>() / leaf.iter().sum::<f64>();
+    let parts = deer::replay::sampler::Parts::of(&b, flat.priorities_ref().unwrap().tree(), Some(60));
+    assert_eq!((parts.pre.clone(), parts.post.clone()), (30..61, 61..80));
+    assert!((parts.q - q).abs() < 1e-12, "{} vs {q}", parts.q);
+    let (batch, rounds) = (32, 4000);
+    let mut rng = Rng::new(5, 5);
+    let (mut per_slot, mut deer_post, mut flat_post) = (vec![0u64; 50], 0u64, 0u64);
+    for _ in 0..rounds {
+        let s = &flat.sample(&b, batch, 0.5, &mut rng).unwrap()[0].sample;
+        let post = s.ids.iter().filter(|&&id| id > 60).count();
+        // stratified over the parts: floor or ceil of n q post-change draws in every batch
+        let nq = batch as f64 * q;
+        assert!(
+            post as f64 >= nq.floor() && post as f64 <= nq.ceil(),
+            "{post} post draws, n q = {nq}"
+        );
+        flat_post += post as u64;
+        for &slot in &s.slots {
+            per_slot[slot] += 1;
+        }
+        let d = &deer_s.sample(&b, batch, 0.5, &mut rng).unwrap()[0].sample;
+        deer_post += d.ids.iter().filter(|&&id| id > 60).count() as u64;
+    }
+    let total = (batch * rounds) as f64;
+    // the control's share of post-change draws against DEER's own draws from its tree
+    let (fq, dq) = (flat_post as f64 / total, deer_post as f64 / total);
+    assert!(
+        (fq - dq).abs() < 0.01 && (fq - q).abs() < 0.002,
+        "control {fq}, DEER {dq}, tree {q}"
+    );
+    // uniform inside each part: chi-square of the per-slot counts (49 dof, 0.999 quantile 85.35)
+    let probs: Vec<f64> = (0..50)
+        .map(|slot| {
+            let id = b.id_at(slot);
+            if id > 60 { q / 19.0 } else { (1.0 - q) / 31.0 }
+        })
+        .collect();
+    let x = chi2(&per_slot, &probs);
+    assert!(x < 85.35, "chi-square {x} against uniform inside each part");
+}
+
+#[test]
+fn deer_flat_weights_follow_eq18_from_its_own_probabilities() {
+    let (b, _, mut flat, _) = deer_and_flat();
+    let q = deer::replay::sampler::Parts::of(&b, flat.priorities_ref().unwrap().tree(), Some(60)).q;
+    let mut rng = Rng::new(6, 6);
+    let beta = 0.4 + 0.6 * 0.25;
+    let s = &flat.sample(&b, 40, 0.25, &mut rng).unwrap()[0].sample;
+    // P(k) = q / 19 after the boundary, (1 - q) / 31 before; w = (N P)^-beta / max over the batch
+    let prob = |id: u64| if id > 60 { q / 19.0 } else { (1.0 - q) / 31.0 };
+    let w: Vec<f64> = s.ids.iter().map(|&id| (50.0 * prob(id)).powf(-beta)).collect();
+    let wmax = w.iter().cloned().fold(0.0, f64::max);
+    for (got, want) in s.weights.iter().zip(&w) {
+        assert!(
+            ((*got as f64) - want / wmax).abs() < 1e-6,
+            "{got} vs {}",
+            want / wmax
+        );
+    }
+    // before any change point: uniform over the buffer, every weight 1
+    flat.priorities().unwrap().set_boundary(None);
+    let s = &flat.sample(&b, 40, 0.25, &mut rng).unwrap()[0].sample;
+    assert!(s.weights.iter().all(|&w| w == 1.0), "{:?}", s.weights);
+}

@@ -359,11 +359,16 @@ fn adaptation_tables_match_a_hand_computation() {
     let t4 = std::fs::read_to_string(out.join("table4_paired_differences.csv")).unwrap();
     let row: Vec<&str> = t4
         .lines()
-        .find(|l| l.contains(",deer,per,"))
+        .find(|l| l.contains(",deer [is=batch],per [is=batch],"))
         .unwrap()
         .split(',')
         .collect();
-    assert_eq!((row[4], row[5], row[6]), ("deer", "per", "3"), "{t4}");
+    // the knob varies among the runs, so every label that reads it names it
+    assert_eq!(
+        (row[4], row[5], row[6]),
+        ("deer [is=batch]", "per [is=batch]", "3"),
+        "{t4}"
+    );
     let v = |i: usize| row[i].parse::<f64>().unwrap();
     assert!(
         (v(7) - 51.0).abs() < 1e-9 && v(8) >= 50.0 && v(9) <= 52.0 && v(8) <= 51.0 && v(9) >= 51.0,
@@ -374,13 +379,13 @@ fn adaptation_tables_match_a_hand_computation() {
     // the knob's variant against the same sampler at the defaults: +20 in every seed
     let var: Vec<&str> = t4
         .lines()
-        .find(|l| l.contains(",per [is=buffer],per,"))
+        .find(|l| l.contains(",per [is=buffer],per [is=batch],"))
         .expect(&t4)
         .split(',')
         .collect();
     assert_eq!((var[6], var[7], var[13]), ("3", "20", "3"), "{t4}");
     assert!(
-        !t4.contains("deer,per [is=buffer]"),
+        !t4.contains("deer [is=batch],per [is=buffer]"),
         "DEER at the defaults is not compared with a variant: {t4}"
     );
     // a DEER variant against DEER at the defaults (80 - (50 + seed): 30, 29, 28), against the
@@ -395,15 +400,21 @@ fn adaptation_tables_match_a_hand_computation() {
         assert_eq!(row[6], "3", "{row:?}");
         row[7].parse().unwrap()
     };
-    assert!((mean_of("deer [is=buffer]", "deer") - 29.0).abs() < 1e-9, "{t4}");
+    assert!(
+        (mean_of("deer [is=buffer]", "deer [is=batch]") - 29.0).abs() < 1e-9,
+        "{t4}"
+    );
     assert!(
         (mean_of("deer [is=buffer]", "per [is=buffer]") - 60.0).abs() < 1e-9,
         "{t4}"
     );
-    assert!((mean_of("deer [is=buffer]", "per") - 80.0).abs() < 1e-9, "{t4}");
+    assert!(
+        (mean_of("deer [is=buffer]", "per [is=batch]") - 80.0).abs() < 1e-9,
+        "{t4}"
+    );
     let md = std::fs::read_to_string(out.join("report.md")).unwrap();
     assert!(
-        md.contains("Table 3: adaptation") && md.contains("deer - per"),
+        md.contains("Table 3: adaptation") && md.contains("deer [is=batch] - per [is=batch]"),
         "{md}"
     );
     std::fs::remove_dir_all(&root).unwrap();
@@ -467,7 +478,8 @@ fn runs_of_different_experiments_are_never_merged() {
         "{j}"
     );
     let t1 = std::fs::read_to_string(out.join("table1_convergence.md")).unwrap();
-    assert!(t1.contains("| per [agent.hidden=[64,64]] |"), "{t1}");
+    // alpha differs among the PER runs, so each PER label names its own
+    assert!(t1.contains("| per [alpha=0.6;agent.hidden=[64,64]] |"), "{t1}");
     assert!(t1.contains("| per [alpha=0.4] |"), "{t1}");
     assert!(
         !t1.contains("uniform ["),
@@ -490,7 +502,8 @@ fn many_series_get_their_legend_beside_the_plot() {
         for k in 0..settings {
             let base = config("hopper-v4", "sac", "per", 0, 500);
             let alpha = format!("replay.per.alpha={}", 0.1 + 0.05 * k as f64);
-            let cfg = Config::parse(&base.to_toml(), &[alpha]).unwrap();
+            // no change: Fig. 3 has one panel (a change adds one zoomed on the steps after it)
+            let cfg = Config::parse(&base.to_toml(), &[alpha, "env.changes=[]".into()]).unwrap();
             write_run(&root, &format!("per-{k}"), &cfg, 40, |e| (e * (k + 1)) as f64);
         }
         let out = root.join("report");
@@ -516,4 +529,173 @@ fn many_series_get_their_legend_beside_the_plot() {
     assert_eq!(size_and_right_half(9), (1280, 420, true));
     let (w, h, _) = size_and_right_half(8);
     assert_eq!((w, h), (640, 420));
+}
+
+/// Table 4's paired statistics: per seed s, PER's return after the change is 500 + 1000 s and
+/// DEER's 100 + s above it, so the seeds differ by thousands but the pairs by 100-107. Paired by
+/// seed, the exact sign-flip p is 2 / 2^8 and Student's t interval is 103.5 +- 2.365 sd / sqrt(8)
+/// (t(0.975, 7) = 2.365, NIST/SEMATECH's table); computed on unpaired values both would be
+/// hundreds of times wider. The mechanism control, 10 below or above DEER in alternate seeds, has
+/// p = 1; with `--holm per,deer-flat` the family of those two rows is Holm-adjusted.
+#[test]
+fn paired_statistics_pair_by_seed_and_holm_adjusts_the_family() {
+    let root = tmp("paired");
+    let out = root.join("report");
+    let after = |base: f64| move |k: usize| if (k + 1) * 100 > 10_000 { base } else { 1000.0 };
+    for s in 0..8u64 {
+        let per = 500.0 + 1000.0 * s as f64;
+        let deer_v = per + 100.0 + s as f64;
+        let flat = deer_v + if s % 2 == 0 { -10.0 } else { 10.0 };
+        for (name, sampler, v) in [
+            ("per", "per", per),
+            ("deer", "deer", deer_v),
+            ("flat", "deer-flat", flat),
+        ] {
+            write_run(
+                &root,
+                &format!("{name}{s}"),
+                &config("hopper-v4", "sac", sampler, s, 500),
+                200,
+                after(v),
+            );
+        }
+    }
+    let o = Command::new(env!("CARGO_BIN_EXE_deer"))
+        .args([
+            "report",
+            root.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+            "--holm",
+            "per,deer-flat",
+        ])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let t4 = std::fs::read_to_string(out.join("table4_paired_differences.csv")).unwrap();
+    let header: Vec<&str> = t4.lines().next().unwrap().split(',').collect();
+    let col = |row: &str, name: &str| -> String {
+        let i = header
+            .iter()
+            .position(|h| *h == name)
+            .unwrap_or_else(|| panic!("no column {name}"));
+        row.split(',').nth(i).unwrap().to_string()
+    };
+    let row = |b: &str| {
+        t4.lines()
+            .find(|l| l.contains(&format!(",deer,{b},")))
+            .unwrap_or_else(|| panic!("no deer - {b}: {t4}"))
+    };
+    let (d_per, d_flat) = (row("per"), row("deer-flat"));
+    let num = |r: &str, c: &str| col(r, c).parse::<f64>().unwrap();
+    assert_eq!(num(d_per, "after_p"), 2.0 / 256.0, "{t4}");
+    let sd = (0..8).map(|s| (s as f64 - 3.5).powi(2)).sum::<f64>().sqrt() / 7f64.sqrt();
+    let half = 2.365 * sd / 8f64.sqrt();
+    assert!((num(d_per, "after_t_lo") - (103.5 - half)).abs() < 0.01, "{t4}");
+    assert!((num(d_per, "after_t_hi") - (103.5 + half)).abs() < 0.01, "{t4}");
+    assert_eq!(num(d_flat, "after_p"), 1.0, "{t4}");
+    // Holm over the family's two rows: 2 p for the smaller, then max(that, 1 p) for the other
+    assert_eq!(num(d_per, "holm_p"), 4.0 / 256.0, "{t4}");
+    assert_eq!(num(d_flat, "holm_p"), 1.0, "{t4}");
+    // a row outside the family has no Holm p
+    let flat_per = t4.lines().find(|l| l.contains(",deer-flat,per,")).expect(&t4);
+    assert_eq!(col(flat_per, "holm_p"), "", "{t4}");
+    // an unknown sampler in the family is refused, naming the choices
+    let bad = Command::new(env!("CARGO_BIN_EXE_deer"))
+        .args([
+            "report",
+            root.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+            "--holm",
+            "pre",
+        ])
+        .output()
+        .unwrap();
+    let e = String::from_utf8_lossy(&bad.stderr);
+    assert!(
+        !bad.status.success() && e.contains("--holm") && e.contains("deer-flat"),
+        "{e}"
+    );
+    std::fs::remove_dir_all(&root).unwrap();
+}
+
+/// The report lists the builds behind each group (`provenance.jsonl`) and warns when a group pools
+/// runs of more than one build; a run from before provenance is named as such, not dropped.
+#[test]
+fn the_report_names_each_groups_builds_and_warns_when_they_mix() {
+    let root = tmp("builds");
+    let out = root.join("report");
+    let seg = |commit: &str, id: &str| {
+        format!(
+            "{{\"commit\":\"{commit}\",\"dirty\":false,\"build_id\":\"{id}\",\"version\":\"0.1.0\",\"start\":\"fresh\",\"at_step\":0,\"unix_time\":1}}\n"
+        )
+    };
+    let (a, b) = ("a".repeat(40), "b".repeat(40));
+    for s in 0..2u64 {
+        let per = write_run(
+            &root,
+            &format!("per{s}"),
+            &config("hopper-v4", "sac", "per", s, 500),
+            40,
+            |k| k as f64,
+        );
+        std::fs::write(per.join("provenance.jsonl"), seg(&a, "crc32:00000001:10")).unwrap();
+        let deer_run = write_run(
+            &root,
+            &format!("deer{s}"),
+            &config("hopper-v4", "sac", "deer", s, 500),
+            40,
+            |k| k as f64,
+        );
+        // seed 1 of DEER was made by another build
+        let id = if s == 0 {
+            "crc32:00000001:10"
+        } else {
+            "crc32:00000002:10"
+        };
+        std::fs::write(
+            deer_run.join("provenance.jsonl"),
+            seg(if s == 0 { &a } else { &b }, id),
+        )
+        .unwrap();
+    }
+    write_run(
+        &root,
+        "uniform0",
+        &config("hopper-v4", "sac", "uniform", 0, 500),
+        40,
+        |k| k as f64,
+    );
+    let o = Command::new(env!("CARGO_BIN_EXE_deer"))
+        .args(["report", root.to_str().unwrap(), "--out", out.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let mixed: Vec<&str> = j["mixed_builds"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_str().unwrap())
+        .collect();
+    assert_eq!(mixed, vec!["hopper-v4 / sac / deer"], "{j}");
+    assert!(
+        String::from_utf8_lossy(&o.stderr)
+            .contains("warning: group hopper-v4 / sac / deer pools runs of more than one build")
+    );
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(
+        md.contains("| hopper-v4 / sac | per | 2 | aaaaaaaaaa (crc32:00000001:10): 2 |"),
+        "{md}"
+    );
+    assert!(
+        md.contains("bbbbbbbbbb (crc32:00000002:10): 1 **mixed builds**"),
+        "{md}"
+    );
+    assert!(
+        md.contains("| uniform | 1 | not recorded (a run from before provenance): 1 |"),
+        "{md}"
+    );
+    std::fs::remove_dir_all(&root).unwrap();
 }

@@ -308,3 +308,10 @@ fn bad_resume_requests_are_refused_before_training() {
     assert!(e.contains("cannot be used with"), "{e}");
     std::fs::remove_dir_all(&root).unwrap();
 }
+
+/// The mechanism control samples by DEER's boundary, which its checkpoint section keeps: a resumed
+/// run draws as the uninterrupted one did.
+#[test]
+fn kill_then_resume_matches_sac_deer_flat_hopper() {
+    interrupted_equals_uninterrupted("hopper-v4", "sac", "deer-flat", libc::SIGKILL);
+}

@@ -28,16 +28,7 @@ fn smoke_every_task_algorithm_and_sampler() {
         "inverted-double-pendulum-v4",
     ] {
         for algo in ["sac", "td3"] {
-            for sampler in [
-                "uniform",
-                "per",
-                "cer",
-                "la3p",
-                "deer",
-                "deer-no-dw",
-                "deer-td-only",
-                "deer-doe-only",
-            ] {
+            for sampler in deer::replay::SamplerKind::ALL.map(|k| k.name()) {
                 let cfg = quick(task, algo, sampler);
                 let s = deer::train::start::train(&cfg, &out)
                     .map(|o| o.summary)
@@ -254,4 +245,113 @@ fn eval_runs_the_exported_policies() {
         let e = String::from_utf8_lossy(&o.stderr);
         assert!(!o.status.success() && e.contains(why), "{args:?}: {e}");
     }
+}
+
+/// Every start of a run appends its build to `provenance.jsonl`: the commit this checkout is at
+/// (from git, independently of the binary), whether the code differed from it, and the build id,
+/// the CRC-32 of the executable as Python's zlib computes it; a resume adds a line, a branch starts
+/// its own file.
+#[test]
+fn every_run_records_the_build_that_made_it() {
+    use std::process::Command;
+    let dir = tmp("provenance");
+    let path = dir.join("c.toml");
+    std::fs::write(
+        &path,
+        quick("inverted-double-pendulum-v4", "sac", "uniform").to_toml(),
+    )
+    .unwrap();
+    let s = common::train(&path, &dir.join("runs"), &[]);
+    let run = PathBuf::from(s["run_dir"].as_str().unwrap());
+    let bin = env!("CARGO_BIN_EXE_deer");
+    let resumed = common::run(&[
+        "train",
+        "--resume",
+        run.to_str().unwrap(),
+        "--set",
+        "total_steps=400",
+    ]);
+    assert!(
+        resumed.status.success(),
+        "{}",
+        String::from_utf8_lossy(&resumed.stderr)
+    );
+    let branch = common::run(&[
+        "train",
+        "--branch",
+        run.to_str().unwrap(),
+        "--set",
+        "total_steps=500",
+        "--out",
+        dir.join("b").to_str().unwrap(),
+    ]);
+    assert!(
+        branch.status.success(),
+        "{}",
+        String::from_utf8_lossy(&branch.stderr)
+    );
+    let b: serde_json::Value = serde_json::from_slice(&branch.stdout).unwrap();
+    let lines = |d: &std::path::Path| -> Vec<serde_json::Value> {
+        std::fs::read_to_string(d.join("provenance.jsonl"))
+            .unwrap_or_else(|e| panic!("{}: {e}", d.display()))
+            .lines()
+            .map(|l| serde_json::from_str(l).unwrap())
+            .collect()
+    };
+    let (segs, bsegs) = (
+        lines(&run),
+        lines(std::path::Path::new(b["run_dir"].as_str().unwrap())),
+    );
+    let starts: Vec<(&str, u64)> = segs
+        .iter()
+        .map(|s| (s["start"].as_str().unwrap(), s["at_step"].as_u64().unwrap()))
+        .collect();
+    assert_eq!(starts, vec![("fresh", 0), ("resume", 300)], "{segs:?}");
+    assert_eq!(
+        (
+            bsegs.len(),
+            bsegs[0]["start"].as_str(),
+            bsegs[0]["at_step"].as_u64()
+        ),
+        (1, Some("branch"), Some(400))
+    );
+    let git = |args: &[&str]| -> Option<String> {
+        let o = Command::new("git")
+            .arg("-C")
+            .arg(env!("CARGO_MANIFEST_DIR"))
+            .args(args)
+            .output()
+            .ok()?;
+        o.status
+            .success()
+            .then(|| String::from_utf8_lossy(&o.stdout).trim().to_string())
+    };
+    let want_id = Command::new("python3")
+        .args(["-c", "import sys, zlib; d = open(sys.argv[1], 'rb').read(); print('crc32:%08x:%d' % (zlib.crc32(d), len(d)))", bin])
+        .output()
+        .unwrap();
+    let want_id = String::from_utf8_lossy(&want_id.stdout).trim().to_string();
+    for seg in segs.iter().chain(&bsegs) {
+        assert_eq!(seg["build_id"].as_str(), Some(want_id.as_str()), "{seg}");
+        match git(&["rev-parse", "HEAD"]) {
+            Some(head) => {
+                assert_eq!(seg["commit"].as_str(), Some(head.as_str()), "{seg}");
+                let code = [
+                    "src",
+                    "shaders",
+                    "vendor",
+                    "benches",
+                    "build.rs",
+                    "Cargo.toml",
+                    "Cargo.lock",
+                ];
+                let mut args = vec!["status", "--porcelain", "--untracked-files=all", "--"];
+                args.extend(code);
+                let dirty = !git(&args).unwrap().is_empty();
+                assert_eq!(seg["dirty"].as_bool(), Some(dirty), "{seg}");
+            }
+            None => assert_eq!(seg["commit"].as_str(), Some("unknown"), "{seg}"),
+        }
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
 }

@@ -442,7 +442,8 @@ impl Deer {
     }
 
     /// Hook: at the end of a vector step (after its updates): recompute post-change leaves when
-    /// the score moved, refresh the whole buffer when one is due, write a priority log when due.
+    /// the score moved, refresh the whole buffer when one is due, tell the sampler the boundary
+    /// the tree now stands for (the mechanism control samples by it), write a priority log when due.
     pub fn after_step(
         &mut self,
         step: u64,
@@ -477,6 +478,7 @@ impl Deer {
             self.times.leaves += t0.elapsed().as_secs_f64();
         }
         self.clock.scored = false;
+        sampler.set_boundary(self.clock.boundary);
         if self.priority_log_due(step) {
             let steps = &self.cfg.priority_log_steps;
             while self.clock.logged < steps.len() && step >= steps[self.clock.logged] {

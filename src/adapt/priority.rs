@@ -24,7 +24,8 @@ impl Variant {
     /// The rule of a DEER sampler (None for the others).
     pub fn of(kind: SamplerKind) -> Option<Variant> {
         match kind {
-            SamplerKind::Deer => Some(Variant::Full),
+            // the mechanism control keeps DEER's priorities and samples its part masses
+            SamplerKind::Deer | SamplerKind::DeerFlat => Some(Variant::Full),
             SamplerKind::DeerNoDw => Some(Variant::NoDw),
             SamplerKind::DeerTdOnly => Some(Variant::TdOnly),
             SamplerKind::DeerDoeOnly => Some(Variant::DoeOnly),

@@ -18,7 +18,7 @@ use clap::{Parser, Subcommand};
 #[derive(Parser)]
 #[command(
     name = "deer",
-    version,
+    version = concat!(env!("CARGO_PKG_VERSION"), " (commit ", env!("DEER_GIT_COMMIT"), ", dirty ", env!("DEER_GIT_DIRTY"), ")"),
     about = "DEER: experience replay for non-stationary environments (MuJoCo, SAC/TD3)"
 )]
 pub struct Cli {

@@ -13,10 +13,24 @@ pub struct ReportArgs {
     /// Folder for the figures, tables and report.md
     #[arg(long, default_value = "report")]
     out: PathBuf,
+    /// A pre-registered family: DEER minus every group of these samplers (comma-separated, e.g.
+    /// `per,deer-flat`), over every setting of the report, gets a Holm-adjusted p in Table 4
+    #[arg(long, value_delimiter = ',')]
+    holm: Vec<String>,
 }
 
 pub fn report(a: ReportArgs) -> Result<ExitCode> {
-    let r = deer::report::report(&a.runs, &a.out)?;
+    let holm = a
+        .holm
+        .iter()
+        .map(|n| {
+            deer::replay::SamplerKind::of_name(n).ok_or_else(|| {
+                let all: Vec<&str> = deer::replay::SamplerKind::ALL.iter().map(|k| k.name()).collect();
+                anyhow::anyhow!("--holm: unknown sampler '{n}' (one of {})", all.join(", "))
+            })
+        })
+        .collect::<Result<Vec<_>>>()?;
+    let r = deer::report::report(&a.runs, &a.out, &deer::report::Options { holm })?;
     println!("{}", serde_json::to_string_pretty(&r)?);
     Ok(ExitCode::SUCCESS)
 }

@@ -18,6 +18,10 @@ pub struct RunOpts {
     /// key with its meaning: `deer config show`)
     #[arg(long = "set", value_name = "KEY=VALUE")]
     set: Vec<String>,
+    /// A named list of overrides applied before --set, e.g. --preset deer-study (DEER at the
+    /// evidence study's importance-sampling setting; docs/deer.md)
+    #[arg(long, value_name = "NAME")]
+    preset: Option<String>,
     /// Experiment seed (overrides the config's)
     #[arg(long)]
     seed: Option<u64>,
@@ -27,8 +31,13 @@ pub struct RunOpts {
 }
 
 impl RunOpts {
+    /// The preset's overrides, then --set's.
+    fn sets(&self) -> Result<Vec<String>> {
+        deer::config::with_preset(self.preset.as_deref(), &self.set)
+    }
+
     fn load(&self, config: &Path) -> Result<Config> {
-        let mut cfg = Config::load(config, &self.set)?;
+        let mut cfg = Config::load(config, &self.sets()?)?;
         if let Some(s) = self.seed {
             cfg.seed = s;
         }
@@ -88,12 +97,12 @@ pub fn train(a: TrainArgs) -> Result<ExitCode> {
     let how = if let Some(dir) = &a.resume {
         Start::Resume {
             dir: dir.clone(),
-            set: a.opts.set.clone(),
+            set: a.opts.sets()?,
         }
     } else if let Some(trunk) = &a.branch {
         Start::Branch {
             trunk: trunk.clone(),
-            set: a.opts.set.clone(),
+            set: a.opts.sets()?,
             out: a.opts.out.clone(),
         }
     } else {

@@ -1,7 +1,8 @@
 //! `deer demo`: what DEER is for, in a few minutes. One trunk run learns the task without a change;
-//! two branches continue it from the same checkpoint (same networks, buffer and random streams)
-//! through the same physics change, one with PER and one with DEER. The demo prints the change step,
-//! what DEER's detector declared, and each sampler's return after the change. One seed is a
+//! three branches continue it from the same checkpoint (same networks, buffer and random streams)
+//! through the same physics change: PER, DEER at the paper's reading, and DEER at the evidence
+//! study's importance-sampling setting (the `deer-study` preset). The demo prints the change step,
+//! what DEER's detector declared, and each branch's return after the change. One seed is a
 //! demonstration, not evidence: the study (docs/study.md) is where the samplers are compared.
 
 use crate::config::Config;
@@ -23,6 +24,8 @@ pub struct DemoPlan {
 /// `report::adaptation`), so the demo and the study read a run the same way.
 #[derive(Debug, Serialize)]
 pub struct BranchResult {
+    /// The branch: `per`, `deer` (the paper's reading) or `deer-study`.
+    pub arm: String,
     pub sampler: String,
     pub run_dir: String,
     /// Per-step returns: before (T - W, T], early (T, T + W], after (T, E], final (E - W, E].
@@ -47,8 +50,11 @@ pub struct DemoResult {
     pub trunk_dir: String,
     pub per: BranchResult,
     pub deer: BranchResult,
-    /// DEER's minus PER's `after`.
+    /// DEER at the study's setting (the `deer-study` preset).
+    pub deer_study: BranchResult,
+    /// DEER's minus PER's `after`, at the paper's reading and at the study's setting.
     pub deer_minus_per: f64,
+    pub deer_study_minus_per: f64,
     /// The side-by-side clip (`OUT/demo.png`), or why there is none (no offscreen renderer).
     pub clip: Result<String, String>,
 }
@@ -69,25 +75,30 @@ impl DemoPlan {
         self.change.check_for(self.trunk.env.task, "--change")
     }
 
-    /// The `--set` overrides of one branch.
-    fn branch_overrides(&self, sampler: &str) -> Vec<String> {
+    /// The `--set` overrides of one branch (an arm of `ARMS`).
+    fn branch_overrides(&self, arm: &str) -> Result<Vec<String>> {
         let at = self.trunk.total_steps;
-        vec![
-            format!("replay.sampler={sampler}"),
-            format!("total_steps={}", at + self.steps_after),
-            format!(
-                "env.changes=[{{at_step = {at}, friction_scale = {:?}, damping_scale = {:?}}}]",
-                self.change.friction, self.change.damping
-            ),
-        ]
+        let mut sets = match arm {
+            "deer-study" => crate::config::with_preset(Some("deer-study"), &[])?,
+            sampler => vec![format!("replay.sampler={sampler}")],
+        };
+        sets.push(format!("total_steps={}", at + self.steps_after));
+        sets.push(format!(
+            "env.changes=[{{at_step = {at}, friction_scale = {:?}, damping_scale = {:?}}}]",
+            self.change.friction, self.change.damping
+        ));
+        Ok(sets)
     }
 }
 
-/// Run the trunk, then the PER and DEER branches, and compare them after the change.
+/// The branches, in order: PER, DEER at the paper's reading, DEER at the study's setting.
+const ARMS: [&str; 3] = ["per", "deer", "deer-study"];
+
+/// Run the trunk, then the three branches, and compare them after the change.
 pub fn run(plan: &DemoPlan) -> Result<DemoResult> {
     plan.check()?;
     crate::train::log::progress_line(&format!(
-        "demo 1/3: the trunk, {} steps of {} on {} without a change",
+        "demo 1/4: the trunk, {} steps of {} on {} without a change",
         plan.trunk.total_steps,
         plan.trunk.agent.algo.name(),
         plan.trunk.env.task.spec().gymnasium_id
@@ -100,9 +111,9 @@ pub fn run(plan: &DemoPlan) -> Result<DemoResult> {
     let trunk = finished(start(fresh, StartFlags::default())?.summary)?;
     let trunk_dir = PathBuf::from(&trunk.run_dir);
     let mut branches = Vec::new();
-    for (i, sampler) in ["per", "deer"].into_iter().enumerate() {
+    for (i, arm) in ARMS.into_iter().enumerate() {
         crate::train::log::progress_line(&format!(
-            "demo {}/3: {sampler} from the trunk's checkpoint, friction x{} damping x{} from step {}",
+            "demo {}/4: {arm} from the trunk's checkpoint, friction x{} damping x{} from step {}",
             i + 2,
             plan.change.friction,
             plan.change.damping,
@@ -110,27 +121,33 @@ pub fn run(plan: &DemoPlan) -> Result<DemoResult> {
         ));
         let b = Start::Branch {
             trunk: trunk_dir.clone(),
-            set: plan.branch_overrides(sampler),
-            out: plan.out.join(sampler),
+            set: plan.branch_overrides(arm)?,
+            out: plan.out.join(arm),
         };
         let o = start(b, StartFlags::default())?;
-        branches.push(branch_result(&finished(o.summary)?)?);
+        branches.push(branch_result(arm, &finished(o.summary)?)?);
     }
-    let deer = branches.pop().expect("two branches");
-    let per = branches.pop().expect("two branches");
-    let deer_minus_per = deer.after - per.after;
-    let clip = write_clip(plan, &trunk_dir, &per.run_dir, &deer.run_dir)
-        .map(|p| p.display().to_string())
-        .map_err(|e| format!("{e:#}"));
+    let [per, deer, deer_study]: [BranchResult; 3] = branches
+        .try_into()
+        .map_err(|_| anyhow::anyhow!("three branches"))?;
+    let clip = write_clip(
+        plan,
+        &trunk_dir,
+        [&per.run_dir, &deer.run_dir, &deer_study.run_dir],
+    )
+    .map(|p| p.display().to_string())
+    .map_err(|e| format!("{e:#}"));
     let result = DemoResult {
         task: plan.trunk.env.task.spec().gymnasium_id.to_string(),
         algo: plan.trunk.agent.algo.name().to_string(),
         change_step: plan.trunk.total_steps,
         change: plan.change,
         trunk_dir: trunk.run_dir.clone(),
+        deer_minus_per: deer.after - per.after,
+        deer_study_minus_per: deer_study.after - per.after,
         per,
         deer,
-        deer_minus_per,
+        deer_study,
         clip,
     };
     crate::checkpoint::write_atomic(
@@ -146,9 +163,10 @@ const CLIP_SIZE: usize = 160;
 const CLIP_STEPS: usize = 200;
 const CLIP_STRIDE: usize = 2;
 
-/// `OUT/demo.png`: the trunk's policy under the old physics, then PER's and DEER's at the ends of
-/// their branches under the new physics, side by side and labelled, at the env's real-time rate.
-fn write_clip(plan: &DemoPlan, trunk: &Path, per: &str, deer: &str) -> Result<PathBuf> {
+/// `OUT/demo.png`: the trunk's policy under the old physics, then each branch's at its end under
+/// the new physics (PER, DEER, DEER at the study's setting), side by side and labelled, at the
+/// env's real-time rate.
+fn write_clip(plan: &DemoPlan, trunk: &Path, branches: [&str; 3]) -> Result<PathBuf> {
     use crate::eval::{Which, clip};
     let c = plan.change;
     let mut new = Vec::new();
@@ -159,15 +177,14 @@ fn write_clip(plan: &DemoPlan, trunk: &Path, per: &str, deer: &str) -> Result<Pa
         new.push(format!("damping x{}", c.damping));
     }
     let new = new.join(" ");
-    let panels = [
-        (
-            trunk.to_path_buf(),
-            PhysicsScale::DEFAULT,
-            "before (trunk)".to_string(),
-        ),
-        (PathBuf::from(per), c, format!("PER, {new}")),
-        (PathBuf::from(deer), c, format!("DEER, {new}")),
-    ];
+    let mut panels = vec![(
+        trunk.to_path_buf(),
+        PhysicsScale::DEFAULT,
+        "before (trunk)".to_string(),
+    )];
+    for (dir, name) in branches.iter().zip(["PER", "DEER", "DEER study"]) {
+        panels.push((PathBuf::from(dir), c, format!("{name}, {new}")));
+    }
     let size = (CLIP_SIZE, CLIP_SIZE);
     let mut clips = Vec::new();
     for (dir, scale, label) in &panels {
@@ -180,9 +197,9 @@ fn write_clip(plan: &DemoPlan, trunk: &Path, per: &str, deer: &str) -> Result<Pa
     }
     let fps = crate::env::Env::new(plan.trunk.env.task)?.real_time_fps() / CLIP_STRIDE as f64;
     let path = plan.out.join("demo.png");
-    let widths = [CLIP_SIZE; 3];
+    let widths = vec![CLIP_SIZE; panels.len()];
     let n = clips[0].len();
-    let mut w = crate::video::VideoWriter::create(&path, 3 * CLIP_SIZE, CLIP_SIZE, n, fps)?;
+    let mut w = crate::video::VideoWriter::create(&path, panels.len() * CLIP_SIZE, CLIP_SIZE, n, fps)?;
     for k in 0..n {
         let row: Vec<&[u8]> = clips.iter().map(|c| c[k].as_slice()).collect();
         w.push(&crate::video::side_by_side(&row, &widths, CLIP_SIZE))?;
@@ -197,12 +214,13 @@ fn finished(s: Summary) -> Result<Summary> {
     Ok(s)
 }
 
-fn branch_result(s: &Summary) -> Result<BranchResult> {
+fn branch_result(arm: &str, s: &Summary) -> Result<BranchResult> {
     let run = crate::report::load_run(Path::new(&s.run_dir))?;
     let Some(a) = crate::report::adaptation::of_run(&run) else {
         bail!("demo: {}: no episode around the change to measure", s.run_dir);
     };
     Ok(BranchResult {
+        arm: arm.to_string(),
         sampler: s.sampler.clone(),
         run_dir: s.run_dir.clone(),
         before: a.before,
@@ -216,7 +234,7 @@ fn branch_result(s: &Summary) -> Result<BranchResult> {
 
 /// The lines the demo ends with.
 pub fn describe(r: &DemoResult) -> String {
-    let declared = match r.deer.change_points.as_deref() {
+    let declared = |b: &BranchResult| match b.change_points.as_deref() {
         None | Some([]) => "none (the detector did not fire)".to_string(),
         Some(cps) => cps
             .iter()
@@ -232,38 +250,46 @@ pub fn describe(r: &DemoResult) -> String {
     let mut s = format!(
         "\n{} {} - return before the change: {:.1}\n\
          physics change: friction x{} damping x{} at step {}\n\
-         DEER declared change points: {declared}\n\n\
-         {:<8}{:>14}{:>14}{:>14}{:>16}\n",
+         DEER declared change points: {} (deer), {} (deer-study)\n\n\
+         {:<12}{:>14}{:>14}{:>14}{:>16}\n",
         r.algo,
         r.task,
         r.per.before,
         r.change.friction,
         r.change.damping,
         r.change_step,
-        "sampler",
+        declared(&r.deer),
+        declared(&r.deer_study),
+        "branch",
         "early",
         "after",
         "final",
         "steps to 90 %",
     );
-    for b in [&r.per, &r.deer] {
+    for b in [&r.per, &r.deer, &r.deer_study] {
         let steps = b
             .steps_to_90_percent
             .map_or("not reached".to_string(), |n| n.to_string());
         s += &format!(
-            "{:<8}{:>14.1}{:>14.1}{:>14.1}{steps:>16}\n",
-            b.sampler, b.early, b.after, b.last
+            "{:<12}{:>14.1}{:>14.1}{:>14.1}{steps:>16}\n",
+            b.arm, b.early, b.after, b.last
         );
     }
     s += &format!(
         "\nPer-step return (each step counts its episode's return); T the change, E the end, W = (E - T) / 4:\n\
          early (T, T + W], after (T, E], final (E - W, E], as deer report's Table 3.\n\
-         DEER - PER, after the change: {:+.1}\n\
+         deer: the paper's reading (alpha 0.6, beta annealed 0.4 -> 1); deer-study: alpha 0.4, beta fixed 0.4\n\
+         (the setting the evidence study chose: `--preset deer-study`, docs/deer.md).\n\
+         DEER - PER, after the change: {:+.1} (paper's reading), {:+.1} (study's setting)\n\
          One seed and one change: a demonstration, not evidence (docs/study.md compares samplers over seeds).\n",
-        r.deer_minus_per
+        r.deer_minus_per, r.deer_study_minus_per
     );
     match &r.clip {
-        Ok(p) => s += &format!("The trunk before the change, PER and DEER after it, side by side: {p}\n"),
+        Ok(p) => {
+            s += &format!(
+                "The trunk before the change, then PER, DEER and DEER at the study's setting after it, side by side: {p}\n"
+            )
+        }
         Err(e) => s += &format!("No clip: {e}\n"),
     }
     s

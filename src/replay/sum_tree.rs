@@ -275,6 +275,22 @@ impl SumTree {
         Ok(())
     }
 
+    /// The sum of leaves [0, i) (i <= capacity) from the nodes over them: O(B log n).
+    pub fn prefix(&self, i: usize) -> f64 {
+        assert!(
+            i <= self.capacity,
+            "prefix({i}) of a tree of {} leaves",
+            self.capacity
+        );
+        let mut acc = 0.0;
+        let mut j = i;
+        for level in &self.sum[..self.sum.len() - 1] {
+            acc += level[j / B * B..j].iter().sum::<f64>();
+            j /= B;
+        }
+        acc
+    }
+
     /// The leaf where the running sum first exceeds `u` (u is clamped into [0, total)). Never a leaf
     /// of priority 0 unless the whole tree is 0.
     pub fn find(&self, u: f64) -> usize {
@@ -318,6 +334,22 @@ mod tests {
         assert!(t.set(5, 1.0).is_err());
         // nothing changed by the failed calls
         assert_eq!((t.total(), t.get(2), t.get(3)), (3.0, 0.0, 0.0));
+    }
+
+    #[test]
+    fn prefix_sums_match_the_leaves() {
+        let n = 1000;
+        let mut t = SumTree::new(n).unwrap();
+        let p: Vec<f64> = (0..n).map(|i| ((i * 37) % 11) as f64 * 0.25).collect();
+        t.rebuild(&p).unwrap();
+        for i in [0, 1, 7, 8, 9, 63, 64, 65, 511, 512, 999, 1000] {
+            let exact: f64 = p[..i].iter().sum();
+            assert!(
+                (t.prefix(i) - exact).abs() < 1e-9,
+                "prefix({i}) = {} != {exact}",
+                t.prefix(i)
+            );
+        }
     }
 
     #[test]

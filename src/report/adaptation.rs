@@ -232,8 +232,14 @@ pub fn table(groups: &Groups) -> Table {
 /// each ablation, a knob's variant (`GroupKey::variant`) minus the same sampler at the defaults, and
 /// a DEER variant minus each baseline with the same knob and at the defaults. A baseline that is the
 /// only group of its sampler in the setting (`alone`: one chosen setting per sampler, as in a
-/// held-out confirmation) is compared with every DEER group, whatever its variant.
-fn compared(k: &GroupKey, b: &GroupKey, alone: bool) -> bool {
+/// held-out confirmation) is compared with every DEER group, whatever its variant; and where the
+/// setting holds one group of DEER itself (a confirmatory study's arms), DEER minus every other group.
+fn compared(k: &GroupKey, b: &GroupKey, alone: bool, lone_deer: bool) -> bool {
+    // a confirmation (one DEER group in the setting, every arm at its own setting): DEER minus
+    // every other arm, whatever its variant
+    if lone_deer && k.kind() == SamplerKind::Deer && b != k {
+        return true;
+    }
     let deer_vs_alone_baseline = k.window.is_some() && b.window.is_none() && alone;
     if !k.variant.is_empty() {
         let same_sampler = b.sampler == k.sampler && b.window == k.window && b.variant.is_empty();
@@ -249,64 +255,152 @@ fn compared(k: &GroupKey, b: &GroupKey, alone: bool) -> bool {
             && (b.window.is_none() || (k.kind() == SamplerKind::Deer && b.kind() != SamplerKind::Deer)))
 }
 
-/// Table 4: the differences `compared` picks, seed by seed, on `after` and on `early`.
-pub(crate) fn paired_table(groups: &Groups) -> Table {
+/// The per-seed differences of `runs` minus `base`, paired by seed (seeds in only one are left out):
+/// on `after` and on `early`.
+fn paired(runs: &[RunAdaptation], base: &[RunAdaptation]) -> (Vec<f64>, Vec<f64>) {
+    runs.iter()
+        .filter_map(|a| {
+            base.iter()
+                .find(|x| x.seed == a.seed)
+                .map(|x| (a.after - x.after, a.early - x.early))
+        })
+        .unzip()
+}
+
+/// One row of Table 4 before its Holm p is known.
+struct PairedRow {
+    cells: Vec<String>,
+    csv: String,
+    p: Option<f64>,
+    in_family: bool,
+}
+
+/// Table 4: the differences `compared` picks, seed by seed, on `after` (bootstrap and Student's t
+/// intervals, the exact sign-flip p) and on `early`; with a family (`holm`: DEER minus every group
+/// of these samplers), each of its rows' Holm-adjusted p.
+pub(crate) fn paired_table(groups: &Groups, holm: &[SamplerKind]) -> Table {
     let show = super::show_window(groups);
+    let all = groups_with_changes(groups);
+    let mut rows = Vec::new();
+    for (k, runs) in &all {
+        let in_setting = |b: &GroupKey, f: &dyn Fn(&GroupKey) -> bool| {
+            all.iter()
+                .filter(|(o, _)| o.setting() == b.setting() && f(o))
+                .count()
+        };
+        let alone = |b: &GroupKey| in_setting(b, &|o| o.sampler == b.sampler) == 1;
+        let lone_deer = in_setting(k, &|o| o.kind() == SamplerKind::Deer) == 1;
+        for (b, base) in all
+            .iter()
+            .filter(|(b, _)| b.setting() == k.setting() && compared(k, b, alone(b), lone_deer))
+        {
+            let (d_after, d_early) = paired(runs, base);
+            if d_after.is_empty() {
+                continue;
+            }
+            let in_family = k.kind() == SamplerKind::Deer && holm.contains(&b.kind());
+            rows.push(paired_row(k, b, show, &d_after, &d_early, in_family));
+        }
+    }
+    let family: Vec<usize> = (0..rows.len())
+        .filter(|&i| rows[i].in_family && rows[i].p.is_some())
+        .collect();
+    let adjusted = super::stats::holm(&family.iter().map(|&i| rows[i].p.unwrap()).collect::<Vec<_>>());
+    let mut holm_of = vec![None; rows.len()];
+    for (&i, a) in family.iter().zip(adjusted) {
+        holm_of[i] = Some(a);
+    }
+    paired_layout(rows, holm_of, !holm.is_empty())
+}
+
+fn paired_row(
+    k: &GroupKey,
+    b: &GroupKey,
+    show: bool,
+    d_after: &[f64],
+    d_early: &[f64],
+    in_family: bool,
+) -> PairedRow {
+    let (am, al, ah) = bootstrap_mean(d_after, 5);
+    let (em, el, eh) = bootstrap_mean(d_early, 6);
+    let t = super::stats::paired_t_interval(d_after);
+    let p = super::stats::sign_flip_p(d_after);
+    let power = super::stats::pairs_for_power(d_after);
+    let better = d_after.iter().filter(|d| **d > 0.0).count();
+    let n = d_after.len();
+    let opt = |v: Option<f64>| v.map_or(String::new(), |v| v.to_string());
+    PairedRow {
+        cells: vec![
+            format!("{} / {} (changes {})", k.task, k.algo, k.schedule),
+            format!("{} - {}", k.label(show), b.label(show)),
+            n.to_string(),
+            format!("{am:+.0} [{al:+.0}, {ah:+.0}]"),
+            t.map_or("-".into(), |(lo, hi)| format!("[{lo:+.0}, {hi:+.0}]")),
+            p.map_or("-".into(), |p| format!("{p:.4}")),
+            power.map_or("-".into(), |n| n.to_string()),
+            format!("{em:+.0} [{el:+.0}, {eh:+.0}]"),
+            format!("{better}/{n}"),
+        ],
+        csv: format!(
+            "{},{},{},{},{},{},{n},{am},{al},{ah},{em},{el},{eh},{better},{},{},{},{}",
+            k.task,
+            k.algo,
+            k.total_steps,
+            k.schedule,
+            k.label(show),
+            b.label(show),
+            opt(t.map(|t| t.0)),
+            opt(t.map(|t| t.1)),
+            opt(p),
+            power.map_or(String::new(), |n| n.to_string())
+        ),
+        p,
+        in_family,
+    }
+}
+
+/// Table 4's header, rows and notes (a Holm column when a family was asked for).
+fn paired_layout(rows: Vec<PairedRow>, holm_of: Vec<Option<f64>>, with_holm: bool) -> Table {
+    let mut header: Vec<String> = [
+        "setting",
+        "difference",
+        "seeds",
+        "after: mean [95 % bootstrap CI]",
+        "after: 95 % t CI",
+        "after: sign-flip p",
+        "pairs for 80 % power",
+        "early: mean [95 % CI]",
+        "seeds better (after)",
+    ]
+    .map(String::from)
+    .to_vec();
+    if with_holm {
+        header.push("Holm p (family)".into());
+    }
     let mut t = Table {
-        header: ["setting", "difference", "seeds", "after: mean [95 % CI]", "early: mean [95 % CI]", "seeds better (after)"]
-            .map(String::from)
-            .to_vec(),
-        csv_header: "task,algo,total_steps,changes,sampler,baseline,seeds,after_mean,after_lo,after_hi,early_mean,early_lo,early_hi,better"
+        header,
+        csv_header: "task,algo,total_steps,changes,sampler,baseline,seeds,after_mean,after_lo,after_hi,early_mean,early_lo,early_hi,better,after_t_lo,after_t_hi,after_p,pairs_80,holm_p"
             .into(),
         ..Table::default()
     };
-    let all = groups_with_changes(groups);
-    for (k, runs) in &all {
-        let alone = |b: &GroupKey| {
-            all.iter()
-                .filter(|(o, _)| o.setting() == b.setting() && o.sampler == b.sampler)
-                .count()
-                == 1
-        };
-        for (b, base) in all
-            .iter()
-            .filter(|(b, _)| b.setting() == k.setting() && compared(k, b, alone(b)))
-        {
-            let pairs: Vec<(&RunAdaptation, &RunAdaptation)> = runs
-                .iter()
-                .filter_map(|a| base.iter().find(|x| x.seed == a.seed).map(|x| (a, x)))
-                .collect();
-            if pairs.is_empty() {
-                continue;
-            }
-            let d_after: Vec<f64> = pairs.iter().map(|(a, x)| a.after - x.after).collect();
-            let d_early: Vec<f64> = pairs.iter().map(|(a, x)| a.early - x.early).collect();
-            let (am, al, ah) = bootstrap_mean(&d_after, 5);
-            let (em, el, eh) = bootstrap_mean(&d_early, 6);
-            let better = d_after.iter().filter(|d| **d > 0.0).count();
-            t.rows.push(vec![
-                format!("{} / {} (changes {})", k.task, k.algo, k.schedule),
-                format!("{} - {}", k.label(show), b.label(show)),
-                pairs.len().to_string(),
-                format!("{am:+.0} [{al:+.0}, {ah:+.0}]"),
-                format!("{em:+.0} [{el:+.0}, {eh:+.0}]"),
-                format!("{better}/{}", pairs.len()),
-            ]);
-            t.csv.push(format!(
-                "{},{},{},{},{},{},{},{am},{al},{ah},{em},{el},{eh},{better}",
-                k.task,
-                k.algo,
-                k.total_steps,
-                k.schedule,
-                k.label(show),
-                b.label(show),
-                pairs.len()
-            ));
+    for (mut r, h) in rows.into_iter().zip(holm_of) {
+        if with_holm {
+            r.cells.push(h.map_or("-".into(), |h| format!("{h:.4}")));
         }
+        t.rows.push(r.cells);
+        t.csv.push(format!(
+            "{},{}",
+            r.csv,
+            h.map_or(String::new(), |h| h.to_string())
+        ));
     }
     t.notes.push(
         "Pairs: runs of one setting with the same seed. An interval that excludes 0 is a difference at \
-         the 95 % level (bootstrap over seeds); one that contains 0 is no evidence either way."
+         the 95 % level (bootstrap over seeds, or Student's t on the paired differences); one that \
+         contains 0 is no evidence either way. p: the two-sided exact sign-flip test of the paired \
+         differences (all 2^n sign assignments). Pairs for 80 % power: the seeds a paired t test would \
+         need to find a true difference of the observed size (two-sided 5 %). Holm: the step-down \
+         adjustment over the family's rows."
             .into(),
     );
     t

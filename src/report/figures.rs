@@ -91,13 +91,18 @@ fn shade(base: RGBColor, i: usize) -> RGBColor {
 /// equal step bins (an empty bin repeats the previous one); then mean and sample std over seeds.
 /// Points are (bin centre, mean, std).
 pub fn curve(runs: &[RunData], total_steps: u64) -> Vec<(f64, f64, f64)> {
-    let w = total_steps.max(1) as f64 / BINS as f64;
+    curve_between(runs, 0, total_steps)
+}
+
+/// `curve` over the steps (from, to] only (episodes ending outside are left out).
+pub fn curve_between(runs: &[RunData], from: u64, to: u64) -> Vec<(f64, f64, f64)> {
+    let w = to.saturating_sub(from).max(1) as f64 / BINS as f64;
     let per_seed: Vec<Vec<Option<f64>>> = runs
         .iter()
         .map(|r| {
             let mut sums = vec![(0.0, 0usize); BINS];
-            for &(step, ret) in &r.episodes {
-                let b = ((step as f64 / w) as usize).min(BINS - 1);
+            for &(step, ret) in r.episodes.iter().filter(|e| e.0 > from && e.0 <= to) {
+                let b = (((step - from) as f64 / w) as usize).min(BINS - 1);
                 sums[b].0 += ret;
                 sums[b].1 += 1;
             }
@@ -117,7 +122,7 @@ pub fn curve(runs: &[RunData], total_steps: u64) -> Vec<(f64, f64, f64)> {
             let v: Vec<f64> = per_seed.iter().filter_map(|s| s[b]).collect();
             (!v.is_empty()).then(|| {
                 let (m, s) = mean_std(&v);
-                ((b as f64 + 0.5) * w, m, s)
+                (from as f64 + (b as f64 + 0.5) * w, m, s)
             })
         })
         .collect()
@@ -129,6 +134,8 @@ type Series = (String, RGBColor, Vec<(f64, f64, f64)>);
 /// One panel of lines with optional bands, vertical change lines and an optional horizontal line.
 struct Panel {
     title: String,
+    /// The x axis (env steps, or steps since the change).
+    x_min: f64,
     x_max: f64,
     x_desc: &'static str,
     y_desc: String,
@@ -248,7 +255,7 @@ fn draw_panel(area: &Area, p: &Panel, legend_inside: bool) -> Result<()> {
         .margin(10)
         .x_label_area_size(35)
         .y_label_area_size(60)
-        .build_cartesian_2d(0.0..p.x_max, lo..hi)
+        .build_cartesian_2d(p.x_min..p.x_max, lo..hi)
         .map_err(|e| anyhow!("{e:?}"))?;
     chart
         .configure_mesh()
@@ -280,7 +287,7 @@ fn draw_panel(area: &Area, p: &Panel, legend_inside: bool) -> Result<()> {
         dashed(&mut chart, (s as f64, lo), (s as f64, hi), (2, 3), BLUE)?;
     }
     if let Some(h) = p.hline {
-        dashed(&mut chart, (0.0, h), (p.x_max, h), (6, 4), BLACK)?;
+        dashed(&mut chart, (p.x_min, h), (p.x_max, h), (6, 4), BLACK)?;
     }
     if legend_inside && !p.series.is_empty() {
         let pos = if p.y_desc == "episode return" {
@@ -320,8 +327,15 @@ fn draw_series(chart: &mut Chart, (label, c, pts): &Series, y_desc: &str) -> Res
 }
 
 /// Panels of learning curves, one per (task, algo, budget, schedule), for the groups `keep`
-/// accepts; only panels with at least `min_series` of them.
-fn curve_panels(groups: &Groups, keep: &dyn Fn(&GroupKey) -> bool, min_series: usize) -> Vec<Panel> {
+/// accepts; only panels with at least `min_series` of them. With `zoom`, each panel with a change
+/// is followed by one over the steps after it (from W before the first change to the end, W a
+/// quarter of what follows the change, as Table 3's windows).
+fn curve_panels(
+    groups: &Groups,
+    keep: &dyn Fn(&GroupKey) -> bool,
+    min_series: usize,
+    zoom: bool,
+) -> Vec<Panel> {
     let show = super::show_window(groups);
     type Setting<'a> = (GroupKey, Vec<(&'a GroupKey, &'a Vec<RunData>)>);
     let mut panels: Vec<Setting> = Vec::new();
@@ -334,32 +348,51 @@ fn curve_panels(groups: &Groups, keep: &dyn Fn(&GroupKey) -> bool, min_series: u
             None => panels.push((k.setting(), vec![(k, runs)])),
         }
     }
-    panels
-        .into_iter()
-        .filter(|(_, g)| g.len() >= min_series)
-        .map(|(pk, mut g)| {
-            g.sort_by_key(|(k, _)| label_rank(k));
-            let mut series = Vec::new();
-            for (i, (k, runs)) in g.iter().enumerate() {
-                let same = g[..i].iter().filter(|(o, _)| o.sampler == k.sampler).count();
-                series.push((
-                    format!("{} (n={})", k.label(show), runs.len()),
-                    shade(colour(k), same),
-                    curve(runs, k.total_steps),
-                ));
+    let mut out = Vec::new();
+    for (pk, mut g) in panels.into_iter().filter(|(_, g)| g.len() >= min_series) {
+        g.sort_by_key(|(k, _)| label_rank(k));
+        let end = pk.total_steps;
+        out.push(curve_panel(&pk, &g, show, 0, end, ""));
+        match pk.change_steps().first() {
+            Some(&t) if zoom && t < end => {
+                let from = t.saturating_sub((end - t) / 4);
+                out.push(curve_panel(&pk, &g, show, from, end, " (after the change)"));
             }
-            Panel {
-                title: format!("{} / {}", pk.task, pk.algo),
-                x_max: pk.total_steps as f64,
-                x_desc: "env steps",
-                y_desc: "episode return".into(),
-                series,
-                changes: pk.change_steps(),
-                declared: Vec::new(),
-                hline: None,
-            }
-        })
-        .collect()
+            _ => {}
+        }
+    }
+    out
+}
+
+/// One learning-curve panel over the steps (from, to] of a setting's groups.
+fn curve_panel(
+    pk: &GroupKey,
+    g: &[(&GroupKey, &Vec<RunData>)],
+    show: bool,
+    from: u64,
+    to: u64,
+    title: &str,
+) -> Panel {
+    let mut series = Vec::new();
+    for (i, (k, runs)) in g.iter().enumerate() {
+        let same = g[..i].iter().filter(|(o, _)| o.sampler == k.sampler).count();
+        series.push((
+            format!("{} (n={})", k.label(show), runs.len()),
+            shade(colour(k), same),
+            curve_between(runs, from, to),
+        ));
+    }
+    Panel {
+        title: format!("{} / {}{title}", pk.task, pk.algo),
+        x_min: from as f64,
+        x_max: to as f64,
+        x_desc: "env steps",
+        y_desc: "episode return".into(),
+        series,
+        changes: pk.change_steps(),
+        declared: Vec::new(),
+        hline: None,
+    }
 }
 
 /// One histogram panel: its title, the priorities of transitions made before the physics change
@@ -470,13 +503,13 @@ pub(crate) fn draw_all(groups: &Groups, out: &Path) -> Result<Drawn> {
     let main_window = main_window(groups);
     let main = |k: &GroupKey| match k.kind().family() {
         Family::Baseline => true,
-        Family::Deer => k.window == main_window,
+        Family::Deer | Family::Control => k.window == main_window,
         Family::DeerAblation => false,
     };
-    let p = curve_panels(groups, &main, 1);
+    let p = curve_panels(groups, &main, 1, true);
     d.figure(p.is_empty(), "Fig. 3: no runs with the uniform, per, cer, la3p or deer samplers", || panels_png(&out.join("fig3_learning_curves.png"), &p), "fig3_learning_curves.png", "Fig. 3: learning curves", &format!("Episode return, mean (line) and sample std (band) over seeds of each seed's mean in {BINS} equal step bins; dashed red: the physics change."))?;
     let ablation = |k: &GroupKey| k.kind().is_deer() && k.window == main_window;
-    let p = curve_panels(groups, &ablation, 2);
+    let p = curve_panels(groups, &ablation, 2, false);
     d.figure(
         p.is_empty(),
         "Fig. 4: no task with two or more of deer, deer-no-dw, deer-td-only, deer-doe-only",
@@ -525,6 +558,7 @@ fn score_traces(groups: &Groups, main_window: Option<usize>) -> Vec<Panel> {
             let r = &runs[0];
             traces.push(Panel {
                 title: format!("{} / {} (seed {})", k.task, k.algo, r.seed),
+                x_min: 0.0,
                 x_max: k.total_steps as f64,
                 x_desc: "env steps",
                 y_desc: "score S".into(),
@@ -564,6 +598,7 @@ fn window_panels(groups: &Groups) -> Vec<Panel> {
             ];
             Panel {
                 title: format!("{} / {}", pk.task, pk.algo),
+                x_min: 0.0,
                 x_max: pk.total_steps as f64,
                 x_desc: "env steps",
                 y_desc: "score S".into(),
@@ -635,6 +670,7 @@ fn is_weight_panels(groups: &Groups) -> Vec<Panel> {
                 .collect();
             panels.push(Panel {
                 title: format!("{} / {}: {what}", pk.task, pk.algo),
+                x_min: 0.0,
                 x_max: (pk.total_steps - t) as f64,
                 x_desc: "env steps since the change",
                 y_desc: what.into(),

@@ -10,6 +10,7 @@
 
 pub mod adaptation;
 pub mod figures;
+pub mod stats;
 pub mod tables;
 
 use std::collections::BTreeMap;
@@ -42,6 +43,9 @@ pub struct RunData {
     /// PER and DEER runs: the importance weights of each metrics row that has them (none for a run
     /// written before deer logged them).
     pub is_weights: Vec<IsPoint>,
+    /// The builds that ran its segments, in order, each once (none for a run from before
+    /// provenance was recorded).
+    pub builds: Vec<crate::provenance::Build>,
 }
 
 /// One metrics row's importance-weight figures (`train::is_weights`).
@@ -91,6 +95,10 @@ pub struct GroupKey {
     /// common value of each), so that runs differing in anything that can change their results
     /// (an ablation's knob, a hidden size, a buffer size) are never one group.
     pub variant: String,
+    /// The settings its label names (`key=value;...`): the variant's, and each of its sampler's
+    /// own settings that takes more than one value among the reported runs, so that each label
+    /// says the setting that sets it apart (PER at alpha 0.4 beside PER at 0.6 is not plain `per`).
+    pub named: String,
 }
 
 impl GroupKey {
@@ -113,6 +121,7 @@ impl GroupKey {
                 .collect::<Vec<_>>()
                 .join(";"),
             variant: variant(c, reference),
+            named: named(c, reference),
         }
     }
 
@@ -128,7 +137,7 @@ impl GroupKey {
             Some(m) if show_window => format!("{} m={m}", self.sampler),
             _ => self.sampler.clone(),
         };
-        match self.variant.as_str() {
+        match self.named.as_str() {
             "" => base,
             v => format!("{base} [{v}]"),
         }
@@ -140,6 +149,7 @@ impl GroupKey {
             sampler: String::new(),
             window: None,
             variant: String::new(),
+            named: String::new(),
             ..self.clone()
         }
     }
@@ -205,7 +215,13 @@ fn text(x: &serde_json::Value) -> String {
 /// Each setting's reference value: the most common one among the reported runs it applies to (ties:
 /// the built-in default, else the first in order), so a variant is named against the runs beside
 /// it, not against today's defaults (a study made under older defaults keeps its labels).
-pub(crate) type Reference = std::collections::BTreeMap<String, String>;
+#[derive(Clone, Debug, Default)]
+pub struct Reference {
+    /// Each setting's reference value.
+    value: BTreeMap<String, String>,
+    /// The settings with more than one value among the reported runs.
+    varying: std::collections::BTreeSet<String>,
+}
 
 pub(crate) fn reference(configs: &[&Config]) -> Reference {
     let defaults = default_knobs();
@@ -215,7 +231,13 @@ pub(crate) fn reference(configs: &[&Config]) -> Reference {
             *counts.entry(k).or_default().entry(v).or_default() += 1;
         }
     }
-    counts
+    // a sampler's own settings (the `[replay.*]` tables it reads) that differ among the runs
+    let varying = counts
+        .iter()
+        .filter(|(k, v)| v.len() > 1 && sampler_setting(k))
+        .map(|(k, _)| k.clone())
+        .collect();
+    let value = counts
         .into_iter()
         .map(|(k, values)| {
             let best = values.values().copied().max().unwrap_or(0);
@@ -231,7 +253,8 @@ pub(crate) fn reference(configs: &[&Config]) -> Reference {
             let pick = (*pick).clone();
             (k, pick)
         })
-        .collect()
+        .collect();
+    Reference { value, varying }
 }
 
 /// The built-in default of every setting (a DEER config, so that every sampler's settings are in it).
@@ -248,7 +271,27 @@ fn default_knobs() -> BTreeMap<String, String> {
 fn variant(c: &Config, reference: &Reference) -> String {
     knobs(c)
         .into_iter()
-        .filter(|(k, v)| reference.get(k) != Some(v))
+        .filter(|(k, v)| reference.value.get(k) != Some(v))
+        .map(|(k, v)| format!("{k}={v}"))
+        .collect::<Vec<_>>()
+        .join(";")
+}
+
+/// Whether a knob (its label name) is one of a sampler's own settings (`[replay.per]`,
+/// `[replay.deer]`, `[replay.la3p]`).
+fn sampler_setting(knob: &str) -> bool {
+    SHORT_NAMES
+        .iter()
+        .any(|(full, short)| *short == knob && full.starts_with("replay."))
+        || knob.starts_with("replay.")
+}
+
+/// The settings a run's label names: where it differs from the reference, and the sampler's own
+/// settings where the reported runs differ among themselves (`key=value;...`).
+fn named(c: &Config, reference: &Reference) -> String {
+    knobs(c)
+        .into_iter()
+        .filter(|(k, v)| reference.value.get(k) != Some(v) || reference.varying.contains(k))
         .map(|(k, v)| format!("{k}={v}"))
         .collect::<Vec<_>>()
         .join(";")
@@ -335,9 +378,16 @@ pub(crate) fn load_run(dir: &Path) -> Result<RunData> {
         }
     }
     let is_weights = read_is_weights(dir, &config)?;
+    let mut builds: Vec<crate::provenance::Build> = Vec::new();
+    for seg in crate::provenance::read(dir)? {
+        if !builds.contains(&seg.build) {
+            builds.push(seg.build);
+        }
+    }
     Ok(RunData {
         dir: dir.to_path_buf(),
         is_weights,
+        builds,
         seed: config.seed,
         config,
         episodes,
@@ -438,8 +488,74 @@ pub fn mean_std(v: &[f64]) -> (f64, f64) {
     (m, var.sqrt())
 }
 
+/// The builds a group's runs were made with, each with the runs it made (a run resumed or
+/// branched by another build counts under each).
+fn group_builds(runs: &[RunData]) -> Vec<(String, usize)> {
+    let mut out: BTreeMap<String, usize> = BTreeMap::new();
+    for r in runs {
+        if r.builds.is_empty() {
+            *out.entry("not recorded (a run from before provenance)".into())
+                .or_default() += 1;
+        }
+        for b in &r.builds {
+            *out.entry(b.short()).or_default() += 1;
+        }
+    }
+    out.into_iter().collect()
+}
+
+/// The labels of the groups whose runs come from more than one build.
+fn mixed_builds(groups: &Groups) -> Vec<String> {
+    let show = show_window(groups);
+    groups
+        .iter()
+        .filter(|(_, runs)| group_builds(runs).len() > 1)
+        .map(|(k, _)| format!("{} / {} / {}", k.task, k.algo, k.label(show)))
+        .collect()
+}
+
+/// Per group: the builds it pooled, and whether it mixes them.
+fn builds_table(groups: &Groups) -> tables::Table {
+    let show = show_window(groups);
+    let mut t = tables::Table {
+        header: ["task / algo", "group", "runs", "builds (commit, build id: runs)"]
+            .map(String::from)
+            .to_vec(),
+        csv_header: "task,algo,group,build,runs".into(),
+        ..tables::Table::default()
+    };
+    for (k, runs) in groups {
+        let b = group_builds(runs);
+        let cells: Vec<String> = b.iter().map(|(name, n)| format!("{name}: {n}")).collect();
+        let warn = if b.len() > 1 { " **mixed builds**" } else { "" };
+        t.rows.push(vec![
+            format!("{} / {}", k.task, k.algo),
+            k.label(show),
+            runs.len().to_string(),
+            format!("{}{warn}", cells.join("; ")),
+        ]);
+        for (name, n) in &b {
+            t.csv.push(format!(
+                "{},{},\"{}\",\"{name}\",{n}",
+                k.task,
+                k.algo,
+                k.label(show)
+            ));
+        }
+    }
+    t
+}
+
+/// What `deer report` is asked beyond its runs.
+#[derive(Clone, Debug, Default)]
+pub struct Options {
+    /// The pre-registered family: DEER minus each group of these samplers (every setting of the
+    /// report) gets a Holm-adjusted sign-flip p in Table 4.
+    pub holm: Vec<crate::replay::SamplerKind>,
+}
+
 /// Write the report: figures, tables, report.md and skipped.txt under `out`.
-pub fn report(paths: &[PathBuf], out: &Path) -> Result<serde_json::Value> {
+pub fn report(paths: &[PathBuf], out: &Path, opts: &Options) -> Result<serde_json::Value> {
     let (groups, skipped) = load_groups(paths)?;
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     for (d, why) in &skipped {
@@ -450,7 +566,8 @@ pub fn report(paths: &[PathBuf], out: &Path) -> Result<serde_json::Value> {
     tables::write(out, "table1_convergence", &t1)?;
     tables::write(out, "table2_time_per_step", &t2)?;
     let t3 = adaptation::table(&groups);
-    let t4 = adaptation::paired_table(&groups);
+    let t4 = adaptation::paired_table(&groups, &opts.holm);
+    let builds = builds_table(&groups);
     tables::write(out, "table3_adaptation", &t3)?;
     tables::write(out, "table4_paired_differences", &t4)?;
     let drawn = figures::draw_all(&groups, out)?;
@@ -473,6 +590,8 @@ pub fn report(paths: &[PathBuf], out: &Path) -> Result<serde_json::Value> {
     md.push_str(&t3.markdown());
     md.push_str("\n## Table 4: paired differences after the change, seed by seed\n\n");
     md.push_str(&t4.markdown());
+    md.push_str("\n## Builds: the code behind each group (`provenance.jsonl`)\n\n");
+    md.push_str(&builds.markdown());
     for (file, title, note) in &drawn.drawn {
         md.push_str(&format!("\n## {title}\n\n{note}\n\n![{title}]({file})\n"));
     }
@@ -492,12 +611,17 @@ pub fn report(paths: &[PathBuf], out: &Path) -> Result<serde_json::Value> {
     }
     std::fs::write(out.join("report.md"), md)?;
     std::fs::write(out.join("skipped.txt"), sk)?;
+    let mixed = mixed_builds(&groups);
+    for g in &mixed {
+        eprintln!("warning: group {g} pools runs of more than one build (report.md, \"Builds\")");
+    }
     Ok(serde_json::json!({
         "out": out.display().to_string(),
         "runs": groups.values().map(Vec::len).sum::<usize>(),
         "groups": groups.len(),
         "figures": drawn.drawn.iter().map(|d| d.0.clone()).collect::<Vec<_>>(),
         "not_drawn": drawn.not_drawn,
+        "mixed_builds": mixed,
         "skipped": skipped.iter().map(|(d, why)| format!("{}: {why}", d.display())).collect::<Vec<_>>(),
     }))
 }

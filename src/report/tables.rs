@@ -103,6 +103,7 @@ pub fn convergence(groups: &Groups) -> Table {
             sampler: k.sampler.clone(),
             window: k.window,
             variant: k.variant.clone(),
+            named: k.named.clone(),
             ..GroupKey::default()
         })
         .collect();
@@ -124,6 +125,7 @@ pub fn convergence(groups: &Groups) -> Table {
                 sampler: c.sampler.clone(),
                 window: c.window,
                 variant: c.variant.clone(),
+                named: c.named.clone(),
                 ..r.clone()
             };
             match groups.get(&key) {

@@ -313,6 +313,11 @@ fn build(o: Opened) -> Result<Trainer> {
     let run_id = read_identity(&dir)?;
     let every = cfg.train.checkpoint_every;
     let mut t = Trainer::build(&cfg, &dir, &chosen, refresh.context, logs, lock, run_id)?;
+    let start = match &origin {
+        Origin::Fresh => "fresh",
+        Origin::Resume(..) => "resume",
+        Origin::Branch(..) => "branch",
+    };
     match origin {
         Origin::Fresh => {}
         Origin::Resume(r, h) => {
@@ -327,6 +332,7 @@ fn build(o: Opened) -> Result<Trainer> {
             crate::train::log::progress_line(&format!("branching at step {at} into {}", dir.display()));
         }
     }
+    crate::provenance::append(&dir, start, t.global_step())?;
     Ok(t)
 }
 

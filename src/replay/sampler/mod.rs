@@ -1,6 +1,7 @@
 //! The samplers: uniform, PER (Schaul et al. 2016), CER (Zhang and Sutton 2017), LA3P (Saglam et
-//! al., following its official code), and the tree DEER prioritises through (PER's sampling with
-//! DEER's priorities). One file each; `new` is the factory, one line per sampler.
+//! al., following its official code), the tree DEER prioritises through (PER's sampling with
+//! DEER's priorities) and DEER's mechanism control (DEER's part masses, uniform inside each part).
+//! One file each; `new` is the factory, one line per sampler.
 //!
 //! A sampler hands the agent a list of [`TrainBatch`]es: which transitions, their importance weights,
 //! which critic loss to use on them, whether the actor trains on them and whether their priorities
@@ -9,6 +10,7 @@
 //! takes priority feedback; one that keeps priorities DEER can set exposes them (`Priorities`).
 
 mod cer;
+mod flat;
 mod la3p;
 mod per;
 mod uniform;
@@ -22,6 +24,7 @@ use super::config::ReplayConfig;
 use super::storage::ReplayBuffer;
 use super::sum_tree::SumTree;
 use crate::rng::Rng;
+pub use flat::Parts;
 pub use la3p::la3p_leaf;
 pub use per::{beta, is_weight, is_weights};
 
@@ -40,19 +43,24 @@ pub enum SamplerKind {
     DeerNoDw,
     DeerTdOnly,
     DeerDoeOnly,
+    /// DEER's mechanism control: DEER's mass on each side of the change point, uniform inside.
+    DeerFlat,
 }
 
-/// How the report groups samplers: the baselines and DEER (Fig. 3), DEER's ablations (Fig. 4).
+/// How the report groups samplers: the baselines, DEER and its mechanism control (Fig. 3), DEER's
+/// ablations (Fig. 4, with DEER and the control).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Family {
     Baseline,
     Deer,
     DeerAblation,
+    /// DEER's mechanism control (`deer-flat`).
+    Control,
 }
 
 impl SamplerKind {
     /// Every sampler: the baselines, DEER, then its ablations (the report's column order).
-    pub const ALL: [SamplerKind; 8] = [
+    pub const ALL: [SamplerKind; 9] = [
         SamplerKind::Uniform,
         SamplerKind::Per,
         SamplerKind::Cer,
@@ -61,6 +69,7 @@ impl SamplerKind {
         SamplerKind::DeerNoDw,
         SamplerKind::DeerTdOnly,
         SamplerKind::DeerDoeOnly,
+        SamplerKind::DeerFlat,
     ];
 
     pub fn name(self) -> &'static str {
@@ -73,6 +82,7 @@ impl SamplerKind {
             SamplerKind::DeerNoDw => "deer-no-dw",
             SamplerKind::DeerTdOnly => "deer-td-only",
             SamplerKind::DeerDoeOnly => "deer-doe-only",
+            SamplerKind::DeerFlat => "deer-flat",
         }
     }
 
@@ -90,6 +100,7 @@ impl SamplerKind {
             SamplerKind::DeerNoDw | SamplerKind::DeerTdOnly | SamplerKind::DeerDoeOnly => {
                 Family::DeerAblation
             }
+            SamplerKind::DeerFlat => Family::Control,
         }
     }
 
@@ -108,7 +119,8 @@ impl SamplerKind {
             SamplerKind::Deer
             | SamplerKind::DeerNoDw
             | SamplerKind::DeerTdOnly
-            | SamplerKind::DeerDoeOnly => &["per", "deer"],
+            | SamplerKind::DeerDoeOnly
+            | SamplerKind::DeerFlat => &["per", "deer"],
         }
     }
 
@@ -126,7 +138,8 @@ impl SamplerKind {
             | SamplerKind::Deer
             | SamplerKind::DeerNoDw
             | SamplerKind::DeerTdOnly
-            | SamplerKind::DeerDoeOnly => 1,
+            | SamplerKind::DeerDoeOnly
+            | SamplerKind::DeerFlat => 1,
         }
     }
 
@@ -141,6 +154,7 @@ impl SamplerKind {
             SamplerKind::DeerNoDw => (148, 103, 189),
             SamplerKind::DeerTdOnly => (140, 86, 75),
             SamplerKind::DeerDoeOnly => (227, 119, 194),
+            SamplerKind::DeerFlat => (188, 189, 34),
         }
     }
 }
@@ -158,6 +172,7 @@ pub fn new(cfg: &ReplayConfig) -> Result<Box<dyn Sampler>> {
         | SamplerKind::DeerNoDw
         | SamplerKind::DeerTdOnly
         | SamplerKind::DeerDoeOnly) => Box::new(per::Per::new(cfg, k)?),
+        SamplerKind::DeerFlat => Box::new(flat::Flat::new(cfg)?),
     })
 }
 
@@ -209,6 +224,11 @@ pub trait Priorities {
     fn set_priorities(&mut self, buffer: &ReplayBuffer, ids: &[u64], p: &[f64]) -> Result<usize>;
     /// Replace every leaf at once for slots [0, buffer.len()) (a whole-buffer refresh).
     fn rebuild(&mut self, buffer: &ReplayBuffer, leaves: &[f64]) -> Result<()>;
+    /// DEER's newest change point, at the end of every vector step (only the mechanism control
+    /// samples by it).
+    fn set_boundary(&mut self, boundary: Option<u64>) {
+        let _ = boundary;
+    }
 }
 
 /// Sampled transitions: buffer slots, their insertion ids (for priority updates) and IS weights.

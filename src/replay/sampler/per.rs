@@ -60,6 +60,11 @@ impl Per {
         })
     }
 
+    /// Eqs. 17-18's constants.
+    pub(super) fn config(&self) -> &PerConfig {
+        &self.cfg
+    }
+
     fn set_slots(&mut self, slots: &[usize], leaves: &[f64]) -> Result<()> {
         self.tree.set_batch(slots, leaves)
     }

@@ -1,0 +1,112 @@
+//! Which code made a run. Every start of a run (fresh, resumed or branched) appends one line to its
+//! directory's `provenance.jsonl`: the commit the binary was built from, whether the code it was
+//! built from differed from that commit (`build.rs`: src, shaders, vendor, benches, the manifest and
+//! the lock file), the binary's build id (the CRC-32 of the executable and its length: the same
+//! build has the same id on every machine it is copied to), the version, how the segment started
+//! and at which env step. `deer report` lists the builds behind each group and warns when a group
+//! mixes them.
+
+use std::io::Write;
+use std::path::Path;
+use std::sync::OnceLock;
+
+use anyhow::{Context, Result};
+use serde::{Deserialize, Serialize};
+
+/// The file, in every run directory.
+pub const PROVENANCE: &str = "provenance.jsonl";
+
+/// One build of `deer`.
+#[derive(Clone, Debug, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize)]
+pub struct Build {
+    /// The commit (40 hex digits), or "unknown" when built outside a git checkout.
+    pub commit: String,
+    /// The code differed from the commit when it was built.
+    pub dirty: bool,
+    /// `crc32:<8 hex digits>:<bytes>` of the executable.
+    pub build_id: String,
+    pub version: String,
+}
+
+impl Build {
+    /// A short name for tables: the commit's first 10 digits (`+dirty`), and the build id.
+    pub fn short(&self) -> String {
+        let c = &self.commit[..self.commit.len().min(10)];
+        let dirty = if self.dirty { "+dirty" } else { "" };
+        format!("{c}{dirty} ({})", self.build_id)
+    }
+}
+
+/// One segment of a run: the build that ran it, how it started and where.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Segment {
+    #[serde(flatten)]
+    pub build: Build,
+    /// "fresh", "resume" or "branch".
+    pub start: String,
+    /// The env step the segment started at.
+    pub at_step: u64,
+    /// Seconds since the Unix epoch at its start.
+    pub unix_time: u64,
+}
+
+/// The running binary's build (its id is computed once per process).
+pub fn this_build() -> Result<&'static Build> {
+    static BUILD: OnceLock<Build> = OnceLock::new();
+    if let Some(b) = BUILD.get() {
+        return Ok(b);
+    }
+    let exe = std::env::current_exe().context("provenance: the path of the running executable")?;
+    let bytes = std::fs::read(&exe).with_context(|| format!("provenance: reading {}", exe.display()))?;
+    let build = Build {
+        commit: env!("DEER_GIT_COMMIT").to_string(),
+        dirty: env!("DEER_GIT_DIRTY") == "true",
+        build_id: build_id(&bytes),
+        version: env!("CARGO_PKG_VERSION").to_string(),
+    };
+    Ok(BUILD.get_or_init(|| build))
+}
+
+/// The build id of an executable's bytes.
+pub fn build_id(bytes: &[u8]) -> String {
+    format!("crc32:{:08x}:{}", crc32fast::hash(bytes), bytes.len())
+}
+
+/// Append this process's segment to `dir`'s provenance (`start`: fresh, resume or branch).
+pub fn append(dir: &Path, start: &str, at_step: u64) -> Result<()> {
+    let seg = Segment {
+        build: this_build()?.clone(),
+        start: start.into(),
+        at_step,
+        unix_time: std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)?
+            .as_secs(),
+    };
+    let path = dir.join(PROVENANCE);
+    let mut f = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(&path)
+        .with_context(|| format!("opening {}", path.display()))?;
+    writeln!(f, "{}", serde_json::to_string(&seg)?).with_context(|| format!("writing {}", path.display()))
+}
+
+/// A run directory's segments, oldest first (none for a run written before provenance was kept).
+pub fn read(dir: &Path) -> Result<Vec<Segment>> {
+    let path = dir.join(PROVENANCE);
+    if !path.exists() {
+        return Ok(Vec::new());
+    }
+    let text = crate::csvio::read_text(&path, "provenance")?;
+    // a line cut short by a kill mid-write (no newline after it) is no segment
+    let whole = match text.ends_with('\n') {
+        true => text.as_str(),
+        false => text.rsplit_once('\n').map_or("", |(head, _)| head),
+    };
+    whole
+        .lines()
+        .enumerate()
+        .filter(|(_, l)| !l.trim().is_empty())
+        .map(|(i, l)| serde_json::from_str(l).with_context(|| format!("{}: line {}", path.display(), i + 1)))
+        .collect()
+}
