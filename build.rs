@@ -69,6 +69,7 @@ fn record_commit() {
         Some(s) => !s.is_empty(),
         None => false,
     };
+    println!("cargo::rustc-env=DEER_CODE_PATHS={}", CODE.join(" "));
     println!("cargo::rustc-env=DEER_GIT_COMMIT={commit}");
     println!("cargo::rustc-env=DEER_GIT_DIRTY={dirty}");
 }

@@ -1,7 +1,7 @@
 //! Which code made a run. Every start of a run (fresh, resumed or branched) appends one line to its
 //! directory's `provenance.jsonl`: the commit the binary was built from, whether the code it was
-//! built from differed from that commit (`build.rs`: src, shaders, vendor, benches, the manifest and
-//! the lock file), the binary's build id (the CRC-32 of the executable and its length: the same
+//! built from differed from that commit (in the paths `build.rs` names, `CODE_PATHS`), the binary's
+//! build id (the CRC-32 of the executable and its length: the same
 //! build has the same id on every machine it is copied to), the version, how the segment started
 //! and at which env step. `deer report` lists the builds behind each group and warns when a group
 //! mixes them.
@@ -49,6 +49,9 @@ pub struct Segment {
     /// Seconds since the Unix epoch at its start.
     pub unix_time: u64,
 }
+
+/// The paths whose uncommitted changes make a build dirty (`build.rs` names them), space-separated.
+pub const CODE_PATHS: &str = env!("DEER_CODE_PATHS");
 
 /// The running binary's build (its id is computed once per process).
 pub fn this_build() -> Result<&'static Build> {

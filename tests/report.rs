@@ -533,19 +533,22 @@ fn many_series_get_their_legend_beside_the_plot() {
 
 /// Table 4's paired statistics: per seed s, PER's return after the change is 500 + 1000 s and
 /// DEER's 100 + s above it, so the seeds differ by thousands but the pairs by 100-107. Paired by
-/// seed, the exact sign-flip p is 2 / 2^8 and Student's t interval is 103.5 +- 2.365 sd / sqrt(8)
+/// seed, the exact sign-flip p is 2 / 2^8 and Student's t interval is the mean +- 2.365 sd / sqrt(8)
 /// (t(0.975, 7) = 2.365, NIST/SEMATECH's table); computed on unpaired values both would be
-/// hundreds of times wider. The mechanism control, 10 below or above DEER in alternate seeds, has
-/// p = 1; with `--holm per,deer-flat` the family of those two rows is Holm-adjusted.
+/// hundreds of times wider. DEER's seed 3, which no other arm has, is in no pair. The mechanism
+/// control, 10 below or above DEER in alternate pairs, has p = 1; with `--holm per,deer-flat` the
+/// family of those two rows is Holm-adjusted.
 #[test]
 fn paired_statistics_pair_by_seed_and_holm_adjusts_the_family() {
     let root = tmp("paired");
     let out = root.join("report");
     let after = |base: f64| move |k: usize| if (k + 1) * 100 > 10_000 { base } else { 1000.0 };
-    for s in 0..8u64 {
+    // seeds 0-8 but 3, which only DEER has (then at 1e6): pairing by position would mismatch
+    let paired_seeds = [0u64, 1, 2, 4, 5, 6, 7, 8];
+    for (i, s) in paired_seeds.into_iter().enumerate() {
         let per = 500.0 + 1000.0 * s as f64;
         let deer_v = per + 100.0 + s as f64;
-        let flat = deer_v + if s % 2 == 0 { -10.0 } else { 10.0 };
+        let flat = deer_v + if i % 2 == 0 { -10.0 } else { 10.0 };
         for (name, sampler, v) in [
             ("per", "per", per),
             ("deer", "deer", deer_v),
@@ -560,6 +563,13 @@ fn paired_statistics_pair_by_seed_and_holm_adjusts_the_family() {
             );
         }
     }
+    write_run(
+        &root,
+        "deer3",
+        &config("hopper-v4", "sac", "deer", 3, 500),
+        200,
+        after(1e6),
+    );
     let o = Command::new(env!("CARGO_BIN_EXE_deer"))
         .args([
             "report",
@@ -589,10 +599,16 @@ fn paired_statistics_pair_by_seed_and_holm_adjusts_the_family() {
     let (d_per, d_flat) = (row("per"), row("deer-flat"));
     let num = |r: &str, c: &str| col(r, c).parse::<f64>().unwrap();
     assert_eq!(num(d_per, "after_p"), 2.0 / 256.0, "{t4}");
-    let sd = (0..8).map(|s| (s as f64 - 3.5).powi(2)).sum::<f64>().sqrt() / 7f64.sqrt();
-    let half = 2.365 * sd / 8f64.sqrt();
-    assert!((num(d_per, "after_t_lo") - (103.5 - half)).abs() < 0.01, "{t4}");
-    assert!((num(d_per, "after_t_hi") - (103.5 + half)).abs() < 0.01, "{t4}");
+    let s_mean = paired_seeds.iter().sum::<u64>() as f64 / 8.0;
+    let sd = (paired_seeds
+        .iter()
+        .map(|&s| (s as f64 - s_mean).powi(2))
+        .sum::<f64>()
+        / 7.0)
+        .sqrt();
+    let (mean, half) = (100.0 + s_mean, 2.365 * sd / 8f64.sqrt());
+    assert!((num(d_per, "after_t_lo") - (mean - half)).abs() < 0.01, "{t4}");
+    assert!((num(d_per, "after_t_hi") - (mean + half)).abs() < 0.01, "{t4}");
     assert_eq!(num(d_flat, "after_p"), 1.0, "{t4}");
     // Holm over the family's two rows: 2 p for the smaller, then max(that, 1 p) for the other
     assert_eq!(num(d_per, "holm_p"), 4.0 / 256.0, "{t4}");

@@ -336,15 +336,7 @@ fn every_run_records_the_build_that_made_it() {
         match git(&["rev-parse", "HEAD"]) {
             Some(head) => {
                 assert_eq!(seg["commit"].as_str(), Some(head.as_str()), "{seg}");
-                let code = [
-                    "src",
-                    "shaders",
-                    "vendor",
-                    "benches",
-                    "build.rs",
-                    "Cargo.toml",
-                    "Cargo.lock",
-                ];
+                let code = deer::provenance::CODE_PATHS.split(' ');
                 let mut args = vec!["status", "--porcelain", "--untracked-files=all", "--"];
                 args.extend(code);
                 let dirty = !git(&args).unwrap().is_empty();
