@@ -156,7 +156,10 @@ pub const PRESETS: [Preset; 1] = [Preset {
 /// The preset of a name, or an error naming the presets.
 pub fn preset(name: &str) -> Result<&'static Preset> {
     PRESETS.iter().find(|p| p.name == name).with_context(|| {
-        let all: Vec<String> = PRESETS.iter().map(|p| format!("{}: {}", p.name, p.about)).collect();
+        let all: Vec<String> = PRESETS
+            .iter()
+            .map(|p| format!("{}: {}", p.name, p.about))
+            .collect();
         format!("--preset: unknown preset '{name}' (one of {})", all.join("; "))
     })
 }
