@@ -6,8 +6,9 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 /// The files a build reads: a change to any of them outside a commit makes the build "dirty".
-const CODE: [&str; 7] = [
+const CODE: [&str; 8] = [
     "src",
+    "crates",
     "shaders",
     "vendor",
     "benches",

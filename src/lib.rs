@@ -4,24 +4,21 @@
 //! Data flow: env -> collector -> buffer -> sampler/priorities -> agent -> logs/report.
 
 pub mod adapt;
+// the burn-free core (crates/deer-core), under the names the rest of the crate uses
+pub use deer_core::{checkpoint, crc, mem, replay, rng};
 pub mod agent;
 pub mod bench;
-pub mod checkpoint;
 pub mod collect;
 pub mod config;
 pub mod config_docs;
-pub mod crc;
 pub mod csvio;
 pub mod env;
 pub mod eval;
 pub mod experiments;
 pub mod gpu;
 pub mod lock;
-pub mod mem;
 pub mod provenance;
-pub mod replay;
 pub mod report;
-pub mod rng;
 pub mod rollout;
 pub mod signals;
 pub mod train;

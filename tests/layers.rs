@@ -1,23 +1,17 @@
 //! The module graph is one-way (docs/design.md, "Layers"): a module of the library uses only modules
-//! of its own layer or of the layers below it. Read from the `crate::` paths of every source file.
+//! of its own layer or of the layers below it. Read from the `crate::` paths of every source file,
+//! grouped ones (`crate::{a, b}`) included. Cargo keeps `deer-core` below the rest (it cannot name
+//! `deer`); what Cargo cannot check, that the core stays free of burn, wgpu and MuJoCo, is tested here
+//! from `cargo tree`.
 
 use std::path::Path;
 
 /// The layers, lowest first, and the top-level modules in each.
 const LAYERS: &[&[&str]] = &[
-    &[
-        "rng",
-        "crc",
-        "csvio",
-        "mem",
-        "lock",
-        "signals",
-        "checkpoint",
-        "video",
-        "provenance",
-    ],
+    // deer-core's modules, re-exported by the crate root
+    &["rng", "crc", "mem", "checkpoint", "replay"],
+    &["csvio", "lock", "signals", "video", "provenance"],
     &["env"],
-    &["replay"],
     &["agent"],
     &["adapt"],
     &["gpu"],
@@ -48,6 +42,73 @@ fn files(dir: &Path, out: &mut Vec<std::path::PathBuf>) {
     }
 }
 
+/// The top-level modules named right after one `crate::`: `a::b` gives `a`, `{a::x, b}` gives `a`
+/// and `b` (a group cut by a line end gives the names on its line).
+fn used_modules(after: &str) -> Vec<String> {
+    let ident = |s: &str| -> String {
+        s.chars()
+            .take_while(|c| c.is_ascii_alphanumeric() || *c == '_')
+            .collect()
+    };
+    let Some(group) = after.strip_prefix('{') else {
+        return vec![ident(after)];
+    };
+    let (mut names, mut depth, mut start) = (Vec::new(), 0, true);
+    for (i, c) in group.char_indices() {
+        match c {
+            '{' => depth += 1,
+            '}' if depth == 0 => break,
+            '}' => depth -= 1,
+            ',' if depth == 0 => start = true,
+            c if start && !c.is_whitespace() => {
+                names.push(ident(&group[i..]));
+                start = false;
+            }
+            _ => {}
+        }
+    }
+    names
+}
+
+#[test]
+fn grouped_paths_name_each_module() {
+    assert_eq!(used_modules("replay::Batch;"), ["replay"]);
+    assert_eq!(
+        used_modules("{agent::{Agent, nets}, train::logs, env};"),
+        ["agent", "train", "env"]
+    );
+}
+
+#[test]
+fn the_core_crate_needs_neither_burn_nor_wgpu_nor_mujoco() {
+    let out = std::process::Command::new(env!("CARGO"))
+        .args([
+            "tree",
+            "--offline",
+            "-p",
+            "deer-core",
+            "-e",
+            "normal",
+            "--prefix",
+            "none",
+        ])
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .output()
+        .expect("running cargo tree");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let tree = String::from_utf8(out.stdout).unwrap();
+    assert!(tree.contains("deer-core") && tree.contains("gemm"), "{tree}");
+    let heavy: Vec<&str> = tree
+        .lines()
+        .filter(|l| {
+            ["burn", "wgpu", "mujoco", "cubecl"]
+                .iter()
+                .any(|h| l.starts_with(h))
+        })
+        .collect();
+    assert!(heavy.is_empty(), "deer-core depends on {heavy:?}");
+}
+
 #[test]
 fn every_module_uses_only_its_own_layer_and_those_below() {
     let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("src");
@@ -64,11 +125,7 @@ fn every_module_uses_only_its_own_layer_and_those_below() {
             layer_of(&from).unwrap_or_else(|| panic!("module `{from}` is in no layer: add it to LAYERS"));
         let text = std::fs::read_to_string(f).unwrap();
         for (i, line) in text.lines().enumerate() {
-            for part in line.split("crate::").skip(1) {
-                let to: String = part
-                    .chars()
-                    .take_while(|c| c.is_ascii_alphanumeric() || *c == '_')
-                    .collect();
+            for to in line.split("crate::").skip(1).flat_map(used_modules) {
                 let Some(there) = layer_of(&to) else { continue };
                 checked += 1;
                 if there > here {

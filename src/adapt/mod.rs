@@ -13,10 +13,8 @@
 //! never changes once computed (the snapshot is frozen). A trained batch's DoE is therefore exact at
 //! no extra network cost: |min(Q1, Q2)(s, a) of the critic step - the stored snapshot value|.
 
-pub mod calibration;
-pub mod classifier;
-pub mod detector;
-pub mod priority;
+// the detector, its calibration and classifier and the priority rules live in deer-core
+pub use deer_core::adapt::{calibration, classifier, detector, priority};
 pub mod refresh;
 pub mod snapshots;
 

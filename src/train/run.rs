@@ -344,7 +344,15 @@ impl Trainer {
         self.vec.step(&actions, sb)?;
         timers.env += te.elapsed();
         let step = self.vec.global_step();
-        let ids = self.buffer.push_step(&obs, &actions, sb, step)?;
+        let ids = self.buffer.push_batch(
+            &obs,
+            &actions,
+            &sb.reward,
+            &sb.next_obs,
+            &sb.terminated,
+            &sb.phase,
+            step,
+        )?;
         self.sampler.on_insert(&self.buffer, ids.clone())?;
         if let Some(d) = self.deer.as_mut() {
             d.on_insert(&self.buffer, ids);

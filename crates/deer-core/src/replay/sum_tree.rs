@@ -136,13 +136,13 @@ impl SumTree {
         self.used
     }
     /// Bytes a tree of `capacity` leaves holds (what `new` allocates, about 8 * 1.3 B per leaf).
-    pub(crate) fn bytes_for(capacity: usize) -> u64 {
+    pub fn bytes_for(capacity: usize) -> u64 {
         let leaves = capacity.div_ceil(B) * B;
         (leaves as u64).saturating_mul(8) + (leaves as u64 / (B as u64 - 1) + 2) * 24
     }
 
     /// Bytes held by all levels.
-    pub(crate) fn memory_bytes(&self) -> usize {
+    pub fn memory_bytes(&self) -> usize {
         self.sum.iter().map(|l| l.len() * 8).sum::<usize>()
             + self.minmax.iter().map(|l| l.len() * 16).sum::<usize>()
     }

@@ -56,12 +56,12 @@ impl Rng {
     pub fn state(&self) -> [u64; 4] {
         self.s
     }
-    pub(crate) fn from_state(s: [u64; 4]) -> Rng {
+    pub fn from_state(s: [u64; 4]) -> Rng {
         Rng { s }
     }
 
     /// Next 64 random bits (xoshiro256++).
-    pub(crate) fn next_u64(&mut self) -> u64 {
+    pub fn next_u64(&mut self) -> u64 {
         let s = &mut self.s;
         let result = s[0].wrapping_add(s[3]).rotate_left(23).wrapping_add(s[0]);
         let t = s[1] << 17;
@@ -107,7 +107,7 @@ impl Rng {
 
 /// PCG's output permutation as a 32-bit hash (Jarzynski and Olano, "Hash Functions for GPU
 /// Rendering", JCGT 2020): the same integer arithmetic in Rust and in WGSL.
-pub(crate) fn pcg_hash(v: u32) -> u32 {
+pub fn pcg_hash(v: u32) -> u32 {
     let state = v.wrapping_mul(747_796_405).wrapping_add(2_891_336_453);
     let word = ((state >> ((state >> 28) + 4)) ^ state).wrapping_mul(277_803_737);
     (word >> 22) ^ word
@@ -148,7 +148,7 @@ impl TargetNoise {
     }
 
     /// `rows x dims` normals, row-major, for the transitions `ids`.
-    pub(crate) fn normals(&self, ids: &[u64], dims: usize) -> Vec<f32> {
+    pub fn normals(&self, ids: &[u64], dims: usize) -> Vec<f32> {
         ids.iter()
             .flat_map(|&id| (0..dims as u32).map(move |j| self.normal(id, j)))
             .collect()

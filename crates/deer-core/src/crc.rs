@@ -3,13 +3,13 @@
 //! (checked at run time), else a bytewise table; both give the same value.
 
 /// CRC-32C of `data`.
-pub(crate) fn crc32c(data: &[u8]) -> u32 {
+pub fn crc32c(data: &[u8]) -> u32 {
     crc32c_extend(0, data)
 }
 
 /// The CRC-32C of `a ++ data` from `crc`, the CRC-32C of `a` (0 for nothing): a running checksum
 /// of a file written piece by piece.
-pub(crate) fn crc32c_extend(crc: u32, data: &[u8]) -> u32 {
+pub fn crc32c_extend(crc: u32, data: &[u8]) -> u32 {
     #[cfg(target_arch = "x86_64")]
     if std::is_x86_feature_detected!("sse4.2") {
         // SAFETY: the CPU supports SSE4.2 (checked above).
@@ -20,7 +20,7 @@ pub(crate) fn crc32c_extend(crc: u32, data: &[u8]) -> u32 {
 
 /// The bytewise-table CRC-32C (any CPU; the reference for the hardware path).
 #[cfg(test)]
-pub(crate) fn crc32c_table(data: &[u8]) -> u32 {
+pub fn crc32c_table(data: &[u8]) -> u32 {
     crc32c_table_extend(0, data)
 }
 

@@ -100,3 +100,64 @@ pub fn deer_priority(
     };
     p + eps
 }
+
+/// What turns a transition's |TD| and DoE into its sum-tree leaf (Eqs. 15-17), as plain data shared by
+/// the CPU path and the WGSL refresh.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PriorityParams {
+    pub variant: Variant,
+    /// The newest change point: transitions inserted at or before it are pre-change.
+    pub boundary: Option<u64>,
+    /// Eq. 16's weight, the live score mapped into [0, 1].
+    pub s_weight: f64,
+    pub eps: f64,
+    /// Eq. 17's exponent.
+    pub alpha: f64,
+    /// What Eqs. 15-16's sigmoids divide DoE and |TD| by: 1 for the paper's rule, the buffer's
+    /// median |TD| for the scale-free reading (`replay.deer.scale`, an extension).
+    pub scale: f64,
+}
+
+impl PriorityParams {
+    /// p_k before the exponent (`deer_priority`; after a change point on DoE / scale and
+    /// |TD| / scale, `scaled`).
+    pub fn priority(&self, inserted_at: u64, doe: f64, abs_td: f64) -> f64 {
+        let (doe, abs_td) = match self.boundary {
+            Some(_) => scaled(doe, abs_td, self.scale),
+            None => (doe, abs_td),
+        };
+        deer_priority(
+            self.variant,
+            self.boundary,
+            inserted_at,
+            self.s_weight,
+            doe,
+            abs_td,
+            self.eps,
+        )
+    }
+
+    /// The sum-tree leaf p_k^alpha (Eq. 17's numerator).
+    pub fn leaf(&self, inserted_at: u64, doe: f64, abs_td: f64) -> f64 {
+        self.priority(inserted_at, doe, abs_td).powf(self.alpha)
+    }
+
+    /// Every transition's leaf from a refresh's |TD| and DoE (the CPU path).
+    pub fn leaves(&self, out: &RefreshOutput, inserted_at: &[u64]) -> Vec<f64> {
+        out.abs_td
+            .iter()
+            .zip(&out.doe)
+            .zip(inserted_at)
+            .map(|((&td, &d), &at)| self.leaf(at, d as f64, td as f64))
+            .collect()
+    }
+}
+
+/// A refresh's figures per transition; `q_snap` (the snapshot's min(Q1s, Q2s)(s, a)) is empty
+/// without a snapshot.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct RefreshOutput {
+    pub abs_td: Vec<f32>,
+    pub doe: Vec<f32>,
+    pub q_snap: Vec<f32>,
+}

@@ -73,8 +73,8 @@ impl Writer {
         Ok(())
     }
 
-    /// Write to `path` atomically: `path.tmp`, fsync, rename, fsync the folder.
-    pub fn save(&self, path: &Path) -> Result<u64> {
+    /// The file's bytes: magic, version, each section with its name, length and CRC, the count.
+    pub fn to_bytes(&self) -> Vec<u8> {
         let mut buf = Vec::with_capacity(
             20 + self
                 .sections
@@ -92,6 +92,12 @@ impl Writer {
             buf.extend_from_slice(&section_crc(name, data).to_le_bytes());
         }
         buf.extend_from_slice(&(self.sections.len() as u64).to_le_bytes());
+        buf
+    }
+
+    /// Write to `path` atomically: `path.tmp`, fsync, rename, fsync the folder.
+    pub fn save(&self, path: &Path) -> Result<u64> {
+        let buf = self.to_bytes();
         write_keeping_previous(path, &buf)?;
         Ok(buf.len() as u64)
     }
@@ -161,7 +167,7 @@ fn finish(tmp: &Path, path: &Path) -> Result<()> {
 
 /// Write `bytes` to `path` atomically: a temporary file beside it, fsync, rename, fsync the folder;
 /// a crash leaves either the old file or the new one, and a failed write leaves no partial file.
-pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     let tmp = write_tmp(path, bytes)?;
     finish(&tmp, path)
 }
@@ -178,7 +184,11 @@ impl Reader {
         File::open(path)
             .and_then(|mut f| f.read_to_end(&mut raw))
             .with_context(|| format!("reading checkpoint {}", path.display()))?;
-        let name = path.display().to_string();
+        Reader::from_bytes(&path.display().to_string(), &raw)
+    }
+
+    /// Parse a checkpoint's bytes (`Writer::to_bytes`); `name` says where they came from in errors.
+    pub fn from_bytes(name: &str, raw: &[u8]) -> Result<Reader> {
         let bad = |why: &str| anyhow::anyhow!("checkpoint {name} is not usable: {why}");
         if raw.len() < 20 || &raw[..8] != MAGIC {
             return Err(bad("not a deer checkpoint (bad header)"));
@@ -215,7 +225,10 @@ impl Reader {
         if count as usize != sections.len() || at != raw.len() {
             return Err(bad("truncated or corrupt (section count does not match)"));
         }
-        Ok(Reader { path: name, sections })
+        Ok(Reader {
+            path: name.to_string(),
+            sections,
+        })
     }
 
     pub fn bytes(&self, name: &str) -> Result<&[u8]> {
@@ -246,7 +259,7 @@ impl Reader {
     }
 
     /// Read an array into `out`, which must have the stored length.
-    pub(crate) fn array_into<T: Pod>(&self, name: &str, out: &mut [T]) -> Result<()> {
+    pub fn array_into<T: Pod>(&self, name: &str, out: &mut [T]) -> Result<()> {
         let b = self.bytes(name)?;
         if b.len() != out.len() * T::SIZE {
             bail!(
@@ -302,10 +315,10 @@ mod tests {
 pub mod bits {
     use serde::{Deserialize, Deserializer, Serializer};
 
-    pub(crate) fn serialize<S: Serializer>(x: &f64, s: S) -> Result<S::Ok, S::Error> {
+    pub fn serialize<S: Serializer>(x: &f64, s: S) -> Result<S::Ok, S::Error> {
         s.serialize_u64(x.to_bits())
     }
-    pub(crate) fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
         Ok(f64::from_bits(u64::deserialize(d)?))
     }
 
@@ -313,13 +326,13 @@ pub mod bits {
     pub mod opt_pair {
         use serde::{Deserialize, Deserializer, Serializer};
 
-        pub(crate) fn serialize<S: Serializer>(x: &Option<(f64, f64)>, s: S) -> Result<S::Ok, S::Error> {
+        pub fn serialize<S: Serializer>(x: &Option<(f64, f64)>, s: S) -> Result<S::Ok, S::Error> {
             match x {
                 Some((a, b)) => s.collect_seq([a.to_bits(), b.to_bits()]),
                 None => s.serialize_none(),
             }
         }
-        pub(crate) fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Option<(f64, f64)>, D::Error> {
+        pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Option<(f64, f64)>, D::Error> {
             Ok(Option::<[u64; 2]>::deserialize(d)?.map(|[a, b]| (f64::from_bits(a), f64::from_bits(b))))
         }
     }
@@ -328,13 +341,13 @@ pub mod bits {
     pub mod opt {
         use serde::{Deserialize, Deserializer, Serializer};
 
-        pub(crate) fn serialize<S: Serializer>(x: &Option<f64>, s: S) -> Result<S::Ok, S::Error> {
+        pub fn serialize<S: Serializer>(x: &Option<f64>, s: S) -> Result<S::Ok, S::Error> {
             match x {
                 Some(v) => s.serialize_some(&v.to_bits()),
                 None => s.serialize_none(),
             }
         }
-        pub(crate) fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Option<f64>, D::Error> {
+        pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Option<f64>, D::Error> {
             Ok(Option::<u64>::deserialize(d)?.map(f64::from_bits))
         }
     }
@@ -345,10 +358,10 @@ pub mod bits {
 
         use serde::{Deserialize, Deserializer, Serializer};
 
-        pub(crate) fn serialize<S: Serializer>(x: &VecDeque<f64>, s: S) -> Result<S::Ok, S::Error> {
+        pub fn serialize<S: Serializer>(x: &VecDeque<f64>, s: S) -> Result<S::Ok, S::Error> {
             s.collect_seq(x.iter().map(|v| v.to_bits()))
         }
-        pub(crate) fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<VecDeque<f64>, D::Error> {
+        pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<VecDeque<f64>, D::Error> {
             Ok(Vec::<u64>::deserialize(d)?
                 .into_iter()
                 .map(f64::from_bits)

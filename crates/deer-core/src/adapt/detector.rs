@@ -394,7 +394,7 @@ impl Detector {
     }
 
     /// Replace the settings (after loading a checkpoint: the config file is the source of truth).
-    pub(crate) fn set_config(&mut self, cfg: &DetectorConfig) {
+    pub fn set_config(&mut self, cfg: &DetectorConfig) {
         self.cfg = cfg.clone();
     }
 

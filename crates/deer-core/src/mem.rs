@@ -12,7 +12,7 @@ use anyhow::{Result, bail};
 /// A zeroed vector of `n` elements of a type whose all-zero bytes are its default value (numbers):
 /// a calloc mapping the kernel fills lazily. A size the allocator cannot give is an error naming
 /// it, not an abort.
-pub(crate) fn zeroed<T: Clone + Default + Zeroable>(n: usize) -> Result<Vec<T>> {
+pub fn zeroed<T: Clone + Default + Zeroable>(n: usize) -> Result<Vec<T>> {
     if n == 0 || std::mem::size_of::<T>() == 0 {
         return Ok(Vec::new());
     }
@@ -49,7 +49,7 @@ impl Zeroable for u32 {}
 impl Zeroable for u64 {}
 
 /// Bytes as "12.3 GiB" (binary units).
-pub(crate) fn human(bytes: u64) -> String {
+pub fn human(bytes: u64) -> String {
     let units = ["B", "KiB", "MiB", "GiB", "TiB", "PiB", "EiB"];
     let mut v = bytes as f64;
     let mut u = 0;
@@ -66,7 +66,7 @@ pub(crate) fn human(bytes: u64) -> String {
 
 /// Memory this process may still use: the kernel's MemAvailable, lowered by a cgroup (v2) limit and
 /// an address-space rlimit where set. None where none of them can be read.
-pub(crate) fn available_bytes() -> Option<u64> {
+pub fn available_bytes() -> Option<u64> {
     let meminfo = std::fs::read_to_string("/proc/meminfo").ok().and_then(|t| {
         t.lines()
             .find(|l| l.starts_with("MemAvailable:"))
@@ -91,7 +91,7 @@ pub(crate) fn available_bytes() -> Option<u64> {
 }
 
 /// Refuse a plan that needs more memory than is available, naming each part's share.
-pub(crate) fn check_fits(what: &str, parts: &[(&str, u64)]) -> Result<()> {
+pub fn check_fits(what: &str, parts: &[(&str, u64)]) -> Result<()> {
     let need: u64 = parts.iter().map(|p| p.1).fold(0, u64::saturating_add);
     let Some(have) = available_bytes() else {
         return Ok(());
@@ -114,7 +114,7 @@ pub(crate) fn check_fits(what: &str, parts: &[(&str, u64)]) -> Result<()> {
 }
 
 /// Advise huge pages for the whole 2 MiB-aligned part of a slice (harmless if not honoured).
-pub(crate) fn advise_huge<T>(v: &[T]) {
+pub fn advise_huge<T>(v: &[T]) {
     #[cfg(target_os = "linux")]
     {
         const HUGE: usize = 2 << 20;

@@ -104,10 +104,10 @@ impl ReplayBuffer {
     }
 
     /// Bytes the arrays need for `capacity` transitions (what `new` allocates).
-    pub(crate) fn bytes_for(capacity: usize, obs_dim: usize, act_dim: usize) -> usize {
+    pub fn bytes_for(capacity: usize, obs_dim: usize, act_dim: usize) -> usize {
         capacity.saturating_mul(4 * (2 * obs_dim + act_dim + 1) + 1 + 8 + 4 + 4)
     }
-    pub(crate) fn memory_bytes(&self) -> usize {
+    pub fn memory_bytes(&self) -> usize {
         ReplayBuffer::bytes_for(self.capacity, self.obs_dim, self.act_dim)
     }
 
@@ -208,25 +208,6 @@ impl ReplayBuffer {
             self.inserted += 1;
         }
         Ok(first..self.inserted)
-    }
-
-    /// Insert one vector-env step: `obs` are the observations the actions were taken in.
-    pub(crate) fn push_step(
-        &mut self,
-        obs: &[f32],
-        action: &[f32],
-        batch: &crate::env::StepBatch,
-        global_step: u64,
-    ) -> Result<std::ops::Range<u64>> {
-        self.push_batch(
-            obs,
-            action,
-            &batch.reward,
-            &batch.next_obs,
-            &batch.terminated,
-            &batch.phase,
-            global_step,
-        )
     }
 
     /// Copy the sampled slots' fields into contiguous batch arrays.
