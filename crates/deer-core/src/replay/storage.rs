@@ -157,6 +157,11 @@ impl ReplayBuffer {
             })
             .collect()
     }
+    /// The env step transition `id` was inserted at (DEER's pre/post-change split); `id` must be held.
+    pub fn step_of(&self, id: u64) -> u64 {
+        self.step[self.slot_of(id)]
+    }
+
     /// Whether transition `id` is still in the buffer (inserted and not overwritten).
     pub fn holds(&self, id: u64) -> bool {
         id < self.inserted && self.inserted - id <= self.capacity as u64

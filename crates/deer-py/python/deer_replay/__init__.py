@@ -1,0 +1,206 @@
+"""DEER's replay buffer, samplers and change detector for Python trainers.
+
+The numbers come from deer-core, the Rust crate the `deer` trainer runs: the same ring, sum tree,
+samplers (uniform, PER, CER, LA3P, DEER and its ablations), DEER's priority rule (Eqs. 15-16 of
+"Sample Efficient Experience Replay in Non-stationary Environments", arXiv 2509.15032) and its
+reward-stream change detector. Settings carry the names and defaults of deer's TOML keys
+(``[replay]``, ``[replay.per]``, ``[replay.la3p]``, ``[replay.deer.detector]``).
+
+    buf = ReplayBuffer(100_000, obs_dim=11, act_dim=3, sampler="per", seed=0)
+    buf.add(obs, action, reward, next_obs, done)
+    b = buf.sample(256)           # dict of numpy arrays; b["index"], b["weight"]
+    buf.update_priorities(b["index"], abs_td)
+"""
+
+import json
+
+import numpy as np
+
+from . import _core
+
+__all__ = ["ReplayBuffer", "ChangeDetector", "SAMPLERS", "DEER_SAMPLERS"]
+
+#: Every sampler by name (``replay.sampler``).
+SAMPLERS = tuple(_core.sampler_names())
+#: The samplers whose priorities DEER's rule sets (``update_deer_priorities``).
+DEER_SAMPLERS = tuple(s for s in SAMPLERS if s.startswith("deer"))
+
+
+def _rows(name, x, width, dtype):
+    """``x`` as a contiguous (n, width) array of ``dtype``; one transition may be given flat."""
+    a = np.ascontiguousarray(np.asarray(x, dtype=dtype))
+    if a.ndim == 1 and width is not None:
+        a = a.reshape(1, -1)
+    if width is None:
+        a = a.reshape(-1)
+    elif a.ndim != 2 or a.shape[1] != width:
+        raise ValueError(f"{name}: expected shape (n, {width}) or ({width},), got {np.shape(x)}")
+    return a
+
+
+class ReplayBuffer:
+    """A ring of transitions with one of deer's samplers.
+
+    ``capacity``, ``sampler`` and the tables ``per`` (alpha, beta_start, beta_end, eps,
+    is_normalisation) and ``la3p`` (alpha, min_priority, prioritized_fraction, inverse_eps) are
+    ``[replay]``'s keys with their defaults; an unknown key is an error naming the valid ones.
+    ``seed`` seeds the sampler's random stream.
+    """
+
+    def __init__(self, capacity, obs_dim, act_dim, sampler="uniform", seed=0, per=None, la3p=None):
+        if sampler not in SAMPLERS:
+            raise ValueError(f"sampler: {sampler!r} is not one of {', '.join(SAMPLERS)}")
+        cfg = {"capacity": int(capacity), "sampler": sampler}
+        for key, table in (("per", per), ("la3p", la3p)):
+            if table is not None:
+                if not isinstance(table, dict):
+                    raise ValueError(f"{key}: expected a dict of [replay.{key}] settings, got {type(table).__name__}")
+                cfg[key] = table
+        self._core = _core.ReplayBuffer(json.dumps(cfg), int(obs_dim), int(act_dim), int(seed))
+
+    @property
+    def obs_dim(self):
+        return self._core.obs_dim
+
+    @property
+    def act_dim(self):
+        return self._core.act_dim
+
+    def add(self, obs, action, reward, next_obs, done, step=None):
+        """Insert one transition (1-D obs and action) or n (arrays of n rows). ``done`` is
+        termination, not truncation (a truncated episode's last transition still bootstraps, as
+        Gymnasium's ``terminated``). ``step``: the env step it was collected at (default: the
+        number of transitions inserted before it); DEER's boundary is an env step. Returns the ids
+        given, ``range(first, end)``."""
+        obs = _rows("obs", obs, self.obs_dim, np.float32)
+        n = obs.shape[0]
+        action = _rows("action", action, self.act_dim, np.float32)
+        next_obs = _rows("next_obs", next_obs, self.obs_dim, np.float32)
+        reward = _rows("reward", reward, None, np.float32)
+        done = _rows("done", done, None, np.bool_)
+        for name, a in (("action", action), ("next_obs", next_obs), ("reward", reward), ("done", done)):
+            if a.shape[0] != n:
+                raise ValueError(f"{name}: {a.shape[0]} rows for {n} observations")
+        if step is None:
+            step = self._core.inserted
+        if int(step) < 0:
+            raise ValueError(f"step: {step} must be >= 0")
+        first, end = self._core.add(obs, action, reward, next_obs, done, int(step))
+        return range(first, end)
+
+    def sample_batches(self, batch_size, progress=0.0):
+        """This update's batches, each a dict: obs, action, reward, next_obs, done (float32 1.0
+        where terminated), index (uint64 ids for the priority update), weight (Eq. 18's importance
+        weights, 1 where the sampler has none), critic_loss ("mse", "pal", "huber" or None),
+        train_actor, update_priorities. LA3P gives three; the others one. ``progress`` in [0, 1]
+        is the share of training done (PER's beta anneals over it)."""
+        if not 0.0 <= float(progress) <= 1.0:
+            raise ValueError(f"progress: {progress} must be in [0, 1]")
+        return self._core.sample(int(batch_size), float(progress))
+
+    def sample(self, batch_size, progress=0.0):
+        """One batch (``sample_batches``'s only one); LA3P's three batches need ``sample_batches``."""
+        batches = self.sample_batches(batch_size, progress)
+        if len(batches) != 1:
+            raise ValueError(f"sampler {self.sampler!r} gives {len(batches)} batches per update: use sample_batches")
+        return batches[0]
+
+    def update_priorities(self, index, abs_td):
+        """PER's and LA3P's feedback: |TD| per sampled id (LA3P: the max over the twin critics).
+        Returns how many were applied (ids overwritten since they were drawn are dropped)."""
+        index = np.ascontiguousarray(np.asarray(index, dtype=np.uint64).reshape(-1))
+        abs_td = np.ascontiguousarray(np.abs(np.asarray(abs_td, dtype=np.float32)).reshape(-1))
+        if abs_td.shape != index.shape:
+            raise ValueError(f"abs_td: {abs_td.shape[0]} values for {index.shape[0]} ids")
+        return self._core.update_priorities(index, abs_td)
+
+    def update_deer_priorities(self, index, abs_td, doe, boundary=None, score=0.0, eps=1e-6, scale=1.0):
+        """DEER's feedback: priorities from |TD| and DoE by Eqs. 15-16 (then Eq. 17's alpha), for a
+        DEER sampler. ``doe``: |min(Q1, Q2)(s, a) - min(Q1s, Q2s)(s, a)| against the critic
+        snapshot (Eq. 10; the trainer computes both critics); ``boundary``: the newest change point
+        as an env step (None before any: priority |TD| + eps); ``score``: the detector's latest
+        score (Eq. 16's weight is score / ln 2, clamped into [0, 1]); ``eps`` is
+        ``replay.deer.eps``; ``scale``: what the sigmoids divide DoE and |TD| by after a change
+        point (1: the paper's rule)."""
+        index = np.ascontiguousarray(np.asarray(index, dtype=np.uint64).reshape(-1))
+        abs_td = np.ascontiguousarray(np.abs(np.asarray(abs_td, dtype=np.float32)).reshape(-1))
+        doe = np.ascontiguousarray(np.abs(np.asarray(doe, dtype=np.float32)).reshape(-1))
+        b = None if boundary is None else int(boundary)
+        return self._core.update_deer_priorities(index, abs_td, doe, b, float(score), float(eps), float(scale))
+
+    def probabilities(self):
+        """Each held slot's sampling probability (PER and DEER's trees; None for the others)."""
+        return self._core.probabilities()
+
+    def ids(self):
+        """The insertion id held in each slot."""
+        return self._core.ids()
+
+    def __len__(self):
+        return len(self._core)
+
+    @property
+    def sampler(self):
+        return self._core.sampler
+
+    @property
+    def config(self):
+        """The ``[replay]`` settings in force (defaults filled in)."""
+        return json.loads(self._core.config)
+
+    def state_dict(self):
+        """The whole state as bytes in deer's checksummed checkpoint format (settings, ring,
+        sampler, random stream): ``load_state_dict`` resumes the draws exactly."""
+        return self._core.state_dict()
+
+    def load_state_dict(self, state):
+        self._core.load_state_dict(bytes(state))
+
+    def save(self, path):
+        """Write the state to ``path`` atomically (the previous file kept as ``path.prev``)."""
+        return self._core.save(str(path))
+
+    @classmethod
+    def load(cls, path):
+        self = cls.__new__(cls)
+        self._core = _core.ReplayBuffer.load(str(path))
+        return self
+
+
+class ChangeDetector:
+    """DEER's change detector over one reward stream (Section 4.1 of the paper): a classifier
+    tells the last m rewards from the m before; a score (Eq. 14) at or over ``threshold`` declares
+    a change point m rewards back. Settings are ``[replay.deer.detector]``'s keys with their
+    defaults (window, segments, threshold, score_every, hidden, lr, l2, max_iter, quantiles, arm,
+    arm_after, first_hold, plateau_window, plateau_tolerance)."""
+
+    def __init__(self, seed=0, **settings):
+        self._core = _core.ChangeDetector(json.dumps(settings), int(seed))
+
+    def push(self, rewards):
+        """Push rewards in stream order; returns the change points declared (stream indices)."""
+        return [c for _, _, c in self.scores(rewards) if c is not None]
+
+    def scores(self, rewards):
+        """Push rewards; returns every score computed as (t, score, change_at or None)."""
+        r = np.ascontiguousarray(np.asarray(rewards, dtype=np.float64).reshape(-1))
+        if not np.all(np.isfinite(r)):
+            raise ValueError("rewards: every reward must be finite")
+        return self._core.push(r)
+
+    @property
+    def last_score(self):
+        return self._core.last_score
+
+    @property
+    def config(self):
+        return json.loads(self._core.config)
+
+    def __len__(self):
+        return len(self._core)
+
+    def state_dict(self):
+        return self._core.state_dict()
+
+    def load_state_dict(self, state):
+        self._core.load_state_dict(state)

@@ -1,0 +1,471 @@
+//! `deer_replay._core`: deer-core's replay buffer, samplers, DEER's priority rule and change detector
+//! for Python (PyO3 with rust-numpy, built by maturin). The Python package (`python/deer_replay`)
+//! wraps these classes: it turns keyword settings into the TOML tables' JSON, converts and checks
+//! arrays with errors naming the argument, and documents the API. Everything numerical happens here,
+//! in the same code the Rust trainer runs, so both give the same numbers for the same inputs.
+//!
+//! Memory: a sampled batch is gathered into new vectors that numpy then owns (`into_pyarray` moves
+//! them, no second copy); nothing handed to Python points into the ring, so no view can outlive a
+//! write. The GIL is released while a batch is drawn and gathered and while priorities are set.
+
+use std::sync::{Mutex, MutexGuard};
+
+use deer_core::adapt::detector::{Detector, DetectorConfig};
+use deer_core::adapt::priority::{PriorityParams, Variant, score_weight};
+use deer_core::checkpoint::{Reader, Writer};
+use deer_core::replay::{self, Batch, CriticLoss, ReplayBuffer as Ring, ReplayConfig, Sampler};
+use deer_core::rng::{Rng, streams};
+use numpy::{IntoPyArray, PyArray1, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2};
+use pyo3::exceptions::{PyRuntimeError, PyValueError};
+use pyo3::prelude::*;
+use pyo3::types::{PyBytes, PyDict};
+
+/// deer-core's errors as Python's ValueError, with their whole context chain.
+fn value_error(e: anyhow::Error) -> PyErr {
+    PyValueError::new_err(format!("{e:#}"))
+}
+
+/// The checkpoint format's version of a buffer's state (`state_dict`).
+const STATE_FORMAT: u32 = 1;
+
+struct Inner {
+    cfg: ReplayConfig,
+    ring: Ring,
+    sampler: Box<dyn Sampler>,
+    rng: Rng,
+    seed: u64,
+}
+
+/// A replay buffer with one of deer's samplers (`replay.sampler`).
+#[pyclass(module = "deer_replay._core", name = "ReplayBuffer")]
+struct PyReplay {
+    inner: Mutex<Inner>,
+}
+
+fn locked(m: &Mutex<Inner>) -> PyResult<MutexGuard<'_, Inner>> {
+    m.lock()
+        .map_err(|_| PyRuntimeError::new_err("the replay buffer is unusable after a panic"))
+}
+
+impl Inner {
+    fn new(cfg: ReplayConfig, obs_dim: usize, act_dim: usize, seed: u64) -> anyhow::Result<Inner> {
+        cfg.validate()?;
+        Ok(Inner {
+            ring: Ring::new(cfg.capacity, obs_dim, act_dim)?,
+            sampler: replay::sampler::new(&cfg)?,
+            rng: Rng::new(seed, streams::SAMPLE),
+            cfg,
+            seed,
+        })
+    }
+
+    fn save(&self) -> anyhow::Result<Writer> {
+        let mut w = Writer::new();
+        w.array("format", &[STATE_FORMAT]);
+        w.json("config", &self.cfg)?;
+        w.array(
+            "dims",
+            &[self.ring.obs_dim() as u64, self.ring.act_dim() as u64, self.seed],
+        );
+        w.array("rng", &self.rng.state());
+        self.ring.save(&mut w, "buffer");
+        self.sampler.save(&mut w, "sampler");
+        Ok(w)
+    }
+
+    fn load(r: &Reader) -> anyhow::Result<Inner> {
+        let [format] = r.fixed::<u32, 1>("format")?;
+        if format != STATE_FORMAT {
+            anyhow::bail!("replay state format {format}; this deer_replay reads {STATE_FORMAT}");
+        }
+        let cfg: ReplayConfig = r.json("config")?;
+        let [obs_dim, act_dim, seed] = r.fixed::<u64, 3>("dims")?;
+        let mut inner = Inner::new(cfg, obs_dim as usize, act_dim as usize, seed)?;
+        inner.rng = Rng::from_state(r.fixed("rng")?);
+        inner.ring.load(r, "buffer")?;
+        inner.sampler.load(r, "sampler")?;
+        Ok(inner)
+    }
+}
+
+fn loss_name(l: Option<CriticLoss>) -> Option<&'static str> {
+    l.map(|l| match l {
+        CriticLoss::Mse => "mse",
+        CriticLoss::Pal { .. } => "pal",
+        CriticLoss::Huber => "huber",
+    })
+}
+
+#[pymethods]
+impl PyReplay {
+    /// `config`: the `[replay]` table as JSON (capacity, sampler, per, la3p).
+    #[new]
+    fn new(config: &str, obs_dim: usize, act_dim: usize, seed: u64) -> PyResult<PyReplay> {
+        let cfg: ReplayConfig = serde_json::from_str(config)
+            .map_err(|e| PyValueError::new_err(format!("replay settings: {e}")))?;
+        let inner = Inner::new(cfg, obs_dim, act_dim, seed).map_err(value_error)?;
+        Ok(PyReplay {
+            inner: Mutex::new(inner),
+        })
+    }
+
+    /// Insert n transitions (row-major (n, dim) float32 arrays, contiguous); `step` is the env step
+    /// they were collected at (DEER's boundary compares with it). Returns the ids [first, end).
+    #[allow(clippy::too_many_arguments)]
+    fn add(
+        &self,
+        obs: PyReadonlyArray2<f32>,
+        action: PyReadonlyArray2<f32>,
+        reward: PyReadonlyArray1<f32>,
+        next_obs: PyReadonlyArray2<f32>,
+        done: PyReadonlyArray1<bool>,
+        step: u64,
+    ) -> PyResult<(u64, u64)> {
+        let mut g = locked(&self.inner)?;
+        let n = reward.len()?;
+        let Inner { ring, sampler, .. } = &mut *g;
+        let ids = ring
+            .push_batch(
+                obs.as_slice()?,
+                action.as_slice()?,
+                reward.as_slice()?,
+                next_obs.as_slice()?,
+                done.as_slice()?,
+                &vec![0; n],
+                step,
+            )
+            .map_err(value_error)?;
+        sampler.on_insert(ring, ids.clone()).map_err(value_error)?;
+        Ok((ids.start, ids.end))
+    }
+
+    /// Draw this update's batches (`progress`: the share of training done, for PER's beta):
+    /// a list of dicts of numpy arrays and the loss each batch asks for.
+    fn sample<'py>(
+        &self,
+        py: Python<'py>,
+        batch_size: usize,
+        progress: f64,
+    ) -> PyResult<Vec<Bound<'py, PyDict>>> {
+        let (obs_dim, act_dim, drawn) = py.detach(|| -> PyResult<_> {
+            let mut g = locked(&self.inner)?;
+            let Inner {
+                ring, sampler, rng, ..
+            } = &mut *g;
+            let batches = sampler
+                .sample(ring, batch_size, progress, rng)
+                .map_err(value_error)?;
+            let drawn: Vec<_> = batches
+                .into_iter()
+                .map(|b| {
+                    let mut out = Batch::default();
+                    ring.gather(&b.sample.slots, &mut out);
+                    (b, out)
+                })
+                .collect();
+            Ok((ring.obs_dim(), ring.act_dim(), drawn))
+        })?;
+        drawn
+            .into_iter()
+            .map(|(b, data)| {
+                let n = b.sample.len();
+                let d = PyDict::new(py);
+                d.set_item("obs", data.obs.into_pyarray(py).reshape([n, obs_dim])?)?;
+                d.set_item("action", data.action.into_pyarray(py).reshape([n, act_dim])?)?;
+                d.set_item("reward", data.reward.into_pyarray(py))?;
+                d.set_item("next_obs", data.next_obs.into_pyarray(py).reshape([n, obs_dim])?)?;
+                d.set_item("done", data.done.into_pyarray(py))?;
+                d.set_item("index", b.sample.ids.into_pyarray(py))?;
+                d.set_item("weight", b.sample.weights.into_pyarray(py))?;
+                d.set_item("critic_loss", loss_name(b.critic_loss))?;
+                d.set_item("train_actor", b.train_actor)?;
+                d.set_item("update_priorities", b.update_priorities)?;
+                Ok(d)
+            })
+            .collect()
+    }
+
+    /// PER's, LA3P's feedback: |TD| for sampled ids. Returns how many were applied (ids overwritten
+    /// since they were drawn are dropped).
+    fn update_priorities(
+        &self,
+        py: Python<'_>,
+        index: PyReadonlyArray1<u64>,
+        abs_td: PyReadonlyArray1<f32>,
+    ) -> PyResult<usize> {
+        let (ids, td) = (index.as_slice()?.to_vec(), abs_td.as_slice()?.to_vec());
+        py.detach(|| {
+            let mut g = locked(&self.inner)?;
+            let Inner { ring, sampler, .. } = &mut *g;
+            sampler.update(ring, &ids, &td).map_err(value_error)
+        })
+    }
+
+    /// DEER's feedback (Eqs. 15-16 then 17): each id's priority from its |TD|, its DoE (Eq. 10,
+    /// computed by the trainer from the live critic and the snapshot), the newest change point
+    /// (`boundary`: an env step, None before any), the detector's live score and DEER's eps; the
+    /// sigmoids read DoE / scale and |TD| / scale after a change point (scale 1: the paper's rule).
+    #[allow(clippy::too_many_arguments)]
+    #[pyo3(signature = (index, abs_td, doe, boundary, score, eps, scale))]
+    fn update_deer_priorities(
+        &self,
+        py: Python<'_>,
+        index: PyReadonlyArray1<u64>,
+        abs_td: PyReadonlyArray1<f32>,
+        doe: PyReadonlyArray1<f32>,
+        boundary: Option<u64>,
+        score: f64,
+        eps: f64,
+        scale: f64,
+    ) -> PyResult<usize> {
+        let ids = index.as_slice()?.to_vec();
+        let (td, doe) = (abs_td.as_slice()?.to_vec(), doe.as_slice()?.to_vec());
+        if td.len() != ids.len() || doe.len() != ids.len() {
+            return Err(PyValueError::new_err(format!(
+                "update_deer_priorities: {} ids, {} abs_td and {} doe values: need one of each per id",
+                ids.len(),
+                td.len(),
+                doe.len()
+            )));
+        }
+        if !(eps > 0.0 && eps.is_finite() && scale > 0.0 && scale.is_finite() && score.is_finite()) {
+            return Err(PyValueError::new_err(format!(
+                "update_deer_priorities: eps = {eps} and scale = {scale} must be finite and > 0, score = {score} finite"
+            )));
+        }
+        py.detach(|| {
+            let mut g = locked(&self.inner)?;
+            let Inner {
+                ring, sampler, cfg, ..
+            } = &mut *g;
+            let Some(variant) = Variant::of(cfg.sampler) else {
+                return Err(PyValueError::new_err(format!(
+                    "update_deer_priorities needs a DEER sampler (deer, deer-no-dw, deer-td-only, deer-doe-only, deer-flat); this buffer's is {}",
+                    cfg.sampler.name()
+                )));
+            };
+            let rule = PriorityParams {
+                variant,
+                boundary,
+                s_weight: score_weight(score),
+                eps,
+                alpha: cfg.per.alpha,
+                scale,
+            };
+            deer_priorities(ring, sampler.as_mut(), &rule, &ids, &td, &doe).map_err(value_error)
+        })
+    }
+
+    /// The leaves' sum-tree probabilities of the held slots [0, len) (PER and DEER; None for the
+    /// samplers without one tree).
+    fn probabilities<'py>(&self, py: Python<'py>) -> PyResult<Option<Bound<'py, PyArray1<f64>>>> {
+        let g = locked(&self.inner)?;
+        let Some(p) = g.sampler.priorities_ref() else {
+            return Ok(None);
+        };
+        let tree = p.tree();
+        let total = tree.total();
+        let v: Vec<f64> = (0..g.ring.len()).map(|s| tree.get(s) / total).collect();
+        Ok(Some(v.into_pyarray(py)))
+    }
+
+    /// The insertion id held in each slot [0, len).
+    fn ids<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray1<u64>>> {
+        let g = locked(&self.inner)?;
+        let v: Vec<u64> = (0..g.ring.len()).map(|s| g.ring.id_at(s)).collect();
+        Ok(v.into_pyarray(py))
+    }
+
+    fn __len__(&self) -> PyResult<usize> {
+        Ok(locked(&self.inner)?.ring.len())
+    }
+
+    #[getter]
+    fn inserted(&self) -> PyResult<u64> {
+        Ok(locked(&self.inner)?.ring.inserted())
+    }
+
+    #[getter]
+    fn obs_dim(&self) -> PyResult<usize> {
+        Ok(locked(&self.inner)?.ring.obs_dim())
+    }
+
+    #[getter]
+    fn act_dim(&self) -> PyResult<usize> {
+        Ok(locked(&self.inner)?.ring.act_dim())
+    }
+
+    #[getter]
+    fn sampler(&self) -> PyResult<&'static str> {
+        Ok(locked(&self.inner)?.cfg.sampler.name())
+    }
+
+    /// The `[replay]` settings in force, as JSON.
+    #[getter]
+    fn config(&self) -> PyResult<String> {
+        serde_json::to_string(&locked(&self.inner)?.cfg).map_err(|e| PyRuntimeError::new_err(e.to_string()))
+    }
+
+    /// The whole state (settings, ring, sampler, random stream) in deer's checksummed checkpoint
+    /// format: loading it resumes the draws exactly.
+    fn state_dict<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyBytes>> {
+        let w = locked(&self.inner)?.save().map_err(value_error)?;
+        Ok(PyBytes::new(py, &w.to_bytes()))
+    }
+
+    fn load_state_dict(&self, state: &[u8]) -> PyResult<()> {
+        let r = Reader::from_bytes("replay state", state).map_err(value_error)?;
+        *locked(&self.inner)? = Inner::load(&r).map_err(value_error)?;
+        Ok(())
+    }
+
+    /// Write the state to `path` atomically (the previous file kept as `path.prev`).
+    fn save(&self, path: std::path::PathBuf) -> PyResult<u64> {
+        let w = locked(&self.inner)?.save().map_err(value_error)?;
+        w.save(&path).map_err(value_error)
+    }
+
+    #[staticmethod]
+    fn load(path: std::path::PathBuf) -> PyResult<PyReplay> {
+        let r = Reader::open(&path).map_err(value_error)?;
+        Ok(PyReplay {
+            inner: Mutex::new(Inner::load(&r).map_err(value_error)?),
+        })
+    }
+}
+
+/// Set DEER's priorities of the held ids from their |TD| and DoE (the rule the trainer applies after
+/// each update), and hand the boundary to a sampler that samples by it (the mechanism control).
+fn deer_priorities(
+    ring: &Ring,
+    sampler: &mut dyn Sampler,
+    rule: &PriorityParams,
+    ids: &[u64],
+    td: &[f32],
+    doe: &[f32],
+) -> anyhow::Result<usize> {
+    let p: Vec<f64> = ids
+        .iter()
+        .zip(td.iter().zip(doe))
+        .map(|(&id, (&t, &d))| {
+            let at = if ring.holds(id) { ring.step_of(id) } else { 0 };
+            rule.priority(at, d as f64, t as f64)
+        })
+        .collect();
+    if let Some(i) = p.iter().position(|x| !x.is_finite()) {
+        anyhow::bail!(
+            "priority of id {} is {} (abs_td {}, doe {})",
+            ids[i],
+            p[i],
+            td[i],
+            doe[i]
+        );
+    }
+    let prio = sampler
+        .priorities()
+        .ok_or_else(|| anyhow::anyhow!("this sampler keeps no priorities"))?;
+    prio.set_boundary(rule.boundary);
+    prio.set_priorities(ring, ids, &p)
+}
+
+/// DEER's reward-stream change detector (Section 4.1 of the paper), usable on its own.
+#[pyclass(module = "deer_replay._core", name = "ChangeDetector")]
+struct PyDetector {
+    inner: Mutex<Detector>,
+}
+
+#[pymethods]
+impl PyDetector {
+    /// `config`: the `[replay.deer.detector]` table as JSON.
+    #[new]
+    fn new(config: &str, seed: u64) -> PyResult<PyDetector> {
+        let cfg: DetectorConfig = serde_json::from_str(config)
+            .map_err(|e| PyValueError::new_err(format!("detector settings: {e}")))?;
+        cfg.validate("detector").map_err(value_error)?;
+        let d = Detector::new(&cfg, seed).map_err(value_error)?;
+        Ok(PyDetector { inner: Mutex::new(d) })
+    }
+
+    /// Push rewards in stream order; returns each score computed, as (t, score, change_at), with
+    /// change_at the declared change point's stream index (None when none was declared).
+    fn push(&self, py: Python<'_>, rewards: PyReadonlyArray1<f64>) -> PyResult<Vec<(u64, f64, Option<u64>)>> {
+        let r = rewards.as_slice()?.to_vec();
+        py.detach(|| {
+            let mut d = self
+                .inner
+                .lock()
+                .map_err(|_| PyRuntimeError::new_err("the detector is unusable after a panic"))?;
+            Ok(r.iter()
+                .filter_map(|&x| d.push(x))
+                .map(|p| (p.t, p.score, p.change_at))
+                .collect())
+        })
+    }
+
+    /// The latest score (0 before the first).
+    #[getter]
+    fn last_score(&self) -> PyResult<f64> {
+        Ok(self.guard()?.last_score())
+    }
+
+    /// Rewards pushed so far.
+    fn __len__(&self) -> PyResult<usize> {
+        Ok(self.guard()?.len() as usize)
+    }
+
+    /// The detector's settings in force, as JSON.
+    #[getter]
+    fn config(&self) -> PyResult<String> {
+        serde_json::to_string(self.guard()?.config()).map_err(|e| PyRuntimeError::new_err(e.to_string()))
+    }
+
+    /// Its whole state (recent rewards, arming, random stream) as JSON: loading it continues the
+    /// stream exactly.
+    fn state_dict(&self) -> PyResult<String> {
+        serde_json::to_string(&*self.guard()?).map_err(|e| PyRuntimeError::new_err(e.to_string()))
+    }
+
+    fn load_state_dict(&self, state: &str) -> PyResult<()> {
+        let d: Detector =
+            serde_json::from_str(state).map_err(|e| PyValueError::new_err(format!("detector state: {e}")))?;
+        *self
+            .inner
+            .lock()
+            .map_err(|_| PyRuntimeError::new_err("the detector is unusable after a panic"))? = d;
+        Ok(())
+    }
+}
+
+impl PyDetector {
+    fn guard(&self) -> PyResult<MutexGuard<'_, Detector>> {
+        self.inner
+            .lock()
+            .map_err(|_| PyRuntimeError::new_err("the detector is unusable after a panic"))
+    }
+}
+
+/// The sampler names and the detector's defaults, for the Python package's checks and docs.
+#[pyfunction]
+fn sampler_names() -> Vec<&'static str> {
+    replay::SamplerKind::ALL.iter().map(|k| k.name()).collect()
+}
+
+#[pyfunction]
+fn default_detector_config() -> PyResult<String> {
+    serde_json::to_string(&DetectorConfig::default()).map_err(|e| PyRuntimeError::new_err(e.to_string()))
+}
+
+#[pyfunction]
+fn default_replay_config() -> PyResult<String> {
+    serde_json::to_string(&ReplayConfig::default()).map_err(|e| PyRuntimeError::new_err(e.to_string()))
+}
+
+#[pymodule]
+fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_class::<PyReplay>()?;
+    m.add_class::<PyDetector>()?;
+    m.add_function(wrap_pyfunction!(sampler_names, m)?)?;
+    m.add_function(wrap_pyfunction!(default_detector_config, m)?)?;
+    m.add_function(wrap_pyfunction!(default_replay_config, m)?)?;
+    Ok(())
+}

@@ -1,0 +1,265 @@
+"""deer_replay against independent references: PER's and DEER's probabilities and weights against
+the papers' equations in float64 numpy, sampling frequencies against those probabilities
+(chi-square), the detector against the `deer detect` command (the Rust trainer's own code path),
+exact resumption from a saved state, and bad input refused naming the argument.
+
+Run by tests/python.rs (`cargo test`), which builds the wheel; by hand:
+    DEER_BIN=target/release/deer python -m unittest discover -s crates/deer-py/tests
+"""
+
+import json
+import math
+import os
+import subprocess
+import tempfile
+import unittest
+
+import numpy as np
+
+import deer_replay as dr
+
+
+def fill(buf, n, obs_dim, act_dim, step0=0):
+    """n transitions whose fields all encode their index i (obs = i, action = -i, reward = i)."""
+    i = np.arange(n, dtype=np.float32)
+    obs = np.repeat(i[:, None], obs_dim, axis=1)
+    act = -np.repeat(i[:, None], act_dim, axis=1)
+    ids = []
+    for k in range(n):  # one env step each, so each transition has its own step
+        ids.extend(buf.add(obs[k], act[k], i[k], obs[k] + 0.5, k % 7 == 0, step=step0 + k))
+    return ids
+
+
+def sigmoid(x):
+    return 1.0 / (1.0 + np.exp(-x))
+
+
+class Basics(unittest.TestCase):
+    def test_a_batch_holds_the_transitions_its_ids_name(self):
+        buf = dr.ReplayBuffer(50, obs_dim=3, act_dim=2, sampler="uniform", seed=1)
+        fill(buf, 80, 3, 2)  # wraps: ids 30..79 held
+        self.assertEqual(len(buf), 50)
+        b = buf.sample(40)
+        self.assertEqual(b["obs"].shape, (40, 3))
+        self.assertEqual(b["obs"].dtype, np.float32)
+        self.assertEqual(b["action"].shape, (40, 2))
+        self.assertEqual(b["index"].dtype, np.uint64)
+        ids = b["index"].astype(np.int64)
+        self.assertTrue(np.all((ids >= 30) & (ids < 80)))
+        np.testing.assert_array_equal(b["reward"], ids.astype(np.float32))
+        np.testing.assert_array_equal(b["obs"][:, 0], ids.astype(np.float32))
+        np.testing.assert_array_equal(b["next_obs"][:, 1], ids.astype(np.float32) + 0.5)
+        np.testing.assert_array_equal(b["action"][:, 1], -ids.astype(np.float32))
+        np.testing.assert_array_equal(b["done"], (ids % 7 == 0).astype(np.float32))
+        np.testing.assert_array_equal(b["weight"], np.ones(40, np.float32))
+        self.assertEqual(b["critic_loss"], "mse")
+
+    def test_a_batch_of_transitions_goes_in_at_once(self):
+        buf = dr.ReplayBuffer(100, obs_dim=2, act_dim=1, seed=0)
+        o = np.zeros((5, 2))
+        r = buf.add(o, np.zeros((5, 1)), np.arange(5), o, np.zeros(5, bool))
+        self.assertEqual(r, range(0, 5))
+        self.assertEqual(buf.ids().tolist(), [0, 1, 2, 3, 4])
+
+    def test_la3p_gives_its_three_batches(self):
+        buf = dr.ReplayBuffer(100, obs_dim=2, act_dim=1, sampler="la3p", seed=0)
+        fill(buf, 100, 2, 1)
+        bs = buf.sample_batches(32)
+        self.assertEqual(len(bs), 3)
+        with self.assertRaisesRegex(ValueError, "sample_batches"):
+            buf.sample(32)
+
+
+class Per(unittest.TestCase):
+    def setUp(self):
+        self.alpha, self.beta, self.eps = 0.6, 0.4, 1e-6
+        self.buf = dr.ReplayBuffer(
+            200, 2, 1, sampler="per", seed=3,
+            per={"alpha": self.alpha, "beta_start": self.beta, "beta_end": self.beta, "eps": self.eps},
+        )
+        fill(self.buf, 200, 2, 1)
+        rng = np.random.default_rng(0)
+        self.td = rng.exponential(1.0, 200).astype(np.float32)
+        self.buf.update_priorities(np.arange(200), self.td)
+
+    def reference(self):
+        """Eq. 17 of the PER paper: P(k) = p_k^alpha / sum p^alpha, p_k = |TD_k| + eps."""
+        leaf = (self.td.astype(np.float64) + self.eps) ** self.alpha
+        return leaf / leaf.sum()
+
+    def test_probabilities_follow_eq17(self):
+        np.testing.assert_allclose(self.buf.probabilities(), self.reference(), rtol=1e-12)
+
+    def test_draws_follow_the_probabilities(self):
+        counts = np.zeros(200)
+        for _ in range(400):
+            b = self.buf.sample(100)
+            np.add.at(counts, b["index"].astype(np.int64), 1)
+        expected = self.reference() * counts.sum()
+        chi2 = ((counts - expected) ** 2 / expected).sum()
+        # 199 degrees of freedom: the 0.999 quantile is about 267 (stratified draws give less)
+        self.assertLess(chi2, 267.0)
+
+    def test_weights_follow_eq18_normalised_by_the_batch_max(self):
+        p = self.reference()
+        b = self.buf.sample(64)
+        k = b["index"].astype(np.int64)
+        w = (len(p) * p[k]) ** -self.beta
+        np.testing.assert_allclose(b["weight"], w / w.max(), rtol=1e-5)
+
+
+class Deer(unittest.TestCase):
+    """DEER's priorities (Eqs. 15-16, then Eq. 17's alpha) against the equations in float64."""
+
+    def reference(self, td, doe, steps, boundary, score, eps, alpha):
+        s = min(max(score / math.log(2.0), 0.0), 1.0)
+        pre = 2.0 * sigmoid(-np.abs(doe))
+        post = s * (2.0 * sigmoid(doe) - 1.0) + (1.0 - s) * (2.0 * sigmoid(np.abs(td)) - 1.0)
+        p = np.where(steps <= boundary, pre, post) + eps
+        leaf = p ** alpha
+        return leaf / leaf.sum()
+
+    def test_priorities_follow_eqs_15_and_16(self):
+        buf = dr.ReplayBuffer(300, 2, 1, sampler="deer", seed=0, per={"alpha": 0.4})
+        fill(buf, 300, 2, 1, step0=1000)
+        rng = np.random.default_rng(1)
+        td = rng.exponential(2.0, 300).astype(np.float32)
+        doe = rng.exponential(1.0, 300).astype(np.float32)
+        n = buf.update_deer_priorities(np.arange(300), td, doe, boundary=1199, score=0.3, eps=1e-6)
+        self.assertEqual(n, 300)
+        steps = np.arange(1000, 1300)
+        ref = self.reference(td.astype(np.float64), doe.astype(np.float64), steps, 1199, 0.3, 1e-6, 0.4)
+        np.testing.assert_allclose(buf.probabilities(), ref, rtol=1e-9)
+
+    def test_before_any_change_point_the_priority_is_td(self):
+        buf = dr.ReplayBuffer(50, 2, 1, sampler="deer", seed=0, per={"alpha": 0.5})
+        fill(buf, 50, 2, 1)
+        td = np.linspace(0.1, 5.0, 50).astype(np.float32)
+        buf.update_deer_priorities(np.arange(50), td, np.zeros(50), boundary=None, eps=1e-6)
+        leaf = (td.astype(np.float64) + 1e-6) ** 0.5
+        np.testing.assert_allclose(buf.probabilities(), leaf / leaf.sum(), rtol=1e-9)
+
+    def test_the_mechanism_control_draws_deers_post_change_share_uniformly(self):
+        buf = dr.ReplayBuffer(400, 2, 1, sampler="deer-flat", seed=5, per={"alpha": 0.4})
+        fill(buf, 400, 2, 1)
+        rng = np.random.default_rng(2)
+        td = rng.exponential(3.0, 400).astype(np.float32)
+        doe = rng.exponential(0.2, 400).astype(np.float32)
+        buf.update_deer_priorities(np.arange(400), td, doe, boundary=299, score=0.5)
+        ref = self.reference(td.astype(np.float64), doe.astype(np.float64), np.arange(400), 299, 0.5, 1e-6, 0.4)
+        q = ref[300:].sum()
+        post = [np.mean(buf.sample(100)["index"].astype(np.int64) > 299) for _ in range(200)]
+        self.assertAlmostEqual(float(np.mean(post)), q, delta=0.011)
+        self.assertGreater(abs(q - 0.25), 0.05)  # differs from the buffer's share
+
+    def test_deer_feedback_needs_a_deer_sampler(self):
+        buf = dr.ReplayBuffer(10, 1, 1, sampler="per")
+        fill(buf, 10, 1, 1)
+        with self.assertRaisesRegex(ValueError, "needs a DEER sampler"):
+            buf.update_deer_priorities([0], [1.0], [1.0], boundary=3)
+
+
+class State(unittest.TestCase):
+    def test_a_loaded_state_resumes_the_draws_exactly(self):
+        a = dr.ReplayBuffer(64, 3, 2, sampler="per", seed=9)
+        fill(a, 100, 3, 2)
+        for _ in range(5):
+            b = a.sample(16)
+            a.update_priorities(b["index"], np.abs(b["reward"]) % 3)
+        state = a.state_dict()
+        b = dr.ReplayBuffer(1, 3, 2)
+        b.load_state_dict(state)
+        with tempfile.TemporaryDirectory() as d:
+            path = os.path.join(d, "replay.bin")
+            a.save(path)
+            c = dr.ReplayBuffer.load(path)
+        self.assertEqual(b.config, a.config)
+        for _ in range(3):
+            xa, xb, xc = a.sample(16, 0.5), b.sample(16, 0.5), c.sample(16, 0.5)
+            for key in ("index", "weight", "obs", "reward"):
+                np.testing.assert_array_equal(xa[key], xb[key])
+                np.testing.assert_array_equal(xa[key], xc[key])
+
+    def test_a_corrupt_state_is_refused(self):
+        a = dr.ReplayBuffer(8, 1, 1)
+        fill(a, 8, 1, 1)
+        s = bytearray(a.state_dict())
+        s[len(s) // 2] ^= 0xFF
+        with self.assertRaisesRegex(ValueError, "corrupt"):
+            a.load_state_dict(bytes(s))
+
+
+class BadInput(unittest.TestCase):
+    def test_an_unknown_sampler_names_the_valid_ones(self):
+        with self.assertRaisesRegex(ValueError, "sampler: 'prr' is not one of uniform, per"):
+            dr.ReplayBuffer(10, 1, 1, sampler="prr")
+
+    def test_an_unknown_setting_names_the_field_and_the_valid_ones(self):
+        with self.assertRaisesRegex(ValueError, "unknown field `alfa`, expected one of `alpha`"):
+            dr.ReplayBuffer(10, 1, 1, sampler="per", per={"alfa": 0.5})
+
+    def test_an_invalid_value_names_the_key(self):
+        with self.assertRaisesRegex(ValueError, r"replay.per.alpha = 1.5 must be in \(0, 1\]"):
+            dr.ReplayBuffer(10, 1, 1, sampler="per", per={"alpha": 1.5})
+
+    def test_a_wrong_shape_names_the_argument(self):
+        buf = dr.ReplayBuffer(10, 3, 2)
+        with self.assertRaisesRegex(ValueError, r"action: expected shape \(n, 2\)"):
+            buf.add(np.zeros(3), np.zeros(3), 0.0, np.zeros(3), False)
+        with self.assertRaisesRegex(ValueError, "reward: 1 rows for 2 observations"):
+            buf.add(np.zeros((2, 3)), np.zeros((2, 2)), [0.0], np.zeros((2, 3)), [False, False])
+
+    def test_sampling_an_empty_buffer_says_so(self):
+        with self.assertRaisesRegex(ValueError, "empty replay buffer"):
+            dr.ReplayBuffer(10, 1, 1).sample(4)
+
+    def test_feedback_must_be_finite(self):
+        buf = dr.ReplayBuffer(10, 1, 1, sampler="per")
+        fill(buf, 10, 1, 1)
+        with self.assertRaisesRegex(ValueError, "must be finite"):
+            buf.update_priorities([0, 1], [1.0, float("nan")])
+
+    def test_an_unknown_detector_setting_is_refused(self):
+        with self.assertRaisesRegex(ValueError, "unknown field `windw`"):
+            dr.ChangeDetector(windw=10)
+
+
+@unittest.skipUnless(os.environ.get("DEER_BIN"), "DEER_BIN (the deer binary) not set")
+class Detector(unittest.TestCase):
+    """The same stream through ChangeDetector and through `deer detect`: the same scores."""
+
+    def test_the_detector_matches_deer_detect(self):
+        rng = np.random.default_rng(4)
+        r = np.concatenate([rng.normal(1.0, 0.3, 600), rng.normal(0.2, 0.3, 600)])
+        settings = {"window": 100, "segments": 10, "score_every": 20, "arm": "always"}
+        with tempfile.TemporaryDirectory() as d:
+            path = os.path.join(d, "rewards.txt")
+            np.savetxt(path, r, fmt="%.17g")
+            trace = os.path.join(d, "trace.csv")
+            out = subprocess.run(
+                [os.environ["DEER_BIN"], "detect", "--rewards", path, "--window", "100",
+                 "--segments", "10", "--score-every", "20", "--arm", "always", "--seed", "7", "--out", trace],
+                check=True, capture_output=True, text=True,
+            )
+            rust = json.loads(out.stdout)
+            ref = np.loadtxt(trace, delimiter=",", skiprows=1)
+        det = dr.ChangeDetector(seed=7, **settings)
+        # fed in uneven pieces: the stream, not the calls, decides the scores
+        scores = det.scores(r[:333]) + det.scores(r[333:])
+        np.testing.assert_array_equal([t for t, _, _ in scores], ref[:, 0])
+        np.testing.assert_array_equal([s for _, s, _ in scores], ref[:, 1])
+        self.assertEqual([c for _, _, c in scores if c is not None], rust["change_points"])
+        self.assertTrue(any(500 <= c <= 700 for c in rust["change_points"]), rust["change_points"])
+
+    def test_a_restored_detector_continues_the_stream(self):
+        rng = np.random.default_rng(5)
+        r = rng.normal(0.0, 1.0, 700)
+        a = dr.ChangeDetector(seed=1, window=100, segments=10, score_every=50)
+        a.push(r[:350])
+        b = dr.ChangeDetector(seed=99, window=100, segments=10, score_every=50)
+        b.load_state_dict(a.state_dict())
+        self.assertEqual(a.scores(r[350:]), b.scores(r[350:]))
+
+
+if __name__ == "__main__":
+    unittest.main()

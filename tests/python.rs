@@ -1,0 +1,73 @@
+//! The Python package over deer-core (crates/deer-py): build its wheel with maturin (installed by
+//! `scripts/setup`), unpack it and run its tests (crates/deer-py/tests) with numpy, against the
+//! papers' equations and against this build's `deer detect`.
+//!
+//! The wheel builds in its own target folder (`target/python`): `cargo test` holds the lock of
+//! `target/` while its tests run.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+fn root() -> &'static Path {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+}
+
+/// Build the wheel and unpack it into a fresh folder; returns that folder.
+fn built_package() -> PathBuf {
+    let venv = root().join(".deps/venv/bin");
+    let maturin = venv.join("maturin");
+    assert!(
+        maturin.exists(),
+        "{} is missing: run scripts/setup (it installs maturin)",
+        maturin.display()
+    );
+    let out = root().join("target/python");
+    let wheels = out.join("wheels-test");
+    let _ = std::fs::remove_dir_all(&wheels);
+    let status = Command::new(&maturin)
+        .args(["build", "--release", "--quiet", "-i"])
+        .arg(venv.join("python"))
+        .arg("-o")
+        .arg(&wheels)
+        .current_dir(root().join("crates/deer-py"))
+        .env("CARGO_TARGET_DIR", &out)
+        .status()
+        .expect("running maturin");
+    assert!(status.success(), "maturin build failed");
+    let wheel = std::fs::read_dir(&wheels)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .find(|p| p.extension().is_some_and(|x| x == "whl"))
+        .expect("maturin wrote no wheel");
+    let site = out.join("site-test");
+    let _ = std::fs::remove_dir_all(&site);
+    let status = Command::new(venv.join("python"))
+        .args(["-m", "zipfile", "-e"])
+        .arg(&wheel)
+        .arg(&site)
+        .status()
+        .unwrap();
+    assert!(status.success(), "unpacking {}", wheel.display());
+    site
+}
+
+#[test]
+fn the_python_package_passes_its_tests() {
+    let site = built_package();
+    let out = Command::new(root().join(".deps/venv/bin/python"))
+        .args(["-m", "unittest", "discover", "-v", "-s"])
+        .arg(root().join("crates/deer-py/tests"))
+        .env("PYTHONPATH", &site)
+        .env("DEER_BIN", env!("CARGO_BIN_EXE_deer"))
+        .output()
+        .expect("running python");
+    let log = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{log}");
+    // every test ran: none skipped (the detector's comparison needs DEER_BIN, set above)
+    assert!(!log.contains("skipped"), "{log}");
+    let ran = log
+        .lines()
+        .find_map(|l| l.strip_prefix("Ran ")?.split(' ').next()?.parse::<usize>().ok())
+        .unwrap_or(0);
+    assert!(ran >= 20, "only {ran} Python tests ran:\n{log}");
+}
