@@ -9,21 +9,19 @@ use anyhow::{Context, Result, bail};
 
 /// A text file's contents; the error says whether it is missing, unreadable or not UTF-8 text.
 pub(crate) fn read_text(path: &Path, what: &str) -> Result<String> {
-    let bytes = std::fs::read(path).with_context(|| format!("{what} {}: cannot read it", path.display()))?;
-    String::from_utf8(bytes).map_err(|e| {
-        anyhow::anyhow!(
-            "{what} {}: not UTF-8 text (byte {} is not valid UTF-8): is it the right file?",
-            path.display(),
-            e.utf8_error().valid_up_to()
-        )
-    })
+    crate::files::read_text(path, what, crate::files::Kind::Text)
+}
+
+/// The same for a log or a data file (a larger cap).
+pub(crate) fn read_log(path: &Path, what: &str) -> Result<String> {
+    crate::files::read_text(path, what, crate::files::Kind::Log)
 }
 
 /// Read a file of comma-separated numbers, one row per line. A first line with no number in it is
 /// taken as a header and skipped; blank lines are skipped. Every value must be finite and every row
 /// `width` wide (when given).
 pub fn read_matrix(path: &Path, width: Option<usize>, what: &str) -> Result<Vec<Vec<f64>>> {
-    let text = read_text(path, &format!("{what} file"))?;
+    let text = read_log(path, &format!("{what} file"))?;
     parse_matrix(&text, width, &format!("{what} file {}", path.display()))
 }
 
@@ -71,7 +69,7 @@ fn is_column_name(f: &str) -> bool {
 /// A reward stream: one number per line, or the `reward` column of a CSV with a header. Every line
 /// has the first line's width; a blank line (but a final newline) is an error.
 pub fn read_rewards(path: &Path) -> Result<Vec<f64>> {
-    let text = read_text(path, "rewards file")?;
+    let text = read_log(path, "rewards file")?;
     let what = format!("rewards file {}", path.display());
     let body = text.strip_suffix('\n').unwrap_or(&text);
     let mut lines = body.lines().enumerate().peekable();
@@ -151,7 +149,7 @@ impl Csv {
     /// first `bytes` must have the CRC-32C `crc` the checkpoint recorded (when it recorded one): a
     /// log shorter than that, or another log, is refused.
     pub fn resume(path: &Path, bytes: u64, header: &str, crc: Option<u32>) -> Result<(Csv, Cut)> {
-        let data = std::fs::read(path).with_context(|| format!("opening {} to resume", path.display()))?;
+        let data = crate::files::read(path, "log to resume", crate::files::Kind::Log)?;
         let first = data.split(|&b| b == b'\n').next().unwrap_or_default();
         if first != header.as_bytes() {
             bail!(
@@ -298,17 +296,13 @@ macro_rules! rows {
     )*};
 }
 
-/// Read a log of typed rows with its row type's header (the writer's), each row by the header's
-/// names. A file that does not end in a newline was cut off mid-write: an error naming the last
-/// line.
+/// Read a log of typed rows by its own header's column names: columns the row type does not know
+/// are ignored, and an optional field whose column is absent (a log an older deer wrote) reads as
+/// absent; a required column that is missing is an error naming it. A file that does not end in a
+/// newline was cut off mid-write: an error naming the last line.
 pub(crate) fn read_rows<R: Row>(path: &Path) -> Result<Vec<R>> {
-    let header = R::header();
-    let text = std::fs::read_to_string(path)
-        .with_context(|| format!("{}: missing or unreadable", path.display()))?;
-    let first = text.lines().next().unwrap_or("");
-    if first != header {
-        bail!("{}: header {first:?}, expected {header:?}", path.display());
-    }
+    let text = read_log(path, "log")?;
+    let header = text.lines().next().unwrap_or("");
     if !text.ends_with('\n') {
         bail!(
             "{}: line {} is incomplete (the file was truncated)",

@@ -5,7 +5,7 @@
 
 pub mod adapt;
 // the burn-free core (crates/deer-core), under the names the rest of the crate uses
-pub use deer_core::{checkpoint, crc, mem, replay, rng};
+pub use deer_core::{checkpoint, crc, files, mem, replay, rng};
 pub mod agent;
 pub mod bench;
 pub mod collect;

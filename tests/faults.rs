@@ -359,6 +359,48 @@ fn a_config_of_random_bytes_says_it_is_not_text() {
     assert!(e.contains("not UTF-8 text"), "{e}");
 }
 
+/// Reads are of regular files only, each under a cap: a device as the config is refused at once
+/// (it once read /dev/zero until the machine ran out of memory), and a FIFO in place of a run's
+/// log is refused instead of blocking the resume (it once waited forever in `open`, deaf to
+/// SIGTERM, holding the run's lock).
+#[test]
+fn devices_and_fifos_are_refused_not_read() {
+    let e = fails(
+        deer()
+            .args(["config", "show", "--config", "/dev/zero"])
+            .output()
+            .unwrap(),
+    );
+    assert!(
+        e.contains("/dev/zero: is a character device; deer reads only regular files"),
+        "{e}"
+    );
+    let d = tmp("fifo");
+    let out = d.join("runs");
+    ok(train(&config(&d, ""), &out, &["total_steps=400"]));
+    let run = only_run(&out);
+    let log = run.join("metrics.csv");
+    std::fs::remove_file(&log).unwrap();
+    let c = std::ffi::CString::new(log.to_str().unwrap()).unwrap();
+    // SAFETY: a valid NUL-terminated path; mkfifo only creates the node
+    assert_eq!(unsafe { libc::mkfifo(c.as_ptr(), 0o600) }, 0);
+    let mut report = deer();
+    report
+        .args(["report"])
+        .arg(&out)
+        .arg("--out")
+        .arg(d.join("report"));
+    let o = report.output().unwrap();
+    let text = String::from_utf8_lossy(&o.stdout).to_string() + &String::from_utf8_lossy(&o.stderr);
+    assert!(text.contains("metrics.csv: is a FIFO"), "{text}");
+    let mut cmd = deer();
+    cmd.args(["train", "--resume"])
+        .arg(&run)
+        .args(["--set", "total_steps=600"]);
+    let text = fails(cmd.output().unwrap());
+    assert!(text.contains("metrics.csv: is a FIFO"), "{text}");
+}
+
 /// A write that fails halfway (a file-size limit here, as a full disk would) names the file, leaves no
 /// partial checkpoint and keeps the last good one.
 #[test]

@@ -9,7 +9,7 @@ use std::path::Path;
 /// The layers, lowest first, and the top-level modules in each.
 const LAYERS: &[&[&str]] = &[
     // deer-core's modules, re-exported by the crate root
-    &["rng", "crc", "mem", "checkpoint", "replay"],
+    &["rng", "crc", "files", "mem", "checkpoint", "replay"],
     &["csvio", "lock", "signals", "video", "provenance"],
     &["env"],
     &["agent"],

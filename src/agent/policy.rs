@@ -115,7 +115,7 @@ fn save<M: burn::module::Module>(m: &M, meta: &PolicyMeta, path: &Path) -> Resul
 impl Policy {
     /// Load a policy file written by `deer train` (`policy.safetensors`, `best_policy.safetensors`).
     pub fn load(path: &Path) -> Result<Policy> {
-        let bytes = std::fs::read(path).with_context(|| format!("reading policy {}", path.display()))?;
+        let bytes = crate::files::read(path, "policy", crate::files::Kind::Log)?;
         let (_, header) = safetensors::SafeTensors::read_metadata(&bytes)
             .map_err(|e| anyhow::anyhow!("{}: not a safetensors file: {e}", path.display()))?;
         let map = header.metadata().clone().unwrap_or_default();

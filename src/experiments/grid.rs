@@ -106,8 +106,7 @@ impl Grid {
         let mut runs = Vec::new();
         for cfg_path in &g.configs {
             let full = base_dir.join(cfg_path);
-            let text = std::fs::read_to_string(&full)
-                .with_context(|| format!("grid {}: reading config {}", path.display(), full.display()))?;
+            let text = crate::csvio::read_text(&full, &format!("grid {}: config", path.display()))?;
             let stem = full
                 .file_stem()
                 .and_then(|s| s.to_str())

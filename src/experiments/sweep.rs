@@ -30,7 +30,8 @@ pub fn run_dir(out: &Path, grid: &Grid, spec: &RunSpec) -> PathBuf {
 /// Read a run directory's state, refusing one that holds another experiment.
 pub fn state(dir: &Path, spec: &RunSpec) -> Result<RunState> {
     let cfg_path = dir.join("config.toml");
-    if let Ok(text) = std::fs::read_to_string(&cfg_path) {
+    if cfg_path.exists() {
+        let text = crate::csvio::read_text(&cfg_path, &format!("run {}: config", spec.id))?;
         let stored = crate::config::Config::parse(&text, &[])
             .with_context(|| format!("run {}: {}", spec.id, cfg_path.display()))?;
         if !stored.same_experiment(&spec.config) {

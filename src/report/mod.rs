@@ -58,13 +58,11 @@ pub struct IsPoint {
 }
 
 /// A PER or DEER run's importance weights from its metrics.csv (nothing for other samplers, or a
-/// metrics.csv in an older layout without them).
+/// metrics.csv in an older layout without their columns: rows are read by column name; a run
+/// without a metrics.csv still counts in the tables that need only its episodes).
 fn read_is_weights(dir: &Path, c: &Config) -> Result<Vec<IsPoint>> {
     let path = dir.join("metrics.csv");
-    let old_layout = std::fs::read_to_string(&path)
-        .map(|t| t.lines().next() != Some(<MetricsRow as crate::csvio::Row>::header()))
-        .unwrap_or(true);
-    if !c.replay.sampler.is_weighted() || old_layout {
+    if !c.replay.sampler.is_weighted() || !path.exists() {
         return Ok(Vec::new());
     }
     Ok(read_rows::<MetricsRow>(&path)?

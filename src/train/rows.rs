@@ -109,6 +109,46 @@ mod tests {
         }
     }
 
+    /// Logs are read by their own header's names: a metrics.csv from before the importance-weight
+    /// and leaf columns existed, or from a later deer with a column this one does not know, still
+    /// reads, the absent columns as absent (once, any other header made the whole file
+    /// unreadable and the report dropped its weights without a word). Rows from the demo's PER run.
+    #[test]
+    fn logs_of_older_and_newer_layouts_read_by_column_name() {
+        let dir = std::env::temp_dir().join(format!("deer-rows-layout-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let older = dir.join("older.csv");
+        std::fs::write(
+            &older,
+            "global_step,qf1_loss,qf2_loss,qf_loss,qf1_values,qf2_values,actor_loss,alpha,alpha_loss,env_steps_per_s,grad_steps_per_s\n\
+             1000,,,,,,,,,12559.2,0.0\n\
+             12000,5.2016726,3.800836,4.501254,234.97708,234.49123,-219.7463,1.0240669,0.17103836,144.2,132.2\n",
+        )
+        .unwrap();
+        let rows = read_rows::<MetricsRow>(&older).unwrap();
+        assert_eq!(rows.len(), 2);
+        assert_eq!((rows[1].global_step, rows[1].qf1_loss), (12000, Some(5.2016726)));
+        assert_eq!((rows[1].is_ess, rows[1].leaf_ratio), (None, None));
+        let newer = dir.join("newer.csv");
+        std::fs::write(
+            &newer,
+            format!(
+                "{},future_column\n13000,6.8647146,6.888093,6.876404,231.08798,230.76003,-245.2217,1.5110308,0.11211856,74.9,74.9,206.29080263815473,0.2869054348913087,0.08702734375,0.04211359998923362,1272.8842499734274,7\n",
+                MetricsRow::header()
+            ),
+        )
+        .unwrap();
+        let rows = read_rows::<MetricsRow>(&newer).unwrap();
+        assert_eq!(rows[0].is_ess, Some(206.29080263815473));
+        assert_eq!(rows[0].leaf_ratio, Some(1272.8842499734274));
+        // a required column that is missing is named
+        let broken = dir.join("broken.csv");
+        std::fs::write(&broken, "qf1_loss\n1.0\n").unwrap();
+        let e = read_rows::<MetricsRow>(&broken).unwrap_err().to_string();
+        assert!(e.contains("line 2") && e.contains("global_step"), "{e}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
     #[test]
     fn each_row_writes_its_header_and_reads_back_as_written() {
         // the logs' layouts as deer report and older run directories read them

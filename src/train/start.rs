@@ -454,7 +454,7 @@ fn copy_log(from: &Path, to: &Path, bytes: u64) -> Result<()> {
     if bytes == 0 {
         return Ok(());
     }
-    let data = std::fs::read(from).with_context(|| format!("--branch: reading {}", from.display()))?;
+    let data = crate::files::read(from, "--branch: log", crate::files::Kind::Log)?;
     if (data.len() as u64) < bytes {
         bail!(
             "--branch: {} is shorter than its checkpoint recorded",

@@ -90,8 +90,10 @@ impl Summary {
     /// Read a run directory's `summary.json`.
     pub fn read(dir: &Path) -> Result<Summary> {
         let path = dir.join(SUMMARY);
-        let text = std::fs::read_to_string(&path)
-            .with_context(|| format!("{}: missing (the run has not finished)", path.display()))?;
+        if !path.exists() {
+            anyhow::bail!("{}: missing (the run has not finished)", path.display());
+        }
+        let text = crate::csvio::read_text(&path, "run summary")?;
         serde_json::from_str(&text).with_context(|| format!("{}: not a run summary", path.display()))
     }
 }

@@ -129,7 +129,7 @@ fn event_file(dir: &Path) -> Result<std::path::PathBuf> {
 /// scalars up to the branch point).
 pub(crate) fn copy_events(from: &Path, to: &Path, bytes: u64) -> Result<()> {
     let src = event_file(from)?;
-    let data = std::fs::read(&src).with_context(|| format!("reading {}", src.display()))?;
+    let data = crate::files::read(&src, "TensorBoard events", crate::files::Kind::Log)?;
     if (data.len() as u64) < bytes {
         anyhow::bail!("{} is shorter than the checkpoint recorded", src.display());
     }
@@ -159,7 +159,7 @@ impl EventWriter {
     /// checks a log.
     pub fn resume(dir: &Path, bytes: u64, crc: Option<u32>) -> Result<(EventWriter, crate::csvio::Cut)> {
         let path = event_file(dir)?;
-        let data = std::fs::read(&path).with_context(|| format!("opening {} to resume", path.display()))?;
+        let data = crate::files::read(&path, "TensorBoard events to resume", crate::files::Kind::Log)?;
         let (have, prefix) = (data.len() as u64, crate::csvio::crc32c_prefix(&data, bytes));
         crate::csvio::check_prefix(&path, have, bytes, prefix, crc)?;
         let f = std::fs::OpenOptions::new()

@@ -10,7 +10,7 @@
 
 use std::collections::HashMap;
 use std::fs::File;
-use std::io::{Read, Write};
+use std::io::Write;
 use std::path::Path;
 
 use anyhow::{Context, Result, bail};
@@ -180,10 +180,7 @@ pub struct Reader {
 
 impl Reader {
     pub fn open(path: &Path) -> Result<Reader> {
-        let mut raw = Vec::new();
-        File::open(path)
-            .and_then(|mut f| f.read_to_end(&mut raw))
-            .with_context(|| format!("reading checkpoint {}", path.display()))?;
+        let raw = crate::files::read(path, "checkpoint", crate::files::Kind::Checkpoint)?;
         Reader::from_bytes(&path.display().to_string(), &raw)
     }
 

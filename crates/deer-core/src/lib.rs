@@ -8,6 +8,7 @@
 pub mod adapt;
 pub mod checkpoint;
 pub mod crc;
+pub mod files;
 pub mod mem;
 pub mod replay;
 pub mod rng;
