@@ -57,12 +57,15 @@ impl Pool {
     }
 
     /// Run `f(0)` on this thread and `f(1..threads)` on the workers; return when all are done.
-    pub fn run<'a>(&self, f: &'a Job<'a>) {
+    /// `&mut self`: one call at a time (a second caller could reset `done` under the first, which
+    /// would then return while a worker still runs its closure).
+    pub fn run<'a>(&mut self, f: &'a Job<'a>) {
         if self.workers.is_empty() {
             return f(0);
         }
         // SAFETY: the reference is only used by workers until `done` reaches the worker count,
-        // which this function waits for before returning, so it never outlives `f`.
+        // which this function waits for before returning (also when `f(0)` panics), and no other
+        // call can overlap this one (`&mut self`), so it never outlives `f`.
         let job: &'static Job<'static> =
             unsafe { std::mem::transmute::<&'a Job<'a>, &'static Job<'static>>(f) };
         *self.shared.job.lock().unwrap() = Some(job);
@@ -137,7 +140,7 @@ mod tests {
 
     #[test]
     fn every_part_runs_once_per_call() {
-        let pool = Pool::new(3).unwrap();
+        let mut pool = Pool::new(3).unwrap();
         let counts: Vec<AtomicUsize> = (0..3).map(|_| AtomicUsize::new(0)).collect();
         for _ in 0..1000 {
             pool.run(&|i| {
@@ -155,7 +158,7 @@ mod tests {
 
     #[test]
     fn a_worker_panic_reaches_the_caller() {
-        let pool = Pool::new(2).unwrap();
+        let mut pool = Pool::new(2).unwrap();
         let r = catch_unwind(AssertUnwindSafe(|| pool.run(&|i| assert!(i != 1, "boom"))));
         assert!(r.is_err());
         pool.run(&|_| {}); // still usable

@@ -3,6 +3,7 @@
 //! Each copy owns its model (so physics can change per copy) and its random stream `(seed, copy)`,
 //! so results are identical for a given seed whatever the thread count.
 
+use std::sync::Mutex;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
 use anyhow::{Context, Result, bail};
@@ -52,16 +53,6 @@ struct Slot {
 
 /// The slots' base pointer, shared with the pool's parts (each copy is claimed by one part).
 #[derive(Clone, Copy)]
-struct SlotsPtr(*mut Slot);
-// SAFETY: see the use in `VecEnv::step`: no two parts touch the same slot.
-unsafe impl Sync for SlotsPtr {}
-unsafe impl Send for SlotsPtr {}
-impl SlotsPtr {
-    fn get(self) -> *mut Slot {
-        self.0
-    }
-}
-
 struct StepCtx<'a> {
     schedule: &'a PhysicsSchedule,
     /// The phase in force for this step (immediate mode) and after it (for copies that reset).
@@ -308,7 +299,9 @@ impl VecEnv {
                 .sort_by(|&a, &b| slots[b].cost_ns.cmp(&slots[a].cost_ns));
         }
         let next = AtomicUsize::new(0);
-        let slots = SlotsPtr(self.slots.as_mut_ptr());
+        // each slot behind its own lock: a part claims copy `order[k]` and locks only it, so the
+        // locks are never contended while `order` is a permutation (and stay sound if it were not)
+        let slots: Vec<Mutex<&mut Slot>> = self.slots.iter_mut().map(Mutex::new).collect();
         let order = &self.order;
         self.pool.run(&|_part| {
             loop {
@@ -317,8 +310,8 @@ impl VecEnv {
                     break;
                 }
                 let i = order[k];
-                // SAFETY: index i is handed to one part only, and `self.slots` outlives `run`.
-                let slot = unsafe { &mut *slots.get().add(i) };
+                let mut guard = slots[i].lock().unwrap_or_else(|p| p.into_inner());
+                let slot = &mut **guard;
                 let t = std::time::Instant::now();
                 slot.result = Some(step_slot(slot, &actions[i * act_dim..(i + 1) * act_dim], i, &ctx));
                 slot.cost_ns = t.elapsed().as_nanos() as u64;

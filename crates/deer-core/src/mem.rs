@@ -40,13 +40,18 @@ pub fn zeroed<T: Clone + Default + Zeroable>(n: usize) -> Result<Vec<T>> {
     Ok(v)
 }
 
-/// Types whose all-zero bit pattern is their default value.
-pub trait Zeroable {}
-impl Zeroable for f32 {}
-impl Zeroable for f64 {}
-impl Zeroable for u8 {}
-impl Zeroable for u32 {}
-impl Zeroable for u64 {}
+/// Types whose all-zero bit pattern is a valid value, their default.
+///
+/// # Safety
+/// `zeroed` hands out memory of all-zero bytes as initialised values of the type: implement it only
+/// for a type every all-zero bit pattern of which is valid (numbers, not references or enums).
+pub unsafe trait Zeroable {}
+// SAFETY: zero bytes are 0.0 / 0 for these number types
+unsafe impl Zeroable for f32 {}
+unsafe impl Zeroable for f64 {}
+unsafe impl Zeroable for u8 {}
+unsafe impl Zeroable for u32 {}
+unsafe impl Zeroable for u64 {}
 
 /// Bytes as "12.3 GiB" (binary units).
 pub fn human(bytes: u64) -> String {
