@@ -256,8 +256,9 @@ impl PyReplay {
         })
     }
 
-    /// The leaves' sum-tree probabilities of the held slots [0, len) (PER and DEER; None for the
-    /// samplers without one tree).
+    /// Each held slot's leaf over the tree's total, slots [0, len): PER's and DEER's sampling
+    /// probabilities (deer-flat: the DEER tree it takes its part masses from); None for the
+    /// samplers without one tree.
     fn probabilities<'py>(&self, py: Python<'py>) -> PyResult<Option<Bound<'py, PyArray1<f64>>>> {
         let g = locked(&self.inner)?;
         let Some(p) = g.sampler.priorities_ref() else {

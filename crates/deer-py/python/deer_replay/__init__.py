@@ -129,7 +129,9 @@ class ReplayBuffer:
         return self._core.update_deer_priorities(index, abs_td, doe, b, float(score), float(eps), float(scale))
 
     def probabilities(self):
-        """Each held slot's sampling probability (PER and DEER's trees; None for the others)."""
+        """Each held slot's leaf over the tree's total: PER's and DEER's sampling probabilities
+        (for ``deer-flat``, the DEER tree it takes its part masses from; None for the samplers
+        without one tree)."""
         return self._core.probabilities()
 
     def ids(self):
