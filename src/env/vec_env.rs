@@ -51,8 +51,6 @@ struct Slot {
     cost_ns: u64,
 }
 
-/// The slots' base pointer, shared with the pool's parts (each copy is claimed by one part).
-#[derive(Clone, Copy)]
 struct StepCtx<'a> {
     schedule: &'a PhysicsSchedule,
     /// The phase in force for this step (immediate mode) and after it (for copies that reset).
