@@ -359,6 +359,22 @@ fn a_config_of_random_bytes_says_it_is_not_text() {
     assert!(e.contains("not UTF-8 text"), "{e}");
 }
 
+/// Two flags that set the seed are refused naming both (once `--set seed=6` was silently dropped
+/// for `--seed 5`).
+#[test]
+fn two_seeds_are_refused_naming_both() {
+    let d = tmp("two-seeds");
+    let mut c = deer();
+    c.args(["train", "--config"])
+        .arg(config(&d, ""))
+        .arg("--out")
+        .arg(d.join("runs"));
+    c.args(["--seed", "5", "--set", "seed=6"]);
+    let e = fails(c.output().unwrap());
+    assert!(e.contains("--seed 5 and --set seed=6 both set the seed"), "{e}");
+    assert!(!d.join("runs").exists(), "a refused start left a run directory");
+}
+
 /// Reads are of regular files only, each under a cap: a device as the config is refused at once
 /// (it once read /dev/zero until the machine ran out of memory), and a FIFO in place of a run's
 /// log is refused instead of blocking the resume (it once waited forever in `open`, deaf to

@@ -37,6 +37,14 @@ impl RunOpts {
     }
 
     fn load(&self, config: &Path) -> Result<Config> {
+        if let Some(s) = self.seed
+            && let Some(set) = self
+                .set
+                .iter()
+                .find(|kv| kv.split('=').next().map(str::trim) == Some("seed"))
+        {
+            anyhow::bail!("--seed {s} and --set {set} both set the seed: give one of them");
+        }
         let mut cfg = Config::load(config, &self.sets()?)?;
         if let Some(s) = self.seed {
             cfg.seed = s;
