@@ -42,9 +42,14 @@ struct PyReplay {
     inner: Mutex<Inner>,
 }
 
-fn locked(m: &Mutex<Inner>) -> PyResult<MutexGuard<'_, Inner>> {
+/// The state behind a class's lock (a panic while it was held leaves it unusable: an error).
+fn lock<'a, T>(m: &'a Mutex<T>, what: &str) -> PyResult<MutexGuard<'a, T>> {
     m.lock()
-        .map_err(|_| PyRuntimeError::new_err("the replay buffer is unusable after a panic"))
+        .map_err(|_| PyRuntimeError::new_err(format!("the {what} is unusable after a panic")))
+}
+
+fn locked(m: &Mutex<Inner>) -> PyResult<MutexGuard<'_, Inner>> {
+    lock(m, "replay buffer")
 }
 
 impl Inner {
@@ -392,10 +397,7 @@ impl PyDetector {
     fn push(&self, py: Python<'_>, rewards: PyReadonlyArray1<f64>) -> PyResult<Vec<(u64, f64, Option<u64>)>> {
         let r = rewards.as_slice()?.to_vec();
         py.detach(|| {
-            let mut d = self
-                .inner
-                .lock()
-                .map_err(|_| PyRuntimeError::new_err("the detector is unusable after a panic"))?;
+            let mut d = self.guard()?;
             Ok(r.iter()
                 .filter_map(|&x| d.push(x))
                 .map(|p| (p.t, p.score, p.change_at))
@@ -429,19 +431,14 @@ impl PyDetector {
     fn load_state_dict(&self, state: &str) -> PyResult<()> {
         let d: Detector =
             serde_json::from_str(state).map_err(|e| PyValueError::new_err(format!("detector state: {e}")))?;
-        *self
-            .inner
-            .lock()
-            .map_err(|_| PyRuntimeError::new_err("the detector is unusable after a panic"))? = d;
+        *self.guard()? = d;
         Ok(())
     }
 }
 
 impl PyDetector {
     fn guard(&self) -> PyResult<MutexGuard<'_, Detector>> {
-        self.inner
-            .lock()
-            .map_err(|_| PyRuntimeError::new_err("the detector is unusable after a panic"))
+        lock(&self.inner, "detector")
     }
 }
 

@@ -27,7 +27,8 @@ DEER_SAMPLERS = tuple(s for s in SAMPLERS if s.startswith("deer"))
 
 
 def _rows(name, x, width, dtype):
-    """``x`` as a contiguous (n, width) array of ``dtype``; one transition may be given flat."""
+    """``x`` as a contiguous (n, width) array of ``dtype`` (one transition may be given flat), or
+    with ``width`` None as a contiguous 1-D array."""
     a = np.ascontiguousarray(np.asarray(x, dtype=dtype))
     if a.ndim == 1 and width is not None:
         a = a.reshape(1, -1)
@@ -108,8 +109,8 @@ class ReplayBuffer:
     def update_priorities(self, index, abs_td):
         """PER's and LA3P's feedback: |TD| per sampled id (LA3P: the max over the twin critics).
         Returns how many were applied (ids overwritten since they were drawn are dropped)."""
-        index = np.ascontiguousarray(np.asarray(index, dtype=np.uint64).reshape(-1))
-        abs_td = np.ascontiguousarray(np.abs(np.asarray(abs_td, dtype=np.float32)).reshape(-1))
+        index = _rows("index", index, None, np.uint64)
+        abs_td = np.abs(_rows("abs_td", abs_td, None, np.float32))
         if abs_td.shape != index.shape:
             raise ValueError(f"abs_td: {abs_td.shape[0]} values for {index.shape[0]} ids")
         return self._core.update_priorities(index, abs_td)
@@ -122,9 +123,9 @@ class ReplayBuffer:
         score (Eq. 16's weight is score / ln 2, clamped into [0, 1]); ``eps`` is
         ``replay.deer.eps``; ``scale``: what the sigmoids divide DoE and |TD| by after a change
         point (1: the paper's rule)."""
-        index = np.ascontiguousarray(np.asarray(index, dtype=np.uint64).reshape(-1))
-        abs_td = np.ascontiguousarray(np.abs(np.asarray(abs_td, dtype=np.float32)).reshape(-1))
-        doe = np.ascontiguousarray(np.abs(np.asarray(doe, dtype=np.float32)).reshape(-1))
+        index = _rows("index", index, None, np.uint64)
+        abs_td = np.abs(_rows("abs_td", abs_td, None, np.float32))
+        doe = np.abs(_rows("doe", doe, None, np.float32))
         b = None if boundary is None else int(boundary)
         return self._core.update_deer_priorities(index, abs_td, doe, b, float(score), float(eps), float(scale))
 
@@ -185,7 +186,7 @@ class ChangeDetector:
 
     def scores(self, rewards):
         """Push rewards; returns every score computed as (t, score, change_at or None)."""
-        r = np.ascontiguousarray(np.asarray(rewards, dtype=np.float64).reshape(-1))
+        r = _rows("rewards", rewards, None, np.float64)
         if not np.all(np.isfinite(r)):
             raise ValueError("rewards: every reward must be finite")
         return self._core.push(r)
