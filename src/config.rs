@@ -174,6 +174,10 @@ pub fn with_preset(name: Option<&str>, set: &[String]) -> Result<Vec<String>> {
     Ok(out)
 }
 
+/// The largest `train.replay_ratio` accepted: past it a vector step's update phase runs for
+/// minutes (a stop request is still heard between gradient steps).
+pub const MAX_REPLAY_RATIO: f64 = 1000.0;
+
 impl Config {
     /// Read a config file and apply `key=value` overrides (dotted keys, TOML values).
     pub fn load(path: &Path, overrides: &[String]) -> Result<Config> {
@@ -219,9 +223,10 @@ impl Config {
         self.agent.validate()?;
         self.replay.validate()?;
         self.replay.deer.validate()?;
-        if !(self.train.replay_ratio >= 0.0 && self.train.replay_ratio.is_finite()) {
+        if !(0.0..=MAX_REPLAY_RATIO).contains(&self.train.replay_ratio) {
             bail!(
-                "train.replay_ratio = {} must be a finite number >= 0",
+                "train.replay_ratio = {} must be a number from 0 to {MAX_REPLAY_RATIO} (gradient steps per \
+                 env step; CleanRL uses 1, REDQ and DroQ 20)",
                 self.train.replay_ratio
             );
         }

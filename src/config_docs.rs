@@ -204,7 +204,10 @@ pub const KEY_DOCS: &[(&str, &str)] = &[
         "train.learning_starts",
         "env steps of random actions before learning (CleanRL: 5000)",
     ),
-    ("train.replay_ratio", "gradient steps per env step (CleanRL: 1)"),
+    (
+        "train.replay_ratio",
+        "gradient steps per env step, 0 to 1000 (CleanRL: 1)",
+    ),
     (
         "train.device",
         "auto | cpu (burn's flex) | wgpu (auto: wgpu only on a real GPU)",

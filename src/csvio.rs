@@ -144,23 +144,9 @@ impl Csv {
         Ok(c)
     }
 
-    /// Reopen a log for appending after cutting it back to `bytes`; its first line must be
-    /// `header` (a log an older deer wrote with other columns is refused, not extended), and its
-    /// first `bytes` must have the CRC-32C `crc` the checkpoint recorded (when it recorded one): a
-    /// log shorter than that, or another log, is refused.
+    /// Reopen a log for appending after cutting it back to `bytes`, once `verify` accepts it.
     pub fn resume(path: &Path, bytes: u64, header: &str, crc: Option<u32>) -> Result<(Csv, Cut)> {
-        let data = crate::files::read(path, "log to resume", crate::files::Kind::Log)?;
-        let first = data.split(|&b| b == b'\n').next().unwrap_or_default();
-        if first != header.as_bytes() {
-            bail!(
-                "{}: its header is {:?}, but this deer writes {header:?} (a log written by another \
-                 version of deer cannot be continued)",
-                path.display(),
-                String::from_utf8_lossy(first)
-            );
-        }
-        let (have, prefix) = (data.len() as u64, crc32c_prefix(&data, bytes));
-        check_prefix(path, have, bytes, prefix, crc)?;
+        let (have, prefix) = verify(path, bytes, Some(header), crc)?;
         let f = std::fs::OpenOptions::new()
             .write(true)
             .open(path)
@@ -222,19 +208,38 @@ impl Csv {
 }
 
 /// The CRC-32C of the first `n` bytes of `data` (None when it is shorter).
-pub(crate) fn crc32c_prefix(data: &[u8], n: u64) -> Option<u32> {
+/// Whether the log at `path` can be continued at `bytes`, without changing it: its first line is
+/// `header` when one is given (a log an older deer wrote with other columns is refused, not
+/// extended), it is not shorter than `bytes`, and its first `bytes` have the CRC-32C `crc` the
+/// checkpoint recorded (when it recorded one). Returns its length and that prefix's CRC.
+pub(crate) fn verify(
+    path: &Path,
+    bytes: u64,
+    header: Option<&str>,
+    crc: Option<u32>,
+) -> Result<(u64, Option<u32>)> {
+    let data = crate::files::read(path, "log to resume", crate::files::Kind::Log)?;
+    let first = data.split(|&b| b == b'\n').next().unwrap_or_default();
+    if let Some(header) = header.filter(|h| first != h.as_bytes()) {
+        bail!(
+            "{}: its header is {:?}, but this deer writes {header:?} (a log written by another \
+             version of deer cannot be continued)",
+            path.display(),
+            String::from_utf8_lossy(first)
+        );
+    }
+    let (have, prefix) = (data.len() as u64, crc32c_prefix(&data, bytes));
+    check_prefix(path, have, bytes, prefix, crc)?;
+    Ok((have, prefix))
+}
+
+fn crc32c_prefix(data: &[u8], n: u64) -> Option<u32> {
     (data.len() as u64 >= n).then(|| crate::crc::crc32c(&data[..n as usize]))
 }
 
 /// A log about to be resumed at `bytes`: not shorter than that, and its first `bytes` what the
 /// checkpoint recorded (when it recorded a CRC).
-pub(crate) fn check_prefix(
-    path: &Path,
-    have: u64,
-    bytes: u64,
-    prefix: Option<u32>,
-    want: Option<u32>,
-) -> Result<()> {
+fn check_prefix(path: &Path, have: u64, bytes: u64, prefix: Option<u32>, want: Option<u32>) -> Result<()> {
     if have < bytes {
         bail!(
             "{} has {have} bytes but the checkpoint recorded {bytes}: the log was cut short",

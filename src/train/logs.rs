@@ -51,6 +51,34 @@ pub(crate) enum Log {
     Rewards,
 }
 
+/// A CSV log: its file, its header, its length in `LogBytes`, whether this run writes it.
+type CsvLog = (&'static str, &'static str, fn(&LogBytes) -> u64, bool);
+
+/// The CSV logs a run under `cfg` may write, in `Logs`' order (detector.csv for DEER samplers,
+/// rewards.csv with `train.log_rewards`).
+fn csv_logs(cfg: &Config) -> [CsvLog; 5] {
+    [
+        (EPISODES, EpisodeRow::header(), |b| b.episodes, true),
+        (METRICS, MetricsRow::header(), |b| b.metrics, true),
+        (EVAL, EvalRow::header(), |b| b.eval, true),
+        (
+            DETECTOR,
+            DetectorRow::header(),
+            |b| b.detector,
+            cfg.replay.sampler.is_deer(),
+        ),
+        (REWARDS, RewardRow::header(), |b| b.rewards, cfg.train.log_rewards),
+    ]
+}
+
+/// Where a log is reopened (its length and CRC at the marks), or None: it starts afresh (no
+/// marks, or a log the checkpoint did not know, length 0).
+fn reopened(at: Option<LogMarks>, pick: fn(&LogBytes) -> u64) -> Option<(u64, Option<u32>)> {
+    let m = at?;
+    let n = pick(&m.bytes);
+    (n > 0).then(|| (n, m.crcs.as_ref().map(|c| pick(c) as u32)))
+}
+
 pub(crate) struct Logs {
     pub episodes: Csv,
     pub metrics: Csv,
@@ -70,27 +98,20 @@ impl Logs {
     /// are reported on stderr.
     pub fn open(dir: &Path, cfg: &Config, at: Option<LogMarks>) -> Result<Logs> {
         let mut cut = Vec::new();
-        let mut csv = |name: &'static str, header: &str, pick: fn(&LogBytes) -> u64| -> Result<Csv> {
-            match at.map(|m| (pick(&m.bytes), m.crcs.as_ref().map(pick))) {
-                Some((n, crc)) if n > 0 => {
-                    let (log, c) = Csv::resume(&dir.join(name), n, header, crc.map(|c| c as u32))?;
+        let mut csv = |(name, header, pick, _): CsvLog| -> Result<Csv> {
+            match reopened(at, pick) {
+                Some((n, crc)) => {
+                    let (log, c) = Csv::resume(&dir.join(name), n, header, crc)?;
                     cut.push((name, c.0));
                     Ok(log)
                 }
-                _ => Csv::create(&dir.join(name), header),
+                None => Csv::create(&dir.join(name), header),
             }
         };
-        let episodes = csv(EPISODES, EpisodeRow::header(), |b| b.episodes)?;
-        let metrics = csv(METRICS, MetricsRow::header(), |b| b.metrics)?;
-        let evals = csv(EVAL, EvalRow::header(), |b| b.eval)?;
-        let detector = match cfg.replay.sampler.is_deer() {
-            true => Some(csv(DETECTOR, DetectorRow::header(), |b| b.detector)?),
-            false => None,
-        };
-        let rewards = match cfg.train.log_rewards {
-            true => Some(csv(REWARDS, RewardRow::header(), |b| b.rewards)?),
-            false => None,
-        };
+        let [e, m, v, d, r] = csv_logs(cfg);
+        let (episodes, metrics, evals) = (csv(e)?, csv(m)?, csv(v)?);
+        let detector = d.3.then(|| csv(d)).transpose()?;
+        let rewards = r.3.then(|| csv(r)).transpose()?;
         let tb = match at {
             Some(m) => {
                 let crc = m.crcs.map(|c| c.tensorboard as u32);
@@ -123,6 +144,18 @@ impl Logs {
             detector,
             rewards,
         })
+    }
+
+    /// What `open` checks of the logs it would reopen at `at`, without changing a byte of them (a
+    /// refused resume leaves the run directory as it was).
+    pub fn verify(dir: &Path, cfg: &Config, at: LogMarks) -> Result<()> {
+        for (name, header, pick, on) in csv_logs(cfg) {
+            if let Some((n, crc)) = reopened(Some(at), pick).filter(|_| on) {
+                crate::csvio::verify(&dir.join(name), n, Some(header), crc)?;
+            }
+        }
+        let crc = at.crcs.map(|c| c.tensorboard as u32);
+        EventWriter::verify(dir, at.bytes.tensorboard, crc)
     }
 
     /// Write one row to its log and its tagged fields (`Row::TAGS`) to TensorBoard at `step`.

@@ -44,6 +44,15 @@ struct Timers {
     update: Duration,
 }
 
+/// What the loop carries between vector steps in one segment.
+struct Loop {
+    progress: Progress,
+    timers: Timers,
+    sb: StepBatch,
+    data: Vec<Batch>,
+    seg: Segment,
+}
+
 use super::rows::{DetectorRow, EpisodeRow, EvalRow, MetricsRow, RewardRow};
 
 /// The size of `train.eval_video`'s frames.
@@ -278,11 +287,13 @@ impl Trainer {
     /// The counters (and the wall time of the earlier segments), env copies, buffer, networks and
     /// random streams.
     fn restore_learning(&mut self, r: &checkpoint::Reader, h: Header) -> Result<()> {
+        // the counters were checked before the run directory changed (train::start)
         self.c = h.counters;
+        let past = self.c.ratio_bound.map_or(0.0, f64::from_bits);
+        self.c.ratio_bound = Some(past.max(self.cfg.train.replay_ratio).to_bits());
         (self.earlier, self.elapsed_before) = (h.earlier, h.elapsed_s);
         self.vec.load(r, "env")?;
         self.buffer.load(r, "buffer")?;
-        self.check_counters()?;
         self.agent.load(r)?;
         let g = &h.rngs;
         (self.act_rng, self.sample_rng, self.update_rng) = (
@@ -290,34 +301,6 @@ impl Trainer {
             Rng::from_state(g.sample),
             Rng::from_state(g.update),
         );
-        Ok(())
-    }
-
-    /// What the restored counters must satisfy: one transition stored per env step, the sampler's
-    /// and the loop's counters within what that many steps allow.
-    fn check_counters(&self) -> Result<()> {
-        let (step, c) = (self.vec.global_step(), &self.c);
-        let bad = |what: String| anyhow::anyhow!("checkpoint counters are inconsistent: {what}");
-        if self.buffer.inserted() != step {
-            return Err(bad(format!(
-                "env.global_step = {step} but buffer.inserted = {} (one transition per env step)",
-                self.buffer.inserted()
-            )));
-        }
-        if c.episodes > step {
-            return Err(bad(format!("{} episodes in {step} env steps", c.episodes)));
-        }
-        let most_grad = (step as f64 * self.cfg.train.replay_ratio).ceil() as u64 + 1;
-        if c.grad_steps > most_grad {
-            return Err(bad(format!(
-                "{} gradient steps in {step} env steps at replay ratio {}",
-                c.grad_steps, self.cfg.train.replay_ratio
-            )));
-        }
-        let elapsed = self.elapsed_before;
-        if !(elapsed.is_finite() && elapsed >= 0.0 && (0.0..1.0 + 1e-9).contains(&c.owed.fract())) {
-            return Err(bad(format!("elapsed {elapsed} s, owed {}", c.owed)));
-        }
         Ok(())
     }
 
@@ -436,67 +419,82 @@ impl Trainer {
         Ok(())
     }
 
-    /// Train: the gradient steps this vector step owes (replay ratio), each sample -> update ->
-    /// priorities.
-    fn train(&mut self, step: u64, data: &mut Vec<Batch>, timers: &mut Timers) -> Result<()> {
-        if !self.learning(step) {
-            return Ok(());
+    /// The gradient steps vector step `step` owes: the replay ratio per env step, once learning has
+    /// started (fractional ratios accumulate in `owed`).
+    fn owed_per_step(&self, step: u64) -> f64 {
+        match self.learning(step) {
+            true => self.cfg.train.replay_ratio * self.vec.num_envs() as f64,
+            false => 0.0,
         }
-        self.c.owed += self.cfg.train.replay_ratio * self.vec.num_envs() as f64;
-        let progress = step as f64 / self.cfg.total_steps as f64;
+    }
+
+    /// The gradient steps owed at vector step `step`, each sample -> update -> priorities. A stop
+    /// request is heard between two of them: the rest stays owed (in the checkpoint), and a resume
+    /// pays it before its first env step, as the uninterrupted run did. Returns false when stopped.
+    fn pay(&mut self, step: u64, data: &mut Vec<Batch>, timers: &mut Timers) -> Result<bool> {
         while self.c.owed >= 1.0 {
-            self.c.owed -= 1.0;
-            let ts = Instant::now();
-            let batches = self.sampler.sample(
-                &self.buffer,
-                self.cfg.agent.batch_size,
-                progress,
-                &mut self.sample_rng,
-            )?;
-            self.note_is_weights(&batches);
-            data.resize_with(batches.len(), Batch::default);
-            for (b, d) in batches.iter().zip(data.iter_mut()) {
-                self.buffer.gather(&b.sample.slots, d);
+            if crate::signals::stop_requested() {
+                return Ok(false);
             }
-            timers.sample += ts.elapsed();
-            let tu = Instant::now();
-            let stats = self
-                .agent
-                .update(&batches, &data[..batches.len()], &mut self.update_rng)
-                .with_context(|| {
-                    let ckpt = self.dir.join(CHECKPOINT);
-                    match ckpt.is_file() {
-                        true => format!(
-                            "update at global step {step}; the last checkpoint {} is kept",
-                            ckpt.display()
-                        ),
-                        false => format!(
-                            "update at global step {step}, before the first checkpoint (nothing to resume)"
-                        ),
-                    }
-                })?;
-            timers.update += tu.elapsed();
-            let ts = Instant::now();
-            match self.deer.as_mut() {
-                Some(d) => d.after_update(
-                    &batches,
-                    data,
-                    &stats,
-                    &self.buffer,
-                    priorities(&mut self.sampler)?,
-                )?,
-                None => {
-                    for (b, td) in batches.iter().zip(&stats.abs_td) {
-                        if b.update_priorities && !td.is_empty() {
-                            self.sampler.update(&self.buffer, &b.sample.ids, td)?;
-                        }
+            self.c.owed -= 1.0;
+            self.update_once(step, data, timers)?;
+        }
+        Ok(true)
+    }
+
+    /// One gradient step at vector step `step`: sample, update, set the priorities it found.
+    fn update_once(&mut self, step: u64, data: &mut Vec<Batch>, timers: &mut Timers) -> Result<()> {
+        let progress = step as f64 / self.cfg.total_steps as f64;
+        let ts = Instant::now();
+        let batches = self.sampler.sample(
+            &self.buffer,
+            self.cfg.agent.batch_size,
+            progress,
+            &mut self.sample_rng,
+        )?;
+        self.note_is_weights(&batches);
+        data.resize_with(batches.len(), Batch::default);
+        for (b, d) in batches.iter().zip(data.iter_mut()) {
+            self.buffer.gather(&b.sample.slots, d);
+        }
+        timers.sample += ts.elapsed();
+        let tu = Instant::now();
+        let stats = self
+            .agent
+            .update(&batches, &data[..batches.len()], &mut self.update_rng)
+            .with_context(|| {
+                let ckpt = self.dir.join(CHECKPOINT);
+                match ckpt.is_file() {
+                    true => format!(
+                        "update at global step {step}; the last checkpoint {} is kept",
+                        ckpt.display()
+                    ),
+                    false => format!(
+                        "update at global step {step}, before the first checkpoint (nothing to resume)"
+                    ),
+                }
+            })?;
+        timers.update += tu.elapsed();
+        let ts = Instant::now();
+        match self.deer.as_mut() {
+            Some(d) => d.after_update(
+                &batches,
+                data,
+                &stats,
+                &self.buffer,
+                priorities(&mut self.sampler)?,
+            )?,
+            None => {
+                for (b, td) in batches.iter().zip(&stats.abs_td) {
+                    if b.update_priorities && !td.is_empty() {
+                        self.sampler.update(&self.buffer, &b.sample.ids, td)?;
                     }
                 }
             }
-            timers.sample += ts.elapsed();
-            self.c.grad_steps += 1;
-            self.keep_stats(&stats);
         }
+        timers.sample += ts.elapsed();
+        self.c.grad_steps += 1;
+        self.keep_stats(&stats);
         Ok(())
     }
 
@@ -636,29 +634,40 @@ impl Trainer {
     pub(crate) fn run(&mut self) -> Result<Outcome> {
         self.warn_if_no_learning();
         let total = self.cfg.total_steps;
-        let mut progress = Progress::new(total, self.vec.global_step());
-        let mut timers = Timers::default();
-        let mut sb = StepBatch::default();
-        let mut data: Vec<Batch> = Vec::new();
-        let seg = Segment::start(self.vec.global_step(), self.c.grad_steps);
-        let mut interrupted = false;
-        while self.vec.global_step() < total {
-            let step = self.collect(&mut sb, &mut timers)?;
-            self.record(step, &sb, &mut progress)?;
-            self.train(step, &mut data, &mut timers)?;
-            self.deer_after_step(step)?;
-            let (sps, gps) = seg.rates(step, self.c.grad_steps);
-            self.log_metrics(step, sps, gps)?;
-            self.maybe_evaluate(step)?;
-            progress.update(step, sps, self.mean_return(), self.vec.max_phase());
-            self.maybe_checkpoint(step, &seg, &timers)?;
-            if crate::signals::stop_requested() {
-                interrupted = true;
-                break;
-            }
+        let mut l = Loop {
+            progress: Progress::new(total, self.vec.global_step()),
+            timers: Timers::default(),
+            sb: StepBatch::default(),
+            data: Vec::new(),
+            seg: Segment::start(self.vec.global_step(), self.c.grad_steps),
+        };
+        // a run stopped inside an update phase ends that vector step first, as it would have
+        let mut stopped = self.c.owed >= 1.0 && !self.end_step(self.vec.global_step(), &mut l)?;
+        while !stopped && self.vec.global_step() < total {
+            let step = self.collect(&mut l.sb, &mut l.timers)?;
+            self.record(step, &l.sb, &mut l.progress)?;
+            self.c.owed += self.owed_per_step(step);
+            stopped = !self.end_step(step, &mut l)?;
         }
-        progress.finish();
-        self.finish(&seg, &timers, interrupted)
+        l.progress.finish();
+        self.finish(&l.seg, &l.timers, stopped)
+    }
+
+    /// The rest of vector step `step` once its transitions are stored: the gradient steps it owes,
+    /// DEER's hook, the logs, an evaluation, a checkpoint. Returns false on a stop request (heard
+    /// between gradient steps, and after the step).
+    fn end_step(&mut self, step: u64, l: &mut Loop) -> Result<bool> {
+        if !self.pay(step, &mut l.data, &mut l.timers)? {
+            return Ok(false);
+        }
+        self.deer_after_step(step)?;
+        let (sps, gps) = l.seg.rates(step, self.c.grad_steps);
+        self.log_metrics(step, sps, gps)?;
+        self.maybe_evaluate(step)?;
+        l.progress
+            .update(step, sps, self.mean_return(), self.vec.max_phase());
+        self.maybe_checkpoint(step, &l.seg, &l.timers)?;
+        Ok(!crate::signals::stop_requested())
     }
 
     fn warn_if_no_learning(&self) {

@@ -62,7 +62,8 @@ impl StartFlags {
 /// Where the run's state comes from.
 enum Origin {
     Fresh,
-    Resume(checkpoint::Reader, Header),
+    /// The run's checkpoint and header, and whether `--set` changed its config.
+    Resume(checkpoint::Reader, Header, bool),
     /// The trunk's checkpoint and header, its reward stream (DEER), the branch point.
     Branch(checkpoint::Reader, Header, Vec<f64>, u64),
 }
@@ -92,7 +93,11 @@ pub fn start(s: Start, flags: StartFlags) -> Result<Outcome> {
         Start::Resume { dir, set } => resume(&dir, &set, flags)?,
         Start::Branch { trunk, set, out } => branch(&trunk, &set, &out, flags)?,
     };
-    let mut t = build(o)?;
+    let branch = matches!(o.origin, Origin::Branch(..)).then(|| o.dir.clone());
+    let mut t = build(o).map_err(|e| match &branch {
+        Some(dir) => discard(dir, e),
+        None => e,
+    })?;
     t.run()
 }
 
@@ -158,7 +163,8 @@ fn write(path: &Path, text: &str) -> Result<()> {
     std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))
 }
 
-/// `--resume DIR`: lock the directory first, then read its checkpoint and config.
+/// `--resume DIR`: lock the directory first, then read and check its checkpoint and config; nothing
+/// in it is written here (`build` writes once every check has passed).
 fn resume(dir: &Path, set: &[String], flags: StartFlags) -> Result<Opened> {
     if !dir.is_dir() {
         bail!("--resume {}: no such run directory", dir.display());
@@ -174,7 +180,7 @@ fn resume(dir: &Path, set: &[String], flags: StartFlags) -> Result<Opened> {
     if !cfg.same_experiment(&stored) {
         bail!("--set on --resume may change only total_steps and train.* keys");
     }
-    let header: Header = reader.json("counters")?;
+    let header = checked_header(&reader)?;
     check_identity(dir, &reader, &header, &stored)?;
     let at = env_step_of(&reader)?;
     if at > cfg.total_steps {
@@ -185,14 +191,12 @@ fn resume(dir: &Path, set: &[String], flags: StartFlags) -> Result<Opened> {
         );
     }
     super::budget::check(&cfg)?;
-    if cfg != stored {
-        write(&path, &cfg.to_toml())?;
-    }
+    let changed = cfg != stored;
     Ok(Opened {
         cfg,
         dir: dir.to_path_buf(),
         lock,
-        origin: Origin::Resume(reader, header),
+        origin: Origin::Resume(reader, header, changed),
     })
 }
 
@@ -228,7 +232,7 @@ fn branch(trunk: &Path, set: &[String], out: &Path, flags: StartFlags) -> Result
     let trunk_cfg = checkpoint_config(&reader)?;
     let mut cfg = Config::parse(&trunk_cfg.to_toml(), set).context("--branch: the branch's config")?;
     flags.apply(&mut cfg);
-    let header: Header = reader.json("counters")?;
+    let header = checked_header(&reader)?;
     let at = env_step_of(&reader)?;
     check_branch(&trunk_cfg, &cfg, at)?;
     super::budget::check(&cfg)?;
@@ -237,19 +241,47 @@ fn branch(trunk: &Path, set: &[String], out: &Path, flags: StartFlags) -> Result
         false => Vec::new(),
     };
     let (dir, lock) = new_run_dir(out, &cfg, "__branch")?;
-    write_identity(&dir)?;
-    copy_trunk_logs(trunk, &dir, &header)?;
-    write(&dir.join("config.toml"), &cfg.to_toml())?;
-    write(
-        &dir.join("branch.txt"),
-        &format!("trunk {}\nstep {at}\n", trunk.display()),
-    )?;
+    let filled = (|| {
+        write_identity(&dir)?;
+        copy_trunk_logs(trunk, &dir, &header)?;
+        write(&dir.join("config.toml"), &cfg.to_toml())?;
+        write(
+            &dir.join("branch.txt"),
+            &format!("trunk {}\nstep {at}\n", trunk.display()),
+        )
+    })();
+    if let Err(e) = filled {
+        return Err(discard(&dir, e));
+    }
     Ok(Opened {
         cfg,
         dir,
         lock,
         origin: Origin::Branch(reader, header, rewards, at),
     })
+}
+
+/// A refused branch leaves no folder behind: its half-built directory is removed.
+fn discard(dir: &Path, e: anyhow::Error) -> anyhow::Error {
+    match std::fs::remove_dir_all(dir) {
+        Ok(()) => e,
+        Err(r) => e.context(format!(
+            "(and removing the half-built branch {} failed: {r})",
+            dir.display()
+        )),
+    }
+}
+
+/// A checkpoint's header, its counters checked against what the checkpoint itself records (the env
+/// step, the buffer's count, the largest replay ratio the run trained under: a later `--set` of
+/// the ratio changes only what comes after), with that ratio bound filled in.
+fn checked_header(r: &checkpoint::Reader) -> Result<Header> {
+    let mut h: Header = r.json("counters")?;
+    let [inserted] = r.fixed::<u64, 1>("buffer.inserted")?;
+    let bound = h.ratio_bound(checkpoint_config(r)?.train.replay_ratio);
+    h.check(env_step_of(r)?, inserted, bound)?;
+    h.counters.ratio_bound = Some(bound.to_bits());
+    Ok(h)
 }
 
 /// The trunk's reward stream from learning's start to the branch point (a DEER branch warms its
@@ -277,6 +309,9 @@ fn copy_trunk_logs(trunk: &Path, dir: &Path, h: &Header) -> Result<()> {
 }
 
 /// The device, the refresh backend, the logs and the trainer, then the state the origin holds.
+/// Every check comes before the first byte written into an existing run directory (the device, the
+/// logs a resume continues); then the logs are reopened, the trainer restored, and the config, the
+/// device and the provenance recorded.
 fn build(o: Opened) -> Result<Trainer> {
     let Opened {
         cfg,
@@ -287,15 +322,51 @@ fn build(o: Opened) -> Result<Trainer> {
     let chosen = device::choose(cfg.train.device)?;
     crate::train::log::progress_line(&format!("device: {} ({})", chosen.kind, chosen.reason));
     let refresh = RefreshChoice::choose(&cfg)?;
+    let marks = log_marks(&origin, &cfg);
+    if let Some(m) = marks {
+        Logs::verify(&dir, &cfg, m)?;
+    }
+    let logs = Logs::open(&dir, &cfg, marks)?;
+    let run_id = read_identity(&dir)?;
+    let every = cfg.train.checkpoint_every;
+    let mut t = Trainer::build(&cfg, &dir, &chosen, refresh.context, logs, lock, run_id)?;
+    let (start, rewrite) = match &origin {
+        Origin::Fresh => ("fresh", false),
+        Origin::Resume(.., changed) => ("resume", *changed),
+        Origin::Branch(..) => ("branch", false),
+    };
+    match origin {
+        Origin::Fresh => {}
+        Origin::Resume(r, h, _) => {
+            t.restore(&r, h)?;
+            let (step, stored) = (t.global_step(), t.c.next_checkpoint);
+            t.c.next_checkpoint = next_checkpoint(every, step, Some(stored));
+            crate::train::log::progress_line(&format!("resuming {} at step {step}", dir.display()));
+        }
+        Origin::Branch(r, h, rewards, at) => {
+            t.restore_branch(&r, h, &rewards)?;
+            t.c.next_checkpoint = next_checkpoint(every, at, None);
+            crate::train::log::progress_line(&format!("branching at step {at} into {}", dir.display()));
+        }
+    }
+    if rewrite {
+        write(&dir.join("config.toml"), &cfg.to_toml())?;
+    }
     record_device(&dir, &chosen, &refresh.reason)?;
-    let marks = match &origin {
+    crate::provenance::append(&dir, start, t.global_step())?;
+    Ok(t)
+}
+
+/// Where the origin's logs are reopened: none for a fresh run; a resume's at its checkpoint; a
+/// branch's copies of the trunk's logs (rewards.csv only when the branch logs it too), DEER's
+/// detector.csv afresh.
+fn log_marks(origin: &Origin, cfg: &Config) -> Option<LogMarks> {
+    match origin {
         Origin::Fresh => None,
-        Origin::Resume(_, h) => Some(LogMarks {
+        Origin::Resume(_, h, _) => Some(LogMarks {
             bytes: h.log_bytes,
             crcs: h.log_crcs,
         }),
-        // the branch's copies of the trunk's logs (rewards.csv only when the branch logs it too);
-        // DEER's detector.csv starts afresh
         Origin::Branch(_, h, _, _) => Some(LogMarks {
             bytes: LogBytes {
                 detector: 0,
@@ -308,32 +379,7 @@ fn build(o: Opened) -> Result<Trainer> {
             },
             crcs: h.log_crcs.map(|c| LogBytes { detector: 0, ..c }),
         }),
-    };
-    let logs = Logs::open(&dir, &cfg, marks)?;
-    let run_id = read_identity(&dir)?;
-    let every = cfg.train.checkpoint_every;
-    let mut t = Trainer::build(&cfg, &dir, &chosen, refresh.context, logs, lock, run_id)?;
-    let start = match &origin {
-        Origin::Fresh => "fresh",
-        Origin::Resume(..) => "resume",
-        Origin::Branch(..) => "branch",
-    };
-    match origin {
-        Origin::Fresh => {}
-        Origin::Resume(r, h) => {
-            t.restore(&r, h)?;
-            let (step, stored) = (t.global_step(), t.c.next_checkpoint);
-            t.c.next_checkpoint = next_checkpoint(every, step, Some(stored));
-            crate::train::log::progress_line(&format!("resuming {} at step {step}", dir.display()));
-        }
-        Origin::Branch(r, h, rewards, at) => {
-            t.restore_branch(&r, h, &rewards)?;
-            t.c.next_checkpoint = next_checkpoint(every, at, None);
-            crate::train::log::progress_line(&format!("branching at step {at} into {}", dir.display()));
-        }
     }
-    crate::provenance::append(&dir, start, t.global_step())?;
-    Ok(t)
 }
 
 /// Where DEER's refreshes run: a GPU context or the CPU path, and why.

@@ -77,6 +77,10 @@ pub(crate) struct Counters {
     /// PER and DEER: the importance weights drawn since the last metrics row.
     #[serde(default)]
     pub is_weights: IsWeightSums,
+    /// The largest `train.replay_ratio` any segment of the run trained under, as f64 bits: what
+    /// bounds its gradient steps (absent in older checkpoints: their own config's ratio then).
+    #[serde(default)]
+    pub ratio_bound: Option<u64>,
 }
 
 impl Counters {
@@ -94,6 +98,7 @@ impl Counters {
             switches: Vec::new(),
             best_eval: None,
             is_weights: IsWeightSums::default(),
+            ratio_bound: Some(t.replay_ratio.to_bits()),
         }
     }
 }
@@ -127,6 +132,42 @@ pub(crate) struct Header {
     /// The run this checkpoint belongs to (its directory's `run_id`; absent in older checkpoints).
     #[serde(default)]
     pub run_id: Option<String>,
+}
+
+impl Header {
+    /// The largest replay ratio the run's steps so far ran under; `own` is the ratio in the
+    /// checkpoint's own config (the bound of a checkpoint that records none).
+    pub fn ratio_bound(&self, own: f64) -> f64 {
+        self.counters.ratio_bound.map_or(own, f64::from_bits)
+    }
+
+    /// What a checkpoint's counters must satisfy at env step `step` with `inserted` transitions
+    /// stored: one transition per env step, episodes and gradient steps within what that many steps
+    /// allow at the run's largest ratio `ratio`, a finite wall time.
+    pub fn check(&self, step: u64, inserted: u64, ratio: f64) -> anyhow::Result<()> {
+        let c = &self.counters;
+        let bad = |what: String| anyhow::anyhow!("checkpoint counters are inconsistent: {what}");
+        if inserted != step {
+            return Err(bad(format!(
+                "env.global_step = {step} but buffer.inserted = {inserted} (one transition per env step)"
+            )));
+        }
+        if c.episodes > step {
+            return Err(bad(format!("{} episodes in {step} env steps", c.episodes)));
+        }
+        let most_grad = (step as f64 * ratio).ceil() as u64 + 1;
+        if c.grad_steps > most_grad {
+            return Err(bad(format!(
+                "{} gradient steps in {step} env steps, more than the run's largest replay ratio {ratio} allows",
+                c.grad_steps
+            )));
+        }
+        let elapsed = self.elapsed_s;
+        if !(elapsed.is_finite() && elapsed >= 0.0 && c.owed.is_finite() && c.owed >= 0.0) {
+            return Err(bad(format!("elapsed {elapsed} s, owed {}", c.owed)));
+        }
+        Ok(())
+    }
 }
 
 #[cfg(test)]

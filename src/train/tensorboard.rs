@@ -155,13 +155,15 @@ impl EventWriter {
         Ok(w)
     }
 
-    /// Reopen the event file in `dir` after cutting it back to `bytes`, checked as `Csv::resume`
-    /// checks a log.
+    /// Whether the event file in `dir` can be continued at `bytes` (as `csvio::verify`), unchanged.
+    pub fn verify(dir: &Path, bytes: u64, crc: Option<u32>) -> Result<()> {
+        crate::csvio::verify(&event_file(dir)?, bytes, None, crc).map(drop)
+    }
+
+    /// Reopen the event file in `dir` after cutting it back to `bytes`, checked as `verify` checks.
     pub fn resume(dir: &Path, bytes: u64, crc: Option<u32>) -> Result<(EventWriter, crate::csvio::Cut)> {
         let path = event_file(dir)?;
-        let data = crate::files::read(&path, "TensorBoard events to resume", crate::files::Kind::Log)?;
-        let (have, prefix) = (data.len() as u64, crate::csvio::crc32c_prefix(&data, bytes));
-        crate::csvio::check_prefix(&path, have, bytes, prefix, crc)?;
+        let (have, prefix) = crate::csvio::verify(&path, bytes, None, crc)?;
         let f = std::fs::OpenOptions::new()
             .write(true)
             .open(&path)

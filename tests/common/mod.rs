@@ -16,8 +16,11 @@ pub fn tmp(name: &str) -> PathBuf {
 }
 
 /// The `deer` binary this build made, with backtraces off (an error must read as one).
+/// `DEER_TEST_BIN` names another build to run the tests against instead (to show that a test fails
+/// on the build before its mend: docs/testing.md).
 pub fn deer() -> Command {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_deer"));
+    let bin = std::env::var_os("DEER_TEST_BIN").unwrap_or(env!("CARGO_BIN_EXE_deer").into());
+    let mut c = Command::new(bin);
     c.env_remove("RUST_BACKTRACE");
     c
 }

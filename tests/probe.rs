@@ -1,0 +1,246 @@
+//! The third hostile probe (docs/testing.md, "The hostile probe, third pass"): each case here failed
+//! on a8c59f4 and passes after its mend. Tiny Hopper SAC runs, as a new user would run them.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::Output;
+
+mod common;
+use common::{deer, tmp};
+
+/// A small, fast Hopper run: 1200 steps, learning from 200, checkpoints every 300.
+fn config(dir: &Path, extra: &str) -> PathBuf {
+    let text = format!(
+        "seed = 3\ntotal_steps = 1200\n[env]\ntask = \"hopper-v4\"\nnum_envs = 2\n\
+         [agent]\nhidden = [16, 16]\nbatch_size = 16\n[replay]\ncapacity = 2000\nsampler = \"per\"\n\
+         [train]\nlearning_starts = 200\ndevice = \"cpu\"\nlog_every = 100\ncheckpoint_every = 300\n{extra}"
+    );
+    let p = dir.join("c.toml");
+    std::fs::write(&p, text).unwrap();
+    p
+}
+
+/// stderr of a command that must fail: non-zero status, no panic or backtrace.
+fn fails(o: Output) -> String {
+    let e = String::from_utf8_lossy(&o.stderr).to_string();
+    assert!(!o.status.success(), "expected a failure, got success: {e}");
+    assert!(
+        !e.contains("panicked") && !e.contains("stack backtrace"),
+        "a panic instead of an error: {e}"
+    );
+    e
+}
+
+fn ok(o: Output) -> Output {
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    o
+}
+
+/// `deer ARGS... [--set S]...`.
+fn deer_with(args: &[&str], paths: &[&Path], set: &[&str]) -> Output {
+    let mut c = deer();
+    c.args(args).args(paths);
+    for s in set {
+        c.args(["--set", s]);
+    }
+    c.output().unwrap()
+}
+
+fn train(cfg: &Path, out: &Path, set: &[&str]) -> Output {
+    let mut c = deer();
+    c.args(["train", "--config"]).arg(cfg).arg("--out").arg(out);
+    for s in set {
+        c.args(["--set", s]);
+    }
+    c.output().unwrap()
+}
+
+fn resume(run: &Path, set: &[&str]) -> Output {
+    deer_with(&["train", "--resume"], &[run], set)
+}
+
+fn only_run(out: &Path) -> PathBuf {
+    let v = runs_in(out);
+    assert_eq!(v.len(), 1, "{v:?}");
+    v[0].clone()
+}
+
+fn runs_in(out: &Path) -> Vec<PathBuf> {
+    let mut v: Vec<PathBuf> = std::fs::read_dir(out)
+        .map(|rd| rd.map(|e| e.unwrap().path()).filter(|p| p.is_dir()).collect())
+        .unwrap_or_default();
+    v.sort();
+    v
+}
+
+/// Every file of a run directory and its bytes, but the lock (which holds the last holder's PID).
+fn contents(dir: &Path) -> BTreeMap<String, Vec<u8>> {
+    std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.is_file() && p.file_name().unwrap() != ".lock")
+        .map(|p| {
+            (
+                p.file_name().unwrap().to_string_lossy().into(),
+                std::fs::read(&p).unwrap(),
+            )
+        })
+        .collect()
+}
+
+/// Assert `dir` holds exactly `before`, naming the files that changed.
+fn unchanged(dir: &Path, before: &BTreeMap<String, Vec<u8>>, what: &str) {
+    let after = contents(dir);
+    let changed: std::collections::BTreeSet<&String> = before
+        .keys()
+        .chain(after.keys())
+        .filter(|k| before.get(*k) != after.get(*k))
+        .collect();
+    assert!(changed.is_empty(), "{what} changed {changed:?}");
+}
+
+fn config_line(run: &Path, key: &str) -> String {
+    let text = std::fs::read_to_string(run.join("config.toml")).unwrap();
+    text.lines()
+        .find(|l| l.starts_with(&format!("{key} =")))
+        .unwrap_or_else(|| panic!("no {key} in config.toml"))
+        .to_string()
+}
+
+/// Case 1: a refused `--resume` changes not a byte of the run directory (on a8c59f4 it rewrote
+/// config.toml first, so the finished run read as interrupted at total_steps = 8000).
+#[test]
+fn a_refused_resume_leaves_the_run_directory_byte_identical() {
+    let d = tmp("refused-resume");
+    let out = d.join("o");
+    ok(train(&config(&d, ""), &out, &[]));
+    let run = only_run(&out);
+    // a log cut short: the resume must be refused, after every other check has passed
+    let m = run.join("metrics.csv");
+    let rows = std::fs::read(&m).unwrap();
+    std::fs::write(&m, &rows[..rows.len() - 10]).unwrap();
+    let before = contents(&run);
+    let e = fails(resume(&run, &["total_steps=8000", "train.replay_ratio=0.5"]));
+    assert!(e.contains("metrics.csv") && e.contains("cut short"), "{e}");
+    unchanged(&run, &before, "a refused --resume");
+    assert_eq!(config_line(&run, "total_steps"), "total_steps = 1200");
+}
+
+/// Case 1: lowering `train.replay_ratio` on resume (documented as allowed) works, and keeps
+/// working on every later resume (on a8c59f4 the counter check applied the new ratio to past steps:
+/// "checkpoint counters are inconsistent", for good).
+#[test]
+fn lowering_the_replay_ratio_on_resume_works_and_keeps_working() {
+    let d = tmp("lower-ratio");
+    let out = d.join("o");
+    ok(train(&config(&d, ""), &out, &[]));
+    let run = only_run(&out);
+    ok(resume(&run, &["total_steps=1600", "train.replay_ratio=0.5"]));
+    ok(resume(&run, &["total_steps=2000"]));
+    ok(resume(&run, &["total_steps=2400", "train.replay_ratio=0"]));
+    let s: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(run.join("summary.json")).unwrap()).unwrap();
+    // 1000 learning steps at ratio 1, 400 at 0.5, 400 more at 0.5, none after
+    let grad = s["grad_steps"].as_u64().unwrap();
+    assert!((1395..=1405).contains(&grad), "{s}");
+    assert_eq!(s["env_steps"], 2400, "{s}");
+}
+
+/// Case 1: a refused `--branch` leaves no half-built branch folder (on a8c59f4 a branch whose
+/// trunk log was short left a folder without a checkpoint), and a branch at a lower replay ratio
+/// than its trunk's is not refused at all.
+#[test]
+fn a_refused_branch_leaves_no_folder() {
+    let d = tmp("refused-branch");
+    let out = d.join("o");
+    ok(train(&config(&d, ""), &out, &[]));
+    let trunk = only_run(&out);
+    let branches = d.join("b");
+    let branch = |set: &[&str]| {
+        deer_with(
+            &["train", "--branch"],
+            &[&trunk, Path::new("--out"), &branches],
+            set,
+        )
+    };
+    ok(branch(&["total_steps=1500", "train.replay_ratio=0.5"]));
+    assert_eq!(runs_in(&branches).len(), 1);
+    let m = trunk.join("episodes.csv");
+    let rows = std::fs::read(&m).unwrap();
+    std::fs::write(&m, &rows[..rows.len() / 2]).unwrap();
+    let e = fails(branch(&["total_steps=1500"]));
+    assert!(e.contains("episodes.csv"), "{e}");
+    assert_eq!(runs_in(&branches).len(), 1, "a refused branch left a folder");
+}
+
+/// Wait until the run under `out` has logged a loss (learning began); its directory.
+fn wait_learning(out: &Path) -> PathBuf {
+    let t = std::time::Instant::now();
+    loop {
+        for run in runs_in(out) {
+            let rows = std::fs::read_to_string(run.join("metrics.csv")).unwrap_or_default();
+            if rows
+                .lines()
+                .skip(1)
+                .any(|l| l.split(',').nth(1).is_some_and(|q| !q.is_empty()))
+            {
+                return run;
+            }
+        }
+        assert!(t.elapsed().as_secs() < 120, "the run never started learning");
+        std::thread::sleep(std::time::Duration::from_millis(10));
+    }
+}
+
+fn summary(run: &Path) -> serde_json::Value {
+    serde_json::from_slice(&std::fs::read(run.join("summary.json")).unwrap()).unwrap()
+}
+
+/// Case 5: a stop request is heard between gradient steps, not only between env steps (on a8c59f4
+/// a replay ratio of 1e9 never finished a vector step and SIGTERM went unheard), and the run
+/// resumed from inside an update phase is the uninterrupted run. Ratios past 1000 are refused.
+#[test]
+fn a_stop_inside_a_long_update_phase_is_heard_and_resumes_exactly() {
+    let d = tmp("long-phase");
+    let cfg = config(&d, "");
+    let set = [
+        "total_steps=212",
+        "train.replay_ratio=100",
+        "train.log_every=2",
+        "train.checkpoint_every=0",
+    ];
+    let straight = d.join("straight");
+    ok(train(&cfg, &straight, &set));
+    let want = only_run(&straight);
+    let out = d.join("stopped");
+    let mut c = deer();
+    c.args(["train", "--config"]).arg(&cfg).arg("--out").arg(&out);
+    for s in set {
+        c.args(["--set", s]);
+    }
+    let mut child = c
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let run = wait_learning(&out);
+    // SAFETY: kill(2) on our own child.
+    unsafe { libc::kill(child.id() as libc::pid_t, libc::SIGTERM) };
+    assert_eq!(child.wait().unwrap().code(), Some(130));
+    let per_step = 100 * 2;
+    let grad = summary(&run)["grad_steps"].as_u64().unwrap();
+    assert!(
+        grad % per_step != 0,
+        "stopped after {grad} gradient steps: at a vector step's end, not inside it"
+    );
+    ok(resume(&run, &[]));
+    assert_eq!(summary(&run)["grad_steps"], summary(&want)["grad_steps"]);
+    let episodes = |r: &Path| std::fs::read_to_string(r.join("episodes.csv")).unwrap();
+    assert_eq!(
+        episodes(&run),
+        episodes(&want),
+        "the resumed run differs from the uninterrupted one"
+    );
+    let e = fails(train(&cfg, &d.join("no"), &["train.replay_ratio=1e9"]));
+    assert!(e.contains("train.replay_ratio") && e.contains("1000"), "{e}");
+}
