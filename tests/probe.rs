@@ -244,3 +244,38 @@ fn a_stop_inside_a_long_update_phase_is_heard_and_resumes_exactly() {
     let e = fails(train(&cfg, &d.join("no"), &["train.replay_ratio=1e9"]));
     assert!(e.contains("train.replay_ratio") && e.contains("1000"), "{e}");
 }
+
+/// Case 2: every allocation a user can size is in the budget or checked before it is made: a DEER
+/// run whose detector network cannot fit is refused before its directory exists (on a8c59f4 it
+/// aborted at the first score: "memory allocation of 40000000000 bytes failed", no checkpoint), and
+/// so are a detector and a null calibration too large for `deer detect`.
+#[test]
+fn a_detector_too_large_for_the_machine_is_refused_before_anything_runs() {
+    let d = tmp("huge-detector");
+    let cfg = config(&d, "");
+    let out = d.join("o");
+    let huge = "replay.deer.detector.hidden=[100000, 100000]";
+    let e = fails(train(&cfg, &out, &["replay.sampler=\"deer\"", huge]));
+    assert!(e.contains("replay.deer.detector.hidden"), "{e}");
+    assert!(runs_in(&out).is_empty(), "a refused run left a directory");
+    let rewards = d.join("rewards.txt");
+    let text: String = (0..4000).map(|i| format!("{}\n", (i % 7) as f64)).collect();
+    std::fs::write(&rewards, text).unwrap();
+    let refused = |args: &[&str]| {
+        let o = deer()
+            .args(["detect", "--rewards"])
+            .arg(&rewards)
+            .args(args)
+            .output()
+            .unwrap();
+        let e = fails(o);
+        assert!(e.contains("available on this machine"), "{args:?}: {e}");
+    };
+    ok(deer()
+        .args(["detect", "--rewards"])
+        .arg(&rewards)
+        .output()
+        .unwrap());
+    refused(&["--null-steps", "100000000000"]);
+    refused(&["--window", "400000000", "--segments", "2", "--quantiles", "0"]);
+}

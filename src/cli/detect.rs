@@ -115,6 +115,7 @@ impl DetectArgs {
 pub fn detect(a: DetectArgs) -> Result<ExitCode> {
     let mut cfg = a.config();
     cfg.validate("--")?;
+    cfg.check_memory("--")?;
     let r = deer::csvio::read_rewards(&a.rewards)?;
     let calibration = a.null(&cfg, &r)?;
     if let (Some(n), None) = (&calibration, a.threshold) {

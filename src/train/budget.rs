@@ -63,6 +63,14 @@ pub fn plan(cfg: &Config) -> Result<Vec<(&'static str, u64)>> {
         ),
         ("priority trees", trees * SumTree::bytes_for(cap)),
         ("DEER's per-slot caches", if deer { 12 * cap as u64 } else { 0 }),
+        (
+            "DEER's change detector (replay.deer.detector.hidden)",
+            if deer {
+                cfg.replay.deer.detector.score_bytes()
+            } else {
+                0
+            },
+        ),
         ("networks (agent.hidden)", nets.saturating_add(activations)),
         (
             "env copies (env.num_envs)",

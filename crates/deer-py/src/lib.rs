@@ -388,6 +388,7 @@ impl PyDetector {
         let cfg: DetectorConfig = serde_json::from_str(config)
             .map_err(|e| PyValueError::new_err(format!("detector settings: {e}")))?;
         cfg.validate("detector").map_err(value_error)?;
+        cfg.check_memory("").map_err(value_error)?;
         let d = Detector::new(&cfg, seed).map_err(value_error)?;
         Ok(PyDetector { inner: Mutex::new(d) })
     }

@@ -67,6 +67,24 @@ pub fn null_scores(
             source.len()
         );
     }
+    let scores = (steps / cfg.score_every.max(1)) as u64;
+    crate::mem::check_fits(
+        "the null calibration",
+        &[
+            (
+                "its reward stream (--null-steps)",
+                (steps as u64).saturating_mul(8),
+            ),
+            (
+                "its scores",
+                scores.saturating_mul(std::mem::size_of::<super::detector::ScorePoint>() as u64 + 8),
+            ),
+            (
+                "the change detector's classifiers (hidden, segments)",
+                cfg.score_bytes(),
+            ),
+        ],
+    )?;
     let mut rng = Rng::new(seed, streams::DETECTOR_NULL);
     let null = block_bootstrap(source, block, steps, &mut rng);
     // the threshold must not stop the scan: every score is wanted, not declarations

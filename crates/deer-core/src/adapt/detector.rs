@@ -114,6 +114,35 @@ impl Default for DetectorConfig {
 }
 
 impl DetectorConfig {
+    /// Bytes one score allocates at most: `window_score` fits two classifiers at once (its two
+    /// folds), each with its weights, Adam's two moments and a gradient, and the activations and
+    /// deltas of its half of the `2 * segments` samples; counted in f64, the wider path.
+    pub fn score_bytes(&self) -> u64 {
+        let features = match self.quantiles {
+            0 => self.window / self.segments.max(1),
+            q => q,
+        };
+        let mut dims = vec![features as u64];
+        dims.extend(self.hidden.iter().map(|&h| h as u64));
+        dims.push(1);
+        let weights = dims
+            .windows(2)
+            .map(|w| w[0].saturating_mul(w[1]).saturating_add(w[1]))
+            .fold(0, u64::saturating_add);
+        let samples = self.segments as u64;
+        let widest = dims.iter().copied().max().unwrap_or(1);
+        let widths = dims.iter().copied().fold(0, u64::saturating_add);
+        let acts = samples.saturating_mul(widths.saturating_add(widest.saturating_mul(2)));
+        16u64.saturating_mul(weights.saturating_mul(4).saturating_add(acts))
+    }
+
+    /// Refuse a detector whose scores would not fit in the memory available now (a clear error
+    /// naming `{what}hidden`, not an allocator abort at the first score).
+    pub fn check_memory(&self, what: &str) -> Result<()> {
+        let part = format!("the change detector's classifiers ({what}hidden, {what}segments)");
+        crate::mem::check_fits("the change detector", &[(&part, self.score_bytes())])
+    }
+
     /// Check the settings; errors name each field as `{what}<field>` (`what` = "replay.deer.detector."
     /// in a config, "--" on the command line).
     pub fn validate(&self, what: &str) -> Result<()> {
