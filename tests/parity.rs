@@ -179,6 +179,15 @@ fn assert_same(what: &str, ours: &Rows, gym: &Rows) {
     }
 }
 
+/// The friction scale of a case: none on InvertedDoublePendulum, whose geoms never touch (deer
+/// refuses a friction change there: it could not act).
+fn friction(task: Task, f: f64) -> f64 {
+    match task {
+        Task::InvertedDoublePendulum => 1.0,
+        _ => f,
+    }
+}
+
 #[test]
 fn rollouts_match_gymnasium_v4() {
     let mut cases = Vec::new();
@@ -186,8 +195,8 @@ fn rollouts_match_gymnasium_v4() {
         for seed in 0..3 {
             cases.push(random_case(task, seed, 1.0, 1.0));
         }
-        cases.push(random_case(task, 10, 1.7, 0.5));
-        cases.push(random_case(task, 11, 0.4, 3.0));
+        cases.push(random_case(task, 10, friction(task, 1.7), 0.5));
+        cases.push(random_case(task, 11, friction(task, 0.4), 3.0));
     }
     let results = run_both(&cases, "random");
     let mut terminated_somewhere = false;
@@ -221,6 +230,7 @@ fn physics_change_mid_episode_matches_gymnasium() {
             for a in c.actions.iter_mut().flatten() {
                 *a *= 0.1;
             }
+            let f = friction(task, f);
             c.change = Some((at, f, d));
             c.what = format!("{task} seed {seed}, physics x({f}, {d}) from step {at}");
             cases.push(c);

@@ -279,3 +279,71 @@ fn a_detector_too_large_for_the_machine_is_refused_before_anything_runs() {
     refused(&["--null-steps", "100000000000"]);
     refused(&["--window", "400000000", "--segments", "2", "--quantiles", "0"]);
 }
+
+/// The global steps of a run's eval.csv rows.
+fn eval_steps(run: &Path) -> Vec<u64> {
+    let text = std::fs::read_to_string(run.join("eval.csv")).unwrap();
+    text.lines()
+        .skip(1)
+        .map(|l| l.split(',').next().unwrap().parse().unwrap())
+        .collect()
+}
+
+/// Case 9: raising `train.eval_every` from 0 on resume evaluates once where the run stands, then on
+/// the schedule (on a8c59f4 it wrote one evaluation per step to catch up with a schedule at 0).
+#[test]
+fn raising_eval_every_on_resume_does_not_catch_up_step_by_step() {
+    let d = tmp("eval-every");
+    let out = d.join("o");
+    ok(train(
+        &config(&d, "eval_every = 0\neval_episodes = 1\n"),
+        &out,
+        &[],
+    ));
+    let run = only_run(&out);
+    assert!(eval_steps(&run).is_empty());
+    ok(resume(&run, &["total_steps=2000", "train.eval_every=300"]));
+    assert_eq!(eval_steps(&run), [1202, 1500, 1800]);
+}
+
+/// Case 10: a change that cannot act on the task is refused, naming why (on a8c59f4 a friction
+/// change on InvertedDoublePendulum, whose geoms never touch, was accepted: episodes identical to a
+/// run without it, while the report treated it as a change).
+#[test]
+fn a_change_that_cannot_act_on_the_task_is_refused() {
+    let d = tmp("inert-change");
+    let cfg = config(&d, "");
+    let idp = [
+        "env.task=\"inverted-double-pendulum-v4\"",
+        "env.changes=[{at_step = 600, friction_scale = 0.5}]",
+    ];
+    let e = fails(train(&cfg, &d.join("o"), &idp));
+    assert!(
+        e.contains("friction") && e.contains("cannot act") && e.contains("env.changes[0]"),
+        "{e}"
+    );
+    // damping acts there, and friction on Hopper
+    let ok_idp = [
+        "env.task=\"inverted-double-pendulum-v4\"",
+        "env.changes=[{at_step = 600, damping_scale = 2.0}]",
+        "total_steps=700",
+    ];
+    ok(train(&cfg, &d.join("idp"), &ok_idp));
+    ok(train(
+        &cfg,
+        &d.join("hop"),
+        &[
+            "env.changes=[{at_step = 600, friction_scale = 0.5}]",
+            "total_steps=700",
+        ],
+    ));
+    let e = fails(
+        deer()
+            .args(["eval"])
+            .arg(only_run(&d.join("idp")))
+            .args(["--physics", "friction=2"])
+            .output()
+            .unwrap(),
+    );
+    assert!(e.contains("cannot act"), "{e}");
+}

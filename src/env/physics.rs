@@ -70,6 +70,23 @@ impl PhysicsScale {
                 self.friction
             );
         }
+        let (friction_acts, damping_acts) = super::sim::scales_act(task)?;
+        let cannot = |name: &str| {
+            anyhow::anyhow!(
+                "{what}: a {name} scale cannot act on {}: {}; choose the other scale",
+                task.name(),
+                match name {
+                    "friction" => "none of its geoms can touch another (contype / conaffinity in its MJCF)",
+                    _ => "none of its joints has damping",
+                }
+            )
+        };
+        if self.friction != 1.0 && !friction_acts {
+            return Err(cannot("friction"));
+        }
+        if self.damping != 1.0 && !damping_acts {
+            return Err(cannot("damping"));
+        }
         if self.damping > max_d {
             bail!(
                 "{what}: damping scale {} is above {max_d}, the largest at which {}'s simulation stays stable",

@@ -29,6 +29,23 @@ pub(crate) fn load_model(spec: &TaskSpec) -> Result<MjModel> {
     MjModel::from_xml(&path).with_context(|| format!("loading {}", path.display()))
 }
 
+/// What the schedule's scales can act on in a task's model: (friction, damping). Friction acts only
+/// where two geoms can touch (MuJoCo's filter: one geom's contype against another's conaffinity,
+/// or a predefined pair); damping only where some dof has it. Loaded once per task.
+pub(crate) fn scales_act(task: super::Task) -> Result<(bool, bool)> {
+    static SEEN: std::sync::Mutex<Vec<(super::Task, (bool, bool))>> = std::sync::Mutex::new(Vec::new());
+    let mut seen = SEEN.lock().unwrap_or_else(|e| e.into_inner());
+    if let Some((_, a)) = seen.iter().find(|(t, _)| *t == task) {
+        return Ok(*a);
+    }
+    let model = load_model(task.spec())?;
+    let (t, a) = (model.geom_contype(), model.geom_conaffinity());
+    let touch = model.ffi().npair > 0 || t.iter().any(|&ti| a.iter().any(|&aj| ti & aj != 0));
+    let acts = (touch, model.dof_damping().iter().any(|&d| d > 0.0));
+    seen.push((task, acts));
+    Ok(acts)
+}
+
 /// MuJoCo's mjMAXVAL: a state value beyond it counts as diverged.
 const MJ_MAX_VAL: f64 = 1e10;
 

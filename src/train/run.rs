@@ -11,7 +11,7 @@ use anyhow::{Context, Result};
 
 use super::log::Progress;
 use super::logs::{Log, Logs};
-use super::state::{Counters, Header, LastStats, RngStates};
+use super::state::{Counters, Header, LastStats, RngStates, next_due};
 use super::summary::{PhysicsSwitch, Summary, TimeSplit};
 use crate::adapt::{Deer, Detection};
 use crate::agent::{ActionScale, Agent, UpdateStats, device};
@@ -529,7 +529,7 @@ impl Trainer {
         if step < self.c.next_log {
             return Ok(());
         }
-        self.c.next_log += self.cfg.train.log_every;
+        self.c.next_log = next_due(self.c.next_log, step, self.cfg.train.log_every);
         let row = self.metrics_row(step, sps, gps);
         self.logs.put(Log::Metrics, &row, step)?;
         self.logs.tb.flush()?;
@@ -578,7 +578,7 @@ impl Trainer {
         if t.eval_every == 0 || step < self.c.next_eval {
             return Ok(());
         }
-        self.c.next_eval += t.eval_every;
+        self.c.next_eval = next_due(self.c.next_eval, step, t.eval_every);
         let phase = self.vec.max_phase() as usize;
         let (episodes, seed) = (t.eval_episodes, self.cfg.seed ^ step);
         let renderer = self.renderer.as_mut();
@@ -713,8 +713,7 @@ impl Trainer {
         if step < self.c.next_checkpoint {
             return Ok(());
         }
-        let every = self.cfg.train.checkpoint_every.max(1);
-        self.c.next_checkpoint += (step - self.c.next_checkpoint) / every * every + every;
+        self.c.next_checkpoint = next_due(self.c.next_checkpoint, step, self.cfg.train.checkpoint_every);
         self.checkpoint(self.elapsed_before + seg.secs(), self.split(timers))?;
         Ok(())
     }

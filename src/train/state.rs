@@ -113,6 +113,15 @@ pub(crate) fn next_checkpoint(every: u64, step: u64, stored: Option<u64>) -> u64
     }
 }
 
+/// The next due step of a schedule every `every` steps that was due at `next` and is served at
+/// `step` (>= `next`): the first point of the schedule past `step`, so a schedule left behind (a
+/// resume raising `train.eval_every` from 0, copies stepping past several points at once) is
+/// served once, not once per missed point.
+pub(crate) fn next_due(next: u64, step: u64, every: u64) -> u64 {
+    let every = every.max(1);
+    next + (step.saturating_sub(next) / every + 1) * every
+}
+
 /// The checkpoint's JSON section "counters": the counters (at its top level, as checkpoints have
 /// always stored them) and what only the checkpoint knows.
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -182,6 +191,15 @@ mod tests {
         assert_eq!(next_checkpoint(200, 700, Some(800)), 800);
         // a run written with checkpoint_every = 0, resumed with 200
         assert_eq!(next_checkpoint(200, 700, Some(u64::MAX)), 900);
+    }
+
+    #[test]
+    fn a_schedule_left_behind_is_served_once() {
+        assert_eq!(next_due(1000, 1000, 1000), 2000);
+        assert_eq!(next_due(1000, 1002, 1000), 2000);
+        // eval_every raised from 0 on resume at step 2193: one evaluation, then every 500
+        assert_eq!(next_due(0, 2193, 500), 2500);
+        assert_eq!(next_due(100, 300, 100), 400);
     }
 
     #[test]
