@@ -174,6 +174,41 @@ pub fn with_preset(name: Option<&str>, set: &[String]) -> Result<Vec<String>> {
     Ok(out)
 }
 
+/// A seed and result settings against another's: each key that differs (`skip` aside) as
+/// `key = a (label: b)`, the seed first (a seed of None is not compared).
+pub fn differences(
+    a: (
+        Option<u64>,
+        &std::collections::BTreeMap<String, serde_json::Value>,
+    ),
+    b: (
+        Option<u64>,
+        &std::collections::BTreeMap<String, serde_json::Value>,
+    ),
+    skip: &[&str],
+    label: &str,
+) -> Vec<String> {
+    let show = |v: Option<&serde_json::Value>| v.map_or("unset".to_string(), |v| v.to_string());
+    let mut keys: Vec<&String> =
+        a.1.keys()
+            .chain(b.1.keys())
+            .filter(|k| !skip.contains(&k.as_str()))
+            .collect();
+    keys.sort();
+    keys.dedup();
+    let mut out: Vec<String> = keys
+        .into_iter()
+        .filter(|k| a.1.get(*k) != b.1.get(*k))
+        .map(|k| format!("{k} = {} ({label}: {})", show(a.1.get(k)), show(b.1.get(k))))
+        .collect();
+    if let (Some(x), Some(y)) = (a.0, b.0)
+        && x != y
+    {
+        out.insert(0, format!("seed = {x} ({label}: {y})"));
+    }
+    out
+}
+
 /// The largest `train.replay_ratio` accepted: past it a vector step's update phase runs for
 /// minutes (a stop request is still heard between gradient steps).
 pub const MAX_REPLAY_RATIO: f64 = 1000.0;
@@ -296,6 +331,17 @@ impl Config {
             .into_iter()
             .filter(|(k, _)| k != "seed" && !RESULT_NEUTRAL_KEYS.contains(&k.as_str()) && !unread(k))
             .collect()
+    }
+
+    /// The seed and the result settings in which `self` differs from `other`, `skip` aside, each as
+    /// `key = self's value (other: other's value)`, with `other` naming the second config.
+    pub fn differences(&self, other: &Config, skip: &[&str], label: &str) -> Vec<String> {
+        differences(
+            (Some(self.seed), &self.result_settings()),
+            (Some(other.seed), &other.result_settings()),
+            skip,
+            label,
+        )
     }
 
     /// Every key of the config, dotted, with its value (tables flattened, arrays kept whole).

@@ -347,3 +347,95 @@ fn a_change_that_cannot_act_on_the_task_is_refused() {
     );
     assert!(e.contains("cannot act"), "{e}");
 }
+
+/// Case 6: a sweep compares every result setting of a stored run with the grid's, not only the
+/// keys it varies (on a8c59f4, after the grid's learning_starts and replay_ratio changed, `--list`
+/// called the old runs Done and the sweep skipped them).
+#[test]
+fn a_sweep_refuses_runs_of_another_experiment_naming_the_settings() {
+    let d = tmp("sweep-identity");
+    let base = |learning: u64| {
+        let text = format!(
+            "total_steps = 400\n[env]\ntask = \"hopper-v4\"\n[agent]\nhidden = [16, 16]\nbatch_size = 16\n\
+             [replay]\ncapacity = 1000\n[train]\nlearning_starts = {learning}\ndevice = \"cpu\"\nlog_every = 100\n"
+        );
+        std::fs::write(d.join("hopper.toml"), text).unwrap();
+    };
+    let grid = d.join("grid.toml");
+    std::fs::write(
+        &grid,
+        "name = \"g\"\nconfigs = [\"hopper.toml\"]\n[axes]\n\"replay.sampler\" = [\"per\", \"uniform\"]\n",
+    )
+    .unwrap();
+    let out = d.join("out");
+    let sweep = |extra: &[&str]| {
+        deer()
+            .arg("sweep")
+            .arg(&grid)
+            .args(["--seeds", "0"])
+            .arg("--out")
+            .arg(&out)
+            .args(extra)
+            .output()
+            .unwrap()
+    };
+    base(100);
+    ok(sweep(&[]));
+    base(200);
+    let list = String::from_utf8(ok(sweep(&["--list"])).stdout).unwrap();
+    assert!(!list.contains("Done"), "{list}");
+    assert!(
+        list.contains("train.learning_starts = 100 (the grid: 200)"),
+        "{list}"
+    );
+    let o = sweep(&[]);
+    let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap_or_default();
+    assert_ne!(
+        j["skipped_finished"], 2,
+        "the sweep skipped runs of another experiment: {j}"
+    );
+}
+
+/// `deer report ROOT --out OUT`, which must succeed; its JSON summary.
+fn report(root: &Path, out: &Path) -> serde_json::Value {
+    let o = ok(deer()
+        .arg("report")
+        .arg(root)
+        .arg("--out")
+        .arg(out)
+        .output()
+        .unwrap());
+    serde_json::from_slice(&o.stdout).unwrap()
+}
+
+/// Cases 7 and 8: the report trusts what a run recorded over an edited config.toml, and finds a
+/// run nested in another (on a8c59f4 a config.toml edited from per to cer made a "cer" column
+/// without a word, and `--branch T --out T` then `deer report` gave "runs": 1, "skipped": []).
+#[test]
+fn the_report_trusts_the_runs_record_and_finds_nested_runs() {
+    let d = tmp("report-record");
+    let cfg = config(&d, "");
+    let out = d.join("runs");
+    ok(train(&cfg, &out, &["total_steps=600"]));
+    ok(train(&cfg, &out, &["total_steps=600", "seed=4"]));
+    let runs = runs_in(&out);
+    let trunk = &runs[0];
+    ok(deer_with(
+        &["train", "--branch"],
+        &[trunk, Path::new("--out"), trunk],
+        &["total_steps=900"],
+    ));
+    let j = report(&out, &d.join("r1"));
+    assert_eq!(j["runs"], 3, "the branch inside its trunk was not found: {j}");
+    let edited = &runs[1];
+    let p = edited.join("config.toml");
+    let text = std::fs::read_to_string(&p).unwrap();
+    std::fs::write(&p, text.replace("sampler = \"per\"", "sampler = \"cer\"")).unwrap();
+    let j = report(&out, &d.join("r2"));
+    assert_eq!(j["runs"], 2, "{j}");
+    let skipped = j["skipped"].to_string();
+    assert!(
+        skipped.contains("replay.sampler") && skipped.contains("edited"),
+        "{skipped}"
+    );
+}

@@ -18,14 +18,15 @@ fn config(task: &str, algo: &str, sampler: &str, seed: u64, window: usize) -> Co
     Config::parse(&text, &[]).unwrap()
 }
 
-/// A run's summary: 20000 total steps, `env_steps` done, 40 s of wall time split as below.
-fn summary(env_steps: u64, interrupted: bool, episodes: u64) -> deer::train::summary::Summary {
+/// A run's summary under `cfg` (its record of the task, algorithm, sampler, seed and settings):
+/// 20000 total steps, `env_steps` done, 40 s of wall time split as below.
+fn summary(cfg: &Config, env_steps: u64, interrupted: bool, episodes: u64) -> deer::train::summary::Summary {
     use deer::train::summary::{Summary, TimeSplit};
     Summary {
         run_dir: String::new(),
-        task: String::new(),
-        algo: String::new(),
-        sampler: String::new(),
+        task: cfg.env.task.name().into(),
+        algo: cfg.agent.algo.name().into(),
+        sampler: cfg.replay.sampler.name().into(),
         device: "cpu".into(),
         priority_sweeps: None,
         env_steps,
@@ -51,6 +52,8 @@ fn summary(env_steps: u64, interrupted: bool, episodes: u64) -> deer::train::sum
         change_points: None,
         declared_at: None,
         physics_switches: Vec::new(),
+        seed: Some(cfg.seed),
+        settings: Some(cfg.result_settings()),
     }
 }
 
@@ -66,7 +69,7 @@ fn write_run(root: &Path, name: &str, cfg: &Config, n: usize, ret: impl Fn(usize
         ep.push_str(&format!("{step},0,{},100,{}\n", ret(k), u8::from(step > 10000)));
     }
     std::fs::write(dir.join("episodes.csv"), ep).unwrap();
-    summary(20000, false, n as u64).write(&dir).unwrap();
+    summary(cfg, 20000, false, n as u64).write(&dir).unwrap();
     if cfg.replay.sampler.is_deer() {
         let mut d = String::from("global_step,stream_t,score,weight,detected,change_step\n");
         for k in 0..200u64 {
@@ -164,7 +167,8 @@ fn report_tables_match_an_independent_computation_and_skip_broken_runs() {
     let text = std::fs::read_to_string(bad2.join("episodes.csv")).unwrap();
     std::fs::write(bad2.join("episodes.csv"), &text[..text.len() - 7]).unwrap();
     let bad3 = bad("bad-unfinished", 9);
-    summary(12000, true, 150).write(&bad3).unwrap();
+    let cfg3 = Config::parse(&std::fs::read_to_string(bad3.join("config.toml")).unwrap(), &[]).unwrap();
+    summary(&cfg3, 12000, true, 150).write(&bad3).unwrap();
     let bad4 = bad("bad-number", 10);
     let text = std::fs::read_to_string(bad4.join("episodes.csv")).unwrap();
     let mut lines: Vec<String> = text.lines().map(str::to_string).collect();

@@ -56,8 +56,10 @@ pub fn sweep(a: SweepArgs) -> Result<ExitCode> {
     let grid = Grid::load(&a.grid, &parse_seeds(&a.seeds)?)?;
     if a.list {
         for (i, r) in grid.runs.iter().enumerate() {
-            let st = sweep::state(&sweep::run_dir(&a.out, &grid, r), r)?;
-            println!("{i}\t{}\t{st:?}", r.id);
+            match sweep::state(&sweep::run_dir(&a.out, &grid, r), r) {
+                Ok(st) => println!("{i}\t{}\t{st:?}", r.id),
+                Err(e) => println!("{i}\t{}\tRefused: {e:#}", r.id),
+            }
         }
         return Ok(ExitCode::SUCCESS);
     }

@@ -34,12 +34,15 @@ pub fn state(dir: &Path, spec: &RunSpec) -> Result<RunState> {
         let text = crate::csvio::read_text(&cfg_path, &format!("run {}: config", spec.id))?;
         let stored = crate::config::Config::parse(&text, &[])
             .with_context(|| format!("run {}: {}", spec.id, cfg_path.display()))?;
-        if !stored.same_experiment(&spec.config) {
+        // every result setting but total_steps, which a grid may raise to extend its runs
+        let differ = stored.differences(&spec.config, &["total_steps"], "the grid");
+        if !differ.is_empty() {
             bail!(
-                "run {}: {} holds another experiment than the grid now describes (env, agent, replay or \
-                 seed differ); move it away or rename the grid",
+                "run {}: {} holds another experiment than the grid now describes ({}); move it away or \
+                 rename the grid",
                 spec.id,
-                dir.display()
+                dir.display(),
+                differ.join(", ")
             );
         }
     }

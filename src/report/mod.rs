@@ -314,6 +314,7 @@ pub(crate) fn load_run(dir: &Path) -> Result<RunData> {
     let text = crate::csvio::read_text(&cfg_path, "run config")?;
     let config = Config::parse(&text, &[]).with_context(|| format!("{}", cfg_path.display()))?;
     let summary = Summary::read(dir)?;
+    check_record(dir, &config, &summary)?;
     if !summary.finished() || summary.env_steps < config.total_steps {
         bail!(
             "{}: the run stopped at step {} of {} (interrupted; resume it first)",
@@ -397,15 +398,50 @@ pub(crate) fn load_run(dir: &Path) -> Result<RunData> {
     })
 }
 
+/// A run's config.toml must describe what the run's summary records it finished under (its seed
+/// and result settings; summaries from before those were kept record its task, algorithm and
+/// sampler): an edited config.toml is refused, not believed.
+fn check_record(dir: &Path, config: &Config, summary: &Summary) -> Result<()> {
+    let differ = match &summary.settings {
+        Some(s) => crate::config::differences(
+            (Some(config.seed), &config.result_settings()),
+            (summary.seed, s),
+            &[],
+            "summary.json",
+        ),
+        None => [
+            ("env.task", config.env.task.name(), summary.task.as_str()),
+            ("agent.algo", config.agent.algo.name(), summary.algo.as_str()),
+            (
+                "replay.sampler",
+                config.replay.sampler.name(),
+                summary.sampler.as_str(),
+            ),
+        ]
+        .iter()
+        .filter(|(_, a, b)| a != b)
+        .map(|(k, a, b)| format!("{k} = {a:?} (summary.json: {b:?})"))
+        .collect(),
+    };
+    if !differ.is_empty() {
+        bail!(
+            "{}: it differs from what the run recorded when it finished ({}): was it edited after the run?",
+            dir.join("config.toml").display(),
+            differ.join(", ")
+        );
+    }
+    Ok(())
+}
+
 /// Every run directory under the given paths (a folder with a config.toml and an episodes.csv or
-/// summary.json is a run; other folders are searched).
+/// summary.json is a run); every folder is searched, a run's too (`--branch T --out T` puts the
+/// branch inside its trunk).
 fn find_runs(paths: &[PathBuf]) -> Result<Vec<PathBuf>> {
     fn walk(p: &Path, out: &mut Vec<PathBuf>, depth: usize) -> Result<()> {
         let is_run = p.join("config.toml").is_file()
             && (p.join("episodes.csv").exists() || p.join(crate::train::summary::SUMMARY).exists());
         if is_run {
             out.push(p.to_path_buf());
-            return Ok(());
         }
         if depth > 6 {
             return Ok(());

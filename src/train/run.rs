@@ -754,6 +754,8 @@ impl Trainer {
             change_points: d.map(|d| d.change_points().0.to_vec()),
             declared_at: d.map(|d| d.change_points().1.to_vec()),
             physics_switches: self.c.switches.clone(),
+            seed: Some(self.cfg.seed),
+            settings: Some(self.cfg.result_settings()),
         };
         summary.write(&self.dir)?;
         Ok(Outcome { interrupted, summary })

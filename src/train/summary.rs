@@ -74,6 +74,13 @@ pub struct Summary {
     pub declared_at: Option<Vec<u64>>,
     /// When each scheduled physics change reached the copies.
     pub physics_switches: Vec<PhysicsSwitch>,
+    /// The seed and result settings (`Config::result_settings`) the run finished under: its own
+    /// record of what it is, which `deer report` trusts over an edited config.toml (absent in
+    /// summaries written before they were kept).
+    #[serde(default)]
+    pub seed: Option<u64>,
+    #[serde(default)]
+    pub settings: Option<std::collections::BTreeMap<String, serde_json::Value>>,
 }
 
 impl Summary {
