@@ -439,3 +439,40 @@ fn the_report_trusts_the_runs_record_and_finds_nested_runs() {
         "{skipped}"
     );
 }
+
+/// Cases 11 and 12: a Slurm script carries no name or path it cannot write safely (on a8c59f4 a grid
+/// named "x\ntouch INJECTED" wrote a shell line into the sbatch script, and a space or '%' in
+/// `--out` went into `#SBATCH --output=` unquoted, where Slurm splits and expands it).
+#[test]
+fn slurm_scripts_refuse_unsafe_names_and_paths() {
+    let d = tmp("slurm-safe");
+    std::fs::write(
+        d.join("hopper.toml"),
+        "total_steps = 400\n[env]\ntask = \"hopper-v4\"\n",
+    )
+    .unwrap();
+    let emit = |name: &str, out: &Path| {
+        let grid = d.join("grid.toml");
+        std::fs::write(&grid, format!("name = {name:?}\nconfigs = [\"hopper.toml\"]\n")).unwrap();
+        deer()
+            .arg("sweep")
+            .arg(&grid)
+            .args(["--seeds", "0", "--emit", "slurm", "--out"])
+            .arg(out)
+            .output()
+            .unwrap()
+    };
+    let e = fails(emit("x\ntouch INJECTED", &d.join("out")));
+    assert!(e.contains("name") && e.contains("letters, digits"), "{e}");
+    for bad in ["with space", "100%", "quo'te"] {
+        let e = fails(emit("g", &d.join(bad)));
+        assert!(e.contains("--out") && e.contains("Slurm"), "{bad}: {e}");
+        assert!(!d.join(bad).exists(), "{bad}: a refused script left a folder");
+    }
+    let o = ok(emit("g", &d.join("plain")));
+    let hint = String::from_utf8_lossy(&o.stderr).to_string();
+    assert!(
+        hint.contains("sbatch '"),
+        "the submit hint quotes the script's path: {hint}"
+    );
+}

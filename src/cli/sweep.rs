@@ -72,7 +72,11 @@ pub fn sweep(a: SweepArgs) -> Result<ExitCode> {
             account: a.account,
         };
         let path = sweep::slurm_script(&grid, &a.seeds, &a.out, &opts)?;
-        eprintln!("{} runs; submit with: sbatch {}", grid.runs.len(), path.display());
+        eprintln!(
+            "{} runs; submit with: sbatch {}",
+            grid.runs.len(),
+            sweep::shell_quote(&path)
+        );
         println!("{}", path.display());
         return Ok(ExitCode::SUCCESS);
     }

@@ -61,9 +61,11 @@ impl Grid {
     pub fn load(path: &Path, seeds: &[u64]) -> Result<Grid> {
         let text = crate::csvio::read_text(path, "grid")?;
         let g: GridFile = toml::from_str(&text).with_context(|| format!("grid {}", path.display()))?;
-        if g.name.is_empty() || g.name.contains(['/', '\\']) || g.name.starts_with('.') {
+        let plain = |c: char| c.is_ascii_alphanumeric() || "._-".contains(c);
+        if g.name.is_empty() || !g.name.chars().all(plain) || g.name.starts_with('.') {
             bail!(
-                "grid {}: name = {:?} must be a plain folder name",
+                "grid {}: name = {:?} must be a plain folder name: letters, digits, '.', '_' and '-', \
+                 not starting with '.' (it names the sweep's folder and its Slurm job)",
                 path.display(),
                 g.name
             );

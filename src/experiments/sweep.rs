@@ -391,17 +391,48 @@ impl SlurmOptions {
 /// An sbatch array script: one array task per run (`--only $SLURM_ARRAY_TASK_ID`); a requeued or
 /// restarted task resumes its run from the checkpoint, and Slurm's SIGTERM before the time limit
 /// makes the run write one.
+/// A path as one shell word (single-quoted).
+pub fn shell_quote(p: &Path) -> String {
+    format!("'{}'", p.display().to_string().replace('\'', "'\\''"))
+}
+
+/// A path Slurm's `#SBATCH` lines can hold as written: no whitespace, quotes, backslashes, '$',
+/// '`' or control characters (sbatch splits and unquotes those lines itself), and no '%' (its
+/// filename patterns, `%A`, `%a`, would expand it).
+fn slurm_safe(what: &str, p: &Path) -> Result<()> {
+    let text = p
+        .to_str()
+        .with_context(|| format!("{what} {}: not UTF-8", p.display()))?;
+    if let Some(c) = text
+        .chars()
+        .find(|c| c.is_whitespace() || c.is_control() || "\"'\\$`%".contains(*c))
+    {
+        bail!(
+            "{what} {text:?} holds {c:?}, which a Slurm script cannot carry safely (whitespace, quotes, \
+             backslashes, '$', '`', control characters and '%' are refused): choose a plain path"
+        );
+    }
+    Ok(())
+}
+
 pub fn slurm_script(grid: &Grid, seeds: &str, out: &Path, opts: &SlurmOptions) -> Result<PathBuf> {
     opts.check()?;
-    write_manifest(out, grid)?;
     let abs = |p: &Path| -> Result<PathBuf> {
         std::path::absolute(p).with_context(|| format!("making {} absolute", p.display()))
     };
     let exe = std::env::current_exe().context("finding the deer executable")?;
     let (out_abs, grid_abs) = (abs(out)?, abs(&grid.path)?);
+    for (what, p) in [
+        ("--out", &out_abs),
+        ("the grid's path", &grid_abs),
+        ("the deer executable's path", &exe),
+    ] {
+        slurm_safe(what, p)?;
+    }
+    write_manifest(out, grid)?;
     let dir = out_abs.join(&grid.name);
     let n = grid.runs.len();
-    let q = |p: &Path| format!("'{}'", p.display().to_string().replace('\'', "'\\''"));
+    let q = shell_quote;
     let script = format!(
         "#!/bin/bash\n\
          # deer sweep {name}: {n} runs (index -> run: runs.tsv). Submit with: sbatch {sb}\n\
@@ -417,7 +448,7 @@ pub fn slurm_script(grid: &Grid, seeds: &str, out: &Path, opts: &SlurmOptions) -
         name = grid.name,
         extra = opts.lines(),
         cpus = opts.cpus,
-        sb = dir.join("sweep.sbatch").display(),
+        sb = q(&dir.join("sweep.sbatch")),
         last = n - 1,
         dir = dir.display(),
         exe = q(&exe),
