@@ -258,6 +258,20 @@ impl Config {
         self.agent.validate()?;
         self.replay.validate()?;
         self.replay.deer.validate()?;
+        let learning = self.train.learning_starts;
+        if let Some(s) = self
+            .replay
+            .deer
+            .priority_log_steps
+            .iter()
+            .find(|&&s| s <= learning)
+            && self.replay.sampler.is_deer()
+        {
+            bail!(
+                "replay.deer.priority_log_steps: step {s} is not after train.learning_starts = {learning}: \
+                 priorities exist only once learning starts, so choose steps after it"
+            );
+        }
         if !(0.0..=MAX_REPLAY_RATIO).contains(&self.train.replay_ratio) {
             bail!(
                 "train.replay_ratio = {} must be a number from 0 to {MAX_REPLAY_RATIO} (gradient steps per \

@@ -476,3 +476,56 @@ fn slurm_scripts_refuse_unsafe_names_and_paths() {
         "the submit hint quotes the script's path: {hint}"
     );
 }
+
+/// Case 14: a resume removes the scratch files a kill -9 left mid-write (on a8c59f4
+/// `policy.safetensors.<pid>-N.tmp` stayed for good).
+#[test]
+fn a_resume_removes_stale_scratch_files() {
+    let d = tmp("scratch");
+    let out = d.join("o");
+    ok(train(&config(&d, ""), &out, &["total_steps=400"]));
+    let run = only_run(&out);
+    let stale = ["policy.safetensors.4242-0.tmp", "checkpoint.bin.tmp"];
+    for s in stale {
+        std::fs::write(run.join(s), b"partial").unwrap();
+    }
+    ok(resume(&run, &["total_steps=600"]));
+    for s in stale {
+        assert!(!run.join(s).exists(), "{s} left after the resume");
+    }
+}
+
+/// Case 14: DEER settings no run of this length can use get a word (on a8c59f4 a detector window
+/// no run could fill was accepted in silence, and `priority_log_steps = [0, 100000]` wrote step 0
+/// as step_201.csv and never wrote 100000).
+#[test]
+fn deer_settings_the_run_cannot_use_are_refused_or_warned() {
+    let d = tmp("deer-unusable");
+    let cfg = config(&d, "");
+    let deer = "replay.sampler=\"deer\"";
+    let e = fails(train(
+        &cfg,
+        &d.join("a"),
+        &[deer, "replay.deer.priority_log_steps=[0, 100000]"],
+    ));
+    assert!(
+        e.contains("priority_log_steps") && e.contains("learning_starts = 200"),
+        "{e}"
+    );
+    let o = ok(train(
+        &cfg,
+        &d.join("b"),
+        &[
+            deer,
+            "total_steps=400",
+            "replay.deer.detector.window=100000",
+            "replay.deer.priority_log_steps=[100000]",
+        ],
+    ));
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        e.contains("window = 100000") && e.contains("never declare"),
+        "{e}"
+    );
+    assert!(e.contains("step 100000 is past total_steps = 400"), "{e}");
+}

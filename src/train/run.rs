@@ -679,11 +679,44 @@ impl Trainer {
                 total.div_ceil(n) * n
             );
         }
+        self.warn_if_the_detector_cannot_act();
         if self.cfg.train.learning_starts >= self.cfg.total_steps {
             tracing::warn!(
                 "train.learning_starts = {} >= total_steps = {}: no gradient step will be taken",
                 self.cfg.train.learning_starts,
                 self.cfg.total_steps
+            );
+        }
+    }
+
+    /// A DEER run too short for its settings: a detector that never holds the two windows its
+    /// first score needs (one reward per vector step after learning starts), priority logs past the
+    /// run's end.
+    fn warn_if_the_detector_cannot_act(&self) {
+        if !self.cfg.replay.sampler.is_deer() {
+            return;
+        }
+        let (total, n) = (self.cfg.total_steps, self.cfg.env.num_envs as u64);
+        let stream = total.saturating_sub(self.cfg.train.learning_starts) / n;
+        let window = self.cfg.replay.deer.detector.window as u64;
+        if stream < 2 * window {
+            tracing::warn!(
+                "replay.deer.detector.window = {window}: the detector's first score needs two windows ({} \
+                 rewards, one per vector step after learning starts), but this run gives it {stream}: it \
+                 will never declare a change",
+                2 * window
+            );
+        }
+        for s in self
+            .cfg
+            .replay
+            .deer
+            .priority_log_steps
+            .iter()
+            .filter(|&&s| s > total)
+        {
+            tracing::warn!(
+                "replay.deer.priority_log_steps: step {s} is past total_steps = {total}: it will not be written"
             );
         }
     }

@@ -326,6 +326,7 @@ fn build(o: Opened) -> Result<Trainer> {
     if let Some(m) = marks {
         Logs::verify(&dir, &cfg, m)?;
     }
+    remove_scratch(&dir)?;
     let logs = Logs::open(&dir, &cfg, marks)?;
     let run_id = read_identity(&dir)?;
     let every = cfg.train.checkpoint_every;
@@ -355,6 +356,21 @@ fn build(o: Opened) -> Result<Trainer> {
     record_device(&dir, &chosen, &refresh.reason)?;
     crate::provenance::append(&dir, start, t.global_step())?;
     Ok(t)
+}
+
+/// Remove the scratch files an atomic write left when its process was killed mid-write (every
+/// `*.tmp` in the run directory: checkpoint.bin.tmp, policy.safetensors.<pid>-<n>.tmp from burn's
+/// store, a video's); the lock is held, so no writer of this run is alive to finish them.
+fn remove_scratch(dir: &Path) -> Result<()> {
+    let entries = std::fs::read_dir(dir).with_context(|| format!("reading {}", dir.display()))?;
+    for e in entries.flatten() {
+        let p = e.path();
+        if p.extension().is_some_and(|x| x == "tmp") && p.is_file() {
+            std::fs::remove_file(&p)
+                .with_context(|| format!("removing the stale scratch file {}", p.display()))?;
+        }
+    }
+    Ok(())
 }
 
 /// Where the origin's logs are reopened: none for a fresh run; a resume's at its checkpoint; a
