@@ -11,7 +11,7 @@ use common::{deer, tmp};
 fn config(dir: &Path, task: &str, algo: &str, sampler: &str, total: u64) -> PathBuf {
     let body = format!(
         "seed = 11\ntotal_steps = {total}\n[env]\ntask = \"{task}\"\nnum_envs = 2\n\
-         [[env.changes]]\nat_step = {half}\nfriction_scale = 1.5\ndamping_scale = 2.0\n\
+         [[env.changes]]\nat_step = {half}\n{friction}damping_scale = 2.0\n\
          [agent]\nalgo = \"{algo}\"\nhidden = [32, 32]\nbatch_size = 32\n\
          [replay]\ncapacity = 1500\nsampler = \"{sampler}\"\n\
          [train]\nlearning_starts = 300\ndevice = \"cpu\"\nlog_every = 200\ncheckpoint_every = 600\n\
@@ -19,6 +19,12 @@ fn config(dir: &Path, task: &str, algo: &str, sampler: &str, total: u64) -> Path
          [replay.deer]\npriority_refresh_every = 400\nsnapshot = \"{snapshot}\"\n\
          [replay.deer.detector]\nwindow = 100\nscore_every = 10\nthreshold = 0.1\narm = \"always\"\n",
         half = total / 2,
+        // IDP's geoms never touch: a friction change there is refused (it could not act)
+        friction = if task.starts_with("inverted") {
+            ""
+        } else {
+            "friction_scale = 1.5\n"
+        },
         // "deer" keeps the ring of critic copies for the change-point snapshot; the ablation runs
         // snapshot at the declaration (both, and the per-slot caches, are checkpointed)
         snapshot = if sampler == "deer" {

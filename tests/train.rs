@@ -10,8 +10,14 @@ use common::tmp;
 use deer::config::Config;
 
 fn quick(task: &str, algo: &str, sampler: &str) -> Config {
+    // IDP's geoms never touch: a friction change there is refused (it could not act)
+    let friction = if task.starts_with("inverted") {
+        ""
+    } else {
+        "friction_scale = 1.5\n"
+    };
     let text = format!(
-        "seed = 1\ntotal_steps = 300\n[env]\ntask = \"{task}\"\nnum_envs = 2\n[[env.changes]]\nat_step = 150\nfriction_scale = 1.5\ndamping_scale = 1.5\n\
+        "seed = 1\ntotal_steps = 300\n[env]\ntask = \"{task}\"\nnum_envs = 2\n[[env.changes]]\nat_step = 150\n{friction}damping_scale = 1.5\n\
          [agent]\nalgo = \"{algo}\"\nhidden = [16, 16]\nbatch_size = 16\n[replay]\ncapacity = 1000\nsampler = \"{sampler}\"\n\
          [train]\nlearning_starts = 100\ndevice = \"cpu\"\nlog_every = 50\neval_every = 200\neval_episodes = 1\n"
     );

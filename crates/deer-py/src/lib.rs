@@ -190,6 +190,35 @@ impl PyReplay {
             .collect()
     }
 
+    /// The transitions of held ids (a whole-buffer refresh reads them in chunks of `ids()`), as
+    /// `sample`'s arrays without weights; an id no longer held is an error naming it.
+    fn get<'py>(&self, py: Python<'py>, index: PyReadonlyArray1<u64>) -> PyResult<Bound<'py, PyDict>> {
+        let ids = index.as_slice()?.to_vec();
+        let (obs_dim, act_dim, data) = py.detach(|| -> PyResult<_> {
+            let g = locked(&self.inner)?;
+            if let Some(id) = ids.iter().find(|&&id| !g.ring.holds(id)) {
+                return Err(PyValueError::new_err(format!(
+                    "get: id {id} is not held (the buffer holds ids {}..{})",
+                    g.ring.inserted() - g.ring.len() as u64,
+                    g.ring.inserted()
+                )));
+            }
+            let slots: Vec<usize> = ids.iter().map(|&id| g.ring.slot_of(id)).collect();
+            let mut out = Batch::default();
+            g.ring.gather(&slots, &mut out);
+            Ok((g.ring.obs_dim(), g.ring.act_dim(), out))
+        })?;
+        let n = ids.len();
+        let d = PyDict::new(py);
+        d.set_item("obs", data.obs.into_pyarray(py).reshape([n, obs_dim])?)?;
+        d.set_item("action", data.action.into_pyarray(py).reshape([n, act_dim])?)?;
+        d.set_item("reward", data.reward.into_pyarray(py))?;
+        d.set_item("next_obs", data.next_obs.into_pyarray(py).reshape([n, obs_dim])?)?;
+        d.set_item("done", data.done.into_pyarray(py))?;
+        d.set_item("index", ids.into_pyarray(py))?;
+        Ok(d)
+    }
+
     /// PER's, LA3P's feedback: |TD| for sampled ids. Returns how many were applied (ids overwritten
     /// since they were drawn are dropped).
     fn update_priorities(

@@ -152,6 +152,41 @@ class Deer(unittest.TestCase):
         self.assertAlmostEqual(float(np.mean(post)), q, delta=0.011)
         self.assertGreater(abs(q - 0.25), 0.05)  # differs from the buffer's share
 
+    def test_a_whole_buffer_refresh_sets_every_priority_by_the_rule(self):
+        # a wrapped ring (ids 100..399 held) read in uneven chunks: the priorities are Eqs. 15-16
+        # of each transition's own fields, as if set one call for all
+        buf = dr.ReplayBuffer(300, 2, 1, sampler="deer", seed=0, per={"alpha": 0.4})
+        fill(buf, 400, 2, 1, step0=1000)
+        seen = []
+
+        def critics(b):  # a stand-in for the trainer's two critics, from the transitions alone
+            seen.append(b["index"])
+            np.testing.assert_array_equal(b["obs"][:, 0], b["index"].astype(np.float32))
+            return b["reward"] * 0.01, b["obs"][:, 1] * 0.002
+
+        n = buf.refresh_deer_priorities(critics, boundary=1249, score=0.4, chunk=77)
+        self.assertEqual(n, 300)
+        ids = np.concatenate(seen)
+        self.assertEqual(sorted(ids.tolist()), list(range(100, 400)))
+        i = buf.ids().astype(np.float64)
+        ref = self.reference(i * 0.01, i * 0.002, 1000 + i, 1249, 0.4, 1e-6, 0.4)
+        np.testing.assert_allclose(buf.probabilities(), ref, rtol=1e-6)
+        with self.assertRaisesRegex(ValueError, "id 5 is not held"):
+            buf.get([5])
+
+    def test_the_critic_ring_keeps_the_copy_at_the_change_point(self):
+        ring = dr.CriticRing(window=100, score_every=25)
+        critic = {"w": np.zeros(3)}
+        for t in range(0, 501):
+            critic["w"][:] = t  # the live critic moves on every step
+            ring.record(t, critic)
+        self.assertEqual(len(ring), 6)  # ceil(100 / 25) + 2
+        k, snap = ring.at_or_before(430)
+        self.assertEqual(k, 425)
+        np.testing.assert_array_equal(snap["w"], 425.0)  # a copy, not the live critic
+        self.assertEqual(ring.at_or_before(10)[0], 375)  # older than any held: the oldest
+        self.assertIsNone(dr.CriticRing().at_or_before(0))
+
     def test_deer_feedback_needs_a_deer_sampler(self):
         buf = dr.ReplayBuffer(10, 1, 1, sampler="per")
         fill(buf, 10, 1, 1)

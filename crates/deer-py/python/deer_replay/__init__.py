@@ -12,13 +12,14 @@ reward-stream change detector. Settings carry the names and defaults of deer's T
     buf.update_priorities(b["index"], abs_td)
 """
 
+import copy as _copy
 import json
 
 import numpy as np
 
 from . import _core
 
-__all__ = ["ReplayBuffer", "ChangeDetector", "SAMPLERS", "DEER_SAMPLERS"]
+__all__ = ["ReplayBuffer", "ChangeDetector", "CriticRing", "SAMPLERS", "DEER_SAMPLERS"]
 
 #: Every sampler by name (``replay.sampler``).
 SAMPLERS = tuple(_core.sampler_names())
@@ -129,6 +130,23 @@ class ReplayBuffer:
         b = None if boundary is None else int(boundary)
         return self._core.update_deer_priorities(index, abs_td, doe, b, float(score), float(eps), float(scale))
 
+    def get(self, index):
+        """The held transitions ``index`` names, as a dict of arrays (``sample``'s, without
+        weights); an id no longer held is an error naming it."""
+        return self._core.get(_rows("index", index, None, np.uint64))
+
+    def refresh_deer_priorities(self, priorities_of, boundary, score, eps=1e-6, scale=1.0, chunk=65536):
+        """Recompute every held transition's DEER priority, as ``deer train`` does after each
+        declared change point (and every ``replay.deer.priority_refresh_every`` steps after one):
+        ``priorities_of(batch) -> (abs_td, doe)`` runs the trainer's live critic and its snapshot on
+        ``get``'s dict for ``chunk`` ids at a time. Returns how many priorities were set."""
+        ids, done = self.ids(), 0
+        for start in range(0, len(ids), int(chunk)):
+            part = ids[start:start + int(chunk)]
+            abs_td, doe = priorities_of(self.get(part))
+            done += self.update_deer_priorities(part, abs_td, doe, boundary, score, eps, scale)
+        return done
+
     def probabilities(self):
         """Each held slot's leaf over the tree's total: PER's and DEER's sampling probabilities
         (for ``deer-flat``, the DEER tree it takes its part masses from; None for the samplers
@@ -168,6 +186,47 @@ class ReplayBuffer:
         self = cls.__new__(cls)
         self._core = _core.ReplayBuffer.load(str(path))
         return self
+
+
+class CriticRing:
+    """Copies of the critic on the detector's scoring cadence, so that at a declaration the
+    snapshot of Eq. 10 is the critic as it was at the change point (Q_{i-1}, "the Q-function at
+    time step T_{i-1}"), which the detector names ``window`` rewards after it: ``deer train``'s ring.
+
+    ``record(t, critic)`` keeps a copy at stream index ``t`` (rewards pushed so far) when ``t`` is
+    a multiple of ``score_every`` (call it after each push, before the step's update); it keeps
+    ``ceil(window / score_every) + 2`` copies. ``at_or_before(t)`` gives ``(t_k, copy)``: the
+    newest copy taken at or before ``t`` (the oldest held if all are newer; None if none).
+    ``copy`` makes a copy: the default deep-copies (PyTorch: pass ``critic.state_dict()``); JAX's
+    parameter pytrees are immutable, so ``copy=lambda p: p`` keeps them as they are.
+    """
+
+    def __init__(self, window=1000, score_every=50, copy=_copy.deepcopy):
+        if int(window) < 1 or int(score_every) < 1:
+            raise ValueError(f"window = {window} and score_every = {score_every} must be at least 1")
+        self.score_every = int(score_every)
+        self.keep = -(-int(window) // self.score_every) + 2
+        self._copy = copy
+        self._copies = []
+
+    def record(self, t, critic):
+        """Keep a copy of ``critic`` at stream index ``t`` if ``t`` is on the cadence; returns
+        whether it was kept."""
+        t = int(t)
+        if t % self.score_every != 0 or (self._copies and t <= self._copies[-1][0]):
+            return False
+        self._copies.append((t, self._copy(critic)))
+        del self._copies[:-self.keep]
+        return True
+
+    def at_or_before(self, t):
+        for k, c in reversed(self._copies):
+            if k <= int(t):
+                return k, c
+        return self._copies[0] if self._copies else None
+
+    def __len__(self):
+        return len(self._copies)
 
 
 class ChangeDetector:
