@@ -13,7 +13,7 @@ use crate::csvio::Row;
 use crate::env::{Env, StepBatch, VecEnv, random_actions};
 use crate::lock::DirLock;
 use crate::rng::Rng;
-use crate::train::logs::EPISODES;
+use crate::run_dir::{CONFIG, EPISODES};
 use crate::train::rows::EpisodeRow;
 
 /// Create `out/<task>__<label>__s<seed>__<unix time>/` (label: `random`, or `<algo>__<sampler>`;
@@ -31,8 +31,8 @@ pub(crate) fn create_run_dir(out: &Path, cfg: &Config, label: &str) -> Result<(P
 pub fn collect(cfg: &Config, out: &Path) -> Result<serde_json::Value> {
     cfg.validate()?;
     let (dir, _lock) = create_run_dir(out, cfg, "random")?;
-    std::fs::write(dir.join("config.toml"), cfg.to_toml())
-        .with_context(|| format!("writing {}", dir.join("config.toml").display()))?;
+    std::fs::write(dir.join(CONFIG), cfg.to_toml())
+        .with_context(|| format!("writing {}", dir.join(CONFIG).display()))?;
     let mut vec = VecEnv::new(
         cfg.env.task,
         cfg.env.num_envs,

@@ -56,8 +56,8 @@ pub struct EvalResult {
 /// The policy file of a run.
 pub(crate) fn policy_path(run: &Path, which: Which) -> PathBuf {
     run.join(match which {
-        Which::Last => crate::train::run::POLICY,
-        Which::Best => crate::train::run::BEST_POLICY,
+        Which::Last => crate::run_dir::POLICY,
+        Which::Best => crate::run_dir::BEST_POLICY,
     })
 }
 
@@ -136,7 +136,7 @@ fn scale_of(run: &Path, physics: Physics, task: Task) -> Result<PhysicsScale> {
     let scale = match physics {
         Physics::Scale(s) => s,
         Physics::Phase(k) => {
-            let cfg = Config::load(&run.join("config.toml"), &[])?;
+            let cfg = Config::load(&run.join(crate::run_dir::CONFIG), &[])?;
             let schedule = cfg.env.schedule()?;
             if k > schedule.changes.len() {
                 bail!(
@@ -306,7 +306,7 @@ pub struct VideoInfo {
 /// config.toml's (a policy copied in from another run is refused). A folder without a config.toml
 /// (a policy on its own) is taken on the policy's own metadata.
 fn check_policy_is_the_runs(run: &Path, path: &Path, meta: &crate::agent::policy::PolicyMeta) -> Result<()> {
-    let cfg_path = run.join("config.toml");
+    let cfg_path = run.join(crate::run_dir::CONFIG);
     if !cfg_path.is_file() {
         return Ok(());
     }

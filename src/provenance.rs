@@ -13,8 +13,7 @@ use std::sync::OnceLock;
 use anyhow::{Context, Result};
 use serde::{Deserialize, Serialize};
 
-/// The file, in every run directory.
-pub const PROVENANCE: &str = "provenance.jsonl";
+use crate::run_dir::PROVENANCE;
 
 /// One build of `deer`.
 #[derive(Clone, Debug, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize)]

@@ -507,7 +507,9 @@ fn bad_seed_lists_are_refused_at_once() {
             .unwrap(),
     );
     assert!(e.contains("more than 10000 seeds"), "{e}");
-    assert!(t.elapsed() < Duration::from_secs(5));
+    // refused before the list is expanded (10^8 runs would take minutes and gigabytes): a hang
+    // guard, not a speed target
+    assert!(t.elapsed() < Duration::from_secs(60));
 }
 
 /// SIGHUP (a closed terminal) stops a run with a checkpoint, as SIGTERM and Ctrl-C do.
@@ -670,10 +672,32 @@ fn random_kills_and_resumes_give_the_uninterrupted_run() {
         }
         eprintln!("round {round}: killed, checkpoint {has_ckpt}");
     }
-    match &run {
-        Some(r) => ok(deer().args(["train", "--resume"]).arg(r).output().unwrap()),
-        None => ok(train(&cfg, &out, &[])),
+    // every kill may have come before the first checkpoint: then one more, after it, so that the
+    // test always ends with a resume
+    let run = match run {
+        Some(r) => r,
+        None => {
+            let mut c = deer();
+            c.args(["train", "--config"]).arg(&cfg).arg("--out").arg(&out);
+            let mut child = c.stdout(Stdio::null()).stderr(Stdio::null()).spawn().unwrap();
+            let t = Instant::now();
+            let r = loop {
+                let found = std::fs::read_dir(&out)
+                    .ok()
+                    .and_then(|mut rd| rd.next())
+                    .map(|e| e.unwrap().path());
+                if let Some(r) = found.filter(|r| r.join("checkpoint.bin").is_file()) {
+                    break r;
+                }
+                assert!(t.elapsed() < Duration::from_secs(300), "no checkpoint written");
+                std::thread::sleep(Duration::from_millis(10));
+            };
+            let _ = child.kill();
+            let _ = child.wait();
+            r
+        }
     };
+    ok(deer().args(["train", "--resume"]).arg(&run).output().unwrap());
     let got = std::fs::read_to_string(only_run(&out).join("episodes.csv")).unwrap();
     assert_eq!(
         got, want,

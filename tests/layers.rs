@@ -10,7 +10,7 @@ use std::path::Path;
 const LAYERS: &[&[&str]] = &[
     // deer-core's modules, re-exported by the crate root
     &["rng", "crc", "files", "mem", "checkpoint", "replay"],
-    &["csvio", "lock", "signals", "video", "provenance"],
+    &["csvio", "lock", "signals", "video", "provenance", "run_dir"],
     &["env"],
     &["agent"],
     &["adapt"],

@@ -547,7 +547,7 @@ impl Deer {
         sampler: &dyn Priorities,
         fresh: Option<&RefreshOutput>,
     ) -> Result<()> {
-        let dir = run_dir.join("priorities");
+        let dir = run_dir.join(crate::run_dir::PRIORITIES);
         std::fs::create_dir_all(&dir)?;
         let tree = sampler.tree();
         let alpha = sampler.alpha();

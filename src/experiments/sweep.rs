@@ -9,7 +9,7 @@ use std::time::Duration;
 use anyhow::{Context, Result, bail};
 
 use super::grid::{Grid, RunSpec};
-use crate::train::run::CHECKPOINT;
+use crate::run_dir::CHECKPOINT;
 use crate::train::start::{Start, StartFlags, start};
 
 /// Where a run stands on disk.
@@ -29,7 +29,7 @@ pub fn run_dir(out: &Path, grid: &Grid, spec: &RunSpec) -> PathBuf {
 
 /// Read a run directory's state, refusing one that holds another experiment.
 pub fn state(dir: &Path, spec: &RunSpec) -> Result<RunState> {
-    let cfg_path = dir.join("config.toml");
+    let cfg_path = dir.join(crate::run_dir::CONFIG);
     if cfg_path.exists() {
         let text = crate::csvio::read_text(&cfg_path, &format!("run {}: config", spec.id))?;
         let stored = crate::config::Config::parse(&text, &[])

@@ -20,6 +20,7 @@ use anyhow::{Context, Result, bail};
 
 use crate::config::Config;
 use crate::csvio::read_rows;
+use crate::run_dir;
 use crate::train::rows::{DetectorRow, EpisodeRow, MetricsRow};
 use crate::train::summary::Summary;
 
@@ -61,7 +62,7 @@ pub struct IsPoint {
 /// metrics.csv in an older layout without their columns: rows are read by column name; a run
 /// without a metrics.csv still counts in the tables that need only its episodes).
 fn read_is_weights(dir: &Path, c: &Config) -> Result<Vec<IsPoint>> {
-    let path = dir.join("metrics.csv");
+    let path = dir.join(run_dir::METRICS);
     if !c.replay.sampler.is_weighted() || !path.exists() {
         return Ok(Vec::new());
     }
@@ -310,7 +311,7 @@ pub type Groups = BTreeMap<GroupKey, Vec<RunData>>;
 
 /// Read one run directory (an error says why it cannot be used).
 pub(crate) fn load_run(dir: &Path) -> Result<RunData> {
-    let cfg_path = dir.join("config.toml");
+    let cfg_path = dir.join(run_dir::CONFIG);
     let text = crate::csvio::read_text(&cfg_path, "run config")?;
     let config = Config::parse(&text, &[]).with_context(|| format!("{}", cfg_path.display()))?;
     let summary = Summary::read(dir)?;
@@ -318,12 +319,12 @@ pub(crate) fn load_run(dir: &Path) -> Result<RunData> {
     if !summary.finished() || summary.env_steps < config.total_steps {
         bail!(
             "{}: the run stopped at step {} of {} (interrupted; resume it first)",
-            dir.join(crate::train::summary::SUMMARY).display(),
+            dir.join(run_dir::SUMMARY).display(),
             summary.env_steps,
             config.total_steps
         );
     }
-    let ep_path = dir.join("episodes.csv");
+    let ep_path = dir.join(run_dir::EPISODES);
     let mut episodes: Vec<(u64, f64)> = Vec::new();
     let mut lengths = Vec::new();
     for r in read_rows::<EpisodeRow>(&ep_path)? {
@@ -359,12 +360,12 @@ pub(crate) fn load_run(dir: &Path) -> Result<RunData> {
     }
     let (mut scores, mut declared, mut priority_logs) = (Vec::new(), Vec::new(), Vec::new());
     if config.replay.sampler.is_deer() {
-        let p = dir.join("detector.csv");
+        let p = dir.join(run_dir::DETECTOR);
         for r in read_rows::<DetectorRow>(&p)? {
             scores.push((r.global_step, r.score));
             declared.extend(r.change_step);
         }
-        if let Ok(rd) = std::fs::read_dir(dir.join("priorities")) {
+        if let Ok(rd) = std::fs::read_dir(dir.join(run_dir::PRIORITIES)) {
             for e in rd.flatten() {
                 let name = e.file_name().to_string_lossy().to_string();
                 if let Some(step) = name.strip_prefix("step_").and_then(|s| s.strip_suffix(".csv"))
@@ -426,7 +427,7 @@ fn check_record(dir: &Path, config: &Config, summary: &Summary) -> Result<()> {
     if !differ.is_empty() {
         bail!(
             "{}: it differs from what the run recorded when it finished ({}): was it edited after the run?",
-            dir.join("config.toml").display(),
+            dir.join(run_dir::CONFIG).display(),
             differ.join(", ")
         );
     }
@@ -438,8 +439,8 @@ fn check_record(dir: &Path, config: &Config, summary: &Summary) -> Result<()> {
 /// branch inside its trunk).
 fn find_runs(paths: &[PathBuf]) -> Result<Vec<PathBuf>> {
     fn walk(p: &Path, out: &mut Vec<PathBuf>, depth: usize) -> Result<()> {
-        let is_run = p.join("config.toml").is_file()
-            && (p.join("episodes.csv").exists() || p.join(crate::train::summary::SUMMARY).exists());
+        let is_run = p.join(run_dir::CONFIG).is_file()
+            && (p.join(run_dir::EPISODES).exists() || p.join(run_dir::SUMMARY).exists());
         if is_run {
             out.push(p.to_path_buf());
         }

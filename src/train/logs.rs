@@ -12,13 +12,7 @@ use super::rows::{DetectorRow, EpisodeRow, EvalRow, MetricsRow, RewardRow};
 use super::tensorboard::EventWriter;
 use crate::config::Config;
 use crate::csvio::Row;
-
-/// The file names of a run directory's logs (and of what `deer eval --out` must not overwrite).
-pub const EPISODES: &str = "episodes.csv";
-pub const METRICS: &str = "metrics.csv";
-pub const EVAL: &str = "eval.csv";
-pub const DETECTOR: &str = "detector.csv";
-pub const REWARDS: &str = "rewards.csv";
+use crate::run_dir::{DETECTOR, EPISODES, EVAL, METRICS, REWARDS};
 
 /// Each log's length in bytes at a checkpoint (0: the log is not written by this run).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]

@@ -21,13 +21,7 @@ use crate::env::{Env, PhysicsSchedule, StepBatch, VecEnv, random_actions};
 use crate::gpu::{GpuContext, GpuRefresh, GpuRefreshOptions};
 use crate::replay::{Batch, ReplayBuffer, Sampler};
 use crate::rng::{Rng, streams};
-
-pub use super::summary::SUMMARY;
-/// The checkpoint's file name inside a run directory.
-pub const CHECKPOINT: &str = "checkpoint.bin";
-/// The policy as of the latest checkpoint, and the best one by evaluation return (`deer eval`).
-pub const POLICY: &str = "policy.safetensors";
-pub const BEST_POLICY: &str = "best_policy.safetensors";
+use crate::run_dir::{BEST_POLICY, CHECKPOINT, POLICY};
 
 /// What a training call ends with.
 pub struct Outcome {
@@ -233,7 +227,7 @@ impl Trainer {
             run_id: self.run_id.clone(),
         };
         let mut w = checkpoint::Writer::new();
-        w.bytes("config.toml", self.cfg.to_toml().into_bytes());
+        w.bytes(crate::run_dir::CONFIG, self.cfg.to_toml().into_bytes()); // the config, as config.toml
         w.json("counters", &header)?;
         self.vec.save(&mut w, "env");
         self.buffer.save(&mut w, "buffer");

@@ -8,18 +8,16 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 
-use super::logs::{self, LogBytes, LogMarks, Logs};
+use super::logs::{LogBytes, LogMarks, Logs};
 use super::rows::RewardRow;
-use super::run::{CHECKPOINT, Outcome, Trainer};
+use super::run::{Outcome, Trainer};
 use super::state::{Header, next_checkpoint};
 use crate::agent::device::{self, DeviceChoice};
 use crate::checkpoint;
 use crate::config::Config;
 use crate::gpu::{GpuContext, PriorityBackend};
 use crate::lock::DirLock;
-
-/// The file holding a run directory's identity (a checkpoint records the same id).
-pub const RUN_ID: &str = "run_id";
+use crate::run_dir::{BRANCH, CHECKPOINT, CONFIG, DEVICE, EPISODES, EVAL, METRICS, REWARDS, RUN_ID};
 
 /// How a run begins.
 pub enum Start {
@@ -119,7 +117,7 @@ fn check_fresh(cfg: &Config) -> Result<()> {
 /// A new run in a locked, empty directory: its identity and config written.
 fn fresh(cfg: Config, dir: PathBuf, lock: DirLock) -> Result<Opened> {
     write_identity(&dir)?;
-    write(&dir.join("config.toml"), &cfg.to_toml())?;
+    write(&dir.join(CONFIG), &cfg.to_toml())?;
     Ok(Opened {
         cfg,
         dir,
@@ -171,7 +169,7 @@ fn resume(dir: &Path, set: &[String], flags: StartFlags) -> Result<Opened> {
     }
     let lock = DirLock::acquire(dir, "run directory")?;
     let reader = open_checkpoint(dir, "--resume")?;
-    let path = dir.join("config.toml");
+    let path = dir.join(CONFIG);
     let text = crate::csvio::read_text(&path, "config")?;
     let what = || format!("config {}", path.display());
     let stored = Config::parse(&text, &[]).with_context(what)?;
@@ -244,9 +242,9 @@ fn branch(trunk: &Path, set: &[String], out: &Path, flags: StartFlags) -> Result
     let filled = (|| {
         write_identity(&dir)?;
         copy_trunk_logs(trunk, &dir, &header)?;
-        write(&dir.join("config.toml"), &cfg.to_toml())?;
+        write(&dir.join(CONFIG), &cfg.to_toml())?;
         write(
-            &dir.join("branch.txt"),
+            &dir.join(BRANCH),
             &format!("trunk {}\nstep {at}\n", trunk.display()),
         )
     })();
@@ -287,7 +285,7 @@ fn checked_header(r: &checkpoint::Reader) -> Result<Header> {
 /// The trunk's reward stream from learning's start to the branch point (a DEER branch warms its
 /// detector with it).
 fn trunk_rewards(trunk: &Path, cfg: &Config, at: u64) -> Result<Vec<f64>> {
-    let path = trunk.join(logs::REWARDS);
+    let path = trunk.join(REWARDS);
     let rows: Vec<RewardRow> = crate::csvio::read_rows(&path).with_context(|| {
         "--branch: a DEER branch warms its detector with the trunk's rewards.csv (train.log_rewards = true)"
     })?;
@@ -298,10 +296,10 @@ fn trunk_rewards(trunk: &Path, cfg: &Config, at: u64) -> Result<Vec<f64>> {
 fn copy_trunk_logs(trunk: &Path, dir: &Path, h: &Header) -> Result<()> {
     let b = h.log_bytes;
     for (name, bytes) in [
-        (logs::EPISODES, b.episodes),
-        (logs::METRICS, b.metrics),
-        (logs::EVAL, b.eval),
-        (logs::REWARDS, b.rewards),
+        (EPISODES, b.episodes),
+        (METRICS, b.metrics),
+        (EVAL, b.eval),
+        (REWARDS, b.rewards),
     ] {
         copy_log(&trunk.join(name), &dir.join(name), bytes)?;
     }
@@ -351,7 +349,7 @@ fn build(o: Opened) -> Result<Trainer> {
         }
     }
     if rewrite {
-        write(&dir.join("config.toml"), &cfg.to_toml())?;
+        write(&dir.join(CONFIG), &cfg.to_toml())?;
     }
     record_device(&dir, &chosen, &refresh.reason)?;
     crate::provenance::append(&dir, start, t.global_step())?;
@@ -421,7 +419,7 @@ impl RefreshChoice {
 
 fn record_device(dir: &Path, chosen: &device::Chosen, reason: &str) -> Result<()> {
     write(
-        &dir.join("device.txt"),
+        &dir.join(DEVICE),
         &format!("{}\n{}\npriority refresh: {reason}\n", chosen.kind, chosen.reason),
     )
 }
@@ -466,7 +464,7 @@ pub(crate) fn open_checkpoint(dir: &Path, what: &str) -> Result<checkpoint::Read
 
 /// The config a checkpoint was written under.
 pub(crate) fn checkpoint_config(r: &checkpoint::Reader) -> Result<Config> {
-    let text = std::str::from_utf8(r.bytes("config.toml")?).context("checkpoint config is not UTF-8")?;
+    let text = std::str::from_utf8(r.bytes(CONFIG)?).context("checkpoint config is not UTF-8")?;
     Config::parse(text, &[]).context("the checkpoint's config")
 }
 

@@ -6,8 +6,7 @@ use std::path::Path;
 use anyhow::{Context, Result};
 use serde::{Deserialize, Serialize};
 
-/// The summary's file name inside a run directory.
-pub const SUMMARY: &str = "summary.json";
+use crate::run_dir::SUMMARY;
 
 /// Wall seconds spent in each part of the loop, over the whole run (every segment of a resumed
 /// run added up).

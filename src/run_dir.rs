@@ -1,0 +1,28 @@
+//! What a run directory holds: the name of every file `deer train` writes into it, in one place
+//! (docs/training.md describes each). Every reader and writer takes its names from here.
+
+/// The run's resolved config (rewritten when a resume changes total_steps or train.*).
+pub const CONFIG: &str = "config.toml";
+/// The latest checkpoint (the one before it is kept beside it as `checkpoint.bin.prev`).
+pub const CHECKPOINT: &str = "checkpoint.bin";
+/// The run's identity (a checkpoint records the same id).
+pub const RUN_ID: &str = "run_id";
+/// The summary written when a segment ends (finished or interrupted).
+pub const SUMMARY: &str = "summary.json";
+/// The latest and the best-evaluated policy, for `deer eval` and numpy.
+pub const POLICY: &str = "policy.safetensors";
+pub const BEST_POLICY: &str = "best_policy.safetensors";
+/// The logs.
+pub const EPISODES: &str = "episodes.csv";
+pub const METRICS: &str = "metrics.csv";
+pub const EVAL: &str = "eval.csv";
+pub const DETECTOR: &str = "detector.csv";
+pub const REWARDS: &str = "rewards.csv";
+/// One line per start (fresh, resume, branch): the build that ran it.
+pub const PROVENANCE: &str = "provenance.jsonl";
+/// The device and the priority-refresh backend of the latest start.
+pub const DEVICE: &str = "device.txt";
+/// A branch's trunk and branch point.
+pub const BRANCH: &str = "branch.txt";
+/// DEER's priority logs (`step_<global step>.csv`).
+pub const PRIORITIES: &str = "priorities";
