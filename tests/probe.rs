@@ -230,7 +230,7 @@ fn a_stop_inside_a_long_update_phase_is_heard_and_resumes_exactly() {
     let per_step = 100 * 2;
     let grad = summary(&run)["grad_steps"].as_u64().unwrap();
     assert!(
-        grad % per_step != 0,
+        !grad.is_multiple_of(per_step),
         "stopped after {grad} gradient steps: at a vector step's end, not inside it"
     );
     ok(resume(&run, &[]));
