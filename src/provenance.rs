@@ -47,6 +47,9 @@ pub struct Segment {
     pub at_step: u64,
     /// Seconds since the Unix epoch at its start.
     pub unix_time: u64,
+    /// The run directory's layout version it wrote (`run_dir::FORMAT`; absent before it was kept).
+    #[serde(default)]
+    pub format: Option<u32>,
 }
 
 /// The paths whose uncommitted changes make a build dirty (`build.rs` names them), space-separated.
@@ -83,6 +86,7 @@ pub fn append(dir: &Path, start: &str, at_step: u64) -> Result<()> {
         unix_time: std::time::SystemTime::now()
             .duration_since(std::time::UNIX_EPOCH)?
             .as_secs(),
+        format: Some(crate::run_dir::FORMAT),
     };
     let path = dir.join(PROVENANCE);
     let mut f = std::fs::OpenOptions::new()
@@ -93,8 +97,23 @@ pub fn append(dir: &Path, start: &str, at_step: u64) -> Result<()> {
     writeln!(f, "{}", serde_json::to_string(&seg)?).with_context(|| format!("writing {}", path.display()))
 }
 
-/// A run directory's segments, oldest first (none for a run written before provenance was kept).
+/// A run directory's segments, oldest first (none for a run written before provenance was kept); a
+/// run a newer deer wrote (a layout version past `run_dir::FORMAT`) is refused naming both.
 pub fn read(dir: &Path) -> Result<Vec<Segment>> {
+    let segments = read_segments(dir)?;
+    if let Some(f) = segments.iter().filter_map(|s| s.format).max()
+        && f > crate::run_dir::FORMAT
+    {
+        anyhow::bail!(
+            "{}: written by a newer deer (run-directory format {f}; this deer reads up to {})",
+            dir.join(PROVENANCE).display(),
+            crate::run_dir::FORMAT
+        );
+    }
+    Ok(segments)
+}
+
+fn read_segments(dir: &Path) -> Result<Vec<Segment>> {
     let path = dir.join(PROVENANCE);
     if !path.exists() {
         return Ok(Vec::new());

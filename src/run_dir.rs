@@ -1,6 +1,11 @@
 //! What a run directory holds: the name of every file `deer train` writes into it, in one place
 //! (docs/training.md describes each). Every reader and writer takes its names from here.
 
+/// The run directory's layout version, recorded by every start (`provenance.jsonl`'s `format`): 1
+/// is deer 0.1's (these names, logs read by their header's column names, summary.json with the seed
+/// and settings the run finished under). A reader that meets a newer version refuses the run by name.
+pub const FORMAT: u32 = 1;
+
 /// The run's resolved config (rewritten when a resume changes total_steps or train.*).
 pub const CONFIG: &str = "config.toml";
 /// The latest checkpoint (the one before it is kept beside it as `checkpoint.bin.prev`).

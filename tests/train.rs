@@ -339,6 +339,11 @@ fn every_run_records_the_build_that_made_it() {
     let want_id = String::from_utf8_lossy(&want_id.stdout).trim().to_string();
     for seg in segs.iter().chain(&bsegs) {
         assert_eq!(seg["build_id"].as_str(), Some(want_id.as_str()), "{seg}");
+        assert_eq!(
+            seg["format"].as_u64(),
+            Some(deer::run_dir::FORMAT as u64),
+            "{seg}"
+        );
         match git(&["rev-parse", "HEAD"]) {
             Some(head) => {
                 assert_eq!(seg["commit"].as_str(), Some(head.as_str()), "{seg}");
@@ -351,5 +356,15 @@ fn every_run_records_the_build_that_made_it() {
             None => assert_eq!(seg["commit"].as_str(), Some("unknown"), "{seg}"),
         }
     }
+    // a run directory a newer deer wrote is refused by the report, naming the format
+    let mut newer = segs[0].clone();
+    newer["format"] = serde_json::json!(deer::run_dir::FORMAT + 1);
+    let text = std::fs::read_to_string(run.join("provenance.jsonl")).unwrap();
+    std::fs::write(run.join("provenance.jsonl"), format!("{text}{newer}\n")).unwrap();
+    let e = deer::provenance::read(&run).unwrap_err().to_string();
+    assert!(
+        e.contains("newer deer") && e.contains(&format!("format {}", deer::run_dir::FORMAT + 1)),
+        "{e}"
+    );
     std::fs::remove_dir_all(&dir).unwrap();
 }
