@@ -15,7 +15,7 @@ use anyhow::{Context, Result, bail};
 /// An exclusive lock on a directory, released when dropped (or when the process ends).
 #[derive(Debug)]
 pub struct DirLock {
-    _file: File,
+    file: File,
 }
 
 /// A new directory `parent/<name>` (or `<name>-2`, `-3`, ... when taken: two runs started in the
@@ -43,8 +43,17 @@ pub(crate) fn create_unique(parent: &Path, name: &str) -> Result<(std::path::Pat
 }
 
 impl DirLock {
-    /// Take the lock on `dir` (created if needed), or fail naming the process that holds it.
+    /// Take the lock on `dir` (created if needed) and record this process as its holder, or fail
+    /// naming the process that holds it.
     pub(crate) fn acquire(dir: &Path, what: &str) -> Result<DirLock> {
+        let mut lock = DirLock::take(dir, what)?;
+        lock.record_holder()?;
+        Ok(lock)
+    }
+
+    /// Take the lock without writing anything (a start that may still be refused leaves the
+    /// directory byte for byte as it was); `record_holder` names this process once it writes.
+    pub(crate) fn take(dir: &Path, what: &str) -> Result<DirLock> {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
         let path = dir.join(".lock");
         let mut f = std::fs::OpenOptions::new()
@@ -69,10 +78,16 @@ impl DirLock {
             }
             return Err(err).with_context(|| format!("locking {}", path.display()));
         }
+        Ok(DirLock { file: f })
+    }
+
+    /// Write this process's PID into the lock file (what a second writer's refusal names).
+    pub(crate) fn record_holder(&mut self) -> Result<()> {
+        let f = &mut self.file;
         f.set_len(0)?;
         f.rewind()?;
         writeln!(f, "{}", std::process::id())?;
         f.flush()?;
-        Ok(DirLock { _file: f })
+        Ok(())
     }
 }

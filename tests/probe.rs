@@ -73,12 +73,13 @@ fn runs_in(out: &Path) -> Vec<PathBuf> {
     v
 }
 
-/// Every file of a run directory and its bytes, but the lock (which holds the last holder's PID).
+/// Every file of a run directory and its bytes (the lock too: a refused start does not even name
+/// itself as the holder).
 fn contents(dir: &Path) -> BTreeMap<String, Vec<u8>> {
     std::fs::read_dir(dir)
         .unwrap()
         .map(|e| e.unwrap().path())
-        .filter(|p| p.is_file() && p.file_name().unwrap() != ".lock")
+        .filter(|p| p.is_file())
         .map(|p| {
             (
                 p.file_name().unwrap().to_string_lossy().into(),

@@ -167,7 +167,8 @@ fn resume(dir: &Path, set: &[String], flags: StartFlags) -> Result<Opened> {
     if !dir.is_dir() {
         bail!("--resume {}: no such run directory", dir.display());
     }
-    let lock = DirLock::acquire(dir, "run directory")?;
+    // the lock is taken before anything is read, and the holder written only once every check passed
+    let lock = DirLock::take(dir, "run directory")?;
     let reader = open_checkpoint(dir, "--resume")?;
     let path = dir.join(CONFIG);
     let text = crate::csvio::read_text(&path, "config")?;
@@ -314,7 +315,7 @@ fn build(o: Opened) -> Result<Trainer> {
     let Opened {
         cfg,
         dir,
-        lock,
+        mut lock,
         origin,
     } = o;
     let chosen = device::choose(cfg.train.device)?;
@@ -324,6 +325,7 @@ fn build(o: Opened) -> Result<Trainer> {
     if let Some(m) = marks {
         Logs::verify(&dir, &cfg, m)?;
     }
+    lock.record_holder()?;
     remove_scratch(&dir)?;
     let logs = Logs::open(&dir, &cfg, marks)?;
     let run_id = read_identity(&dir)?;
