@@ -209,6 +209,10 @@ pub fn differences(
     out
 }
 
+/// The most episodes one evaluation may run: an evaluation runs whole (a stop request waits for its
+/// end), so its length is bounded (1000 Hopper episodes are about a million env steps).
+pub const MAX_EVAL_EPISODES: usize = 1000;
+
 /// The largest `train.replay_ratio` accepted: past it a vector step's update phase runs for
 /// minutes (a stop request is still heard between gradient steps).
 pub const MAX_REPLAY_RATIO: f64 = 1000.0;
@@ -298,6 +302,13 @@ impl Config {
         }
         if self.train.eval_every > 0 && self.train.eval_episodes == 0 {
             bail!("train.eval_episodes must be at least 1 when train.eval_every > 0");
+        }
+        if self.train.eval_episodes > MAX_EVAL_EPISODES {
+            bail!(
+                "train.eval_episodes = {} must be at most {MAX_EVAL_EPISODES} (an evaluation runs to its end \
+                 before a stop request is heard)",
+                self.train.eval_episodes
+            );
         }
         let schedule = self.env.schedule()?;
         for (i, c) in schedule.changes.iter().enumerate() {

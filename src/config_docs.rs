@@ -224,7 +224,7 @@ pub const KEY_DOCS: &[(&str, &str)] = &[
         "train.eval_every",
         "deterministic evaluation every this many env steps (0: never)",
     ),
-    ("train.eval_episodes", "episodes per evaluation"),
+    ("train.eval_episodes", "episodes per evaluation, at most 1000"),
     (
         "train.eval_video",
         "the first evaluation episode as an animated GIF in TensorBoard (tag `videos` as CleanRL; needs EGL)",

@@ -244,6 +244,16 @@ fn a_stop_inside_a_long_update_phase_is_heard_and_resumes_exactly() {
     );
     let e = fails(train(&cfg, &d.join("no"), &["train.replay_ratio=1e9"]));
     assert!(e.contains("train.replay_ratio") && e.contains("1000"), "{e}");
+    // the other phase that runs whole, an evaluation, is bounded too
+    let e = fails(train(
+        &cfg,
+        &d.join("no"),
+        &["train.eval_every=100", "train.eval_episodes=1000000"],
+    ));
+    assert!(
+        e.contains("train.eval_episodes") && e.contains("at most 1000"),
+        "{e}"
+    );
 }
 
 /// Case 2: every allocation a user can size is in the budget or checked before it is made: a DEER
