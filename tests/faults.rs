@@ -9,55 +9,16 @@ use std::process::{Output, Stdio};
 use std::time::{Duration, Instant};
 
 mod common;
-use common::{deer, tmp};
+use common::{deer, fails, ok, only_run, tmp};
 
 use deer::rng::Rng;
 
-/// A small, fast Hopper run: 1200 steps, checkpoints every 300.
 fn config(dir: &Path, extra: &str) -> PathBuf {
-    let text = format!(
-        "seed = 3\ntotal_steps = 1200\n[env]\ntask = \"hopper-v4\"\nnum_envs = 2\n\
-         [agent]\nhidden = [16, 16]\nbatch_size = 16\n[replay]\ncapacity = 2000\nsampler = \"per\"\n\
-         [train]\nlearning_starts = 200\ndevice = \"cpu\"\nlog_every = 100\ncheckpoint_every = 300\n{extra}"
-    );
-    let p = dir.join("c.toml");
-    std::fs::write(&p, text).unwrap();
-    p
-}
-
-/// stderr of a command that must fail: non-zero status, no panic or backtrace.
-fn fails(o: Output) -> String {
-    let e = String::from_utf8_lossy(&o.stderr).to_string();
-    assert!(!o.status.success(), "expected a failure, got success: {e}");
-    assert!(
-        !e.contains("panicked") && !e.contains("stack backtrace") && !e.contains("RUST_BACKTRACE"),
-        "a panic instead of an error: {e}"
-    );
-    e
-}
-
-fn ok(o: Output) -> Output {
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    o
+    common::tiny_hopper(dir, extra)
 }
 
 fn train(cfg: &Path, out: &Path, set: &[&str]) -> Output {
-    let mut c = deer();
-    c.args(["train", "--config"]).arg(cfg).arg("--out").arg(out);
-    for s in set {
-        c.args(["--set", s]);
-    }
-    c.output().unwrap()
-}
-
-fn only_run(out: &Path) -> PathBuf {
-    let v: Vec<PathBuf> = std::fs::read_dir(out)
-        .unwrap()
-        .map(|e| e.unwrap().path())
-        .filter(|p| p.is_dir())
-        .collect();
-    assert_eq!(v.len(), 1, "{v:?}");
-    v[0].clone()
+    common::train_output(cfg, out, set)
 }
 
 #[test]

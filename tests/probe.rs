@@ -6,37 +6,17 @@ use std::path::{Path, PathBuf};
 use std::process::Output;
 
 mod common;
-use common::{deer, tmp};
+use common::{deer, fails, ok, only_run, runs_in, tmp};
 
-/// A small, fast Hopper run: 1200 steps, learning from 200, checkpoints every 300.
 fn config(dir: &Path, extra: &str) -> PathBuf {
-    let text = format!(
-        "seed = 3\ntotal_steps = 1200\n[env]\ntask = \"hopper-v4\"\nnum_envs = 2\n\
-         [agent]\nhidden = [16, 16]\nbatch_size = 16\n[replay]\ncapacity = 2000\nsampler = \"per\"\n\
-         [train]\nlearning_starts = 200\ndevice = \"cpu\"\nlog_every = 100\ncheckpoint_every = 300\n{extra}"
-    );
-    let p = dir.join("c.toml");
-    std::fs::write(&p, text).unwrap();
-    p
+    common::tiny_hopper(dir, extra)
 }
 
-/// stderr of a command that must fail: non-zero status, no panic or backtrace.
-fn fails(o: Output) -> String {
-    let e = String::from_utf8_lossy(&o.stderr).to_string();
-    assert!(!o.status.success(), "expected a failure, got success: {e}");
-    assert!(
-        !e.contains("panicked") && !e.contains("stack backtrace"),
-        "a panic instead of an error: {e}"
-    );
-    e
+fn train(cfg: &Path, out: &Path, set: &[&str]) -> Output {
+    common::train_output(cfg, out, set)
 }
 
-fn ok(o: Output) -> Output {
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    o
-}
-
-/// `deer ARGS... [--set S]...`.
+/// `deer ARGS... PATHS... [--set S]...`.
 fn deer_with(args: &[&str], paths: &[&Path], set: &[&str]) -> Output {
     let mut c = deer();
     c.args(args).args(paths);
@@ -46,31 +26,8 @@ fn deer_with(args: &[&str], paths: &[&Path], set: &[&str]) -> Output {
     c.output().unwrap()
 }
 
-fn train(cfg: &Path, out: &Path, set: &[&str]) -> Output {
-    let mut c = deer();
-    c.args(["train", "--config"]).arg(cfg).arg("--out").arg(out);
-    for s in set {
-        c.args(["--set", s]);
-    }
-    c.output().unwrap()
-}
-
 fn resume(run: &Path, set: &[&str]) -> Output {
     deer_with(&["train", "--resume"], &[run], set)
-}
-
-fn only_run(out: &Path) -> PathBuf {
-    let v = runs_in(out);
-    assert_eq!(v.len(), 1, "{v:?}");
-    v[0].clone()
-}
-
-fn runs_in(out: &Path) -> Vec<PathBuf> {
-    let mut v: Vec<PathBuf> = std::fs::read_dir(out)
-        .map(|rd| rd.map(|e| e.unwrap().path()).filter(|p| p.is_dir()).collect())
-        .unwrap_or_default();
-    v.sort();
-    v
 }
 
 /// Every file of a run directory and its bytes (the lock too: a refused start does not even name

@@ -46,3 +46,59 @@ pub fn train(config: &Path, out: &Path, sets: &[&str]) -> serde_json::Value {
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     serde_json::from_slice(&o.stdout).unwrap()
 }
+
+/// A small, fast Hopper SAC run (PER): 1200 steps, learning from 200, checkpoints every 300; `extra`
+/// is appended to its `[train]` table. Written to `dir/c.toml`.
+pub fn tiny_hopper(dir: &Path, extra: &str) -> PathBuf {
+    let text = format!(
+        "seed = 3\ntotal_steps = 1200\n[env]\ntask = \"hopper-v4\"\nnum_envs = 2\n\
+         [agent]\nhidden = [16, 16]\nbatch_size = 16\n[replay]\ncapacity = 2000\nsampler = \"per\"\n\
+         [train]\nlearning_starts = 200\ndevice = \"cpu\"\nlog_every = 100\ncheckpoint_every = 300\n{extra}"
+    );
+    let p = dir.join("c.toml");
+    std::fs::write(&p, text).unwrap();
+    p
+}
+
+/// stderr of a command that must fail: non-zero status, no panic or backtrace.
+pub fn fails(o: Output) -> String {
+    let e = String::from_utf8_lossy(&o.stderr).to_string();
+    assert!(!o.status.success(), "expected a failure, got success: {e}");
+    assert!(
+        !e.contains("panicked") && !e.contains("stack backtrace") && !e.contains("RUST_BACKTRACE"),
+        "a panic instead of an error: {e}"
+    );
+    e
+}
+
+/// A command that must succeed (its stderr shown if not).
+pub fn ok(o: Output) -> Output {
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    o
+}
+
+/// `deer train --config CONFIG --out OUT [--set ...]`, whatever its outcome.
+pub fn train_output(cfg: &Path, out: &Path, set: &[&str]) -> Output {
+    let mut c = deer();
+    c.args(["train", "--config"]).arg(cfg).arg("--out").arg(out);
+    for s in set {
+        c.args(["--set", s]);
+    }
+    c.output().unwrap()
+}
+
+/// The run directories under `out`, sorted (none if `out` does not exist).
+pub fn runs_in(out: &Path) -> Vec<PathBuf> {
+    let mut v: Vec<PathBuf> = std::fs::read_dir(out)
+        .map(|rd| rd.map(|e| e.unwrap().path()).filter(|p| p.is_dir()).collect())
+        .unwrap_or_default();
+    v.sort();
+    v
+}
+
+/// The one run directory under `out`.
+pub fn only_run(out: &Path) -> PathBuf {
+    let v = runs_in(out);
+    assert_eq!(v.len(), 1, "{v:?}");
+    v[0].clone()
+}

@@ -173,14 +173,7 @@ impl PyReplay {
         drawn
             .into_iter()
             .map(|(b, data)| {
-                let n = b.sample.len();
-                let d = PyDict::new(py);
-                d.set_item("obs", data.obs.into_pyarray(py).reshape([n, obs_dim])?)?;
-                d.set_item("action", data.action.into_pyarray(py).reshape([n, act_dim])?)?;
-                d.set_item("reward", data.reward.into_pyarray(py))?;
-                d.set_item("next_obs", data.next_obs.into_pyarray(py).reshape([n, obs_dim])?)?;
-                d.set_item("done", data.done.into_pyarray(py))?;
-                d.set_item("index", b.sample.ids.into_pyarray(py))?;
+                let d = transitions(py, data, b.sample.ids, obs_dim, act_dim)?;
                 d.set_item("weight", b.sample.weights.into_pyarray(py))?;
                 d.set_item("critic_loss", loss_name(b.critic_loss))?;
                 d.set_item("train_actor", b.train_actor)?;
@@ -208,15 +201,7 @@ impl PyReplay {
             g.ring.gather(&slots, &mut out);
             Ok((g.ring.obs_dim(), g.ring.act_dim(), out))
         })?;
-        let n = ids.len();
-        let d = PyDict::new(py);
-        d.set_item("obs", data.obs.into_pyarray(py).reshape([n, obs_dim])?)?;
-        d.set_item("action", data.action.into_pyarray(py).reshape([n, act_dim])?)?;
-        d.set_item("reward", data.reward.into_pyarray(py))?;
-        d.set_item("next_obs", data.next_obs.into_pyarray(py).reshape([n, obs_dim])?)?;
-        d.set_item("done", data.done.into_pyarray(py))?;
-        d.set_item("index", ids.into_pyarray(py))?;
-        Ok(d)
+        transitions(py, data, ids, obs_dim, act_dim)
     }
 
     /// PER's, LA3P's feedback: |TD| for sampled ids. Returns how many were applied (ids overwritten
@@ -367,6 +352,26 @@ impl PyReplay {
             inner: Mutex::new(Inner::load(&r).map_err(value_error)?),
         })
     }
+}
+
+/// Gathered transitions and their ids as a dict of numpy arrays (the vectors handed over, not copied):
+/// what `sample` and `get` return.
+fn transitions(
+    py: Python<'_>,
+    data: Batch,
+    ids: Vec<u64>,
+    obs_dim: usize,
+    act_dim: usize,
+) -> PyResult<Bound<'_, PyDict>> {
+    let n = ids.len();
+    let d = PyDict::new(py);
+    d.set_item("obs", data.obs.into_pyarray(py).reshape([n, obs_dim])?)?;
+    d.set_item("action", data.action.into_pyarray(py).reshape([n, act_dim])?)?;
+    d.set_item("reward", data.reward.into_pyarray(py))?;
+    d.set_item("next_obs", data.next_obs.into_pyarray(py).reshape([n, obs_dim])?)?;
+    d.set_item("done", data.done.into_pyarray(py))?;
+    d.set_item("index", ids.into_pyarray(py))?;
+    Ok(d)
 }
 
 /// Set DEER's priorities of the held ids from their |TD| and DoE (the rule the trainer applies after
