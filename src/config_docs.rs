@@ -86,7 +86,7 @@ pub const KEY_DOCS: &[(&str, &str)] = &[
     ("replay.capacity", "transitions the buffer holds (the paper: 1e6)"),
     (
         "replay.sampler",
-        "uniform | per | cer | la3p | deer | deer-no-dw | deer-td-only | deer-doe-only | deer-flat (DEER's part masses, uniform inside each part: the study's mechanism control)",
+        "the sampler: its choices come from the registry (`replay::sampler`)",
     ),
     (
         "replay.per.alpha",
@@ -239,6 +239,19 @@ pub const KEY_DOCS: &[(&str, &str)] = &[
     ),
 ];
 
+/// A key's description; `replay.sampler`'s lists the samplers of the registry
+/// (`replay::sampler`), each named once there.
+fn doc_of(key: &str) -> Option<String> {
+    let doc = KEY_DOCS.iter().find(|d| d.0 == key)?.1;
+    Some(match key {
+        "replay.sampler" => {
+            let flat = crate::replay::SamplerKind::DeerFlat;
+            format!("{} ({})", crate::replay::SamplerKind::choices(), flat.about())
+        }
+        _ => doc.to_string(),
+    })
+}
+
 /// The resolved config as TOML, each key with its one-line description; a documented key the
 /// config leaves unset (an optional one, such as `agent.target_entropy`) is listed, commented out,
 /// at the end of its table.
@@ -271,8 +284,8 @@ pub fn annotated(cfg: &crate::config::Config) -> String {
                 } else {
                     format!("{table}.{k}")
                 };
-                match KEY_DOCS.iter().find(|d| d.0 == key) {
-                    Some((_, doc)) => out.push_str(&format!("{line}  # {doc}\n")),
+                match doc_of(&key) {
+                    Some(doc) => out.push_str(&format!("{line}  # {doc}\n")),
                     None => out.push_str(&format!("{line}\n")),
                 }
                 present.push(key);

@@ -1,4 +1,4 @@
-//! One writer per run directory (and per sweep folder): an exclusive `flock` on `<dir>/.lock` held
+//! One writer per run directory (and per sweep folder): an exclusive lock (`File::try_lock`, flock) on `<dir>/.lock` held
 //! for the writer's lifetime, with the holder's PID inside for the message a second writer gets.
 //! The kernel drops the lock when its process ends in any way (kill -9 included), so a lock left by
 //! a dead process is simply taken over. A new run directory is created under a name no other run
@@ -7,7 +7,6 @@
 
 use std::fs::File;
 use std::io::{Read, Seek, Write};
-use std::os::fd::AsRawFd;
 use std::path::Path;
 
 use anyhow::{Context, Result, bail};
@@ -63,11 +62,10 @@ impl DirLock {
             .truncate(false)
             .open(&path)
             .with_context(|| format!("opening {}", path.display()))?;
-        // SAFETY: flock on a file descriptor this function owns.
-        let r = unsafe { libc::flock(f.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) };
-        if r != 0 {
-            let err = std::io::Error::last_os_error();
-            if err.raw_os_error() == Some(libc::EWOULDBLOCK) {
+        // std's exclusive, non-blocking lock: flock(LOCK_EX | LOCK_NB) on Linux
+        match f.try_lock() {
+            Ok(()) => {}
+            Err(std::fs::TryLockError::WouldBlock) => {
                 let mut holder = String::new();
                 let _ = f.read_to_string(&mut holder);
                 bail!(
@@ -76,7 +74,9 @@ impl DirLock {
                     holder.trim().lines().next().unwrap_or("unknown")
                 );
             }
-            return Err(err).with_context(|| format!("locking {}", path.display()));
+            Err(std::fs::TryLockError::Error(e)) => {
+                return Err(e).with_context(|| format!("locking {}", path.display()));
+            }
         }
         Ok(DirLock { file: f })
     }

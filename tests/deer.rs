@@ -327,7 +327,6 @@ struct Harness {
     stream: Rng,
     step: u64,
     shift: u64,
-    dir: PathBuf,
 }
 
 /// The detector's window, segments and cadence in the harness.
@@ -335,13 +334,12 @@ const H_WINDOW: usize = 50;
 const H_EVERY: usize = 10;
 
 impl Harness {
-    fn new(name: &str, variant: deer::adapt::Variant, snapshot: deer::adapt::SnapshotAt) -> Harness {
-        Harness::with(name, variant, snapshot, |_| {})
+    fn new(variant: deer::adapt::Variant, snapshot: deer::adapt::SnapshotAt) -> Harness {
+        Harness::with(variant, snapshot, |_| {})
     }
 
     /// The harness with DEER's settings changed by `tweak`.
     fn with(
-        name: &str,
         variant: deer::adapt::Variant,
         snapshot: deer::adapt::SnapshotAt,
         tweak: impl Fn(&mut deer::adapt::DeerConfig),
@@ -350,12 +348,11 @@ impl Harness {
             deer::adapt::Variant::Full => deer::replay::SamplerKind::Deer,
             _ => deer::replay::SamplerKind::DeerNoDw,
         };
-        Harness::of_kind(name, kind, variant, snapshot, tweak)
+        Harness::of_kind(kind, variant, snapshot, tweak)
     }
 
     /// The harness with the sampler `kind` (DEER's component running `variant`).
     fn of_kind(
-        name: &str,
         kind: deer::replay::SamplerKind,
         variant: deer::adapt::Variant,
         snapshot: deer::adapt::SnapshotAt,
@@ -404,7 +401,6 @@ impl Harness {
             stream: Rng::new(4, 4),
             step: 0,
             shift: 150,
-            dir: tmp(name),
         }
     }
 
@@ -435,7 +431,6 @@ impl Harness {
                 0.99,
                 &self.buffer,
                 self.sampler.priorities().unwrap(),
-                &self.dir,
             )
             .unwrap();
         (before, b[0].sample.slots.clone())
@@ -456,7 +451,6 @@ fn same_weights(a: &deer::agent::nets::TwinCritic, b: &deer::agent::nets::TwinCr
 #[test]
 fn after_a_declaration_pre_change_leaves_follow_eq_15_with_the_live_critic() {
     let mut h = Harness::new(
-        "eq15",
         deer::adapt::Variant::Full,
         deer::adapt::SnapshotAt::ChangePoint,
     );
@@ -518,14 +512,12 @@ fn after_a_declaration_pre_change_leaves_follow_eq_15_with_the_live_critic() {
         }
     }
     assert!(checked > 50, "only {checked} pre-change rows checked");
-    std::fs::remove_dir_all(&h.dir).ok();
 }
 
 /// The other reading, kept as an option: the snapshot is the critic at the declaration.
 #[test]
 fn snapshot_at_declaration_is_the_declaration_critic() {
     let mut h = Harness::new(
-        "decl",
         deer::adapt::Variant::Full,
         deer::adapt::SnapshotAt::Declaration,
     );
@@ -547,7 +539,6 @@ fn snapshot_at_declaration_is_the_declaration_critic() {
 #[test]
 fn a_new_score_reaches_every_post_change_leaf() {
     let mut h = Harness::new(
-        "score",
         deer::adapt::Variant::Full,
         deer::adapt::SnapshotAt::ChangePoint,
     );
@@ -598,7 +589,6 @@ fn a_new_score_reaches_every_post_change_leaf() {
 #[test]
 fn the_mechanism_control_samples_deers_part_masses_from_the_declaration_on() {
     let mut h = Harness::of_kind(
-        "flat",
         deer::replay::SamplerKind::DeerFlat,
         deer::adapt::Variant::Full,
         deer::adapt::SnapshotAt::ChangePoint,
@@ -644,7 +634,6 @@ fn the_mechanism_control_samples_deers_part_masses_from_the_declaration_on() {
 #[test]
 fn the_scale_free_reading_measures_s_at_the_declaration_and_every_leaf_follows_it() {
     let mut h = Harness::with(
-        "scale",
         deer::adapt::Variant::Full,
         deer::adapt::SnapshotAt::ChangePoint,
         |d| d.scale = deer::adapt::SigmoidScale::MedianTd,

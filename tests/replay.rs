@@ -533,3 +533,22 @@ fn deer_flat_weights_follow_eq18_from_its_own_probabilities() {
     let s = &flat.sample(&b, 40, 0.25, &mut rng).unwrap()[0].sample;
     assert!(s.weights.iter().all(|&w| w == 1.0), "{:?}", s.weights);
 }
+
+/// Choosing a sampler yields DEER's pairing by type: every DEER kind (DEER, its ablations, the
+/// mechanism control) builds a sampler whose priorities DEER sets and has a DEER variant; every
+/// baseline builds a plain one and has none.
+#[test]
+fn every_deer_sampler_is_built_with_priorities_to_set_and_every_baseline_without() {
+    use deer::replay::sampler::{Built, build};
+    for k in SamplerKind::ALL {
+        let built = build(&cfg(k, 64)).unwrap();
+        let deer = matches!(built, Built::Deer(_));
+        assert_eq!(deer, k.is_deer(), "{}", k.name());
+        assert_eq!(deer::adapt::Variant::of(k).is_some(), deer, "{}", k.name());
+        let kind = match &built {
+            Built::Plain(s) => s.kind(),
+            Built::Deer(s) => s.kind(),
+        };
+        assert_eq!(kind, k);
+    }
+}

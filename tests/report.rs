@@ -719,3 +719,47 @@ fn the_report_names_each_groups_builds_and_warns_when_they_mix() {
     );
     std::fs::remove_dir_all(&root).unwrap();
 }
+
+/// A run directory from before deer logged importance weights (its metrics.csv lacks the is_*
+/// columns) still reports, and Fig. 8 names it as left out instead of averaging silently without it.
+#[test]
+fn a_run_without_importance_weights_is_named_as_left_out_of_fig_8() {
+    use deer::csvio::Row;
+    let root = tmp("left-out");
+    let header = deer::train::rows::MetricsRow::header();
+    let cols: Vec<&str> = header.split(',').collect();
+    let row = |step: u64, keep: &dyn Fn(&str) -> bool| -> String {
+        cols.iter()
+            .filter(|c| keep(c))
+            .map(|&c| match c {
+                "global_step" => step.to_string(),
+                "env_steps_per_s" | "grad_steps_per_s" | "is_ess" => "100".into(),
+                c if c.starts_with("is_") => "0.5".into(),
+                _ => String::new(),
+            })
+            .collect::<Vec<_>>()
+            .join(",")
+    };
+    let mut dirs = Vec::new();
+    for seed in [0, 1] {
+        let cfg = config("hopper-v4", "sac", "per", seed, 1000);
+        let dir = write_run(&root, &format!("per-s{seed}"), &cfg, 40, |k| k as f64);
+        // seed 1 has the old layout: no is_* columns
+        let keep = |c: &str| seed == 0 || !c.starts_with("is_");
+        let mut m = cols.iter().filter(|c| keep(c)).copied().collect::<Vec<_>>().join(",") + "\n";
+        for step in (1000..=20000).step_by(1000) {
+            m.push_str(&(row(step, &keep) + "\n"));
+        }
+        std::fs::write(dir.join("metrics.csv"), m).unwrap();
+        dirs.push(dir);
+    }
+    let j = report(&root, &root.join("out"));
+    assert_eq!(j["runs"], 2, "{j}");
+    let figures: Vec<String> = serde_json::from_value(j["figures"].clone()).unwrap();
+    assert!(figures.iter().any(|f| f == "fig8_is_weights.png"), "{j}");
+    let left: Vec<String> = serde_json::from_value(j["left_out"].clone()).unwrap();
+    assert_eq!(left.len(), 1, "{left:?}");
+    assert!(left[0].contains(&dirs[1].display().to_string()), "{left:?}");
+    let md = std::fs::read_to_string(root.join("out/report.md")).unwrap();
+    assert!(md.contains("## Left out of a figure") && md.contains("per-s1"), "{md}");
+}

@@ -18,7 +18,6 @@ pub use deer_core::adapt::{calibration, classifier, detector, priority};
 pub mod refresh;
 pub mod snapshots;
 
-use std::path::Path;
 
 use anyhow::{Result, bail};
 use serde::{Deserialize, Serialize};
@@ -118,6 +117,13 @@ impl DeerConfig {
         }
         Ok(())
     }
+}
+
+/// A priority log due at the end of a vector step (`priority_log_steps`,
+/// `priority_log_after_change`): its step, and a fresh refresh's figures (`priority_log_fresh`).
+pub struct DueLog {
+    pub step: u64,
+    fresh: Option<RefreshOutput>,
 }
 
 /// What the detector said at one vector step.
@@ -449,8 +455,7 @@ impl Deer {
         gamma: f64,
         buffer: &ReplayBuffer,
         sampler: &mut dyn Priorities,
-        run_dir: &Path,
-    ) -> Result<()> {
+    ) -> Result<Option<DueLog>> {
         let alpha = sampler.alpha();
         if step >= self.clock.next_refresh {
             let t0 = std::time::Instant::now();
@@ -477,19 +482,19 @@ impl Deer {
         }
         self.clock.scored = false;
         sampler.set_boundary(self.clock.boundary);
-        if self.priority_log_due(step) {
-            let steps = &self.cfg.priority_log_steps;
-            while self.clock.logged < steps.len() && step >= steps[self.clock.logged] {
-                self.clock.logged += 1;
-            }
-            self.clock.pending_logs.retain(|&s| s > step);
-            let fresh = match self.cfg.priority_log_fresh {
-                true => Some(self.compute_refresh(agent, gamma, buffer, alpha)?.0),
-                false => None,
-            };
-            self.write_priority_log(run_dir, step, buffer, sampler, fresh.as_ref())?;
+        if !self.priority_log_due(step) {
+            return Ok(None);
         }
-        Ok(())
+        let steps = &self.cfg.priority_log_steps;
+        while self.clock.logged < steps.len() && step >= steps[self.clock.logged] {
+            self.clock.logged += 1;
+        }
+        self.clock.pending_logs.retain(|&s| s > step);
+        let fresh = match self.cfg.priority_log_fresh {
+            true => Some(self.compute_refresh(agent, gamma, buffer, alpha)?.0),
+            false => None,
+        };
+        Ok(Some(DueLog { step, fresh }))
     }
 
     /// Eq. 16 weighs DoE and |TD| by the live score: when it moves, every post-change leaf with
@@ -537,31 +542,23 @@ impl Deer {
         fixed.into_iter().chain(after).any(|&s| step >= s)
     }
 
-    /// `priorities/step_<step>.csv`: every held transition's leaf as the sampler holds it, its
-    /// cached |TD| and DoE (empty when not known), and optionally a fresh refresh's figures.
-    fn write_priority_log(
-        &self,
-        run_dir: &Path,
-        step: u64,
-        buffer: &ReplayBuffer,
-        sampler: &dyn Priorities,
-        fresh: Option<&RefreshOutput>,
-    ) -> Result<()> {
-        let dir = run_dir.join(crate::run_dir::PRIORITIES);
-        std::fs::create_dir_all(&dir)?;
-        let tree = sampler.tree();
-        let alpha = sampler.alpha();
+    /// A due priority log's rows (`priorities/step_<step>.csv`, which the trainer writes through
+    /// its logs): every held transition's leaf as the sampler holds it, its cached |TD| and DoE
+    /// (empty when not known), and optionally a fresh refresh's figures.
+    pub fn priority_rows<'a>(
+        &'a self,
+        log: &'a DueLog,
+        buffer: &'a ReplayBuffer,
+        sampler: &'a dyn Priorities,
+    ) -> impl Iterator<Item = PriorityRow> + 'a {
+        let (tree, alpha) = (sampler.tree(), sampler.alpha());
         let rule = self.priority_params(alpha);
         let known = |x: f32| (!x.is_nan()).then_some(x);
-        let mut w = crate::csvio::Csv::create(
-            &dir.join(format!("step_{step}.csv")),
-            <PriorityRow as crate::csvio::Row>::header(),
-        )?;
-        for s in 0..buffer.len() {
+        (0..buffer.len()).map(move |s| {
             let pre = self.clock.boundary.is_some_and(|b| buffer.step[s] <= b);
             let leaf = tree.get(s);
-            let fresh = fresh.map(|f| (f.abs_td[s], f.doe[s]));
-            w.put(&PriorityRow {
+            let fresh = log.fresh.as_ref().map(|f| (f.abs_td[s], f.doe[s]));
+            PriorityRow {
                 slot: s,
                 inserted_step: buffer.step[s],
                 phase: buffer.phase[s],
@@ -573,9 +570,8 @@ impl Deer {
                 fresh_abs_td: fresh.map(|f| f.0),
                 fresh_doe: fresh.map(|f| f.1),
                 fresh_priority: fresh.map(|(td, doe)| rule.priority(buffer.step[s], doe as f64, td as f64)),
-            })?;
-        }
-        w.flush()
+            }
+        })
     }
 
     /// Store everything but the settings (checkpoints).

@@ -19,6 +19,8 @@ pub const BINS: usize = 40;
 pub struct Drawn {
     pub drawn: Vec<(String, String, String)>,
     pub not_drawn: Vec<String>,
+    /// Runs a drawn figure could not use, each with why (the report names them, never drops them).
+    pub left_out: Vec<String>,
 }
 
 /// Register a TrueType font for plotters (ab_glyph needs one): `DEER_FONT`, else DejaVu Sans from
@@ -73,10 +75,26 @@ pub(crate) fn label_frame(rgb: &mut [u8], width: usize, height: usize, text: &st
     root.present().map_err(|e| anyhow!("{e:?}"))
 }
 
-/// A sampler's colour (the same in every figure, `SamplerKind::colour`); windows of one sampler
-/// get lighter shades.
+/// Each sampler's colour, the same in every figure (matplotlib's tab10, grey for uniform); a
+/// sampler not listed takes tab10's remaining colour (olive is the control's).
+const COLOURS: &[(&str, (u8, u8, u8))] = &[
+    ("uniform", (120, 120, 120)),
+    ("per", (31, 119, 180)),
+    ("cer", (44, 160, 44)),
+    ("la3p", (255, 127, 14)),
+    ("deer", (214, 39, 40)),
+    ("deer-no-dw", (148, 103, 189)),
+    ("deer-td-only", (140, 86, 75)),
+    ("deer-doe-only", (227, 119, 194)),
+    ("deer-flat", (188, 189, 34)),
+];
+
+/// A group's sampler colour (`COLOURS`); windows of one sampler get lighter shades.
 fn colour(k: &GroupKey) -> RGBColor {
-    let (r, g, b) = k.kind().colour();
+    let (r, g, b) = COLOURS
+        .iter()
+        .find(|c| c.0 == k.sampler)
+        .map_or((23, 190, 207), |c| c.1);
     RGBColor(r, g, b)
 }
 
@@ -531,6 +549,7 @@ pub(crate) fn draw_all(groups: &Groups, out: &Path) -> Result<Drawn> {
     )?;
     let p = is_weight_panels(groups);
     d.figure(p.is_empty(), "Fig. 8: no per or deer run after a change logs importance weights (metrics.csv's is_* columns)", || panels_png(&out.join("fig8_is_weights.png"), &p), "fig8_is_weights.png", "Fig. 8: importance weights after the change", "Per metrics row, over the batches drawn since the previous one (mean over seeds, sample std band): the effective sample size (sum w)^2 / sum w^2 of the critic's batch, and the share of its draws and of its summed weight on post-change transitions (DEER: after its declared change point; PER: under the new physics), against env steps since the first physics change.")?;
+    d.left_out.extend(lacking_is_weights(groups));
     let hists = priority_histograms(groups, main_window)?;
     d.figure(hists.is_empty(), "Fig. 7: no deer run has a priority log holding transitions of both physics (set replay.deer.priority_log_steps or priority_log_after_change)", || histograms_png(&out.join("fig7_priority_histograms.png"), &hists), "fig7_priority_histograms.png", "Fig. 7: priorities before and after the change point", "The priority each stored transition holds in the sampler at each logged step (up to four) of the first seed with a log holding transitions of both physics: blue, made before the physics change; red, after it. After a declaration DEER gives the first Eq. 15, the second Eq. 16.")?;
     Ok(d)
@@ -618,6 +637,25 @@ fn window_panels(groups: &Groups) -> Vec<Panel> {
 /// Fig. 8: per setting with a change, three panels (effective sample size, share of draws and of
 /// weight on post-change transitions), one line per PER or DEER group: the mean over seeds of each
 /// metrics row after the change.
+/// The runs Fig. 8 averages without: a PER or DEER run through a change whose metrics.csv has no
+/// importance weights after it (a run directory from before deer logged the is_* columns).
+fn lacking_is_weights(groups: &Groups) -> Vec<String> {
+    let mut v = Vec::new();
+    for (k, runs) in groups.iter().filter(|(k, _)| k.kind().is_weighted()) {
+        let Some(&t) = k.change_steps().first() else {
+            continue;
+        };
+        for r in runs.iter().filter(|r| r.is_weights.iter().all(|p| p.step <= t)) {
+            v.push(format!(
+                "Fig. 8 leaves out {}: its metrics.csv logs no importance weights after the change (no is_* \
+                 columns: a run from before deer logged them)",
+                r.dir.display()
+            ));
+        }
+    }
+    v
+}
+
 fn is_weight_panels(groups: &Groups) -> Vec<Panel> {
     let show = super::show_window(groups);
     type Pick = fn(&super::IsPoint) -> f64;

@@ -636,6 +636,12 @@ pub fn report(paths: &[PathBuf], out: &Path, opts: &Options) -> Result<serde_jso
             md.push_str(&format!("- {n}\n"));
         }
     }
+    if !drawn.left_out.is_empty() {
+        md.push_str("\n## Left out of a figure\n\n");
+        for n in &drawn.left_out {
+            md.push_str(&format!("- {n}\n"));
+        }
+    }
     let mut sk = String::new();
     if !skipped.is_empty() {
         md.push_str("\n## Skipped runs\n\n");
@@ -656,6 +662,7 @@ pub fn report(paths: &[PathBuf], out: &Path, opts: &Options) -> Result<serde_jso
         "groups": groups.len(),
         "figures": drawn.drawn.iter().map(|d| d.0.clone()).collect::<Vec<_>>(),
         "not_drawn": drawn.not_drawn,
+        "left_out": drawn.left_out,
         "mixed_builds": mixed,
         "skipped": skipped.iter().map(|(d, why)| format!("{}: {why}", d.display())).collect::<Vec<_>>(),
     }))

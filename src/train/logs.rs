@@ -2,7 +2,7 @@
 //! DEER detector.csv, with `train.log_rewards` rewards.csv), opened together: created for a new run,
 //! or reopened at the lengths and checksums a checkpoint recorded.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use anyhow::Result;
 use serde::{Deserialize, Serialize};
@@ -12,7 +12,8 @@ use super::rows::{DetectorRow, EpisodeRow, EvalRow, MetricsRow, RewardRow};
 use super::tensorboard::EventWriter;
 use crate::config::Config;
 use crate::csvio::Row;
-use crate::run_dir::{DETECTOR, EPISODES, EVAL, METRICS, REWARDS};
+use crate::adapt::PriorityRow;
+use crate::run_dir::{DETECTOR, EPISODES, EVAL, METRICS, PRIORITIES, REWARDS};
 
 /// Each log's length in bytes at a checkpoint (0: the log is not written by this run).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
@@ -83,6 +84,8 @@ pub(crate) struct Logs {
     pub detector: Option<Csv>,
     /// `train.log_rewards`: the per-vector-step mean reward (the detector's input stream).
     pub rewards: Option<Csv>,
+    /// The run directory (DEER's priority logs are written into its `priorities/`).
+    dir: PathBuf,
 }
 
 impl Logs {
@@ -137,6 +140,7 @@ impl Logs {
             tb,
             detector,
             rewards,
+            dir: dir.to_path_buf(),
         })
     }
 
@@ -153,6 +157,18 @@ impl Logs {
     }
 
     /// Write one row to its log and its tagged fields (`Row::TAGS`) to TensorBoard at `step`.
+    /// One of DEER's priority logs, `priorities/step_<step>.csv`, written whole (a log of one
+    /// moment: a resume never appends to it).
+    pub fn priority_log(&self, step: u64, rows: impl Iterator<Item = PriorityRow>) -> Result<()> {
+        let dir = self.dir.join(PRIORITIES);
+        std::fs::create_dir_all(&dir)?;
+        let mut w = Csv::create(&dir.join(format!("step_{step}.csv")), PriorityRow::header())?;
+        for r in rows {
+            w.put(&r)?;
+        }
+        w.flush()
+    }
+
     pub fn put<R: Row>(&mut self, log: Log, row: &R, step: u64) -> Result<()> {
         let csv = match log {
             Log::Episodes => Some(&mut self.episodes),

@@ -4,6 +4,7 @@ pub mod budget;
 pub(crate) mod is_weights;
 pub mod log;
 pub(crate) mod logs;
+pub(crate) mod replay;
 pub mod rows;
 pub mod run;
 pub mod start;

@@ -1,6 +1,6 @@
 //! The training loop, CleanRL's shape: collect from the vector env, store, sample, update, set
-//! priorities, log, evaluate, checkpoint. DEER samplers plug in through the `Deer` component's hooks;
-//! every other sampler never sees DEER's types. Checkpoints every `train.checkpoint_every` steps, on
+//! priorities, log, evaluate, checkpoint. The replay side (the sampler, and DEER's component with it
+//! for DEER samplers) is one piece, `train::replay::Replay`, called through a few hooks. Checkpoints every `train.checkpoint_every` steps, on
 //! a stop signal and at the end; a resumed run continues from its checkpoint exactly where it
 //! stopped. How a run begins (fresh, resumed, branched) is `train::start`.
 
@@ -13,13 +13,14 @@ use super::log::Progress;
 use super::logs::{Log, Logs};
 use super::state::{Counters, Header, LastStats, RngStates, next_due};
 use super::summary::{PhysicsSwitch, Summary, TimeSplit};
-use crate::adapt::{Deer, Detection};
+use super::replay::Replay;
+use crate::adapt::Detection;
 use crate::agent::{ActionScale, Agent, UpdateStats, device};
 use crate::checkpoint;
 use crate::config::Config;
 use crate::env::{Env, PhysicsSchedule, StepBatch, VecEnv, random_actions};
 use crate::gpu::{GpuContext, GpuRefresh, GpuRefreshOptions};
-use crate::replay::{Batch, ReplayBuffer, Sampler};
+use crate::replay::{Batch, ReplayBuffer};
 use crate::rng::{Rng, streams};
 use crate::run_dir::{BEST_POLICY, CHECKPOINT, POLICY};
 
@@ -108,7 +109,8 @@ pub(crate) struct Trainer {
     probe: Env,
     agent: Agent,
     buffer: ReplayBuffer,
-    sampler: Box<dyn Sampler>,
+    /// The sampler, and DEER's component with it for DEER samplers.
+    replay: Replay,
     act_rng: Rng,
     sample_rng: Rng,
     update_rng: Rng,
@@ -121,8 +123,6 @@ pub(crate) struct Trainer {
     /// Wall seconds and the time split of the run's earlier segments (before a resume).
     elapsed_before: f64,
     earlier: TimeSplit,
-    /// DEER samplers: the detector, snapshots, per-slot caches and refreshes.
-    deer: Option<Deer>,
     /// The run directory's writer lock, held while the trainer lives.
     _lock: crate::lock::DirLock,
 }
@@ -151,29 +151,13 @@ impl Trainer {
         let scale = ActionScale::from_bounds(&probe.action_bounds());
         let agent = Agent::new(&cfg.agent, spec.obs_dim, scale, &chosen.device, cfg.seed)?;
         let buffer = ReplayBuffer::new(cfg.replay.capacity, spec.obs_dim, spec.act_dim)?;
-        let sampler = crate::replay::sampler::new(&cfg.replay)?;
-        let deer = match crate::adapt::Variant::of(cfg.replay.sampler) {
-            Some(v) => {
-                let gpu = match refresh {
-                    Some(ctx) => {
-                        let nets = agent.refresh_nets(None, cfg.agent.gamma);
-                        let (od, ad) = (spec.obs_dim, spec.act_dim);
-                        let opts = GpuRefreshOptions::default();
-                        let g = GpuRefresh::new(ctx, &nets, od, ad, cfg.replay.capacity, opts)?;
-                        Some(Box::new(g) as Box<dyn crate::adapt::refresh::RefreshBackend>)
-                    }
-                    None => None,
-                };
-                Some(Deer::new(
-                    &cfg.replay.deer,
-                    v,
-                    cfg.seed,
-                    cfg.replay.capacity,
-                    gpu,
-                )?)
-            }
-            None => None,
-        };
+        let replay = Replay::new(cfg, || {
+            let Some(ctx) = refresh else { return Ok(None) };
+            let nets = agent.refresh_nets(None, cfg.agent.gamma);
+            let (od, ad, opts) = (spec.obs_dim, spec.act_dim, GpuRefreshOptions::default());
+            let g = GpuRefresh::new(ctx, &nets, od, ad, cfg.replay.capacity, opts)?;
+            Ok(Some(Box::new(g) as Box<dyn crate::adapt::refresh::RefreshBackend>))
+        })?;
         Ok(Trainer {
             cfg: cfg.clone(),
             dir: dir.to_path_buf(),
@@ -183,7 +167,7 @@ impl Trainer {
             probe,
             agent,
             buffer,
-            sampler,
+            replay,
             act_rng: Rng::new(cfg.seed, streams::ACT),
             sample_rng: Rng::new(cfg.seed, streams::SAMPLE),
             update_rng: Rng::new(cfg.seed, streams::UPDATE),
@@ -199,7 +183,6 @@ impl Trainer {
             },
             elapsed_before: 0.0,
             earlier: TimeSplit::default(),
-            deer,
             _lock: lock,
         })
     }
@@ -231,11 +214,8 @@ impl Trainer {
         w.json("counters", &header)?;
         self.vec.save(&mut w, "env");
         self.buffer.save(&mut w, "buffer");
-        self.sampler.save(&mut w, "sampler");
         self.agent.save(&mut w)?;
-        if let Some(d) = &self.deer {
-            d.save(&mut w)?;
-        }
+        self.replay.save(&mut w)?;
         let bytes = w.save(&self.dir.join(CHECKPOINT))?;
         self.agent
             .export_policy(self.cfg.env.task, &self.dir.join(POLICY))?;
@@ -246,11 +226,7 @@ impl Trainer {
     /// run's own and opened the logs at the lengths it records).
     pub(crate) fn restore(&mut self, r: &checkpoint::Reader, h: Header) -> Result<()> {
         self.restore_learning(r, h)?;
-        self.sampler.load(r, "sampler")?;
-        if let Some(d) = self.deer.as_mut() {
-            d.load(r, &self.agent.critic())?;
-        }
-        Ok(())
+        self.replay.load(r, &self.agent)
     }
 
     /// Restore what a branch shares with its trunk: counters, env copies, buffer, networks and
@@ -264,18 +240,8 @@ impl Trainer {
         rewards: &[f64],
     ) -> Result<()> {
         self.restore_learning(r, h)?;
-        let held = self.buffer.inserted() - self.buffer.len() as u64..self.buffer.inserted();
-        self.sampler.on_insert(&self.buffer, held.clone())?;
-        if let Some(d) = self.deer.as_mut() {
-            d.on_insert(&self.buffer, held);
-            d.warm(
-                rewards,
-                self.vec.num_envs(),
-                self.vec.global_step(),
-                self.agent.critic(),
-            );
-        }
-        Ok(())
+        let (n, step) = (self.vec.num_envs(), self.vec.global_step());
+        self.replay.start_branch(&self.buffer, rewards, n, step, &self.agent)
     }
 
     /// The counters (and the wall time of the earlier segments), env copies, buffer, networks and
@@ -330,10 +296,7 @@ impl Trainer {
             &sb.phase,
             step,
         )?;
-        self.sampler.on_insert(&self.buffer, ids.clone())?;
-        if let Some(d) = self.deer.as_mut() {
-            d.on_insert(&self.buffer, ids);
-        }
+        self.replay.on_insert(&self.buffer, ids)?;
         self.note_switches(sb, step);
         Ok(step)
     }
@@ -374,8 +337,7 @@ impl Trainer {
             self.logs.put(Log::Rewards, &row, step)?;
         }
         if self.learning(step)
-            && let Some(d) = self.deer.as_mut()
-            && let Some(det) = d.on_reward(mean_reward, n, step, &self.agent)
+            && let Some(det) = self.replay.on_reward(mean_reward, n, step, &self.agent)
         {
             self.log_detection(step, &det, progress)?;
         }
@@ -440,7 +402,7 @@ impl Trainer {
     fn update_once(&mut self, step: u64, data: &mut Vec<Batch>, timers: &mut Timers) -> Result<()> {
         let progress = step as f64 / self.cfg.total_steps as f64;
         let ts = Instant::now();
-        let batches = self.sampler.sample(
+        let batches = self.replay.sample(
             &self.buffer,
             self.cfg.agent.batch_size,
             progress,
@@ -470,22 +432,7 @@ impl Trainer {
             })?;
         timers.update += tu.elapsed();
         let ts = Instant::now();
-        match self.deer.as_mut() {
-            Some(d) => d.after_update(
-                &batches,
-                data,
-                &stats,
-                &self.buffer,
-                priorities(&mut self.sampler)?,
-            )?,
-            None => {
-                for (b, td) in batches.iter().zip(&stats.abs_td) {
-                    if b.update_priorities && !td.is_empty() {
-                        self.sampler.update(&self.buffer, &b.sample.ids, td)?;
-                    }
-                }
-            }
-        }
+        self.replay.after_update(&batches, data, &stats, &self.buffer)?;
         timers.sample += ts.elapsed();
         self.c.grad_steps += 1;
         self.keep_stats(&stats);
@@ -500,7 +447,7 @@ impl Trainer {
             return;
         }
         let (buffer, phase) = (&self.buffer, self.vec.max_phase());
-        let boundary = self.deer.as_ref().map(|d| d.boundary());
+        let boundary = self.replay.boundary();
         for b in batches.iter().filter(|b| b.update_priorities) {
             let slots = &b.sample.slots;
             let new = |i: usize| match boundary {
@@ -537,12 +484,7 @@ impl Trainer {
         let sac = self.cfg.agent.algo == crate::agent::Algo::Sac;
         let is = self.c.is_weights.take();
         let leaf_ratio = match self.cfg.replay.sampler.is_weighted() {
-            true => self
-                .sampler
-                .priorities_ref()
-                .map(|p| p.tree())
-                .filter(|t| t.min() > 0.0)
-                .map(|t| t.max() / t.min()),
+            true => self.replay.leaf_ratio(),
             false => None,
         };
         let last = self.c.last.as_ref();
@@ -610,7 +552,7 @@ impl Trainer {
     /// The time split of the whole run so far (earlier segments plus this one).
     fn split(&self, timers: &Timers) -> TimeSplit {
         let e = &self.earlier;
-        let d = self.deer.as_ref().map(|d| d.times).unwrap_or_default();
+        let d = self.replay.deer().map(|d| d.times).unwrap_or_default();
         TimeSplit {
             env: e.env + timers.env.as_secs_f64(),
             sample_and_priorities: e.sample_and_priorities + timers.sample.as_secs_f64(),
@@ -721,17 +663,9 @@ impl Trainer {
         if !self.learning(step) {
             return Ok(());
         }
-        let Some(d) = self.deer.as_mut() else {
-            return Ok(());
-        };
-        d.after_step(
-            step,
-            &self.agent,
-            self.cfg.agent.gamma,
-            &self.buffer,
-            priorities(&mut self.sampler)?,
-            &self.dir,
-        )
+        let gamma = self.cfg.agent.gamma;
+        self.replay
+            .after_step(step, &self.agent, gamma, &self.buffer, &self.logs)
     }
 
     /// A checkpoint every `train.checkpoint_every` env steps (the next one at the first multiple
@@ -758,7 +692,7 @@ impl Trainer {
             ));
         }
         let (sps, gps) = seg.rates(step, self.c.grad_steps);
-        let d = self.deer.as_ref();
+        let d = self.replay.deer();
         let summary = Summary {
             run_dir: self.dir.display().to_string(),
             task: self.cfg.env.task.name().into(),
@@ -787,13 +721,6 @@ impl Trainer {
         summary.write(&self.dir)?;
         Ok(Outcome { interrupted, summary })
     }
-}
-
-/// The priorities a DEER run sets (its sampler keeps them: `replay::sampler::new`).
-fn priorities(s: &mut Box<dyn Sampler>) -> Result<&mut dyn crate::replay::Priorities> {
-    let kind = s.kind();
-    s.priorities()
-        .with_context(|| format!("the {} sampler keeps no priorities for DEER to set", kind.name()))
 }
 
 /// This process's part of a run (a resumed run has several): when it started, and the env and

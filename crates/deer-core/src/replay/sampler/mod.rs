@@ -1,7 +1,8 @@
 //! The samplers: uniform, PER (Schaul et al. 2016), CER (Zhang and Sutton 2017), LA3P (Saglam et
 //! al., following its official code), the tree DEER prioritises through (PER's sampling with
 //! DEER's priorities) and DEER's mechanism control (DEER's part masses, uniform inside each part).
-//! One file each; `new` is the factory, one line per sampler.
+//! One file each, and one line each in the registry (`samplers!` below: the names, properties and
+//! factory).
 //!
 //! A sampler hands the agent a list of [`TrainBatch`]es: which transitions, their importance weights,
 //! which critic loss to use on them, whether the actor trains on them and whether their priorities
@@ -28,23 +29,92 @@ pub use flat::Parts;
 pub use la3p::la3p_leaf;
 pub use per::{beta, is_weight, is_weights};
 
-/// Every sampler by name (`replay.sampler`); its properties (name, the settings it reads, whether
-/// its batches carry IS weights, its family and colour in the report) are here, in one place.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum SamplerKind {
+/// `SamplerKind` and its per-sampler properties from the registry's lines (below).
+macro_rules! samplers {
+    ($($(#[$m:meta])* $kind:ident = $name:literal, $family:ident, [$($reads:literal),*], $trees:literal,
+       $about:literal, $build:expr;)*) => {
+        /// Every sampler by name (`replay.sampler`), from the registry.
+        #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize)]
+        pub enum SamplerKind {
+            $($(#[$m])* #[serde(rename = $name)] $kind,)*
+        }
+
+        impl SamplerKind {
+            /// Every sampler in the registry's order: the baselines, DEER, its ablations, the
+            /// control (the report's column order).
+            pub const ALL: [SamplerKind; [$($name),*].len()] = [$(SamplerKind::$kind),*];
+
+            pub fn name(self) -> &'static str {
+                match self { $(SamplerKind::$kind => $name,)* }
+            }
+
+            pub fn family(self) -> Family {
+                match self { $(SamplerKind::$kind => Family::$family,)* }
+            }
+
+            /// The `[replay]` sub-tables whose settings this sampler reads (`deer report` leaves the
+            /// others out when it groups runs: a uniform run's `replay.per.alpha` changes nothing).
+            pub fn reads(self) -> &'static [&'static str] {
+                match self { $(SamplerKind::$kind => &[$($reads),*],)* }
+            }
+
+            /// Sum trees it keeps over the buffer (the memory plan).
+            pub fn trees(self) -> usize {
+                match self { $(SamplerKind::$kind => $trees,)* }
+            }
+
+            /// What it is, in a few words (the config's docs).
+            pub fn about(self) -> &'static str {
+                match self { $(SamplerKind::$kind => $about,)* }
+            }
+        }
+
+        /// The sampler of a `[replay]` config, from the registry.
+        pub fn build(cfg: &ReplayConfig) -> Result<Built> {
+            cfg.validate()?;
+            match cfg.sampler {
+                $(SamplerKind::$kind => {
+                    let f: fn(&ReplayConfig) -> Result<Built> = $build;
+                    f(cfg)
+                })*
+            }
+        }
+    };
+}
+
+// The registry: one line per sampler, its name (`replay.sampler`), family, the `[replay]`
+// sub-tables it reads, the sum trees it keeps over the buffer (the memory plan), a line for the
+// docs, and how it is built. Adding a sampler is its own file plus one line here.
+samplers! {
     #[default]
-    Uniform,
-    Per,
-    Cer,
-    La3p,
-    /// DEER (Eq. 16 with the live score) and its section 3.5 ablations.
-    Deer,
-    DeerNoDw,
-    DeerTdOnly,
-    DeerDoeOnly,
+    Uniform = "uniform", Baseline, [], 0, "uniform replay", |_| plain(uniform::Uniform);
+    Per = "per", Baseline, ["per"], 1, "prioritised replay (Schaul et al. 2016)",
+        |c| plain(per::Per::new(c, SamplerKind::Per)?);
+    Cer = "cer", Baseline, [], 0, "combined experience replay (the newest transitions in every batch)",
+        |_| plain(cer::Cer::default());
+    La3p = "la3p", Baseline, ["la3p"], 2, "loss-adjusted approximate actor prioritised replay",
+        |c| plain(la3p::La3p::new(c)?);
+    /// DEER (Eq. 16 with the live score) and its section 3.5 ablations: PER's sampling from
+    /// priorities DEER sets.
+    Deer = "deer", Deer, ["per", "deer"], 1, "DEER", |c| deer(per::Per::new(c, SamplerKind::Deer)?);
+    DeerNoDw = "deer-no-dw", DeerAblation, ["per", "deer"], 1, "DEER without the dynamic weight",
+        |c| deer(per::Per::new(c, SamplerKind::DeerNoDw)?);
+    DeerTdOnly = "deer-td-only", DeerAblation, ["per", "deer"], 1, "DEER with |TD| only",
+        |c| deer(per::Per::new(c, SamplerKind::DeerTdOnly)?);
+    DeerDoeOnly = "deer-doe-only", DeerAblation, ["per", "deer"], 1, "DEER with DoE only",
+        |c| deer(per::Per::new(c, SamplerKind::DeerDoeOnly)?);
     /// DEER's mechanism control: DEER's mass on each side of the change point, uniform inside.
-    DeerFlat,
+    DeerFlat = "deer-flat", Control, ["per", "deer"], 1,
+        "DEER's part masses, uniform inside each part: the study's mechanism control",
+        |c| deer(flat::Flat::new(c)?);
+}
+
+fn plain(s: impl Sampler + 'static) -> Result<Built> {
+    Ok(Built::Plain(Box::new(s)))
+}
+
+fn deer(s: impl DeerSampler + 'static) -> Result<Built> {
+    Ok(Built::Deer(Box::new(s)))
 }
 
 /// How the report groups samplers: the baselines, DEER and its mechanism control (Fig. 3), DEER's
@@ -59,120 +129,44 @@ pub enum Family {
 }
 
 impl SamplerKind {
-    /// Every sampler: the baselines, DEER, then its ablations (the report's column order).
-    pub const ALL: [SamplerKind; 9] = [
-        SamplerKind::Uniform,
-        SamplerKind::Per,
-        SamplerKind::Cer,
-        SamplerKind::La3p,
-        SamplerKind::Deer,
-        SamplerKind::DeerNoDw,
-        SamplerKind::DeerTdOnly,
-        SamplerKind::DeerDoeOnly,
-        SamplerKind::DeerFlat,
-    ];
-
-    pub fn name(self) -> &'static str {
-        match self {
-            SamplerKind::Uniform => "uniform",
-            SamplerKind::Per => "per",
-            SamplerKind::Cer => "cer",
-            SamplerKind::La3p => "la3p",
-            SamplerKind::Deer => "deer",
-            SamplerKind::DeerNoDw => "deer-no-dw",
-            SamplerKind::DeerTdOnly => "deer-td-only",
-            SamplerKind::DeerDoeOnly => "deer-doe-only",
-            SamplerKind::DeerFlat => "deer-flat",
-        }
-    }
-
     /// The sampler of a name (`name`'s inverse).
     pub fn of_name(name: &str) -> Option<SamplerKind> {
         SamplerKind::ALL.into_iter().find(|k| k.name() == name)
     }
 
-    pub fn family(self) -> Family {
-        match self {
-            SamplerKind::Uniform | SamplerKind::Per | SamplerKind::Cer | SamplerKind::La3p => {
-                Family::Baseline
-            }
-            SamplerKind::Deer => Family::Deer,
-            SamplerKind::DeerNoDw | SamplerKind::DeerTdOnly | SamplerKind::DeerDoeOnly => {
-                Family::DeerAblation
-            }
-            SamplerKind::DeerFlat => Family::Control,
-        }
+    /// Every sampler's name, `a | b | ...` (the config's docs and errors).
+    pub fn choices() -> String {
+        SamplerKind::ALL.iter().map(|k| k.name()).collect::<Vec<_>>().join(" | ")
     }
 
-    /// DEER or one of its ablations (DEER's component runs beside the sampler).
+    /// DEER or one of its ablations or its control (DEER's component runs beside the sampler).
     pub fn is_deer(self) -> bool {
         self.family() != Family::Baseline
-    }
-
-    /// The `[replay]` sub-tables whose settings this sampler reads (`deer report` leaves the others
-    /// out when it groups runs: a uniform run's `replay.per.alpha` changes nothing).
-    pub fn reads(self) -> &'static [&'static str] {
-        match self {
-            SamplerKind::Uniform | SamplerKind::Cer => &[],
-            SamplerKind::Per => &["per"],
-            SamplerKind::La3p => &["la3p"],
-            SamplerKind::Deer
-            | SamplerKind::DeerNoDw
-            | SamplerKind::DeerTdOnly
-            | SamplerKind::DeerDoeOnly
-            | SamplerKind::DeerFlat => &["per", "deer"],
-        }
     }
 
     /// Whether the critic's batches carry Eq. 18's importance weights (PER and DEER; LA3P's are 1).
     pub fn is_weighted(self) -> bool {
         self == SamplerKind::Per || self.is_deer()
     }
-
-    /// Sum trees it keeps over the buffer (the memory plan).
-    pub fn trees(self) -> usize {
-        match self {
-            SamplerKind::Uniform | SamplerKind::Cer => 0,
-            SamplerKind::La3p => 2,
-            SamplerKind::Per
-            | SamplerKind::Deer
-            | SamplerKind::DeerNoDw
-            | SamplerKind::DeerTdOnly
-            | SamplerKind::DeerDoeOnly
-            | SamplerKind::DeerFlat => 1,
-        }
-    }
-
-    /// Its colour in every figure (matplotlib's tab10, grey for uniform).
-    pub fn colour(self) -> (u8, u8, u8) {
-        match self {
-            SamplerKind::Uniform => (120, 120, 120),
-            SamplerKind::Per => (31, 119, 180),
-            SamplerKind::Cer => (44, 160, 44),
-            SamplerKind::La3p => (255, 127, 14),
-            SamplerKind::Deer => (214, 39, 40),
-            SamplerKind::DeerNoDw => (148, 103, 189),
-            SamplerKind::DeerTdOnly => (140, 86, 75),
-            SamplerKind::DeerDoeOnly => (227, 119, 194),
-            SamplerKind::DeerFlat => (188, 189, 34),
-        }
-    }
 }
 
-/// The sampler of a `[replay]` config: one line per sampler.
+/// What a `[replay]` config builds: a sampler that takes the |TD| feedback itself, or, for DEER,
+/// its ablations and its mechanism control, one whose priorities DEER's component sets (so a DEER
+/// run always has priorities to set: the type says so, not a check at run time).
+pub enum Built {
+    Plain(Box<dyn Sampler>),
+    Deer(Box<dyn DeerSampler>),
+}
+
+/// A sampler whose priorities DEER sets (PER's tree, the mechanism control's).
+pub trait DeerSampler: Sampler + Priorities {}
+impl<T: Sampler + Priorities> DeerSampler for T {}
+
+/// The sampler of a `[replay]` config, whatever sets its priorities.
 pub fn new(cfg: &ReplayConfig) -> Result<Box<dyn Sampler>> {
-    cfg.validate()?;
-    Ok(match cfg.sampler {
-        SamplerKind::Uniform => Box::new(uniform::Uniform),
-        SamplerKind::Cer => Box::new(cer::Cer::default()),
-        SamplerKind::La3p => Box::new(la3p::La3p::new(cfg)?),
-        SamplerKind::Per => Box::new(per::Per::new(cfg, SamplerKind::Per)?),
-        // DEER samples as PER does, from priorities DEER sets (`Priorities`)
-        k @ (SamplerKind::Deer
-        | SamplerKind::DeerNoDw
-        | SamplerKind::DeerTdOnly
-        | SamplerKind::DeerDoeOnly) => Box::new(per::Per::new(cfg, k)?),
-        SamplerKind::DeerFlat => Box::new(flat::Flat::new(cfg)?),
+    Ok(match build(cfg)? {
+        Built::Plain(s) => s,
+        Built::Deer(s) => s,
     })
 }
 
