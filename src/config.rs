@@ -501,11 +501,11 @@ mod tests {
     }
 
     #[test]
-    fn a_config_written_before_the_refresh_was_named_still_reads() {
-        // run directories from before the rename hold `replay.deer.sweep_chunk`
-        let old = Config::parse(&format!("{BASE}[replay.deer]\nsweep_chunk = 77\n"), &[]).unwrap();
-        assert_eq!(old.replay.deer.refresh_chunk, 77);
-        assert!(old.to_toml().contains("refresh_chunk = 77"), "{}", old.to_toml());
+    fn the_refresh_chunks_old_name_is_refused_naming_the_key() {
+        // `replay.deer.sweep_chunk` was the key's name before 0.1; no alias is carried
+        let e = Config::parse(&format!("{BASE}[replay.deer]\nsweep_chunk = 77\n"), &[]).unwrap_err();
+        let e = format!("{e:#}");
+        assert!(e.contains("sweep_chunk") && e.contains("refresh_chunk"), "{e}");
     }
 
     #[test]

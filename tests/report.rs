@@ -763,3 +763,35 @@ fn a_run_without_importance_weights_is_named_as_left_out_of_fig_8() {
     let md = std::fs::read_to_string(root.join("out/report.md")).unwrap();
     assert!(md.contains("## Left out of a figure") && md.contains("per-s1"), "{md}");
 }
+
+/// The run directories an older build wrote still report: the study's kept records
+/// (docs/results/runs, written by the frozen build of its stage, 89f75ff, whose summaries lack the
+/// seed and settings and whose provenance lines lack the format version, both added since) are read
+/// by today's `deer report`, every run used and none skipped.
+#[test]
+fn the_committed_run_records_of_an_older_build_still_report() {
+    let kept = Path::new(env!("CARGO_MANIFEST_DIR")).join("docs/results/runs");
+    let runs = walk_runs(&kept);
+    assert!(!runs.is_empty(), "no kept run records under {}", kept.display());
+    let j = report(&kept, &tmp("kept-records").join("out"));
+    assert_eq!(j["runs"].as_u64(), Some(runs.len() as u64), "{j}");
+    assert_eq!(j["skipped"].as_array().map(Vec::len), Some(0), "{j}");
+}
+
+/// Every run directory (one holding config.toml and summary.json) under `root`.
+fn walk_runs(root: &Path) -> Vec<PathBuf> {
+    let mut out = Vec::new();
+    let mut todo = vec![root.to_path_buf()];
+    while let Some(d) = todo.pop() {
+        if d.join("config.toml").is_file() && d.join("summary.json").is_file() {
+            out.push(d);
+            continue;
+        }
+        for e in std::fs::read_dir(&d).into_iter().flatten().flatten() {
+            if e.path().is_dir() {
+                todo.push(e.path());
+            }
+        }
+    }
+    out
+}

@@ -70,9 +70,7 @@ pub struct DeerConfig {
     /// Extension: recompute every transition's |TD| and DoE (a full refresh) every this many env
     /// steps once learning has started, and at once after each change point.
     pub priority_refresh_every: u64,
-    /// Transitions per forward pass in a refresh (`sweep_chunk` before the refresh was named so;
-    /// run directories written then still read).
-    #[serde(alias = "sweep_chunk")]
+    /// Transitions per forward pass in a refresh.
     pub refresh_chunk: usize,
     /// Added to every priority so none is 0.
     pub eps: f64,
