@@ -1,8 +1,9 @@
 //! The training loop, CleanRL's shape: collect from the vector env, store, sample, update, set
 //! priorities, log, evaluate, checkpoint. The replay side (the sampler, and DEER's component with it
-//! for DEER samplers) is one piece, `train::replay::Replay`, called through a few hooks. Checkpoints every `train.checkpoint_every` steps, on
-//! a stop signal and at the end; a resumed run continues from its checkpoint exactly where it
-//! stopped. How a run begins (fresh, resumed, branched) is `train::start`.
+//! for DEER samplers) is one piece, `train::replay::Replay`, called through a few hooks.
+//! Checkpoints every `train.checkpoint_every` steps, on a stop signal and at the end; a resumed run
+//! continues from its checkpoint exactly where it stopped. How a run begins (fresh, resumed,
+//! branched) is `train::start`.
 
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
