@@ -84,9 +84,10 @@ pub const KEY_DOCS: &[(&str, &str)] = &[
         "TD3: exploration noise, fraction of the action scale (CleanRL: 0.1)",
     ),
     ("replay.capacity", "transitions the buffer holds (the paper: 1e6)"),
+    // after the registry's list of samplers (`doc_of`), of its last one, deer-flat
     (
         "replay.sampler",
-        "the sampler: its choices come from the registry (`replay::sampler`)",
+        "DEER's part masses, uniform inside each part: the study's mechanism control",
     ),
     (
         "replay.per.alpha",
@@ -239,15 +240,12 @@ pub const KEY_DOCS: &[(&str, &str)] = &[
     ),
 ];
 
-/// A key's description; `replay.sampler`'s lists the samplers of the registry
+/// A key's description; `replay.sampler`'s begins with the samplers of the registry
 /// (`replay::sampler`), each named once there.
 fn doc_of(key: &str) -> Option<String> {
     let doc = KEY_DOCS.iter().find(|d| d.0 == key)?.1;
     Some(match key {
-        "replay.sampler" => {
-            let flat = crate::replay::SamplerKind::DeerFlat;
-            format!("{} ({})", crate::replay::SamplerKind::choices(), flat.about())
-        }
+        "replay.sampler" => format!("{} ({doc})", crate::replay::SamplerKind::choices()),
         _ => doc.to_string(),
     })
 }

@@ -1,5 +1,6 @@
-//! One writer per run directory (and per sweep folder): an exclusive lock (`File::try_lock`, flock) on `<dir>/.lock` held
-//! for the writer's lifetime, with the holder's PID inside for the message a second writer gets.
+//! One writer per run directory (and per sweep folder): an exclusive lock (std's `File::try_lock`,
+//! a `flock`) on `<dir>/.lock` held for the writer's lifetime, with the holder's PID inside for the
+//! message a second writer gets.
 //! The kernel drops the lock when its process ends in any way (kill -9 included), so a lock left by
 //! a dead process is simply taken over. A new run directory is created under a name no other run
 //! holds (`create_dir`, with a suffix when the name is taken) and locked before anything is written

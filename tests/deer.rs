@@ -450,10 +450,7 @@ fn same_weights(a: &deer::agent::nets::TwinCritic, b: &deer::agent::nets::TwinCr
 /// gets Eq. 15's leaf from its DoE against the live critic of that step.
 #[test]
 fn after_a_declaration_pre_change_leaves_follow_eq_15_with_the_live_critic() {
-    let mut h = Harness::new(
-        deer::adapt::Variant::Full,
-        deer::adapt::SnapshotAt::ChangePoint,
-    );
+    let mut h = Harness::new(deer::adapt::Variant::Full, deer::adapt::SnapshotAt::ChangePoint);
     let alpha = h.sampler.priorities_ref().unwrap().alpha();
     let mut critics = Vec::new();
     while h.deer.boundary().is_none() {
@@ -517,10 +514,7 @@ fn after_a_declaration_pre_change_leaves_follow_eq_15_with_the_live_critic() {
 /// The other reading, kept as an option: the snapshot is the critic at the declaration.
 #[test]
 fn snapshot_at_declaration_is_the_declaration_critic() {
-    let mut h = Harness::new(
-        deer::adapt::Variant::Full,
-        deer::adapt::SnapshotAt::Declaration,
-    );
+    let mut h = Harness::new(deer::adapt::Variant::Full, deer::adapt::SnapshotAt::Declaration);
     let mut critics = Vec::new();
     while h.deer.boundary().is_none() {
         critics.push(h.step().0);
@@ -538,10 +532,7 @@ fn snapshot_at_declaration_is_the_declaration_critic() {
 /// |TD| and DoE are known, not only the sampled ones.
 #[test]
 fn a_new_score_reaches_every_post_change_leaf() {
-    let mut h = Harness::new(
-        deer::adapt::Variant::Full,
-        deer::adapt::SnapshotAt::ChangePoint,
-    );
+    let mut h = Harness::new(deer::adapt::Variant::Full, deer::adapt::SnapshotAt::ChangePoint);
     let alpha = h.sampler.priorities_ref().unwrap().alpha();
     while h.deer.boundary().is_none() {
         h.step();

@@ -746,7 +746,13 @@ fn a_run_without_importance_weights_is_named_as_left_out_of_fig_8() {
         let dir = write_run(&root, &format!("per-s{seed}"), &cfg, 40, |k| k as f64);
         // seed 1 has the old layout: no is_* columns
         let keep = |c: &str| seed == 0 || !c.starts_with("is_");
-        let mut m = cols.iter().filter(|c| keep(c)).copied().collect::<Vec<_>>().join(",") + "\n";
+        let mut m = cols
+            .iter()
+            .filter(|c| keep(c))
+            .copied()
+            .collect::<Vec<_>>()
+            .join(",")
+            + "\n";
         for step in (1000..=20000).step_by(1000) {
             m.push_str(&(row(step, &keep) + "\n"));
         }
@@ -761,7 +767,10 @@ fn a_run_without_importance_weights_is_named_as_left_out_of_fig_8() {
     assert_eq!(left.len(), 1, "{left:?}");
     assert!(left[0].contains(&dirs[1].display().to_string()), "{left:?}");
     let md = std::fs::read_to_string(root.join("out/report.md")).unwrap();
-    assert!(md.contains("## Left out of a figure") && md.contains("per-s1"), "{md}");
+    assert!(
+        md.contains("## Left out of a figure") && md.contains("per-s1"),
+        "{md}"
+    );
 }
 
 /// The run directories an older build wrote still report: the study's kept records

@@ -57,7 +57,12 @@ fn tables(dir: &Path) -> Vec<(String, Vec<u8>)> {
         .unwrap()
         .map(|e| e.unwrap().path())
         .filter(|p| p.extension().is_some_and(|x| x == "csv"))
-        .map(|p| (p.file_name().unwrap().to_string_lossy().into(), std::fs::read(&p).unwrap()))
+        .map(|p| {
+            (
+                p.file_name().unwrap().to_string_lossy().into(),
+                std::fs::read(&p).unwrap(),
+            )
+        })
         .collect();
     v.sort();
     assert!(!v.is_empty(), "no tables in {}", dir.display());
@@ -78,7 +83,13 @@ fn a_lost_runs_folder_is_restored_from_the_kept_records_and_reports_the_same() {
     for a in arm_dirs(&kept) {
         for s in ["s0", "s1"] {
             let run = only_run(&a.join(s));
-            for f in ["summary.json", "episodes.csv", "config.toml", "provenance.jsonl", "metrics.csv"] {
+            for f in [
+                "summary.json",
+                "episodes.csv",
+                "config.toml",
+                "provenance.jsonl",
+                "metrics.csv",
+            ] {
                 assert!(run.join(f).is_file(), "{} lacks {f}", run.display());
             }
             for e in std::fs::read_dir(&run).unwrap() {
@@ -100,7 +111,10 @@ fn a_lost_runs_folder_is_restored_from_the_kept_records_and_reports_the_same() {
     let o = ok(arms(&d));
     let out = String::from_utf8_lossy(&o.stdout);
     assert_eq!(out.matches("restored from").count(), 4, "{out}");
-    assert!(!d.join("runs/tiny/trunk").exists(), "a trunk trained for kept branches: {out}");
+    assert!(
+        !d.join("runs/tiny/trunk").exists(),
+        "a trunk trained for kept branches: {out}"
+    );
     report(&arm_dirs(&kept), &d.join("from-kept"));
     assert_eq!(tables(&d.join("full")), tables(&d.join("from-kept")));
 

@@ -18,7 +18,6 @@ pub use deer_core::adapt::{calibration, classifier, detector, priority};
 pub mod refresh;
 pub mod snapshots;
 
-
 use anyhow::{Result, bail};
 use serde::{Deserialize, Serialize};
 
@@ -395,11 +394,7 @@ impl Deer {
     ) -> Result<()> {
         let t0 = std::time::Instant::now();
         let rule = self.priority_params(1.0);
-        for (k, b) in batches.iter().enumerate() {
-            let td = &stats.abs_td[k];
-            if !b.update_priorities || td.is_empty() {
-                continue;
-            }
+        for (k, b, td) in crate::replay::sampler::with_feedback(batches, &stats.abs_td) {
             let slots = &b.sample.slots;
             self.fill_snapshot_values(slots, &data[k]);
             let mut p = Vec::with_capacity(slots.len());

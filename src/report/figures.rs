@@ -634,9 +634,6 @@ fn window_panels(groups: &Groups) -> Vec<Panel> {
         .collect()
 }
 
-/// Fig. 8: per setting with a change, three panels (effective sample size, share of draws and of
-/// weight on post-change transitions), one line per PER or DEER group: the mean over seeds of each
-/// metrics row after the change.
 /// The runs Fig. 8 averages without: a PER or DEER run through a change whose metrics.csv has no
 /// importance weights after it (a run directory from before deer logged the is_* columns).
 fn lacking_is_weights(groups: &Groups) -> Vec<String> {
@@ -645,7 +642,7 @@ fn lacking_is_weights(groups: &Groups) -> Vec<String> {
         let Some(&t) = k.change_steps().first() else {
             continue;
         };
-        for r in runs.iter().filter(|r| r.is_weights.iter().all(|p| p.step <= t)) {
+        for r in runs.iter().filter(|r| !weights_after(r, t)) {
             v.push(format!(
                 "Fig. 8 leaves out {}: its metrics.csv logs no importance weights after the change (no is_* \
                  columns: a run from before deer logged them)",
@@ -656,6 +653,15 @@ fn lacking_is_weights(groups: &Groups) -> Vec<String> {
     v
 }
 
+/// Whether a run logs importance weights after step `t` (a metrics.csv from before deer logged
+/// the is_* columns has none).
+fn weights_after(r: &RunData, t: u64) -> bool {
+    r.is_weights.iter().any(|p| p.step > t)
+}
+
+/// Fig. 8: per setting with a change, three panels (effective sample size, share of draws and of
+/// weight on post-change transitions), one line per PER or DEER group: the mean over seeds of each
+/// metrics row after the change.
 fn is_weight_panels(groups: &Groups) -> Vec<Panel> {
     let show = super::show_window(groups);
     type Pick = fn(&super::IsPoint) -> f64;
@@ -670,7 +676,7 @@ fn is_weight_panels(groups: &Groups) -> Vec<Panel> {
         let Some(&t) = k.change_steps().first() else {
             continue;
         };
-        if runs.iter().all(|r| r.is_weights.iter().all(|p| p.step <= t)) {
+        if !runs.iter().any(|r| weights_after(r, t)) {
             continue;
         }
         match settings.iter_mut().find(|(s, _)| *s == k.setting()) {

@@ -10,9 +10,9 @@ use serde::{Deserialize, Serialize};
 use super::log::Csv;
 use super::rows::{DetectorRow, EpisodeRow, EvalRow, MetricsRow, RewardRow};
 use super::tensorboard::EventWriter;
+use crate::adapt::PriorityRow;
 use crate::config::Config;
 use crate::csvio::Row;
-use crate::adapt::PriorityRow;
 use crate::run_dir::{DETECTOR, EPISODES, EVAL, METRICS, PRIORITIES, REWARDS};
 
 /// Each log's length in bytes at a checkpoint (0: the log is not written by this run).
@@ -156,7 +156,6 @@ impl Logs {
         EventWriter::verify(dir, at.bytes.tensorboard, crc)
     }
 
-    /// Write one row to its log and its tagged fields (`Row::TAGS`) to TensorBoard at `step`.
     /// One of DEER's priority logs, `priorities/step_<step>.csv`, written whole (a log of one
     /// moment: a resume never appends to it).
     pub fn priority_log(&self, step: u64, rows: impl Iterator<Item = PriorityRow>) -> Result<()> {
@@ -169,6 +168,7 @@ impl Logs {
         w.flush()
     }
 
+    /// Write one row to its log and its tagged fields (`Row::TAGS`) to TensorBoard at `step`.
     pub fn put<R: Row>(&mut self, log: Log, row: &R, step: u64) -> Result<()> {
         let csv = match log {
             Log::Episodes => Some(&mut self.episodes),

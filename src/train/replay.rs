@@ -21,7 +21,10 @@ pub(crate) enum Replay {
     /// Uniform, PER, CER, LA3P: the sampler takes the |TD| feedback itself.
     Plain(Box<dyn Sampler>),
     /// DEER and its variants: the sampler keeps the priorities DEER's component sets.
-    Deer { sampler: Box<dyn DeerSampler>, deer: Box<Deer> },
+    Deer {
+        sampler: Box<dyn DeerSampler>,
+        deer: Box<Deer>,
+    },
 }
 
 impl Replay {
@@ -39,7 +42,10 @@ impl Replay {
                     .with_context(|| format!("the {} sampler has no DEER variant", kind.name()))?;
                 let (c, cap) = (&cfg.replay.deer, cfg.replay.capacity);
                 let deer = Deer::new(c, variant, cfg.seed, cap, gpu()?)?;
-                Replay::Deer { sampler, deer: Box::new(deer) }
+                Replay::Deer {
+                    sampler,
+                    deer: Box::new(deer),
+                }
             }
         })
     }
@@ -123,14 +129,14 @@ impl Replay {
     ) -> Result<()> {
         match self {
             Replay::Plain(s) => {
-                for (b, td) in batches.iter().zip(&stats.abs_td) {
-                    if b.update_priorities && !td.is_empty() {
-                        s.update(buffer, &b.sample.ids, td)?;
-                    }
+                for (_, b, td) in sampler::with_feedback(batches, &stats.abs_td) {
+                    s.update(buffer, &b.sample.ids, td)?;
                 }
                 Ok(())
             }
-            Replay::Deer { sampler, deer } => deer.after_update(batches, data, stats, buffer, sampler.as_mut()),
+            Replay::Deer { sampler, deer } => {
+                deer.after_update(batches, data, stats, buffer, sampler.as_mut())
+            }
         }
     }
 
@@ -160,7 +166,8 @@ impl Replay {
         self.deer().map(|d| d.boundary())
     }
 
-    /// The leaves' spread max / min for a sampler that keeps a tree (None: none, or an empty leaf).
+    /// The leaves' spread max / min for a sampler that keeps priorities (PER and DEER's; None for
+    /// the others, or while a leaf is 0).
     pub fn leaf_ratio(&self) -> Option<f64> {
         let t = self.sampler().priorities_ref()?.tree();
         (t.min() > 0.0).then(|| t.max() / t.min())

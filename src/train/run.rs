@@ -12,9 +12,9 @@ use anyhow::{Context, Result};
 
 use super::log::Progress;
 use super::logs::{Log, Logs};
+use super::replay::Replay;
 use super::state::{Counters, Header, LastStats, RngStates, next_due};
 use super::summary::{PhysicsSwitch, Summary, TimeSplit};
-use super::replay::Replay;
 use crate::adapt::Detection;
 use crate::agent::{ActionScale, Agent, UpdateStats, device};
 use crate::checkpoint;
@@ -242,7 +242,8 @@ impl Trainer {
     ) -> Result<()> {
         self.restore_learning(r, h)?;
         let (n, step) = (self.vec.num_envs(), self.vec.global_step());
-        self.replay.start_branch(&self.buffer, rewards, n, step, &self.agent)
+        self.replay
+            .start_branch(&self.buffer, rewards, n, step, &self.agent)
     }
 
     /// The counters (and the wall time of the earlier segments), env copies, buffer, networks and
@@ -484,10 +485,7 @@ impl Trainer {
     fn metrics_row(&mut self, step: u64, sps: f64, gps: f64) -> MetricsRow {
         let sac = self.cfg.agent.algo == crate::agent::Algo::Sac;
         let is = self.c.is_weights.take();
-        let leaf_ratio = match self.cfg.replay.sampler.is_weighted() {
-            true => self.replay.leaf_ratio(),
-            false => None,
-        };
+        let leaf_ratio = self.replay.leaf_ratio();
         let last = self.c.last.as_ref();
         MetricsRow {
             global_step: step,

@@ -7,6 +7,8 @@ pub mod storage;
 pub mod sum_tree;
 
 pub use config::{IsNormalisation, La3pConfig, PerConfig, ReplayConfig};
-pub use sampler::{Built, CriticLoss, DeerSampler, Family, Priorities, Sample, Sampler, SamplerKind, TrainBatch};
+pub use sampler::{
+    Built, CriticLoss, DeerSampler, Family, Priorities, Sample, Sampler, SamplerKind, TrainBatch,
+};
 pub use storage::{Batch, ReplayBuffer, Transitions};
 pub use sum_tree::SumTree;

@@ -32,7 +32,7 @@ pub use per::{beta, is_weight, is_weights};
 /// `SamplerKind` and its per-sampler properties from the registry's lines (below).
 macro_rules! samplers {
     ($($(#[$m:meta])* $kind:ident = $name:literal, $family:ident, [$($reads:literal),*], $trees:literal,
-       $about:literal, $build:expr;)*) => {
+       $build:expr;)*) => {
         /// Every sampler by name (`replay.sampler`), from the registry.
         #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize)]
         pub enum SamplerKind {
@@ -62,11 +62,6 @@ macro_rules! samplers {
             pub fn trees(self) -> usize {
                 match self { $(SamplerKind::$kind => $trees,)* }
             }
-
-            /// What it is, in a few words (the config's docs).
-            pub fn about(self) -> &'static str {
-                match self { $(SamplerKind::$kind => $about,)* }
-            }
         }
 
         /// The sampler of a `[replay]` config, from the registry.
@@ -83,29 +78,28 @@ macro_rules! samplers {
 }
 
 // The registry: one line per sampler, its name (`replay.sampler`), family, the `[replay]`
-// sub-tables it reads, the sum trees it keeps over the buffer (the memory plan), a line for the
-// docs, and how it is built. Adding a sampler is its own file plus one line here.
+// sub-tables it reads, the sum trees it keeps over the buffer (the memory plan) and how it is
+// built. Adding a sampler is its own file plus one line here.
 samplers! {
     #[default]
-    Uniform = "uniform", Baseline, [], 0, "uniform replay", |_| plain(uniform::Uniform);
-    Per = "per", Baseline, ["per"], 1, "prioritised replay (Schaul et al. 2016)",
+    Uniform = "uniform", Baseline, [], 0, |_| plain(uniform::Uniform);
+    Per = "per", Baseline, ["per"], 1,
         |c| plain(per::Per::new(c, SamplerKind::Per)?);
-    Cer = "cer", Baseline, [], 0, "combined experience replay (the newest transitions in every batch)",
+    Cer = "cer", Baseline, [], 0,
         |_| plain(cer::Cer::default());
-    La3p = "la3p", Baseline, ["la3p"], 2, "loss-adjusted approximate actor prioritised replay",
+    La3p = "la3p", Baseline, ["la3p"], 2,
         |c| plain(la3p::La3p::new(c)?);
     /// DEER (Eq. 16 with the live score) and its section 3.5 ablations: PER's sampling from
     /// priorities DEER sets.
-    Deer = "deer", Deer, ["per", "deer"], 1, "DEER", |c| deer(per::Per::new(c, SamplerKind::Deer)?);
-    DeerNoDw = "deer-no-dw", DeerAblation, ["per", "deer"], 1, "DEER without the dynamic weight",
+    Deer = "deer", Deer, ["per", "deer"], 1, |c| deer(per::Per::new(c, SamplerKind::Deer)?);
+    DeerNoDw = "deer-no-dw", DeerAblation, ["per", "deer"], 1,
         |c| deer(per::Per::new(c, SamplerKind::DeerNoDw)?);
-    DeerTdOnly = "deer-td-only", DeerAblation, ["per", "deer"], 1, "DEER with |TD| only",
+    DeerTdOnly = "deer-td-only", DeerAblation, ["per", "deer"], 1,
         |c| deer(per::Per::new(c, SamplerKind::DeerTdOnly)?);
-    DeerDoeOnly = "deer-doe-only", DeerAblation, ["per", "deer"], 1, "DEER with DoE only",
+    DeerDoeOnly = "deer-doe-only", DeerAblation, ["per", "deer"], 1,
         |c| deer(per::Per::new(c, SamplerKind::DeerDoeOnly)?);
     /// DEER's mechanism control: DEER's mass on each side of the change point, uniform inside.
     DeerFlat = "deer-flat", Control, ["per", "deer"], 1,
-        "DEER's part masses, uniform inside each part: the study's mechanism control",
         |c| deer(flat::Flat::new(c)?);
 }
 
@@ -136,7 +130,11 @@ impl SamplerKind {
 
     /// Every sampler's name, `a | b | ...` (the config's docs and errors).
     pub fn choices() -> String {
-        SamplerKind::ALL.iter().map(|k| k.name()).collect::<Vec<_>>().join(" | ")
+        SamplerKind::ALL
+            .iter()
+            .map(|k| k.name())
+            .collect::<Vec<_>>()
+            .join(" | ")
     }
 
     /// DEER or one of its ablations or its control (DEER's component runs beside the sampler).
@@ -262,6 +260,22 @@ pub struct TrainBatch {
     pub train_actor: bool,
     /// Feed this batch's |TD| back through [`Sampler::update`].
     pub update_priorities: bool,
+}
+
+/// The batches whose priorities a gradient step sets, each with its index and |TD|
+/// (`abs_td[k]` is batch k's; empty where the update computed none): those marked
+/// `update_priorities` that the critic trained on.
+pub fn with_feedback<'a>(
+    batches: &'a [TrainBatch],
+    abs_td: &'a [Vec<f32>],
+) -> impl Iterator<Item = (usize, &'a TrainBatch, &'a [f32])> {
+    let fed = |(_, (b, td)): &(usize, (&TrainBatch, &Vec<f32>))| b.update_priorities && !td.is_empty();
+    batches
+        .iter()
+        .zip(abs_td)
+        .enumerate()
+        .filter(fed)
+        .map(|(k, (b, td))| (k, b, td.as_slice()))
 }
 
 impl TrainBatch {
