@@ -1,19 +1,27 @@
 //! The Python package over deer-core (crates/deer-py): build its wheel with maturin (installed by
 //! `scripts/setup`), unpack it and run its tests (crates/deer-py/tests) with numpy, against the
-//! papers' equations and against this build's `deer detect`.
+//! papers' equations and against this build's `deer detect`; and the examples (examples/python) where
+//! torch and Stable-Baselines3 are installed.
 //!
 //! The wheel builds in its own target folder (`target/python`): `cargo test` holds the lock of
 //! `target/` while its tests run.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
+use std::sync::OnceLock;
 
 fn root() -> &'static Path {
     Path::new(env!("CARGO_MANIFEST_DIR"))
 }
 
+/// The wheel built and unpacked once for this file's tests (they run in one process).
+fn built_package() -> &'static Path {
+    static SITE: OnceLock<PathBuf> = OnceLock::new();
+    SITE.get_or_init(build_package)
+}
+
 /// Build the wheel and unpack it into a fresh folder; returns that folder.
-fn built_package() -> PathBuf {
+fn build_package() -> PathBuf {
     let venv = root().join(".deps/venv/bin");
     let maturin = venv.join("maturin");
     assert!(
@@ -57,7 +65,7 @@ fn the_python_package_passes_its_tests() {
     let out = Command::new(root().join(".deps/venv/bin/python"))
         .args(["-m", "unittest", "discover", "-v", "-s"])
         .arg(root().join("crates/deer-py/tests"))
-        .env("PYTHONPATH", &site)
+        .env("PYTHONPATH", site)
         .env("DEER_BIN", env!("CARGO_BIN_EXE_deer"))
         .output()
         .expect("running python");
@@ -70,4 +78,44 @@ fn the_python_package_passes_its_tests() {
         .find_map(|l| l.strip_prefix("Ran ")?.split(' ').next()?.parse::<usize>().ok())
         .unwrap_or(0);
     assert!(ran >= 20, "only {ran} Python tests ran:\n{log}");
+}
+
+/// The python for the PyTorch example: DEER_TORCH_PYTHON, else .deps/venv's; None (and why) when
+/// it lacks torch or Gymnasium's MuJoCo tasks.
+fn torch_python() -> Result<PathBuf, String> {
+    let python = std::env::var_os("DEER_TORCH_PYTHON")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| root().join(".deps/venv/bin/python"));
+    let has = Command::new(&python)
+        .args(["-c", "import torch, gymnasium, mujoco, stable_baselines3"])
+        .output()
+        .map_err(|e| format!("{}: {e}", python.display()))?;
+    match has.status.success() {
+        true => Ok(python),
+        false => Err(format!(
+            "{} lacks torch, Stable-Baselines3 or Gymnasium with mujoco; set DEER_TORCH_PYTHON to a python that has them",
+            python.display()
+        )),
+    }
+}
+
+#[test]
+fn the_examples_learn_where_torch_is_installed() {
+    let python = match torch_python() {
+        Ok(p) => p,
+        Err(why) => {
+            eprintln!("skipped: {why}");
+            return;
+        }
+    };
+    let site = built_package();
+    let out = Command::new(&python)
+        .args(["-m", "unittest", "-v"])
+        .arg(root().join("examples/python/test_examples.py"))
+        .env("PYTHONPATH", site)
+        .output()
+        .expect("running python");
+    let log = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{log}");
+    assert!(log.contains("Ran 3 tests") && !log.contains("skipped"), "{log}");
 }

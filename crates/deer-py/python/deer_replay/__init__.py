@@ -30,7 +30,10 @@ DEER_SAMPLERS = tuple(s for s in SAMPLERS if s.startswith("deer"))
 def _rows(name, x, width, dtype):
     """``x`` as a contiguous (n, width) array of ``dtype`` (one transition may be given flat), or
     with ``width`` None as a contiguous 1-D array."""
-    a = np.ascontiguousarray(np.asarray(x, dtype=dtype))
+    if type(x) is np.ndarray and x.dtype == dtype and x.flags.c_contiguous:
+        a = x  # already what the core reads: no conversion (the common case in a training loop)
+    else:
+        a = np.ascontiguousarray(np.asarray(x, dtype=dtype))
     if a.ndim == 1 and width is not None:
         a = a.reshape(1, -1)
     if width is None:
