@@ -804,3 +804,36 @@ fn walk_runs(root: &Path) -> Vec<PathBuf> {
     }
     out
 }
+
+/// `deer family` over one report is that report's own family: the committed stage 1 report
+/// (docs/results/halfcheetah-mechanism, made with `--holm per,deer-flat`) gives its three
+/// hypotheses back with the Holm p its Table 4 printed, read by column name from its CSV.
+#[test]
+fn a_family_of_one_report_keeps_that_reports_holm_p() {
+    let stage1 = Path::new(env!("CARGO_MANIFEST_DIR")).join("docs/results/halfcheetah-mechanism");
+    let out = tmp("family").join("out");
+    let o = Command::new(env!("CARGO_BIN_EXE_deer"))
+        .arg("family")
+        .arg(&stage1)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let mut r = csv::Reader::from_path(out.join("family.csv")).unwrap();
+    let h = r.headers().unwrap().clone();
+    let col = |name: &str| h.iter().position(|c| c == name).unwrap();
+    let rows: Vec<csv::StringRecord> = r.records().map(Result::unwrap).collect();
+    assert_eq!(rows.len(), 3, "H1-H3");
+    for row in &rows {
+        let own: f64 = row[col("report_holm_p")].parse().unwrap();
+        let fam: f64 = row[col("family_holm_p")].parse().unwrap();
+        assert!((own - fam).abs() < 1e-12, "{own} vs {fam}");
+        assert!(row[col("sampler")].starts_with("deer"), "{row:?}");
+    }
+    assert!(
+        std::fs::read_to_string(out.join("family.md"))
+            .unwrap()
+            .contains("family of 3")
+    );
+}

@@ -66,6 +66,9 @@ enum Cmd {
     /// Figures (PNG) and tables (Markdown, CSV) from run directories: learning curves, the
     /// convergence table, ablations, detector traces, priority histograms, time per step.
     Report(report::ReportArgs),
+    /// One pre-registered family over several reports (a study's stages): the Table 4 rows each
+    /// report gave a Holm p, Holm-adjusted again over all of them (OUT/family.md, family.csv).
+    Family(report::FamilyArgs),
 }
 
 #[derive(Subcommand)]
@@ -112,6 +115,7 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
         Cmd::Bench { what } => bench::bench(what),
         Cmd::Sweep(a) => sweep::sweep(a),
         Cmd::Report(a) => report::report(a),
+        Cmd::Family(a) => report::family(a),
     }
 }
 

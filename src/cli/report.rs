@@ -34,3 +34,21 @@ pub fn report(a: ReportArgs) -> Result<ExitCode> {
     println!("{}", serde_json::to_string_pretty(&r)?);
     Ok(ExitCode::SUCCESS)
 }
+
+#[derive(clap::Args)]
+pub struct FamilyArgs {
+    /// Report folders (`deer report --holm ...` outputs), each with its Table 4
+    #[arg(required = true)]
+    reports: Vec<PathBuf>,
+    /// Folder for family.md and family.csv
+    #[arg(long)]
+    out: PathBuf,
+}
+
+pub fn family(a: FamilyArgs) -> Result<ExitCode> {
+    let t = deer::report::family::family(&a.reports)?;
+    std::fs::create_dir_all(&a.out)?;
+    deer::report::tables::write(&a.out, "family", &t)?;
+    print!("{}", t.markdown());
+    Ok(ExitCode::SUCCESS)
+}

@@ -9,6 +9,7 @@
 //! from the runs beside it; seeds are aggregated (mean and sample standard deviation).
 
 pub mod adaptation;
+pub mod family;
 pub mod figures;
 pub mod stats;
 pub mod tables;

@@ -19,7 +19,7 @@ pub struct Table {
 }
 
 impl Table {
-    pub(crate) fn markdown(&self) -> String {
+    pub fn markdown(&self) -> String {
         if self.rows.is_empty() {
             return "(no finished runs)\n".into();
         }
