@@ -151,15 +151,24 @@ fn scale_of(run: &Path, physics: Physics, task: Task) -> Result<PhysicsScale> {
     Ok(scale)
 }
 
-/// `episodes` deterministic episodes of `policy` on `env` (resets from `seed`'s evaluation stream),
-/// at most `max_steps` steps each; `on_step` sees the env after every step.
+/// Where an episode loop is after a step: which episode, its steps so far, the step's reward.
+#[derive(Clone, Copy, Debug)]
+pub struct At {
+    pub episode: usize,
+    pub step: u32,
+    pub reward: f64,
+}
+
+/// `episodes` deterministic episodes on `env`, `act` choosing each action from the observation
+/// (resets from `seed`'s evaluation stream), at most `max_steps` steps each; `on_step` sees the env
+/// after every step. The one episode loop of `deer eval`, its videos and the trainer's evaluation.
 pub fn run_episodes(
-    policy: &Policy,
+    mut act: impl FnMut(&[f32]) -> Result<Vec<f32>>,
     env: &mut Env,
     seed: u64,
     episodes: usize,
     max_steps: u32,
-    mut on_step: impl FnMut(&mut Env, u32) -> Result<()>,
+    mut on_step: impl FnMut(&mut Env, At) -> Result<()>,
 ) -> Result<Vec<Episode>> {
     let mut rng = Rng::new(seed, streams::EVAL);
     let mut per = Vec::with_capacity(episodes);
@@ -168,10 +177,15 @@ pub fn run_episodes(
         let (mut ret, mut len) = (0.0, 0u32);
         while len < max_steps {
             let obs: Vec<f32> = env.observation().iter().map(|&x| x as f32).collect();
-            let a: Vec<f64> = policy.act(&obs, 1)?.iter().map(|&x| x as f64).collect();
+            let a: Vec<f64> = act(&obs)?.iter().map(|&x| x as f64).collect();
             let o = env.step(&a).with_context(|| format!("episode {e}, step {len}"))?;
             (ret, len) = (ret + o.reward, len + 1);
-            on_step(env, len)?;
+            let at = At {
+                episode: e,
+                step: len,
+                reward: o.reward,
+            };
+            on_step(env, at)?;
             if o.terminated || o.truncated {
                 break;
             }
@@ -205,7 +219,8 @@ pub fn eval(
     let scale = scale_of(run, physics, task)?;
     let mut env = Env::new(task)?;
     env.set_physics(scale);
-    let per = run_episodes(&policy, &mut env, seed, episodes, u32::MAX, |_, _| Ok(()))?;
+    let act = |obs: &[f32]| policy.act(obs, 1);
+    let per = run_episodes(act, &mut env, seed, episodes, u32::MAX, |_, _| Ok(()))?;
     let video_out = match video {
         Some(v) => Some(render_video(v, &policy, &mut env, seed, &per)?),
         None => None,
@@ -240,9 +255,10 @@ fn render_video(
     let fps = v.fps.unwrap_or(env.real_time_fps() / v.stride as f64);
     let mut r = crate::env::render::Renderer::new(env.task, v.width, v.height, v.track)?;
     let mut w = crate::video::VideoWriter::create(&v.path, v.width, v.height, frames, fps)?;
-    let again = run_episodes(policy, env, seed, per.len(), u32::MAX, |env, step| {
+    let act = |obs: &[f32]| policy.act(obs, 1);
+    let again = run_episodes(act, env, seed, per.len(), u32::MAX, |env, at| {
         // the steps 1, 1 + stride, ... of each episode
-        if (step as usize - 1).is_multiple_of(v.stride) {
+        if (at.step as usize - 1).is_multiple_of(v.stride) {
             w.push(&r.frame(env)?)?;
         }
         Ok(())
@@ -283,7 +299,8 @@ pub fn clip(
     let mut k = 0;
     while frames.len() < steps {
         let left = (steps - frames.len()) as u32;
-        run_episodes(&policy, &mut env, seed + k, 1, left, |env, _| {
+        let act = |obs: &[f32]| policy.act(obs, 1);
+        run_episodes(act, &mut env, seed + k, 1, left, |env, _| {
             frames.push(r.frame(env)?);
             Ok(())
         })?;

@@ -67,8 +67,6 @@ fn evaluate(
 ) -> Result<(f64, Option<Vec<u8>>)> {
     let mut env = Env::new(cfg.env.task)?;
     env.set_physics(schedule.scale(phase));
-    let mut rng = Rng::new(seed, streams::EVAL);
-    let mut total = 0.0;
     let mut gif = match renderer {
         Some(_) => Some(crate::video::GifBytes::new(
             EVAL_VIDEO_SIZE,
@@ -77,25 +75,18 @@ fn evaluate(
         )?),
         None => None,
     };
-    for k in 0..episodes {
-        env.reset(&mut rng);
-        loop {
-            let obs: Vec<f32> = env.observation().iter().map(|&x| x as f32).collect();
-            let a: Vec<f64> = agent
-                .act(&obs, 1, false, &mut rng)
-                .iter()
-                .map(|&x| x as f64)
-                .collect();
-            let o = env.step(&a)?;
-            total += o.reward;
-            if let (0, Some(r), Some(g)) = (k, renderer.as_deref_mut(), gif.as_mut()) {
-                g.push(&r.frame(&mut env)?)?;
-            }
-            if o.terminated || o.truncated {
-                break;
-            }
+    // deterministic actions draw no noise: this stream is never read
+    let mut no_noise = Rng::new(seed, streams::EVAL);
+    let act = |obs: &[f32]| Ok(agent.act(obs, 1, false, &mut no_noise));
+    // the return summed step by step over all episodes, in the order of the steps
+    let mut total = 0.0;
+    crate::eval::run_episodes(act, &mut env, seed, episodes, u32::MAX, |env, at| {
+        total += at.reward;
+        if let (0, Some(r), Some(g)) = (at.episode, renderer.as_deref_mut(), gif.as_mut()) {
+            g.push(&r.frame(env)?)?;
         }
-    }
+        Ok(())
+    })?;
     let gif = gif.map(|g| g.finish()).transpose()?;
     Ok((total / episodes as f64, gif))
 }
