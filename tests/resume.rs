@@ -285,6 +285,13 @@ fn bad_resume_requests_are_refused_before_training() {
     );
     let s: serde_json::Value = serde_json::from_slice(&more.stdout).unwrap();
     assert_eq!(s["env_steps"], 600);
+    // a directory without its run id (from before runs had ids) is refused, naming the file
+    let id = dir.join("run_id");
+    let kept = std::fs::read(&id).unwrap();
+    std::fs::remove_file(&id).unwrap();
+    let e = stderr(deer().args(["train", "--resume"]).arg(&dir).output().unwrap());
+    assert!(e.contains("no run_id file"), "{e}");
+    std::fs::write(&id, kept).unwrap();
     // a truncated checkpoint: the previous one kept beside it is used, with a warning; with both
     // cut short, the resume is refused
     let ck = dir.join("checkpoint.bin");

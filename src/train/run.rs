@@ -109,7 +109,7 @@ pub(crate) struct Trainer {
     pub(crate) c: Counters,
     logs: Logs,
     /// The run directory's id, recorded in every checkpoint (None: a directory from before ids).
-    run_id: Option<String>,
+    run_id: String,
     /// `train.eval_video`: the offscreen renderer of the evaluations.
     renderer: Option<crate::env::render::Renderer>,
     /// Wall seconds and the time split of the run's earlier segments (before a resume).
@@ -128,7 +128,7 @@ impl Trainer {
         refresh: Option<GpuContext>,
         logs: Logs,
         lock: crate::lock::DirLock,
-        run_id: Option<String>,
+        run_id: String,
     ) -> Result<Trainer> {
         let schedule = cfg.env.schedule()?;
         let vec = VecEnv::new(

@@ -147,12 +147,16 @@ fn write_identity(dir: &Path) -> Result<String> {
     Ok(id)
 }
 
-/// A run directory's id (None for one written before runs had ids).
-pub(crate) fn read_identity(dir: &Path) -> Result<Option<String>> {
+/// A run directory's id.
+pub(crate) fn read_identity(dir: &Path) -> Result<String> {
     let p = dir.join(RUN_ID);
     match std::fs::read_to_string(&p) {
-        Ok(s) => Ok(Some(s.trim().to_string())),
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
+        Ok(s) => Ok(s.trim().to_string()),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => bail!(
+            "{}: no {RUN_ID} file: a run directory from before runs had ids, which this build does \
+             not continue (its logs still report)",
+            dir.display()
+        ),
         Err(e) => Err(e).with_context(|| format!("reading {}", p.display())),
     }
 }
@@ -200,18 +204,15 @@ fn resume(dir: &Path, set: &[String], flags: StartFlags) -> Result<Opened> {
 }
 
 /// A checkpoint to resume must be this run's: the run id it records is the directory's, and it was
-/// written under the directory's experiment (seed, env, agent, replay). Checkpoints and run
-/// directories from before runs had ids carry none; they resume as before.
+/// written under the directory's experiment (seed, env, agent, replay).
 fn check_identity(dir: &Path, r: &checkpoint::Reader, h: &Header, stored: &Config) -> Result<()> {
     let mine = read_identity(dir)?;
     if mine != h.run_id {
-        let name = |id: &Option<String>| id.clone().unwrap_or_else(|| "none".into());
         bail!(
-            "--resume {}: the checkpoint belongs to another run (run id {}, this directory's is {}): \
+            "--resume {}: the checkpoint belongs to another run (run id {}, this directory's is {mine}): \
              was {CHECKPOINT} copied in from another run directory?",
             dir.display(),
-            name(&h.run_id),
-            name(&mine)
+            h.run_id
         );
     }
     if !checkpoint_config(r)?.same_experiment(stored) {
@@ -275,7 +276,9 @@ fn discard(dir: &Path, e: anyhow::Error) -> anyhow::Error {
 /// step, the buffer's count, the largest replay ratio the run trained under: a later `--set` of
 /// the ratio changes only what comes after), with that ratio bound filled in.
 fn checked_header(r: &checkpoint::Reader) -> Result<Header> {
-    let mut h: Header = r.json("counters")?;
+    let mut h: Header = r.json("counters").context(
+        "the checkpoint's header (one from before runs had ids lacks `run_id` and is not read by this build)",
+    )?;
     let [inserted] = r.fixed::<u64, 1>("buffer.inserted")?;
     let bound = h.ratio_bound(checkpoint_config(r)?.train.replay_ratio);
     h.check(env_step_of(r)?, inserted, bound)?;

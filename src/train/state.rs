@@ -138,9 +138,8 @@ pub(crate) struct Header {
     #[serde(default)]
     pub log_crcs: Option<LogCrcs>,
     pub rngs: RngStates,
-    /// The run this checkpoint belongs to (its directory's `run_id`; absent in older checkpoints).
-    #[serde(default)]
-    pub run_id: Option<String>,
+    /// The run this checkpoint belongs to (its directory's `run_id`).
+    pub run_id: String,
 }
 
 impl Header {
@@ -211,7 +210,7 @@ mod tests {
             log_bytes: LogBytes::default(),
             log_crcs: None,
             rngs: RngStates::default(),
-            run_id: None,
+            run_id: "r1".into(),
         };
         let mut v = serde_json::to_value(&h).unwrap();
         // the counters sit at the top level, as before the header had its own type
@@ -220,8 +219,11 @@ mod tests {
             "{v}"
         );
         v.as_object_mut().unwrap().remove("log_crcs");
+        let back: Header = serde_json::from_value(v.clone()).unwrap();
+        assert_eq!((back.elapsed_s, back.run_id.as_str()), (1.5, "r1"));
+        // a header without a run id (from before runs had ids) is not read
         v.as_object_mut().unwrap().remove("run_id");
-        let back: Header = serde_json::from_value(v).unwrap();
-        assert_eq!((back.elapsed_s, back.run_id), (1.5, None));
+        let e = serde_json::from_value::<Header>(v).unwrap_err().to_string();
+        assert!(e.contains("run_id"), "{e}");
     }
 }
