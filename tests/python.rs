@@ -80,7 +80,7 @@ fn the_python_package_passes_its_tests() {
     assert!(ran >= 20, "only {ran} Python tests ran:\n{log}");
 }
 
-/// The python for the PyTorch example: DEER_TORCH_PYTHON, else .deps/venv's; None (and why) when
+/// The python for the examples: DEER_TORCH_PYTHON, else .deps/venv's; Err (why) when
 /// it lacks torch or Gymnasium's MuJoCo tasks.
 fn torch_python() -> Result<PathBuf, String> {
     let python = std::env::var_os("DEER_TORCH_PYTHON")

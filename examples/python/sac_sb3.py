@@ -15,7 +15,6 @@ import json
 import time
 
 import gymnasium as gym
-import numpy as np
 import torch as th
 from stable_baselines3 import SAC
 from stable_baselines3.common.buffers import BaseBuffer, ReplayBuffer
@@ -23,7 +22,7 @@ from stable_baselines3.common.type_aliases import ReplayBufferSamples
 from stable_baselines3.common.utils import polyak_update
 
 import deer_replay as dr
-from sac_torch import ONE_BATCH, DeerSide, PhysicsChange, parse_change, summary
+from sac_torch import DeerSide, PhysicsChange, parse_replay_args, summary
 
 
 def parse_args(argv=None):
@@ -34,24 +33,7 @@ def parse_args(argv=None):
     p.add_argument("--learning-starts", type=int, default=100)
     p.add_argument("--batch-size", type=int, default=256)
     p.add_argument("--hidden", type=int, default=256)
-    p.add_argument("--replay", default="uniform", choices=ONE_BATCH)
-    p.add_argument("--alpha-per", type=float, default=0.6, help="replay.per.alpha")
-    p.add_argument("--beta-start", type=float, default=0.4, help="replay.per.beta_start")
-    p.add_argument("--beta-end", type=float, default=1.0, help="replay.per.beta_end")
-    p.add_argument("--is-normalisation", default="batch", choices=["batch", "mean"])
-    p.add_argument("--change", default=None, help="KIND=SCALE, KIND damping or friction (none: stationary)")
-    p.add_argument("--change-at", type=int, default=30_000)
-    p.add_argument("--refresh-every", type=int, default=20_000, help="replay.deer.priority_refresh_every")
-    p.add_argument("--detector", default="{}", help="ChangeDetector settings as JSON ([replay.deer.detector]'s keys)")
-    p.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
-    p.add_argument("--log-episodes", action="store_true")
-    args = p.parse_args(argv)
-    args.change = parse_change(p, args.change)
-    try:
-        args.detector = json.loads(args.detector)
-    except json.JSONDecodeError as e:
-        p.error(f"--detector: not JSON ({e})")
-    return args
+    return parse_replay_args(p, argv)
 
 
 class DeerReplayBuffer(ReplayBuffer):

@@ -63,6 +63,12 @@ def parse_args(argv=None):
     p.add_argument("--alpha", type=float, default=0.2, help="entropy coefficient (without --no-autotune: its start)")
     p.add_argument("--no-autotune", action="store_true")
     p.add_argument("--hidden", type=int, default=256)
+    return parse_replay_args(p, argv)
+
+
+def parse_replay_args(p, argv):
+    """Add the arguments both examples share (the replay, the change, the detector) to ``p`` and
+    parse ``argv`` with it."""
     p.add_argument("--replay", default="uniform", choices=ONE_BATCH)
     p.add_argument("--alpha-per", type=float, default=0.6, help="replay.per.alpha")
     p.add_argument("--beta-start", type=float, default=0.4, help="replay.per.beta_start")
