@@ -436,3 +436,140 @@ fn keeping_workers_awake_always_ends() {
     // it gives up (the 60 s receive above is the bound), and not before the idle limit
     assert!(gave_up >= IDLE_LIMIT, "{gave_up:?}");
 }
+
+/// The fused `relu(x W + b)` node (`agent::fused`) gives the composed layer's numbers bit for bit:
+/// the output (negative pre-activations zeroed, a NaN row kept NaN), and the gradients of the input,
+/// the weights and the bias through a loss that weights each output differently. The fused path is
+/// the one that ran: its counter moves by one for the fused call and not for the composed one.
+#[test]
+fn fused_linear_relu_is_the_composed_layer_bit_for_bit() {
+    use burn::nn::LinearConfig;
+    use burn::tensor::activation::relu;
+    use deer::agent::fused::{Fused, calls_here, linear_relu};
+    let device = Device::flex().autodiff();
+    device.seed(4);
+    let layer = LinearConfig::new(17, 33).init(&device);
+    let mut rng = Rng::new(8, 8);
+    let mut v = |k: usize| -> Vec<f32> { (0..k).map(|_| rng.normal() as f32).collect() };
+    let (mut x, g) = (v(65 * 17), v(65 * 33));
+    x[3 * 17 + 5] = f32::NAN;
+    let run = |fused: bool| {
+        let xs = deer::agent::matrix(&x, 65, &device).require_grad();
+        let before = calls_here(Fused::LinearRelu);
+        let y = if fused {
+            linear_relu(&layer, xs.clone())
+        } else {
+            relu(layer.forward(xs.clone()))
+        };
+        assert_eq!(
+            calls_here(Fused::LinearRelu) - before,
+            fused as u64,
+            "fused = {fused}"
+        );
+        let loss = (y.clone() * deer::agent::matrix(&g, 65, &device)).sum();
+        let grads = loss.backward();
+        let bits = |t: Tensor<2>| -> Vec<u32> {
+            t.into_data()
+                .try_to_vec::<f32>()
+                .unwrap()
+                .iter()
+                .map(|v| v.to_bits())
+                .collect()
+        };
+        let grad_b = layer
+            .bias
+            .as_ref()
+            .unwrap()
+            .grad(&grads)
+            .unwrap()
+            .unsqueeze::<2>();
+        let grad_w = layer.weight.grad(&grads).unwrap();
+        let grad_x = xs.grad(&grads).unwrap();
+        [y.inner(), grad_x, grad_w, grad_b].map(bits)
+    };
+    let (composed, fused) = (run(false), run(true));
+    for (name, (c, f)) in ["output", "input grad", "weight grad", "bias grad"]
+        .iter()
+        .zip(composed.iter().zip(&fused))
+    {
+        let differ = c.iter().zip(f).filter(|(a, b)| a != b).count();
+        assert_eq!(differ, 0, "{name}: {differ} of {} values differ", c.len());
+    }
+    let out: Vec<f32> = fused[0].iter().map(|b| f32::from_bits(*b)).collect();
+    assert!(out[3 * 33..4 * 33].iter().all(|v| v.is_nan()), "the NaN row");
+    let zeros = out.iter().filter(|v| **v == 0.0).count();
+    assert!(zeros > out.len() / 4, "ReLU zeroed only {zeros} of {}", out.len());
+}
+
+/// SAC's and TD3's updates on the CPU run their hidden layers through the fused node, and SAC its
+/// sample through the fused squashed Gaussian.
+#[test]
+fn sac_and_td3_updates_run_the_fused_layers() {
+    use deer::agent::fused::{Fused, calls};
+    for algo in [Algo::Sac, Algo::Td3] {
+        let mut a = agent(3, 2, &cfg(algo));
+        let (before, sampled) = (calls(Fused::LinearRelu), calls(Fused::SquashedGaussian));
+        train(&mut a, 2, 64, |rng, _| {
+            let mut v = |k: usize| -> Vec<f32> { (0..k).map(|_| rng.normal() as f32).collect() };
+            batch(v(64 * 3), v(64 * 2), v(64), v(64 * 3), vec![0.0; 64])
+        });
+        assert!(calls(Fused::LinearRelu) > before, "{algo:?}: no fused layer ran");
+        if algo == Algo::Sac {
+            assert!(
+                calls(Fused::SquashedGaussian) > sampled,
+                "SAC's fused sample did not run"
+            );
+        }
+    }
+}
+
+/// The fused squashed-Gaussian node (`agent::fused::squashed_gaussian`) gives the composed sample's
+/// numbers bit for bit: the action, `log pi`, and the gradients of the mean and the log-std through a
+/// loss of SAC's actor loss's shape, `log pi` terms minus action terms (`alpha log pi - Q(s, a)`), that
+/// weights every action and every `log pi` differently, at bounds whose scale differs per dimension and
+/// with some samples deep in tanh's tail.
+#[test]
+fn fused_squashed_gaussian_is_the_composed_sample_bit_for_bit() {
+    use deer::agent::fused::{Fused, calls_here, squashed_gaussian, squashed_gaussian_composed};
+    let device = Device::flex().autodiff();
+    let (rows, act) = (70, 3);
+    let mut rng = Rng::new(6, 6);
+    let mut v = |k: usize, s: f32| -> Vec<f32> { (0..k).map(|_| s * rng.normal() as f32).collect() };
+    let (mean, log_std, noise) = (v(rows * act, 2.0), v(rows * act, 1.0), v(rows * act, 1.0));
+    let (g_action, g_log_prob) = (v(rows * act, 1.0), v(rows, 1.0));
+    let scale = ActionScale::from_bounds(&[[-1.0, 1.0], [-0.4, 0.4], [-3.0, 1.0]]);
+    let (s, b) = scale.tensors(&device);
+    let run = |fused: bool| {
+        let m = deer::agent::matrix(&mean, rows, &device).require_grad();
+        let l = deer::agent::matrix(&log_std, rows, &device).require_grad();
+        let z = deer::agent::matrix(&noise, rows, &device);
+        let before = calls_here(Fused::SquashedGaussian);
+        let (a, lp) = if fused {
+            squashed_gaussian(m.clone(), l.clone(), z, &s, &b)
+        } else {
+            squashed_gaussian_composed(m.clone(), l.clone(), z, &s, &b)
+        };
+        assert_eq!(calls_here(Fused::SquashedGaussian) - before, fused as u64);
+        let loss = (lp.clone() * deer::agent::matrix(&g_log_prob, rows, &device)).sum()
+            - (a.clone() * deer::agent::matrix(&g_action, rows, &device)).sum();
+        let grads = loss.backward();
+        let bits = |t: Tensor<2>| -> Vec<u32> {
+            t.into_data()
+                .try_to_vec::<f32>()
+                .unwrap()
+                .iter()
+                .map(|v| v.to_bits())
+                .collect()
+        };
+        let (gm, gl) = (m.grad(&grads).unwrap(), l.grad(&grads).unwrap());
+        [a.inner(), lp.inner(), gm, gl].map(bits)
+    };
+    let (composed, fused) = (run(false), run(true));
+    for (name, (c, f)) in ["action", "log pi", "mean grad", "log-std grad"]
+        .iter()
+        .zip(composed.iter().zip(&fused))
+    {
+        let differ = c.iter().zip(f).filter(|(a, b)| a != b).count();
+        assert_eq!(differ, 0, "{name}: {differ} of {} values differ", c.len());
+    }
+}

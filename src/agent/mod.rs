@@ -6,6 +6,7 @@
 pub mod adam;
 pub mod denormals;
 pub mod device;
+pub mod fused;
 pub mod losses;
 pub mod nets;
 pub mod params;

@@ -4,8 +4,9 @@
 use burn::module::Module;
 use burn::nn::{Linear, LinearConfig};
 use burn::prelude::*;
-use burn::tensor::activation::{relu, tanh};
+use burn::tensor::activation::tanh;
 
+use super::fused::{linear_relu, squashed_gaussian};
 use super::params::soft_update;
 use super::weights::{ActorWeights, Dense, MlpWeights, TargetPolicy, TwinWeights};
 
@@ -59,11 +60,18 @@ impl Mlp {
     }
 
     pub fn forward(&self, x: Tensor<2>) -> Tensor<2> {
-        let last = self.layers.len() - 1;
-        self.layers.iter().enumerate().fold(x, |x, (i, l)| {
-            let y = l.forward(x);
-            if i < last { relu(y) } else { y }
-        })
+        let (last, hidden) = self.layers.split_last().expect("at least one layer");
+        last.forward(self.hidden(x, hidden))
+    }
+
+    /// Every layer with ReLU after it, the last included (SAC's trunk ends in a hidden layer).
+    pub fn forward_relu(&self, x: Tensor<2>) -> Tensor<2> {
+        self.hidden(x, &self.layers)
+    }
+
+    /// `relu(l(x))` through `layers`, each one fused node on the CPU backend (`fused::linear_relu`).
+    fn hidden(&self, x: Tensor<2>, layers: &[Linear]) -> Tensor<2> {
+        layers.iter().fold(x, |x, l| linear_relu(l, x))
     }
 }
 
@@ -185,7 +193,7 @@ impl GaussianActor {
 
     /// (mean, log_std), log_std squashed into [LOG_STD_MIN, LOG_STD_MAX] by tanh as in CleanRL.
     pub fn forward(&self, obs: Tensor<2>) -> (Tensor<2>, Tensor<2>) {
-        let h = relu(self.trunk.forward(obs));
+        let h = self.trunk.forward_relu(obs);
         let mean = self.mean.forward(h.clone());
         let log_std = tanh(self.log_std.forward(h));
         let log_std = log_std
@@ -205,18 +213,7 @@ impl GaussianActor {
         bias: &Tensor<2>,
     ) -> (Tensor<2>, Tensor<2>) {
         let (mean, log_std) = self.forward(obs);
-        let std = log_std.clone().exp();
-        let x = mean + std * noise.clone();
-        let y = tanh(x);
-        let action = y.clone() * scale.clone() + bias.clone();
-        // Normal log-density at x = mean + std * noise: -noise^2 / 2 - log_std - ln(2 pi) / 2
-        let log_normal =
-            noise.powf_scalar(2.0).mul_scalar(-0.5) - log_std - 0.5 * (2.0 * std::f64::consts::PI).ln();
-        let correction = (scale.clone() * (y.powf_scalar(2.0).neg().add_scalar(1.0)))
-            .add_scalar(1e-6)
-            .log();
-        let log_prob = (log_normal - correction).sum_dim(1);
-        (action, log_prob)
+        squashed_gaussian(mean, log_std, noise, scale, bias)
     }
 
     /// The deterministic action tanh(mean) (evaluation).
