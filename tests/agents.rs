@@ -437,6 +437,20 @@ fn keeping_workers_awake_always_ends() {
     assert!(gave_up >= IDLE_LIMIT, "{gave_up:?}");
 }
 
+/// A tensor's `f32` values as bit patterns (so NaNs and signed zeros compare exactly).
+fn bits(t: Tensor<2>) -> Vec<u32> {
+    let v = t.into_data().try_to_vec::<f32>().unwrap();
+    v.iter().map(|v| v.to_bits()).collect()
+}
+
+/// Each named tensor of the composed ops and of the fused node equal bit for bit.
+fn same_bits(names: &[&str], composed: &[Vec<u32>], fused: &[Vec<u32>]) {
+    for (name, (c, f)) in names.iter().zip(composed.iter().zip(fused)) {
+        let differ = c.iter().zip(f).filter(|(a, b)| a != b).count();
+        assert_eq!(differ, 0, "{name}: {differ} of {} values differ", c.len());
+    }
+}
+
 /// The fused `relu(x W + b)` node (`agent::fused`) gives the composed layer's numbers bit for bit:
 /// the output (negative pre-activations zeroed, a NaN row kept NaN), and the gradients of the input,
 /// the weights and the bias through a loss that weights each output differently. The fused path is
@@ -468,14 +482,6 @@ fn fused_linear_relu_is_the_composed_layer_bit_for_bit() {
         );
         let loss = (y.clone() * deer::agent::matrix(&g, 65, &device)).sum();
         let grads = loss.backward();
-        let bits = |t: Tensor<2>| -> Vec<u32> {
-            t.into_data()
-                .try_to_vec::<f32>()
-                .unwrap()
-                .iter()
-                .map(|v| v.to_bits())
-                .collect()
-        };
         let grad_b = layer
             .bias
             .as_ref()
@@ -488,13 +494,11 @@ fn fused_linear_relu_is_the_composed_layer_bit_for_bit() {
         [y.inner(), grad_x, grad_w, grad_b].map(bits)
     };
     let (composed, fused) = (run(false), run(true));
-    for (name, (c, f)) in ["output", "input grad", "weight grad", "bias grad"]
-        .iter()
-        .zip(composed.iter().zip(&fused))
-    {
-        let differ = c.iter().zip(f).filter(|(a, b)| a != b).count();
-        assert_eq!(differ, 0, "{name}: {differ} of {} values differ", c.len());
-    }
+    same_bits(
+        &["output", "input grad", "weight grad", "bias grad"],
+        &composed,
+        &fused,
+    );
     let out: Vec<f32> = fused[0].iter().map(|b| f32::from_bits(*b)).collect();
     assert!(out[3 * 33..4 * 33].iter().all(|v| v.is_nan()), "the NaN row");
     let zeros = out.iter().filter(|v| **v == 0.0).count();
@@ -553,23 +557,13 @@ fn fused_squashed_gaussian_is_the_composed_sample_bit_for_bit() {
         let loss = (lp.clone() * deer::agent::matrix(&g_log_prob, rows, &device)).sum()
             - (a.clone() * deer::agent::matrix(&g_action, rows, &device)).sum();
         let grads = loss.backward();
-        let bits = |t: Tensor<2>| -> Vec<u32> {
-            t.into_data()
-                .try_to_vec::<f32>()
-                .unwrap()
-                .iter()
-                .map(|v| v.to_bits())
-                .collect()
-        };
         let (gm, gl) = (m.grad(&grads).unwrap(), l.grad(&grads).unwrap());
         [a.inner(), lp.inner(), gm, gl].map(bits)
     };
     let (composed, fused) = (run(false), run(true));
-    for (name, (c, f)) in ["action", "log pi", "mean grad", "log-std grad"]
-        .iter()
-        .zip(composed.iter().zip(&fused))
-    {
-        let differ = c.iter().zip(f).filter(|(a, b)| a != b).count();
-        assert_eq!(differ, 0, "{name}: {differ} of {} values differ", c.len());
-    }
+    same_bits(
+        &["action", "log pi", "mean grad", "log-std grad"],
+        &composed,
+        &fused,
+    );
 }
