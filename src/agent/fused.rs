@@ -79,12 +79,9 @@ pub trait FusedOps: Backend {
 
 /// `relu(l(x))`, fused where the tensors live on the flex backend, composed elsewhere.
 pub fn linear_relu(l: &Linear, x: Tensor<2>) -> Tensor<2> {
-    let Some(bias) = &l.bias else {
+    let Some(bias) = l.bias.as_ref().filter(|_| on_flex(&x.device())) else {
         return relu(l.forward(x));
     };
-    if !on_flex(&x.device()) {
-        return relu(l.forward(x));
-    }
     let out = <Dispatch as FusedOps>::linear_relu(
         x.into_dispatch(),
         l.weight.val().into_dispatch(),
