@@ -231,6 +231,83 @@ fn slurm_array_runs_the_grid_and_the_report_reads_it() {
             .unwrap()
             .contains("hopper-v4 / sac")
     );
+    branches_wait_for_their_trunks(&root, &cluster);
     drop(cluster);
     std::fs::remove_dir_all(&root).unwrap();
+}
+
+/// A grid of branches through Slurm: `submit.sh` submits the trunk array, then the branch array
+/// with `--dependency=afterok` on it, and every branch ends from its trunk's checkpoint.
+fn branches_wait_for_their_trunks(root: &Path, cluster: &Cluster) {
+    let trunk = std::fs::read_to_string(root.join("hopper.toml"))
+        .unwrap()
+        .replace("total_steps = 600", "total_steps = 400")
+        .replace("[train]\n", "[train]\nlog_rewards = true\n");
+    let trunk = trunk.replace("[[env.changes]]\nat_step = 300\ndamping_scale = 5.0\n", "");
+    std::fs::write(root.join("trunk.toml"), trunk).unwrap();
+    std::fs::write(
+        root.join("trunks.toml"),
+        "name = \"trunks\"\nconfigs = [\"trunk.toml\"]\n",
+    )
+    .unwrap();
+    let grid = root.join("arms.toml");
+    std::fs::write(
+        &grid,
+        "name = \"arms\"\ntrunk = \"trunks.toml\"\n\
+         set = { total_steps = 600, \"env.changes\" = [{ at_step = 400, damping_scale = 5.0 }] }\n\
+         arms = [\"m+per\", \"m+deer\"]\n",
+    )
+    .unwrap();
+    let out = root.join("out");
+    let o = Command::new(env!("CARGO_BIN_EXE_deer"))
+        .args([
+            "sweep",
+            grid.to_str().unwrap(),
+            "--seeds",
+            "0,1",
+            "--out",
+            out.to_str().unwrap(),
+        ])
+        .args(["--emit", "slurm", "--cpus-per-task", "1", "--time", "0:20:00"])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let submit = PathBuf::from(String::from_utf8(o.stdout).unwrap().trim());
+    assert!(submit.ends_with("arms/submit.sh"), "{}", submit.display());
+    let o = sh(
+        &format!("sh '{}'", submit.display()),
+        &[("SLURM_CONF", &cluster.conf)],
+    );
+    let said = String::from_utf8_lossy(&o.stdout).to_string();
+    assert!(
+        o.status.success(),
+        "submit.sh: {said} {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let job = said.split_whitespace().last().unwrap().to_string();
+    let t0 = Instant::now();
+    while !String::from_utf8_lossy(
+        &sh(&format!("squeue -h -j {job}"), &[("SLURM_CONF", &cluster.conf)]).stdout,
+    )
+    .trim()
+    .is_empty()
+    {
+        assert!(
+            t0.elapsed() < Duration::from_secs(600),
+            "job {job} still queued after 10 minutes ({said})"
+        );
+        std::thread::sleep(Duration::from_secs(1));
+    }
+    for id in ["m+per__s0", "m+deer__s0", "m+per__s1", "m+deer__s1"] {
+        let dir = out.join("arms").join(id);
+        let text = std::fs::read_to_string(dir.join("summary.json"))
+            .unwrap_or_else(|_| panic!("{id}: no summary.json ({said})"));
+        let s: serde_json::Value = serde_json::from_str(&text).unwrap();
+        assert_eq!(s["env_steps"], 600, "{id}");
+        let b = std::fs::read_to_string(dir.join("branch.txt")).unwrap();
+        assert!(
+            b.contains("trunks/trunk__s") && b.contains("step 400"),
+            "{id}: {b}"
+        );
+    }
 }

@@ -129,3 +129,87 @@ fn a_lost_runs_folder_is_restored_from_the_kept_records_and_reports_the_same() {
     let again = std::fs::read(only_run(&kept.join("tiny/t+uniform/s1")).join("episodes.csv")).unwrap();
     assert_eq!(episodes, again, "the rerun branch differs from its lost record");
 }
+
+/// `DIR/grids/tiny-arms.toml`: the arms of `arms()` as a grid of branches over the tiny trunk recipe
+/// (the trunk grid `tiny-trunks.toml`), the same change.
+fn write_grids(dir: &Path) {
+    let g = dir.join("grids");
+    std::fs::create_dir_all(&g).unwrap();
+    std::fs::write(
+        g.join("tiny-trunks.toml"),
+        "name = \"tiny-trunks\"\nconfigs = [\"../cfg/tiny-trunk.toml\"]\n",
+    )
+    .unwrap();
+    let arms: Vec<String> = ARMS.split(' ').map(|a| format!("\"{a}\"")).collect();
+    std::fs::write(
+        g.join("tiny-arms.toml"),
+        format!(
+            "name = \"tiny-arms\"\ntrunk = \"tiny-trunks.toml\"\n\
+             set = {{ total_steps = 1600, \"env.changes\" = [{{ at_step = 1200, friction_scale = 0.5 }}] }}\n\
+             arms = [{}]\n",
+            arms.join(", ")
+        ),
+    )
+    .unwrap();
+}
+
+/// `scripts/study sweep tiny tiny-arms 0-1 REPORT` with the grids of `write_grids`.
+fn sweep_step(dir: &Path, keep: &str, report: &Path) -> Output {
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/study");
+    Command::new("bash")
+        .arg(script)
+        .args(["sweep", "tiny", "tiny-arms", "0-1"])
+        .arg(report)
+        .env("DEER_BIN", env!("CARGO_BIN_EXE_deer"))
+        .env("STUDY_OUT", dir.join("runs"))
+        .env("STUDY_KEEP", dir.join(keep))
+        .env("STUDY_GRIDS", dir.join("grids"))
+        .env_remove("STUDY_JOBS")
+        .output()
+        .unwrap()
+}
+
+#[test]
+fn the_study_as_a_grid_writes_the_records_and_report_that_arms_writes() {
+    let d = tmp("grid");
+    trunk_config(&d);
+    write_grids(&d);
+    // the same cell through the old path (`arms`) and through the grid (`sweep`)
+    ok(arms(&d));
+    let kept = d.join("kept");
+    report(&arm_dirs(&kept), &d.join("from-arms"));
+    ok(sweep_step(&d, "kept-grid", &d.join("from-grid")));
+    let grid_kept = d.join("kept-grid");
+    for a in ARMS.split(' ') {
+        for s in ["s0", "s1"] {
+            let old = only_run(&kept.join("tiny").join(a).join(s));
+            let new = grid_kept.join("tiny").join(a).join(s).join(format!("{a}__{s}"));
+            for f in ["episodes.csv", "eval.csv", "config.toml"] {
+                let (x, y) = (
+                    std::fs::read(old.join(f)).unwrap(),
+                    std::fs::read(new.join(f)).unwrap(),
+                );
+                assert!(x == y, "{a} {s}: {f} differs between the two paths");
+            }
+        }
+    }
+    // two trainings of the same runs: every table but the wall-clock one
+    let results = |dir: &Path| {
+        let mut t = tables(dir);
+        t.retain(|(name, _)| name != "table2_time_per_step.csv");
+        t
+    };
+    assert_eq!(results(&d.join("from-arms")), results(&d.join("from-grid")));
+
+    // runs/ lost: every branch is restored from its record, no trunk trains, the report is the same
+    std::fs::remove_dir_all(d.join("runs")).unwrap();
+    let o = ok(sweep_step(&d, "kept-grid", &d.join("again")));
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert_eq!(out.matches("restored from").count(), 4, "{out}");
+    assert!(
+        !d.join("runs/sweep/tiny-trunks/tiny-trunk__s0").exists()
+            && !d.join("runs/sweep/tiny-trunks/tiny-trunk__s1").exists(),
+        "a trunk trained for kept branches: {out}"
+    );
+    assert_eq!(tables(&d.join("from-grid")), tables(&d.join("again")));
+}

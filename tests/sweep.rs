@@ -287,3 +287,263 @@ fn the_shipped_grids_expand_and_validate() {
         }
     }
 }
+
+/// A trunk grid of tiny IDP SAC runs (1500 steps, uniform) and a grid of branches over it: uniform,
+/// DEER at alpha 0.4 / beta 0.4, and the arm `sel.txt` chose, through damping x5 at the trunk's end.
+fn write_branch_grid(dir: &Path) -> PathBuf {
+    std::fs::write(
+        dir.join("trunk.toml"),
+        "total_steps = 1500\n[env]\ntask = \"inverted-double-pendulum-v4\"\napply = \"immediate\"\n\
+         [agent]\nhidden = [16, 16]\nbatch_size = 32\n[replay]\ncapacity = 5000\nsampler = \"uniform\"\n\
+         [replay.deer.detector]\nwindow = 100\nscore_every = 25\n\
+         [train]\nlearning_starts = 500\ndevice = \"cpu\"\nlog_every = 250\nlog_rewards = true\n",
+    )
+    .unwrap();
+    std::fs::write(
+        dir.join("trunks.toml"),
+        "name = \"t\"\nconfigs = [\"trunk.toml\"]\n",
+    )
+    .unwrap();
+    std::fs::write(
+        dir.join("sel.txt"),
+        "7111.6 5 g+per+a0.6+b0.2\n6984.7 5 g+per+a0.6+b0.4\n",
+    )
+    .unwrap();
+    let grid = dir.join("arms.toml");
+    std::fs::write(
+        &grid,
+        "name = \"b\"\ntrunk = \"trunks.toml\"\n\
+         set = { total_steps = 2500, \"env.changes\" = [{ at_step = 1500, damping_scale = 5.0 }] }\n\
+         arms = [\"m+uniform\", \"m+deer+a0.4+b0.4\", { selection = \"sel.txt\", prefix = \"m\" }]\n",
+    )
+    .unwrap();
+    grid
+}
+
+#[test]
+fn a_grid_of_branches_runs_its_trunks_first_and_equals_deer_train_branch() {
+    let root = tmp("branches");
+    let grid = write_branch_grid(&root);
+    let out = root.join("out");
+    let sweep = |extra: &[&str]| {
+        let mut a = vec!["sweep", s(&grid), "--seeds", "0,1", "--out", s(&out)];
+        a.extend(extra);
+        deer(&a)
+    };
+    // a branch asked for alone before its trunk ran is refused, naming the trunk
+    let e = common::fails(sweep(&["--only", "m+uniform__s1"]));
+    assert!(
+        e.contains("trunk") && e.contains("trunk__s1") && e.contains("is not finished"),
+        "{e}"
+    );
+    let list = String::from_utf8(common::ok(sweep(&["--list"])).stdout).unwrap();
+    assert!(
+        list.contains("trunk 1\ttrunk__s1\tFresh") && list.contains("2\tm+per+a0.6+b0.2__s0\tFresh"),
+        "{list}"
+    );
+
+    let j: serde_json::Value = serde_json::from_slice(&common::ok(sweep(&["--jobs", "2"])).stdout).unwrap();
+    assert_eq!(j["finished"].as_array().unwrap().len(), 6, "{j}");
+    // each branch is `deer train --branch` of its seed's trunk with the grid's and the arm's settings
+    let trunk = out.join("t/trunk__s1");
+    let manual = root.join("manual");
+    let mut args = vec!["train", "--branch", s(&trunk), "--out", s(&manual)];
+    for set in [
+        "total_steps=2500",
+        "env.changes=[{at_step = 1500, damping_scale = 5.0}]",
+        "replay.sampler=deer",
+        "replay.per.alpha=0.4",
+        "replay.per.beta_start=0.4",
+        "replay.per.beta_end=0.4",
+    ] {
+        args.extend(["--set", set]);
+    }
+    common::ok(deer(&args));
+    let m = common::only_run(&manual);
+    for f in [
+        "config.toml",
+        "episodes.csv",
+        "eval.csv",
+        "rewards.csv",
+        "detector.csv",
+    ] {
+        let a = std::fs::read(m.join(f)).unwrap();
+        let b = std::fs::read(out.join("b/m+deer+a0.4+b0.4__s1").join(f)).unwrap();
+        assert!(a == b, "{f}: the sweep's branch differs from deer train --branch");
+    }
+    let cfg = std::fs::read_to_string(out.join("b/m+per+a0.6+b0.2__s0/config.toml")).unwrap();
+    assert!(
+        cfg.contains("sampler = \"per\"") && cfg.contains("alpha = 0.6") && cfg.contains("beta_end = 0.2"),
+        "{cfg}"
+    );
+    // a second sweep runs nothing, trunks included
+    let j: serde_json::Value = serde_json::from_slice(&common::ok(sweep(&[])).stdout).unwrap();
+    assert_eq!(j["skipped_finished"], 6, "{j}");
+    let list = String::from_utf8(common::ok(sweep(&["--list"])).stdout).unwrap();
+    assert!(list.contains("trunk 0\ttrunk__s0\tDone"), "{list}");
+    std::fs::remove_dir_all(&root).unwrap();
+}
+
+#[test]
+fn selection_arms_read_the_committed_file_when_the_grid_loads() {
+    let root = tmp("selection");
+    let grid = write_branch_grid(&root);
+    let list = || {
+        deer(&[
+            "sweep",
+            s(&grid),
+            "--seeds",
+            "0",
+            "--out",
+            s(&root.join("out")),
+            "--list",
+        ])
+    };
+    let listed = |o: std::process::Output| String::from_utf8(common::ok(o).stdout).unwrap();
+    assert!(listed(list()).contains("m+per+a0.6+b0.2__s0"));
+    // the file is read each time the grid loads: a new choice is a new arm
+    std::fs::write(root.join("sel.txt"), "7200.0 5 g+per+a0.4+banneal+mean\n").unwrap();
+    assert!(listed(list()).contains("m+per+a0.4+banneal+mean__s0"));
+    // inside a git work tree the selection must be committed as it is
+    let git = |args: &[&str]| {
+        let o = Command::new("git")
+            .args(["-c", "user.name=t", "-c", "user.email=t@t", "-C", s(&root)])
+            .args(args)
+            .output()
+            .unwrap();
+        assert!(
+            o.status.success(),
+            "git {args:?}: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+    };
+    git(&["init", "-q"]);
+    let e = common::fails(list());
+    assert!(e.contains("sel.txt") && e.contains("not committed"), "{e}");
+    git(&["add", "sel.txt"]);
+    git(&["commit", "-q", "-m", "the selection"]);
+    assert!(listed(list()).contains("m+per+a0.4+banneal+mean__s0"));
+    std::fs::write(root.join("sel.txt"), "7300.0 5 g+per+a0.6+b1.0\n").unwrap();
+    let e = common::fails(list());
+    assert!(e.contains("not committed"), "{e}");
+    // a bad setting name or arm is refused by name
+    std::fs::write(
+        root.join("bad.toml"),
+        "name = \"b\"\ntrunk = \"trunks.toml\"\narms = [\"m+per+x3\"]\n",
+    )
+    .unwrap();
+    let e = common::fails(deer(&["sweep", s(&root.join("bad.toml")), "--list"]));
+    assert!(e.contains("\"x3\"") && e.contains("banneal"), "{e}");
+    std::fs::write(
+        root.join("bad.toml"),
+        "name = \"b\"\ntrunk = \"trunks.toml\"\narms = [{ file = \"sel.txt\" }]\n",
+    )
+    .unwrap();
+    let e = common::fails(deer(&["sweep", s(&root.join("bad.toml")), "--list"]));
+    assert!(e.contains("selection"), "{e}");
+    std::fs::write(
+        root.join("bad.toml"),
+        "name = \"b\"\nconfigs = [\"trunk.toml\"]\ntrunk = \"trunks.toml\"\n",
+    )
+    .unwrap();
+    let e = common::fails(deer(&["sweep", s(&root.join("bad.toml")), "--list"]));
+    assert!(e.contains("configs and trunk"), "{e}");
+    std::fs::remove_dir_all(&root).unwrap();
+}
+
+#[test]
+fn setting_names_are_the_settings_docs_study_defines() {
+    use deer::experiments::grid::setting_sets;
+    let sets = |n: &str| setting_sets(n).unwrap_or_else(|e| panic!("{n}: {e:#}"));
+    assert_eq!(
+        sets("g+per+a0.6+banneal+mean"),
+        [
+            "replay.sampler=per",
+            "replay.per.alpha=0.6",
+            "replay.per.beta_start=0.4",
+            "replay.per.beta_end=1.0",
+            "replay.per.is_normalisation=mean"
+        ]
+    );
+    assert_eq!(
+        sets("m+deer-flat+a0.4+b0.4"),
+        [
+            "replay.sampler=deer-flat",
+            "replay.per.alpha=0.4",
+            "replay.per.beta_start=0.4",
+            "replay.per.beta_end=0.4"
+        ]
+    );
+    assert_eq!(
+        sets("s+deer-doe-only+sf+first"),
+        [
+            "replay.sampler=deer-doe-only",
+            "replay.deer.scale=median-td",
+            "replay.deer.detector.arm=first"
+        ]
+    );
+    assert_eq!(sets("m+uniform"), ["replay.sampler=uniform"]);
+    for bad in ["uniform", "m+", "m+per+a", "m+per+bx", "m+per++a0.4"] {
+        assert!(setting_sets(bad).is_err(), "{bad} accepted");
+    }
+}
+
+#[test]
+fn the_study_grids_are_the_arms_scripts_study_ran() {
+    // the kept records' arm names (docs/results/runs/TASK/NAME) and each cell's change
+    for (grid, seeds, names, change) in [
+        ("halfcheetah-mechanism", [10], "m", ("damping", 2.0)),
+        ("halfcheetah-mechanism-second", [20], "m2", ("damping", 1.5)),
+        ("halfcheetah-td3-mechanism", [20], "m", ("damping", 2.0)),
+    ] {
+        let path = format!("configs/study/grids/{grid}.toml");
+        let g = deer::experiments::grid::Grid::load(Path::new(&path), &seeds)
+            .unwrap_or_else(|e| panic!("{path}: {e:#}"));
+        let per = if grid.contains("td3") {
+            "per+a0.6+b0.2"
+        } else {
+            "per+a0.6+banneal+mean"
+        };
+        let want: Vec<String> = [
+            "uniform",
+            per,
+            "per+a0.4+b0.4",
+            "deer+a0.4+b0.4",
+            "deer-flat+a0.4+b0.4",
+        ]
+        .iter()
+        .map(|a| format!("{names}+{a}__s{}", seeds[0]))
+        .collect();
+        let ids: Vec<&str> = g.runs.iter().map(|r| r.id.as_str()).collect();
+        assert_eq!(ids, want, "{path}");
+        for r in &g.runs {
+            let c = &r.config;
+            assert_eq!(
+                (c.total_steps, c.seed, c.env.changes.len()),
+                (180_000, seeds[0], 1),
+                "{}",
+                r.id
+            );
+            let ch = &c.env.changes[0];
+            let scale = if change.0 == "damping" {
+                ch.damping_scale
+            } else {
+                ch.friction_scale
+            };
+            assert_eq!((ch.at_step, scale), (150_000, change.1), "{}", r.id);
+            let keep = Path::new("docs/results/runs").join(if grid.contains("td3") {
+                "halfcheetah-td3"
+            } else {
+                "halfcheetah"
+            });
+            let arm = r.id.rsplit_once("__").unwrap().0;
+            // stage 1 ran before records were kept
+            let kept = grid == "halfcheetah-mechanism" || keep.join(arm).is_dir();
+            assert!(kept, "{}: no kept records of arm {arm}", r.id);
+        }
+    }
+    // stage 3's cell follows its committed calibration choice
+    let choice =
+        std::fs::read_to_string("docs/results/halfcheetah-td3-mechanism-calibration/choice.txt").unwrap();
+    assert!(choice.starts_with("chosen damping 2.0"), "{choice}");
+}

@@ -55,6 +55,17 @@ pub struct SweepArgs {
 pub fn sweep(a: SweepArgs) -> Result<ExitCode> {
     let grid = Grid::load(&a.grid, &parse_seeds(&a.seeds)?)?;
     if a.list {
+        for (i, r) in grid
+            .trunk
+            .iter()
+            .flat_map(|t| t.runs.iter().map(move |r| (t, r)))
+            .enumerate()
+        {
+            match sweep::state(&sweep::run_dir(&a.out, r.0, r.1), r.1) {
+                Ok(st) => println!("trunk {i}\t{}\t{st:?}", r.1.id),
+                Err(e) => println!("trunk {i}\t{}\tRefused: {e:#}", r.1.id),
+            }
+        }
         for (i, r) in grid.runs.iter().enumerate() {
             match sweep::state(&sweep::run_dir(&a.out, &grid, r), r) {
                 Ok(st) => println!("{i}\t{}\t{st:?}", r.id),
@@ -71,12 +82,8 @@ pub fn sweep(a: SweepArgs) -> Result<ExitCode> {
             partition: a.partition,
             account: a.account,
         };
-        let path = sweep::slurm_script(&grid, &a.seeds, &a.out, &opts)?;
-        eprintln!(
-            "{} runs; submit with: sbatch {}",
-            grid.runs.len(),
-            sweep::shell_quote(&path)
-        );
+        let (path, submit) = sweep::slurm_scripts(&grid, &a.seeds, &a.out, &opts)?;
+        eprintln!("{} runs; submit with: {submit}", grid.runs.len());
         println!("{}", path.display());
         return Ok(ExitCode::SUCCESS);
     }

@@ -9,8 +9,26 @@
 //! "replay.sampler" = ["uniform", "per", "cer", "la3p", "deer"]
 //! ```
 //!
-//! Each run's config is its base file with the axis values and `seed` set (the same rules as `--set`),
-//! validated as `deer train` would; a bad value is an error naming the grid, the run and the field.
+//! A grid of branches names, instead of `configs`, the grid of its trunks (one run per seed); each
+//! of its runs continues its seed's trunk from the trunk's checkpoint (`deer train --branch`) with
+//! the grid's `set` and one arm's settings:
+//!
+//! ```toml
+//! name = "halfcheetah-td3-mechanism"
+//! trunk = "halfcheetah-td3-trunks.toml"            # a grid file, relative to this one
+//! set = { total_steps = 180000, "env.changes" = [{ at_step = 150000, damping_scale = 2.0 }] }
+//! arms = ["m+uniform", "m+deer+a0.4+b0.4",         # setting names (`setting_sets`)
+//!         { selection = "../../docs/results/idp-td3-grid/selection-per.txt", prefix = "m" }]
+//! ```
+//!
+//! An arm `{ selection = FILE }` is the setting a committed selection file chose (its first line's
+//! third field), read when the grid is loaded, with `prefix` and `sampler` replacing its first two
+//! parts where given; inside a git work tree the file must be committed as it is, so a held-out run
+//! never follows an uncommitted choice.
+//!
+//! Each run's config is its base file (or its trunk's config) with `set`, the axis values or the
+//! arm's settings and `seed` applied (the same rules as `--set`), validated as `deer train` would;
+//! a bad value is an error naming the grid, the run and the field.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -24,17 +42,34 @@ use crate::config::Config;
 #[serde(deny_unknown_fields)]
 struct GridFile {
     name: String,
+    #[serde(default)]
     configs: Vec<PathBuf>,
+    trunk: Option<PathBuf>,
+    #[serde(default)]
+    set: BTreeMap<String, toml::Value>,
     #[serde(default)]
     axes: BTreeMap<String, Vec<toml::Value>>,
+    #[serde(default)]
+    arms: Vec<toml::Value>,
 }
 
 /// One run of a grid.
 #[derive(Clone, Debug, PartialEq)]
 pub struct RunSpec {
-    /// Stable name, also the run directory's: `<config>__<axis values>__s<seed>`.
+    /// Stable name, also the run directory's: `<config>__<axis values>__s<seed>`, or in a grid of
+    /// branches `<arm or axis values>__s<seed>`.
     pub id: String,
     pub config: Config,
+    /// In a grid of branches: the trunk this run continues.
+    pub branch: Option<Branch>,
+}
+
+/// Where a branch run starts: its trunk's index in the grid's trunk grid, and the `key=value`
+/// settings applied to the trunk's config (the grid's `set`, then the arm's).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Branch {
+    pub trunk: usize,
+    pub set: Vec<String>,
 }
 
 #[derive(Clone, Debug)]
@@ -42,7 +77,12 @@ pub struct Grid {
     pub name: String,
     pub path: PathBuf,
     pub runs: Vec<RunSpec>,
+    /// A grid of branches: the grid of its trunks (one run per seed).
+    pub trunk: Option<Box<Grid>>,
 }
+
+/// One variant of a grid's runs: its labels in the run name and its `key=value` settings.
+type Variant = (Vec<String>, Vec<String>);
 
 /// How an axis value appears in a run name: strings as they are, others as `key=value` with the
 /// key's last segment (`window=250`).
@@ -56,102 +96,354 @@ fn label(key: &str, v: &toml::Value) -> String {
     }
 }
 
+/// The tokens of a setting name after its sampler, with what each sets.
+pub const SETTING_TOKENS: &str = "aALPHA (replay.per.alpha), bBETA (beta fixed at BETA), banneal (beta 0.4 -> 1), \
+     mean (batch-mean normalisation), sf (replay.deer.scale = median-td), first (replay.deer.detector.arm = first)";
+
+/// The settings a setting name stands for, PREFIX+SAMPLER[+aALPHA][+bBETA|+banneal][+mean][+sf][+first]
+/// (the names of the study's runs and selection files; PREFIX only labels), as `key=value` overrides.
+pub fn setting_sets(name: &str) -> Result<Vec<String>> {
+    let parts: Vec<&str> = name.split('+').collect();
+    if parts.len() < 2 || parts.iter().any(|p| p.is_empty()) {
+        bail!("setting {name:?}: expected PREFIX+SAMPLER[+TOKEN...], e.g. m+per+a0.4+b0.4");
+    }
+    let mut out = vec![format!("replay.sampler={}", parts[1])];
+    for t in &parts[2..] {
+        match *t {
+            "banneal" => out.extend([
+                "replay.per.beta_start=0.4".into(),
+                "replay.per.beta_end=1.0".into(),
+            ]),
+            "mean" => out.push("replay.per.is_normalisation=mean".into()),
+            "sf" => out.push("replay.deer.scale=median-td".into()),
+            "first" => out.push("replay.deer.detector.arm=first".into()),
+            _ if t.starts_with('a') && t[1..].parse::<f64>().is_ok() => {
+                out.push(format!("replay.per.alpha={}", &t[1..]))
+            }
+            _ if t.starts_with('b') && t[1..].parse::<f64>().is_ok() => out.extend([
+                format!("replay.per.beta_start={}", &t[1..]),
+                format!("replay.per.beta_end={}", &t[1..]),
+            ]),
+            _ => bail!("setting {name:?}: unknown token {t:?}; the tokens are {SETTING_TOKENS}"),
+        }
+    }
+    Ok(out)
+}
+
+/// A selection file's chosen setting: the third field of its first line (`MEAN SEEDS NAME`, best
+/// first), from a file committed as it is when it lies in a git work tree.
+pub fn chosen(path: &Path) -> Result<String> {
+    committed(path)?;
+    let text = crate::csvio::read_text(path, "selection file")?;
+    let first = text.lines().next().unwrap_or("");
+    match first.split_whitespace().nth(2) {
+        Some(name) => Ok(name.to_string()),
+        None => bail!(
+            "selection file {}: its first line {first:?} is not `MEAN SEEDS NAME`",
+            path.display()
+        ),
+    }
+}
+
+/// Inside a git work tree, `path` must be tracked and unchanged from HEAD; outside one (or without
+/// git) nothing is checked.
+fn committed(path: &Path) -> Result<()> {
+    let dir = path
+        .parent()
+        .filter(|d| !d.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    let name = path
+        .file_name()
+        .with_context(|| format!("selection file {}", path.display()))?;
+    let git = |args: &[&std::ffi::OsStr]| {
+        std::process::Command::new("git")
+            .arg("-C")
+            .arg(dir)
+            .args(args)
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null())
+            .status()
+            .is_ok_and(|s| s.success())
+    };
+    if !git(&["rev-parse".as_ref(), "--is-inside-work-tree".as_ref()]) {
+        return Ok(());
+    }
+    let tracked = git(&[
+        "ls-files".as_ref(),
+        "--error-unmatch".as_ref(),
+        "--".as_ref(),
+        name,
+    ]);
+    if !tracked
+        || !git(&[
+            "diff".as_ref(),
+            "--quiet".as_ref(),
+            "HEAD".as_ref(),
+            "--".as_ref(),
+            name,
+        ])
+    {
+        bail!(
+            "selection file {} is not committed as it is: commit the selection before the runs that \
+             follow it",
+            path.display()
+        );
+    }
+    Ok(())
+}
+
+/// One entry of `arms`: a setting name, or `{ selection = FILE, prefix = P, sampler = S }` (the
+/// file's chosen name, relative to the grid's folder, with its prefix and its sampler replaced by P
+/// and S where given: `sampler = "per"` runs PER at the setting chosen for DEER).
+fn arm(grid: &Path, v: &toml::Value) -> Result<Variant> {
+    let name = match v {
+        toml::Value::String(s) => s.clone(),
+        toml::Value::Table(t) => {
+            let bad = || {
+                format!(
+                    "grid {}: arm {v}: expected a setting name or {{ selection = \"FILE\", prefix = \"P\" }}",
+                    grid.display()
+                )
+            };
+            if t.keys()
+                .any(|k| !["selection", "prefix", "sampler"].contains(&k.as_str()))
+            {
+                bail!(bad());
+            }
+            let field = |k: &str| t.get(k).map(|v| v.as_str().with_context(bad)).transpose();
+            let file = field("selection")?.with_context(bad)?;
+            let base = grid.parent().unwrap_or(Path::new("."));
+            let name = chosen(&base.join(file)).with_context(|| format!("grid {}", grid.display()))?;
+            let mut parts: Vec<&str> = name.split('+').collect();
+            for (i, k) in [(0, "prefix"), (1, "sampler")] {
+                if let (Some(v), true) = (field(k)?, parts.len() > i) {
+                    parts[i] = v;
+                }
+            }
+            parts.join("+")
+        }
+        _ => bail!(
+            "grid {}: arm {v}: expected a setting name (e.g. \"m+per+a0.4+b0.4\") or a selection table",
+            grid.display()
+        ),
+    };
+    let sets = setting_sets(&name).with_context(|| format!("grid {}", grid.display()))?;
+    Ok((vec![name], sets))
+}
+
+/// `set`'s values as `key=value` overrides, a nested table's keys dotted (`[set.env]` holds
+/// `env.KEY`), so that a table never replaces a whole section of the base config.
+fn flatten(prefix: &str, t: &BTreeMap<String, toml::Value>, out: &mut Vec<String>) {
+    for (k, v) in t {
+        match v {
+            toml::Value::Table(inner) => {
+                let inner: BTreeMap<String, toml::Value> = inner.clone().into_iter().collect();
+                flatten(&format!("{prefix}{k}."), &inner, out)
+            }
+            v => out.push(format!("{prefix}{k}={v}")),
+        }
+    }
+}
+
+/// Every combination of the axes' values, in key order (BTreeMap: sorted keys).
+fn axis_variants(axes: &BTreeMap<String, Vec<toml::Value>>) -> Vec<Variant> {
+    let mut combos: Vec<Variant> = vec![(Vec::new(), Vec::new())];
+    for (k, vals) in axes {
+        combos = combos
+            .into_iter()
+            .flat_map(|(labels, sets)| {
+                vals.iter().map(move |v| {
+                    let (mut l, mut s) = (labels.clone(), sets.clone());
+                    l.push(label(k, v));
+                    s.push(format!("{k}={v}"));
+                    (l, s)
+                })
+            })
+            .collect();
+    }
+    combos
+}
+
 impl Grid {
     /// Read a grid and expand it over `seeds`.
     pub fn load(path: &Path, seeds: &[u64]) -> Result<Grid> {
         let text = crate::csvio::read_text(path, "grid")?;
         let g: GridFile = toml::from_str(&text).with_context(|| format!("grid {}", path.display()))?;
-        let plain = |c: char| c.is_ascii_alphanumeric() || "._-".contains(c);
-        if g.name.is_empty() || !g.name.chars().all(plain) || g.name.starts_with('.') {
-            bail!(
-                "grid {}: name = {:?} must be a plain folder name: letters, digits, '.', '_' and '-', \
-                 not starting with '.' (it names the sweep's folder and its Slurm job)",
-                path.display(),
-                g.name
-            );
-        }
-        if g.configs.is_empty() {
-            bail!(
-                "grid {}: configs is empty (list at least one base config)",
-                path.display()
-            );
-        }
-        if seeds.is_empty() {
-            bail!("--seeds: give at least one seed (e.g. --seeds 0,1,2)");
-        }
-        for (k, vals) in &g.axes {
-            if vals.is_empty() {
-                bail!("grid {}: axis {k:?} has no values", path.display());
-            }
-            if k == "seed" {
-                bail!(
-                    "grid {}: seeds come from --seeds, not from an axis",
-                    path.display()
-                );
-            }
-        }
+        check(path, &g, seeds)?;
+        let mut fixed = Vec::new();
+        flatten("", &g.set, &mut fixed);
+        let variants = match g.arms.is_empty() {
+            true => axis_variants(&g.axes),
+            false => g.arms.iter().map(|a| arm(path, a)).collect::<Result<_>>()?,
+        };
         let base_dir = path.parent().unwrap_or(Path::new("."));
-        // every combination of axis values, in file order (BTreeMap: sorted keys)
-        let mut combos: Vec<Vec<(String, toml::Value)>> = vec![Vec::new()];
-        for (k, vals) in &g.axes {
-            combos = combos
-                .into_iter()
-                .flat_map(|c| {
-                    vals.iter().map(move |v| {
-                        let mut c = c.clone();
-                        c.push((k.clone(), v.clone()));
-                        c
-                    })
-                })
-                .collect();
-        }
-        let mut runs = Vec::new();
-        for cfg_path in &g.configs {
-            let full = base_dir.join(cfg_path);
-            let text = crate::csvio::read_text(&full, &format!("grid {}: config", path.display()))?;
-            let stem = full
-                .file_stem()
-                .and_then(|s| s.to_str())
-                .with_context(|| format!("grid {}: config path {}", path.display(), full.display()))?
-                .to_string();
-            for combo in &combos {
-                for &seed in seeds {
-                    let mut sets: Vec<String> = combo.iter().map(|(k, v)| format!("{k}={v}")).collect();
-                    sets.push(format!("seed={seed}"));
-                    let mut parts = vec![stem.clone()];
-                    parts.extend(combo.iter().map(|(k, v)| label(k, v)));
-                    parts.push(format!("s{seed}"));
-                    let id = parts.join("__");
-                    let config = Config::parse(&text, &sets).with_context(|| {
-                        format!(
-                            "grid {}: run {id} ({} with {})",
-                            path.display(),
-                            full.display(),
-                            sets.join(" ")
-                        )
-                    })?;
-                    runs.push(RunSpec { id, config });
-                }
+        let (runs, trunk) = match &g.trunk {
+            Some(t) => {
+                let trunk = Grid::load(&base_dir.join(t), seeds)
+                    .with_context(|| format!("grid {}: its trunk grid", path.display()))?;
+                (
+                    branch_runs(path, &trunk, seeds, &fixed, &variants)?,
+                    Some(Box::new(trunk)),
+                )
             }
-        }
+            None => (plain_runs(path, &g.configs, seeds, &fixed, &variants)?, None),
+        };
         let mut seen = std::collections::HashSet::new();
-        for r in &runs {
-            if !seen.insert(r.id.as_str()) {
-                bail!(
-                    "grid {}: two runs are both named {} (two configs with one file name?)",
-                    path.display(),
-                    r.id
-                );
-            }
+        if let Some(r) = runs.iter().find(|r| !seen.insert(r.id.as_str())) {
+            bail!(
+                "grid {}: two runs are both named {} (two configs with one file name?)",
+                path.display(),
+                r.id
+            );
         }
         Ok(Grid {
             name: g.name,
             path: path.to_path_buf(),
             runs,
+            trunk,
         })
     }
 }
 
+/// A grid file's fields, checked before anything is expanded.
+fn check(path: &Path, g: &GridFile, seeds: &[u64]) -> Result<()> {
+    let plain = |c: char| c.is_ascii_alphanumeric() || "._-".contains(c);
+    if g.name.is_empty() || !g.name.chars().all(plain) || g.name.starts_with('.') {
+        bail!(
+            "grid {}: name = {:?} must be a plain folder name: letters, digits, '.', '_' and '-', \
+             not starting with '.' (it names the sweep's folder and its Slurm job)",
+            path.display(),
+            g.name
+        );
+    }
+    match (g.configs.is_empty(), g.trunk.is_some()) {
+        (true, false) => bail!(
+            "grid {}: configs is empty (list at least one base config, or name a trunk grid with trunk = \"FILE\")",
+            path.display()
+        ),
+        (false, true) => bail!(
+            "grid {}: configs and trunk are both given: a grid of branches takes its configs from its trunks",
+            path.display()
+        ),
+        _ => {}
+    }
+    if seeds.is_empty() {
+        bail!("--seeds: give at least one seed (e.g. --seeds 0,1,2)");
+    }
+    if !g.arms.is_empty() && !g.axes.is_empty() {
+        bail!("grid {}: give axes or arms, not both", path.display());
+    }
+    for (k, vals) in &g.axes {
+        if vals.is_empty() {
+            bail!("grid {}: axis {k:?} has no values", path.display());
+        }
+    }
+    if g.axes.contains_key("seed") || g.set.contains_key("seed") {
+        bail!(
+            "grid {}: seeds come from --seeds, not from an axis or set",
+            path.display()
+        );
+    }
+    Ok(())
+}
+
+/// The runs of a plain grid: each base config with each variant, for each seed.
+fn plain_runs(
+    path: &Path,
+    configs: &[PathBuf],
+    seeds: &[u64],
+    fixed: &[String],
+    variants: &[Variant],
+) -> Result<Vec<RunSpec>> {
+    let base_dir = path.parent().unwrap_or(Path::new("."));
+    let mut runs = Vec::new();
+    for cfg_path in configs {
+        let full = base_dir.join(cfg_path);
+        let text = crate::csvio::read_text(&full, &format!("grid {}: config", path.display()))?;
+        let stem = full
+            .file_stem()
+            .and_then(|s| s.to_str())
+            .with_context(|| format!("grid {}: config path {}", path.display(), full.display()))?
+            .to_string();
+        for (labels, vsets) in variants {
+            for &seed in seeds {
+                let mut sets = [fixed, vsets].concat();
+                sets.push(format!("seed={seed}"));
+                let mut parts = vec![stem.clone()];
+                parts.extend(labels.iter().cloned());
+                parts.push(format!("s{seed}"));
+                let id = parts.join("__");
+                let config = Config::parse(&text, &sets).with_context(|| {
+                    format!(
+                        "grid {}: run {id} ({} with {})",
+                        path.display(),
+                        full.display(),
+                        sets.join(" ")
+                    )
+                })?;
+                runs.push(RunSpec {
+                    id,
+                    config,
+                    branch: None,
+                });
+            }
+        }
+    }
+    Ok(runs)
+}
+
+/// The runs of a grid of branches: for each seed, each variant on that seed's trunk.
+fn branch_runs(
+    path: &Path,
+    trunk: &Grid,
+    seeds: &[u64],
+    fixed: &[String],
+    variants: &[Variant],
+) -> Result<Vec<RunSpec>> {
+    if trunk.trunk.is_some() {
+        bail!(
+            "grid {}: its trunk grid {} is itself a grid of branches",
+            path.display(),
+            trunk.path.display()
+        );
+    }
+    let mut runs = Vec::new();
+    for &seed in seeds {
+        let of_seed: Vec<usize> = (0..trunk.runs.len())
+            .filter(|&i| trunk.runs[i].config.seed == seed)
+            .collect();
+        let [t] = of_seed[..] else {
+            bail!(
+                "grid {}: its trunk grid {} has {} runs of seed {seed}; a trunk grid has one run per seed \
+                 (one config, no axes or arms)",
+                path.display(),
+                trunk.path.display(),
+                of_seed.len()
+            );
+        };
+        let text = trunk.runs[t].config.to_toml();
+        for (labels, vsets) in variants {
+            let set = [fixed, vsets].concat();
+            let mut parts = labels.clone();
+            parts.push(format!("s{seed}"));
+            let id = parts.join("__");
+            let config = Config::parse(&text, &set).with_context(|| {
+                format!(
+                    "grid {}: run {id} (trunk {} with {})",
+                    path.display(),
+                    trunk.runs[t].id,
+                    set.join(" ")
+                )
+            })?;
+            runs.push(RunSpec {
+                id,
+                config,
+                branch: Some(Branch { trunk: t, set }),
+            });
+        }
+    }
+    Ok(runs)
+}
 /// `--seeds 0,1,2` (or a range `0-4`).
 /// The most seeds one `--seeds` may name (a grid of that many runs per cell is already far beyond
 /// what any machine here runs).

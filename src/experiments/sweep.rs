@@ -86,18 +86,52 @@ pub fn run_one(out: &Path, grid: &Grid, spec: &RunSpec) -> Result<(RunState, boo
             start(resume, StartFlags::default())?
         }
         RunState::Fresh => {
+            let trunk = match &spec.branch {
+                Some(b) => Some(finished_trunk(out, grid, spec, b.trunk)?),
+                None => None,
+            };
             // take the directory's lock before clearing it: a live writer keeps it
             let lock = crate::lock::DirLock::acquire(&dir, "run directory")?;
             clear_except_lock(&dir)?;
-            let into = Start::Into {
-                cfg: spec.config.clone(),
-                dir: dir.clone(),
-                lock,
+            let how = match (trunk, &spec.branch) {
+                (Some(trunk), Some(b)) => Start::BranchInto {
+                    trunk,
+                    set: b.set.clone(),
+                    dir: dir.clone(),
+                    lock,
+                },
+                _ => Start::Into {
+                    cfg: spec.config.clone(),
+                    dir: dir.clone(),
+                    lock,
+                },
             };
-            start(into, StartFlags::default())?
+            start(how, StartFlags::default())?
         }
     };
     Ok((st, outcome.interrupted))
+}
+
+/// A branch run's trunk directory, which must hold a finished run of the trunk grid.
+fn finished_trunk(out: &Path, grid: &Grid, spec: &RunSpec, t: usize) -> Result<PathBuf> {
+    let tg = grid
+        .trunk
+        .as_deref()
+        .context("a branch run in a grid without a trunk grid")?;
+    let tspec = &tg.runs[t];
+    let dir = run_dir(out, tg, tspec);
+    if state(&dir, tspec)? != RunState::Done {
+        bail!(
+            "run {}: its trunk {} is not finished (run `deer sweep {} --seeds {} --out {}` first, or \
+             sweep this grid without --only, which runs the trunks first)",
+            spec.id,
+            dir.display(),
+            tg.path.display(),
+            tspec.config.seed,
+            out.display()
+        );
+    }
+    Ok(dir)
 }
 
 /// Remove everything in a run directory but its lock file (a run left without a checkpoint).
@@ -158,32 +192,41 @@ pub struct SweepSummary {
 }
 
 /// Run every unfinished run of the grid, `jobs` at a time, each as `deer sweep GRID --seeds S --out
-/// OUT --only I` with its output appended to `<run dir>/sweep.log`.
+/// OUT --only I` with its output appended to `<run dir>.log`. In a grid of branches each seed's
+/// trunk runs first (as a run of the trunk grid), and its branches start once it has finished.
 pub fn sweep_local(grid: &Grid, seeds: &str, out: &Path, jobs: usize) -> Result<SweepSummary> {
     if jobs == 0 {
         bail!("--jobs must be at least 1");
     }
     let _lock = crate::lock::DirLock::acquire(&out.join(&grid.name), "sweep folder")?;
     write_manifest(out, grid)?;
+    if let Some(t) = &grid.trunk {
+        write_manifest(out, t)?;
+    }
     let exe = std::env::current_exe().context("finding the deer executable")?;
     let mut summary = SweepSummary::default();
-    let pending = pending_runs(grid, out, &mut summary)?;
+    let mut queue = pending_jobs(grid, out, &mut summary)?;
+    let mut done_trunks = finished_trunks(grid, out)?;
     crate::train::log::progress_line(&format!(
-        "sweep {}: {} runs, {} finished already, {} to run ({} to resume), {} at a time",
+        "sweep {}: {} runs, {} finished already, {} to run ({} to resume; {} trunks first), {} at a time",
         grid.name,
         grid.runs.len(),
         summary.skipped.len(),
-        pending.len(),
-        pending.iter().filter(|p| p.2 == RunState::Resumable).count(),
+        queue.iter().filter(|j| !j.trunk).count(),
+        queue.iter().filter(|j| j.state == RunState::Resumable).count(),
+        queue.iter().filter(|j| j.trunk).count(),
         jobs
     ));
-    let bar = progress_bar(pending.len());
-    let mut queue = pending.into_iter();
+    let bar = progress_bar(queue.iter().filter(|j| !j.trunk).count());
     let mut running: Vec<Running> = Vec::new();
     loop {
         while running.len() < jobs && !crate::signals::stop_requested() {
-            let Some((i, spec, st)) = queue.next() else { break };
-            running.push((spawn_run(&exe, grid, seeds, out, i, spec, st)?, spec, st));
+            let ready = |j: &Job| j.waits_for.is_none_or(|t| done_trunks[t]);
+            let Some(pos) = queue.iter().position(ready) else {
+                break;
+            };
+            let job = queue.remove(pos);
+            running.push((spawn_run(&exe, seeds, out, &job)?, job));
         }
         if running.is_empty() {
             break;
@@ -193,29 +236,90 @@ pub fn sweep_local(grid: &Grid, seeds: &str, out: &Path, jobs: usize) -> Result<
             summary.interrupted = true;
             pass_stop_on(&running);
         }
-        running = reap(running, &mut summary, &bar, out, grid)?;
+        running = reap(running, &mut summary, &bar, out, &mut done_trunks)?;
     }
     bar.finish_and_clear();
+    if !summary.interrupted {
+        for j in queue {
+            let why = "not started: its trunk did not finish".to_string();
+            summary.failed.push((j.spec.id.clone(), why));
+        }
+    }
     Ok(summary)
 }
 
-/// A started run: its process, its spec, and whether it was resumed.
-type Running<'g> = (Child, &'g RunSpec, RunState);
-
-/// The runs still to do, with their index in the grid and their state; finished ones go to `skipped`.
-fn pending_runs<'g>(
+/// One run a sweep starts: run `index` of `grid` (the swept grid or its trunk grid), in the state
+/// it was found in, and the trunk (its index in the trunk grid) it waits for.
+struct Job<'g> {
     grid: &'g Grid,
-    out: &Path,
-    summary: &mut SweepSummary,
-) -> Result<Vec<(usize, &'g RunSpec, RunState)>> {
-    let mut pending = Vec::new();
+    index: usize,
+    spec: &'g RunSpec,
+    state: RunState,
+    waits_for: Option<usize>,
+    /// Whether this is a run of the trunk grid (its index, when it finishes, releases branches).
+    trunk: bool,
+}
+
+/// A started run: its process and its job.
+type Running<'g> = (Child, Job<'g>);
+
+/// The runs still to do, in order: each seed's trunk (if not finished, and only when a branch of
+/// it is still to do) before its branches; the grid's finished runs go to `skipped`.
+fn pending_jobs<'g>(grid: &'g Grid, out: &Path, summary: &mut SweepSummary) -> Result<Vec<Job<'g>>> {
+    let mut jobs = Vec::new();
     for (i, spec) in grid.runs.iter().enumerate() {
         match state(&run_dir(out, grid, spec), spec)? {
             RunState::Done => summary.skipped.push(spec.id.clone()),
-            st => pending.push((i, spec, st)),
+            st => {
+                let waits_for = spec.branch.as_ref().map(|b| b.trunk);
+                jobs.push(Job {
+                    grid,
+                    index: i,
+                    spec,
+                    state: st,
+                    waits_for,
+                    trunk: false,
+                });
+            }
         }
     }
-    Ok(pending)
+    if let Some(tg) = grid.trunk.as_deref() {
+        let needed: std::collections::BTreeSet<usize> = jobs.iter().filter_map(|j| j.waits_for).collect();
+        for i in needed {
+            let spec = &tg.runs[i];
+            let st = state(&run_dir(out, tg, spec), spec)?;
+            if st != RunState::Done {
+                jobs.push(Job {
+                    grid: tg,
+                    index: i,
+                    spec,
+                    state: st,
+                    waits_for: None,
+                    trunk: true,
+                });
+            }
+        }
+    }
+    // a seed's trunk, then its branches, then the next seed's (a stable sort keeps the grid's order)
+    jobs.sort_by_key(|j| {
+        if j.trunk {
+            (j.index, 0)
+        } else {
+            (j.waits_for.unwrap_or(0), 1)
+        }
+    });
+    Ok(jobs)
+}
+
+/// Which of the trunk grid's runs have finished (empty for a grid without trunks).
+fn finished_trunks(grid: &Grid, out: &Path) -> Result<Vec<bool>> {
+    let Some(tg) = grid.trunk.as_deref() else {
+        return Ok(Vec::new());
+    };
+    tg.runs
+        .iter()
+        .map(|r| Ok(state(&run_dir(out, tg, r), r)? == RunState::Done))
+        .collect()
 }
 
 /// A progress bar on a terminal, hidden otherwise (logs and CI).
@@ -232,16 +336,9 @@ fn progress_bar(runs: usize) -> indicatif::ProgressBar {
     bar
 }
 
-/// Start run `i` of the grid as a child `deer sweep --only i`, its output appended to its log.
-fn spawn_run(
-    exe: &Path,
-    grid: &Grid,
-    seeds: &str,
-    out: &Path,
-    i: usize,
-    spec: &RunSpec,
-    st: RunState,
-) -> Result<Child> {
+/// Start a job's run as a child `deer sweep GRID --only I`, its output appended to its log.
+fn spawn_run(exe: &Path, seeds: &str, out: &Path, job: &Job) -> Result<Child> {
+    let (grid, spec) = (job.grid, job.spec);
     let log_path = out.join(&grid.name).join(format!("{}.log", spec.id));
     let log = std::fs::OpenOptions::new()
         .create(true)
@@ -263,13 +360,13 @@ fn spawn_run(
         .args(["--seeds", seeds])
         .arg("--out")
         .arg(out)
-        .args(["--only", &i.to_string()])
+        .args(["--only", &job.index.to_string()])
         .stdin(Stdio::null())
         .stdout(log.try_clone()?)
         .stderr(log)
         .spawn()
         .with_context(|| format!("starting run {}", spec.id))?;
-    let how = if st == RunState::Resumable {
+    let how = if job.state == RunState::Resumable {
         "resume"
     } else {
         "new"
@@ -285,7 +382,7 @@ fn spawn_run(
 /// Children started from a terminal got the Ctrl-C themselves; a SIGTERM to this process (Slurm,
 /// kill) is passed on so that each writes its checkpoint.
 fn pass_stop_on(running: &[Running]) {
-    for (c, _, _) in running {
+    for (c, _) in running {
         // SAFETY: kill() with a child's pid.
         unsafe {
             libc::kill(c.id() as libc::pid_t, libc::SIGTERM);
@@ -297,34 +394,39 @@ fn pass_stop_on(running: &[Running]) {
     ));
 }
 
-/// Record the runs that ended (finished, resumed, interrupted or failed) and return the others.
+/// Record the runs that ended (finished, resumed, interrupted or failed) and return the others; a
+/// trunk that finished releases its branches.
 fn reap<'g>(
     running: Vec<Running<'g>>,
     summary: &mut SweepSummary,
     bar: &indicatif::ProgressBar,
     out: &Path,
-    grid: &Grid,
+    done_trunks: &mut [bool],
 ) -> Result<Vec<Running<'g>>> {
     let mut still = Vec::new();
-    for (mut c, spec, st) in running {
+    for (mut c, job) in running {
         let Some(status) = c.try_wait()? else {
-            still.push((c, spec, st));
+            still.push((c, job));
             continue;
         };
-        bar.inc(1);
-        bar.set_message(spec.id.clone());
+        let id = job.spec.id.clone();
+        if job.trunk {
+            let ended = status.code() == Some(0);
+            done_trunks[job.index] =
+                ended && state(&run_dir(out, job.grid, job.spec), job.spec)? == RunState::Done;
+        } else {
+            bar.inc(1);
+            bar.set_message(id.clone());
+        }
         match status.code() {
-            Some(0) if st == RunState::Resumable => summary.resumed.push(spec.id.clone()),
-            Some(0) => summary.finished.push(spec.id.clone()),
+            Some(0) if job.trunk => {}
+            Some(0) if job.state == RunState::Resumable => summary.resumed.push(id),
+            Some(0) => summary.finished.push(id),
             Some(130) => summary.interrupted = true,
             _ => {
-                let log = out.join(&grid.name).join(format!("{}.log", spec.id));
-                crate::train::log::progress_line(&format!(
-                    "{}: FAILED ({status}); see {}",
-                    spec.id,
-                    log.display()
-                ));
-                summary.failed.push((spec.id.clone(), status.to_string()));
+                let log = out.join(&job.grid.name).join(format!("{id}.log"));
+                crate::train::log::progress_line(&format!("{id}: FAILED ({status}); see {}", log.display()));
+                summary.failed.push((id, status.to_string()));
             }
         }
     }
@@ -415,7 +517,33 @@ fn slurm_safe(what: &str, p: &Path) -> Result<()> {
     Ok(())
 }
 
-pub fn slurm_script(grid: &Grid, seeds: &str, out: &Path, opts: &SlurmOptions) -> Result<PathBuf> {
+/// The Slurm scripts of a grid, and the command that submits them: `sbatch OUT/<name>/sweep.sbatch`,
+/// or for a grid of branches `sh OUT/<name>/submit.sh`, which submits the trunk grid's array and
+/// then the branches' with `--dependency=afterok` on it (each branch task needs its seed's trunk).
+pub fn slurm_scripts(grid: &Grid, seeds: &str, out: &Path, opts: &SlurmOptions) -> Result<(PathBuf, String)> {
+    let script = slurm_script(grid, seeds, out, opts)?;
+    let Some(tg) = grid.trunk.as_deref() else {
+        return Ok((script.clone(), format!("sbatch {}", shell_quote(&script))));
+    };
+    let trunks = slurm_script(tg, seeds, out, opts)?;
+    let text = format!(
+        "#!/bin/sh\n\
+         # deer sweep {name}: the trunk grid's array ({tname}), then the branches' once it has ended well\n\
+         set -e\n\
+         trunks=$(sbatch --parsable {t})\n\
+         echo \"trunks: job ${{trunks%%;*}}\"\n\
+         sbatch --dependency=afterok:${{trunks%%;*}} {b}\n",
+        name = grid.name,
+        tname = tg.name,
+        t = shell_quote(&std::path::absolute(&trunks)?),
+        b = shell_quote(&std::path::absolute(&script)?),
+    );
+    let path = script.with_file_name("submit.sh");
+    crate::checkpoint::write_atomic(&path, text.as_bytes())?;
+    Ok((path.clone(), format!("sh {}", shell_quote(&path))))
+}
+
+fn slurm_script(grid: &Grid, seeds: &str, out: &Path, opts: &SlurmOptions) -> Result<PathBuf> {
     opts.check()?;
     let abs = |p: &Path| -> Result<PathBuf> {
         std::path::absolute(p).with_context(|| format!("making {} absolute", p.display()))

@@ -37,6 +37,19 @@ pub enum Start {
         set: Vec<String>,
         out: PathBuf,
     },
+    /// A branch from `trunk`'s checkpoint in `dir` (a sweep's run directory), whose lock the caller holds.
+    BranchInto {
+        trunk: PathBuf,
+        set: Vec<String>,
+        dir: PathBuf,
+        lock: DirLock,
+    },
+}
+
+/// Where a branch's directory comes from: a new one under a folder, or one the caller locked.
+enum Place {
+    Under(PathBuf),
+    Into(PathBuf, DirLock),
 }
 
 /// What the command line sets for every kind of start (over the config's `train.*`).
@@ -89,7 +102,13 @@ pub fn start(s: Start, flags: StartFlags) -> Result<Outcome> {
             fresh(cfg, dir, lock)?
         }
         Start::Resume { dir, set } => resume(&dir, &set, flags)?,
-        Start::Branch { trunk, set, out } => branch(&trunk, &set, &out, flags)?,
+        Start::Branch { trunk, set, out } => branch(&trunk, &set, Place::Under(out), flags)?,
+        Start::BranchInto {
+            trunk,
+            set,
+            dir,
+            lock,
+        } => branch(&trunk, &set, Place::Into(dir, lock), flags)?,
     };
     let branch = matches!(o.origin, Origin::Branch(..)).then(|| o.dir.clone());
     let mut t = build(o).map_err(|e| match &branch {
@@ -227,7 +246,7 @@ fn check_identity(dir: &Path, r: &checkpoint::Reader, h: &Header, stored: &Confi
 
 /// `--branch TRUNK`: the trunk's checkpoint and config, the branch's checks, then a new directory
 /// holding the trunk's logs up to the checkpoint.
-fn branch(trunk: &Path, set: &[String], out: &Path, flags: StartFlags) -> Result<Opened> {
+fn branch(trunk: &Path, set: &[String], place: Place, flags: StartFlags) -> Result<Opened> {
     let reader = open_checkpoint(trunk, "--branch")?;
     let trunk_cfg = checkpoint_config(&reader)?;
     let mut cfg = Config::parse(&trunk_cfg.to_toml(), set).context("--branch: the branch's config")?;
@@ -240,7 +259,10 @@ fn branch(trunk: &Path, set: &[String], out: &Path, flags: StartFlags) -> Result
         true => trunk_rewards(trunk, &cfg, at)?,
         false => Vec::new(),
     };
-    let (dir, lock) = new_run_dir(out, &cfg, "__branch")?;
+    let (dir, lock) = match place {
+        Place::Under(out) => new_run_dir(&out, &cfg, "__branch")?,
+        Place::Into(dir, lock) => (dir, lock),
+    };
     let filled = (|| {
         write_identity(&dir)?;
         copy_trunk_logs(trunk, &dir, &header)?;
