@@ -65,6 +65,41 @@ impl Drop for Cluster {
     }
 }
 
+/// `deer sweep GRID --seeds SEEDS --out OUT --emit slurm` (one CPU, 20 minutes a task): the path it
+/// prints, the script to submit.
+fn emit(grid: &Path, seeds: &str, out: &Path, extra: &[&str]) -> PathBuf {
+    let o = Command::new(env!("CARGO_BIN_EXE_deer"))
+        .args([
+            "sweep",
+            grid.to_str().unwrap(),
+            "--seeds",
+            seeds,
+            "--out",
+            out.to_str().unwrap(),
+        ])
+        .args(["--emit", "slurm", "--cpus-per-task", "1", "--time", "0:20:00"])
+        .args(extra)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    PathBuf::from(String::from_utf8(o.stdout).unwrap().trim())
+}
+
+/// Wait (up to 10 minutes) until Slurm lists job `job` no more: every array task has ended.
+fn drained(conf: &Path, job: &str) {
+    let t0 = Instant::now();
+    while !String::from_utf8_lossy(&sh(&format!("squeue -h -j {job}"), &[("SLURM_CONF", conf)]).stdout)
+        .trim()
+        .is_empty()
+    {
+        assert!(
+            t0.elapsed() < Duration::from_secs(600),
+            "job {job} still queued or running after 10 minutes"
+        );
+        std::thread::sleep(Duration::from_secs(1));
+    }
+}
+
 fn start_cluster(dir: &Path) -> Cluster {
     let host = String::from_utf8(sh("hostname -s", &[]).stdout)
         .unwrap()
@@ -168,21 +203,7 @@ fn slurm_array_runs_the_grid_and_the_report_reads_it() {
     )
     .unwrap();
     let out = root.join("out");
-    let o = Command::new(env!("CARGO_BIN_EXE_deer"))
-        .args([
-            "sweep",
-            grid.to_str().unwrap(),
-            "--seeds",
-            "0",
-            "--out",
-            out.to_str().unwrap(),
-        ])
-        .args(["--emit", "slurm", "--cpus-per-task", "1", "--time", "0:20:00"])
-        .args(["--partition", "debug"])
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let script = PathBuf::from(String::from_utf8(o.stdout).unwrap().trim());
+    let script = emit(&grid, "0", &out, &["--partition", "debug"]);
     let o = sh(
         &format!("sbatch --parsable '{}'", script.display()),
         &[("SLURM_CONF", &cluster.conf)],
@@ -193,18 +214,7 @@ fn slurm_array_runs_the_grid_and_the_report_reads_it() {
         String::from_utf8_lossy(&o.stderr)
     );
     let job = String::from_utf8(o.stdout).unwrap().trim().to_string();
-    let t0 = Instant::now();
-    loop {
-        let o = sh(&format!("squeue -h -j {job}"), &[("SLURM_CONF", &cluster.conf)]);
-        if String::from_utf8_lossy(&o.stdout).trim().is_empty() {
-            break;
-        }
-        assert!(
-            t0.elapsed() < Duration::from_secs(600),
-            "job {job} still queued or running after 10 minutes"
-        );
-        std::thread::sleep(Duration::from_secs(1));
-    }
+    drained(&cluster.conf, &job);
     for id in ["hopper__per__s0", "hopper__deer__s0"] {
         let p = out.join("slurm").join(id).join("summary.json");
         let logs: String = std::fs::read_dir(out.join("slurm"))
@@ -259,20 +269,7 @@ fn branches_wait_for_their_trunks(root: &Path, cluster: &Cluster) {
     )
     .unwrap();
     let out = root.join("out");
-    let o = Command::new(env!("CARGO_BIN_EXE_deer"))
-        .args([
-            "sweep",
-            grid.to_str().unwrap(),
-            "--seeds",
-            "0,1",
-            "--out",
-            out.to_str().unwrap(),
-        ])
-        .args(["--emit", "slurm", "--cpus-per-task", "1", "--time", "0:20:00"])
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let submit = PathBuf::from(String::from_utf8(o.stdout).unwrap().trim());
+    let submit = emit(&grid, "0,1", &out, &[]);
     assert!(submit.ends_with("arms/submit.sh"), "{}", submit.display());
     let o = sh(
         &format!("sh '{}'", submit.display()),
@@ -285,19 +282,7 @@ fn branches_wait_for_their_trunks(root: &Path, cluster: &Cluster) {
         String::from_utf8_lossy(&o.stderr)
     );
     let job = said.split_whitespace().last().unwrap().to_string();
-    let t0 = Instant::now();
-    while !String::from_utf8_lossy(
-        &sh(&format!("squeue -h -j {job}"), &[("SLURM_CONF", &cluster.conf)]).stdout,
-    )
-    .trim()
-    .is_empty()
-    {
-        assert!(
-            t0.elapsed() < Duration::from_secs(600),
-            "job {job} still queued after 10 minutes ({said})"
-        );
-        std::thread::sleep(Duration::from_secs(1));
-    }
+    drained(&cluster.conf, &job);
     for id in ["m+per__s0", "m+deer__s0", "m+per__s1", "m+deer__s1"] {
         let dir = out.join("arms").join(id);
         let text = std::fs::read_to_string(dir.join("summary.json"))
