@@ -542,6 +542,24 @@ fn the_study_grids_are_the_arms_scripts_study_ran() {
             assert!(kept, "{}: no kept records of arm {arm}", r.id);
         }
     }
+    // every cell's trunk grid: one run of its trunk recipe per seed
+    for t in ["halfcheetah", "halfcheetah-td3", "hopper", "ant"] {
+        let path = format!("configs/study/grids/{t}-trunks.toml");
+        let g = deer::experiments::grid::Grid::load(Path::new(&path), &[0, 1])
+            .unwrap_or_else(|e| panic!("{path}: {e:#}"));
+        let ids: Vec<&str> = g.runs.iter().map(|r| r.id.as_str()).collect();
+        assert_eq!(
+            ids,
+            [format!("{t}-trunk__s0"), format!("{t}-trunk__s1")],
+            "{path}"
+        );
+        assert!(
+            g.runs
+                .iter()
+                .all(|r| r.config.env.changes.is_empty() && r.config.train.log_rewards),
+            "{path}"
+        );
+    }
     // stage 3's cell follows its committed calibration choice
     let choice =
         std::fs::read_to_string("docs/results/halfcheetah-td3-mechanism-calibration/choice.txt").unwrap();
