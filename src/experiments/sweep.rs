@@ -86,23 +86,24 @@ pub fn run_one(out: &Path, grid: &Grid, spec: &RunSpec) -> Result<(RunState, boo
             start(resume, StartFlags::default())?
         }
         RunState::Fresh => {
-            let trunk = match &spec.branch {
-                Some(b) => Some(finished_trunk(out, grid, spec, b.trunk)?),
-                None => None,
-            };
+            // a branch's trunk must have finished: checked before its directory is touched
+            let trunk = (spec.branch.as_ref())
+                .map(|b| Ok::<_, anyhow::Error>((finished_trunk(out, grid, spec, b.trunk)?, b.set.clone())))
+                .transpose()?;
             // take the directory's lock before clearing it: a live writer keeps it
             let lock = crate::lock::DirLock::acquire(&dir, "run directory")?;
             clear_except_lock(&dir)?;
-            let how = match (trunk, &spec.branch) {
-                (Some(trunk), Some(b)) => Start::BranchInto {
+            let dir = dir.clone();
+            let how = match trunk {
+                Some((trunk, set)) => Start::BranchInto {
                     trunk,
-                    set: b.set.clone(),
-                    dir: dir.clone(),
+                    set,
+                    dir,
                     lock,
                 },
-                _ => Start::Into {
+                None => Start::Into {
                     cfg: spec.config.clone(),
-                    dir: dir.clone(),
+                    dir,
                     lock,
                 },
             };
@@ -206,7 +207,11 @@ pub fn sweep_local(grid: &Grid, seeds: &str, out: &Path, jobs: usize) -> Result<
     let exe = std::env::current_exe().context("finding the deer executable")?;
     let mut summary = SweepSummary::default();
     let mut queue = pending_jobs(grid, out, &mut summary)?;
-    let mut done_trunks = finished_trunks(grid, out)?;
+    // a trunk is done unless it is queued (one no branch waits for is never asked about)
+    let mut done_trunks = vec![true; grid.trunk.as_ref().map_or(0, |t| t.runs.len())];
+    for j in queue.iter().filter(|j| j.trunk) {
+        done_trunks[j.index] = false;
+    }
     crate::train::log::progress_line(&format!(
         "sweep {}: {} runs, {} finished already, {} to run ({} to resume; {} trunks first), {} at a time",
         grid.name,
@@ -309,17 +314,6 @@ fn pending_jobs<'g>(grid: &'g Grid, out: &Path, summary: &mut SweepSummary) -> R
         }
     });
     Ok(jobs)
-}
-
-/// Which of the trunk grid's runs have finished (empty for a grid without trunks).
-fn finished_trunks(grid: &Grid, out: &Path) -> Result<Vec<bool>> {
-    let Some(tg) = grid.trunk.as_deref() else {
-        return Ok(Vec::new());
-    };
-    tg.runs
-        .iter()
-        .map(|r| Ok(state(&run_dir(out, tg, r), r)? == RunState::Done))
-        .collect()
 }
 
 /// A progress bar on a terminal, hidden otherwise (logs and CI).
