@@ -230,7 +230,8 @@ impl Config {
             apply_override(&mut value, o)?;
         }
         refuse_unknown_replay_keys(&value)?;
-        let cfg: Config = value.try_into()?;
+        let mut cfg: Config = value.try_into()?;
+        cfg.replay.sampling = cfg.replay.sampling.with_read_sections();
         cfg.validate()?;
         Ok(cfg)
     }
@@ -429,7 +430,12 @@ fn refuse_unknown_replay_keys(value: &toml::Table) -> Result<()> {
     let Some(toml::Value::Table(replay)) = value.get("replay") else {
         return Ok(());
     };
-    let known = toml::Table::try_from(ReplaySection::default()).expect("the defaults serialise");
+    // every optional section present, so its key is known
+    let mut all = ReplaySection::default();
+    all.sampling.geom = Some(Default::default());
+    all.sampling.ere = Some(Default::default());
+    all.sampling.share = Some(Default::default());
+    let known = toml::Table::try_from(all).expect("the defaults serialise");
     if let Some(k) = replay.keys().find(|k| !known.contains_key(*k)) {
         let valid: Vec<&str> = known.keys().map(String::as_str).collect();
         bail!(

@@ -117,6 +117,27 @@ pub const KEY_DOCS: &[(&str, &str)] = &[
         "LA3P's inverse priorities 1 / (p + this)",
     ),
     (
+        "replay.geom.alpha",
+        "Truncated Geometric: position i of n (oldest 0) weighs 2^(alpha i / capacity); 0 is uniform (its authors: 4)",
+    ),
+    (
+        "replay.ere.eta",
+        "ERE: the window's decay over a cycle of updates (ERE: 0.996)",
+    ),
+    ("replay.ere.c_min", "ERE: the smallest window c_min (ERE: 5000)"),
+    (
+        "replay.ere.horizon",
+        "ERE: K, the env steps of one cycle (the task's episode limit: 1000)",
+    ),
+    (
+        "replay.share.from",
+        "deer-share: the DEER run directory whose share.csv it replays ({seed}: this run's seed; relative to the folder holding this run)",
+    ),
+    (
+        "replay.deer.oracle",
+        "DEER told the true change points: env.changes' steps instead of the detector's declarations (extension)",
+    ),
+    (
         "replay.deer.snapshot",
         "Q_{i-1} of Eq. 10: change-point (the paper's T_{i-1}) | declaration (extension)",
     ),

@@ -50,6 +50,70 @@ pub struct Segment {
     /// The run directory's layout version it wrote (`run_dir::FORMAT`; absent before it was kept).
     #[serde(default)]
     pub format: Option<u32>,
+    /// The processor it ran on (absent before it was kept): the matrix kernels, and so a seed's
+    /// numbers, differ between SIMD levels.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub cpu: Option<Cpu>,
+}
+
+/// A processor as far as a run's numbers go: its model name and the SIMD level the matrix kernels
+/// dispatch to (`simd_level`).
+#[derive(Clone, Debug, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize)]
+pub struct Cpu {
+    pub model: String,
+    pub simd: String,
+}
+
+impl Cpu {
+    /// This machine's.
+    pub fn this() -> Cpu {
+        Cpu {
+            model: cpu_model(),
+            simd: simd_level().to_string(),
+        }
+    }
+
+    /// `model (simd)`, for tables.
+    pub fn short(&self) -> String {
+        format!("{} ({})", self.model, self.simd)
+    }
+}
+
+/// The model name `/proc/cpuinfo` gives (its first `model name`), or the architecture.
+fn cpu_model() -> String {
+    let info = std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default();
+    info.lines()
+        .find_map(|l| {
+            l.strip_prefix("model name")?
+                .split_once(':')
+                .map(|(_, v)| v.trim().to_string())
+        })
+        .unwrap_or_else(|| std::env::consts::ARCH.to_string())
+}
+
+/// The SIMD level the gemm kernels (gemm through pulp, burn-flex's x86-v4 build) dispatch to on
+/// this processor: `avx512` where AVX-512 F/BW/CD/DQ/VL are all present, `avx2` with AVX2 and FMA,
+/// else `scalar` (other architectures: their name).
+pub fn simd_level() -> &'static str {
+    #[cfg(target_arch = "x86_64")]
+    {
+        let v4 = is_x86_feature_detected!("avx512f")
+            && is_x86_feature_detected!("avx512bw")
+            && is_x86_feature_detected!("avx512cd")
+            && is_x86_feature_detected!("avx512dq")
+            && is_x86_feature_detected!("avx512vl");
+        if v4 {
+            return "avx512";
+        }
+        if is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma") {
+            return "avx2";
+        }
+        "scalar"
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        std::env::consts::ARCH
+    }
 }
 
 /// The paths whose uncommitted changes make a build dirty (`build.rs` names them), space-separated.
@@ -87,6 +151,7 @@ pub fn append(dir: &Path, start: &str, at_step: u64) -> Result<()> {
             .duration_since(std::time::UNIX_EPOCH)?
             .as_secs(),
         format: Some(crate::run_dir::FORMAT),
+        cpu: Some(Cpu::this()),
     };
     let path = dir.join(PROVENANCE);
     let mut f = std::fs::OpenOptions::new()

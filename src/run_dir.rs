@@ -31,3 +31,10 @@ pub const DEVICE: &str = "device.txt";
 pub const BRANCH: &str = "branch.txt";
 /// DEER's priority logs (`step_<global step>.csv`).
 pub const PRIORITIES: &str = "priorities";
+/// DEER's and the timing control's post-change share of every batch once a scheduled change is in
+/// force (`ShareRow`s), and the identity (seed, task, schedule, trunk) of the run that wrote it.
+pub const SHARE: &str = "share.csv";
+pub const SHARE_ID: &str = "share.json";
+/// The timing control's copy of its paired DEER run's `share.csv` and `share.json`.
+pub const SHARE_TRACE: &str = "share_trace.csv";
+pub const SHARE_TRACE_ID: &str = "share_trace.json";

@@ -541,6 +541,15 @@ fn deer_flat_weights_follow_eq18_from_its_own_probabilities() {
 fn every_deer_sampler_is_built_with_priorities_to_set_and_every_baseline_without() {
     use deer::replay::sampler::{Built, build};
     for k in SamplerKind::ALL {
+        if k == SamplerKind::DeerShare {
+            // the timing control replays a DEER run's trace: built with it, never from settings alone
+            let e = build(&cfg(k, 64))
+                .err()
+                .expect("deer-share built from settings alone");
+            assert!(e.to_string().contains("share"), "{e}");
+            assert!(!k.is_deer() && deer::adapt::Variant::of(k).is_none() && k.is_weighted());
+            continue;
+        }
         let built = build(&cfg(k, 64)).unwrap();
         let deer = matches!(built, Built::Deer(_));
         assert_eq!(deer, k.is_deer(), "{}", k.name());

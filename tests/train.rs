@@ -16,10 +16,15 @@ fn quick(task: &str, algo: &str, sampler: &str) -> Config {
     } else {
         "friction_scale = 1.5\n"
     };
+    // the timing control needs the DEER run it replays (the smoke test sets it)
+    let share = match sampler {
+        "deer-share" => "[replay.share]\nfrom = \"set by the caller\"\n",
+        _ => "",
+    };
     let text = format!(
         "seed = 1\ntotal_steps = 300\n[env]\ntask = \"{task}\"\nnum_envs = 2\n[[env.changes]]\nat_step = 150\n{friction}damping_scale = 1.5\n\
          [agent]\nalgo = \"{algo}\"\nhidden = [16, 16]\nbatch_size = 16\n[replay]\ncapacity = 1000\nsampler = \"{sampler}\"\n\
-         [train]\nlearning_starts = 100\ndevice = \"cpu\"\nlog_every = 50\neval_every = 200\neval_episodes = 1\n"
+         {share}[train]\nlearning_starts = 100\ndevice = \"cpu\"\nlog_every = 50\neval_every = 200\neval_episodes = 1\n"
     );
     Config::parse(&text, &[]).unwrap()
 }
@@ -34,8 +39,17 @@ fn smoke_every_task_algorithm_and_sampler() {
         "inverted-double-pendulum-v4",
     ] {
         for algo in ["sac", "td3"] {
+            // the timing control replays the DEER run of the same task and algorithm (the
+            // registry lists DEER first)
+            let mut deer_run = None;
             for sampler in deer::replay::SamplerKind::ALL.map(|k| k.name()) {
-                let cfg = quick(task, algo, sampler);
+                let mut cfg = quick(task, algo, sampler);
+                if sampler == "deer-share" {
+                    let from: &PathBuf = deer_run.as_ref().expect("a DEER run before the timing control");
+                    cfg.replay.share = Some(deer::replay::sampler::share::ShareConfig {
+                        from: from.display().to_string(),
+                    });
+                }
                 let s = deer::train::start::train(&cfg, &out)
                     .map(|o| o.summary)
                     .unwrap_or_else(|e| panic!("{task} {algo} {sampler}: {e:#}"));
@@ -43,6 +57,9 @@ fn smoke_every_task_algorithm_and_sampler() {
                 // 200 learning steps x replay ratio 1
                 assert_eq!(s.grad_steps, 200, "{task} {algo} {sampler}");
                 let dir = PathBuf::from(&s.run_dir);
+                if sampler == "deer" {
+                    deer_run = Some(std::path::absolute(&dir).unwrap());
+                }
                 let name = dir.file_name().unwrap().to_str().unwrap().to_string();
                 assert!(
                     name.starts_with(&format!("{task}__{algo}__{sampler}__s1__")),

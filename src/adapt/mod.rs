@@ -82,6 +82,14 @@ pub struct DeerConfig {
     pub priority_log_after_change: Vec<u64>,
     /// Add what a fresh refresh would give at those steps (computed and discarded).
     pub priority_log_fresh: bool,
+    /// Extension (the evidence study's arm "DEER told the true change point"): the change points
+    /// are the schedule's (`env.changes`' at_step), declared at the first vector step that holds a
+    /// post-change transition, with the critic of that moment as the snapshot and a refresh at once;
+    /// the detector keeps scoring (its declarations are logged, not used) and its score still weighs
+    /// Eq. 16. With no change scheduled there is nothing to tell: DEER as it is. Written only when
+    /// set.
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub oracle: bool,
 }
 
 impl Default for DeerConfig {
@@ -96,6 +104,7 @@ impl Default for DeerConfig {
             priority_log_steps: Vec::new(),
             priority_log_after_change: Vec::new(),
             priority_log_fresh: false,
+            oracle: false,
         }
     }
 }
@@ -195,6 +204,8 @@ pub struct Deer {
     ring: CriticRing,
     /// Where refreshes run (the CPU path, or the WGSL one of `gpu`: `train.priority_backend`).
     backend: Box<dyn RefreshBackend>,
+    /// `oracle`: the schedule's change steps (transitions inserted after each are post-change).
+    scheduled: Vec<u64>,
     pub times: DeerTimes,
 }
 
@@ -205,6 +216,18 @@ impl Deer {
         seed: u64,
         capacity: usize,
         backend: Option<Box<dyn RefreshBackend>>,
+    ) -> Result<Deer> {
+        Deer::with_schedule(cfg, variant, seed, capacity, backend, &[])
+    }
+
+    /// `new`, told the schedule's change steps (what `oracle` declares; unused without it).
+    pub fn with_schedule(
+        cfg: &DeerConfig,
+        variant: Variant,
+        seed: u64,
+        capacity: usize,
+        backend: Option<Box<dyn RefreshBackend>>,
+        scheduled: &[u64],
     ) -> Result<Deer> {
         cfg.validate()?;
         let mut cfg = cfg.clone();
@@ -230,6 +253,7 @@ impl Deer {
             cache: SlotCache::new(capacity),
             snapshot: None,
             backend: backend.unwrap_or_else(|| Box::new(CpuRefresh { chunk })),
+            scheduled: scheduled.to_vec(),
             times: DeerTimes::default(),
         })
     }
@@ -337,48 +361,86 @@ impl Deer {
         c.scored = point.is_some();
         let out = point.map(|point| {
             let change_step = point.change_at.map(|t| origin + t * n);
-            if let (Some(cs), Some(at)) = (change_step, point.change_at) {
-                c.boundary = Some(cs);
-                c.changes.push(cs);
-                c.declared_at.push(global_step);
-                c.next_refresh = global_step;
-                c.pending_logs
-                    .extend(self.cfg.priority_log_after_change.iter().map(|o| global_step + o));
-                c.pending_logs.sort_unstable();
-                self.snapshot = Some(match self.cfg.snapshot {
-                    SnapshotAt::ChangePoint => match self.ring.at_or_before(at) {
-                        Some((k, critic)) => {
-                            if k > at {
-                                tracing::warn!(
-                                    "DEER: no critic copy at or before the change point (stream index {at}); \
-                                     the snapshot is the oldest held, taken {} rewards after it",
-                                    k - at
-                                );
-                            }
-                            critic.clone()
-                        }
-                        None => {
-                            tracing::warn!(
-                                "DEER: no critic copy held; the snapshot is the critic at the declaration, \
-                                 {} rewards after the change point",
-                                c.detector.len() - at
-                            );
-                            agent.critic()
-                        }
-                    },
-                    SnapshotAt::Declaration => agent.critic(),
-                });
-                // the old snapshot's values mean nothing under the new one
-                self.cache.q_snap.fill(f32::NAN);
+            if let (Some(cs), Some(at), false) = (change_step, point.change_at, self.told()) {
+                let snapshot = self.change_point_critic(at, agent);
+                self.declare(cs, global_step, snapshot);
             }
             Detection {
                 point,
                 change_step,
-                weight: priority::score_weight(c.detector.last_score()),
+                weight: priority::score_weight(self.clock.detector.last_score()),
             }
         });
+        if let Some(cs) = self.oracle_change(global_step) {
+            // the critic now has trained on nothing collected after the change step
+            self.declare(cs, global_step, agent.critic());
+        }
         self.times.detector += t0.elapsed().as_secs_f64();
         out
+    }
+
+    /// Whether the change points are the schedule's (`oracle` with a change scheduled; without one
+    /// there is nothing to tell, and the detector finds them as in DEER).
+    fn told(&self) -> bool {
+        self.cfg.oracle && !self.scheduled.is_empty()
+    }
+
+    /// `oracle`: the scheduled change step reached by this vector step (a post-change transition is
+    /// now held) and not declared yet.
+    fn oracle_change(&self, global_step: u64) -> Option<u64> {
+        let declared = |at: &u64| self.clock.changes.contains(at);
+        self.told().then(|| {
+            self.scheduled
+                .iter()
+                .copied()
+                .filter(|&at| at < global_step && !declared(&at))
+                .max()
+        })?
+    }
+
+    /// A change point at global step `change_step`, declared at `global_step` with `snapshot` as
+    /// Q_{i-1}: the boundary moves there, a refresh is due at once, the old snapshot's cached values
+    /// are dropped.
+    fn declare(&mut self, change_step: u64, global_step: u64, snapshot: TwinCritic) {
+        let c = &mut self.clock;
+        c.boundary = Some(change_step);
+        c.changes.push(change_step);
+        c.declared_at.push(global_step);
+        c.next_refresh = global_step;
+        c.pending_logs
+            .extend(self.cfg.priority_log_after_change.iter().map(|o| global_step + o));
+        c.pending_logs.sort_unstable();
+        self.snapshot = Some(snapshot);
+        // the old snapshot's values mean nothing under the new one
+        self.cache.q_snap.fill(f32::NAN);
+    }
+
+    /// Q_{i-1} for a change point the detector found at stream index `at` (`snapshot`): the ring's
+    /// copy at or before it, or the critic now.
+    fn change_point_critic(&self, at: u64, agent: &Agent) -> TwinCritic {
+        match self.cfg.snapshot {
+            SnapshotAt::ChangePoint => match self.ring.at_or_before(at) {
+                Some((k, critic)) => {
+                    if k > at {
+                        tracing::warn!(
+                            "DEER: no critic copy at or before the change point (stream index {at}); \
+                             the snapshot is the oldest held, taken {} rewards after it",
+                            k - at
+                        );
+                    }
+                    critic.clone()
+                }
+                None => {
+                    tracing::warn!(
+                        "DEER: no critic copy held; the snapshot is the critic at the declaration, \
+                         {} rewards after the change point",
+                        self.clock.detector.len() - at
+                    );
+                    agent.critic()
+                }
+            },
+            SnapshotAt::Declaration => agent.critic(),
+        }
     }
 
     /// Hook: after a gradient step, each prioritised batch's priorities from its |TD| and DoE

@@ -44,9 +44,10 @@ enum Cmd {
     /// With --null-steps, also the score's distribution on block-bootstrapped copies of the stream
     /// (its null under autocorrelation) and the threshold it calibrates.
     Detect(detect::DetectArgs),
-    /// The main job: SAC learns InvertedDoublePendulum, then continues from that checkpoint twice,
-    /// with PER and with DEER, through the same physics change; prints the change step, DEER's
-    /// declared change points and each sampler's return after the change (OUT/demo.json)
+    /// The main job: SAC learns InvertedDoublePendulum, then continues from that checkpoint three
+    /// times, with PER, DEER at the paper's reading and DEER at the study's setting, through the same
+    /// physics change; prints the change step, DEER's declared change points, each branch's return
+    /// after the change and the held-out answer beside it (OUT/demo.json)
     Demo(train::DemoArgs),
     /// Configs: `deer config show` prints the resolved TOML with every default and a one-line note
     /// per key (the keys --set takes).
@@ -66,6 +67,9 @@ enum Cmd {
     /// Figures (PNG) and tables (Markdown, CSV) from run directories: learning curves, the
     /// convergence table, ablations, detector traces, priority histograms, time per step.
     Report(report::ReportArgs),
+    /// A calibration's selection rule: each setting's mean `after` over its runs, best first, as
+    /// the `MEAN SEEDS NAME` lines of a selection file (a grid's `{ selection = FILE }` arm).
+    Select(report::SelectArgs),
     /// One pre-registered family over several reports (a study's stages): the Table 4 rows each
     /// report gave a Holm p, Holm-adjusted again over all of them (OUT/family.md, family.csv).
     Family(report::FamilyArgs),
@@ -116,6 +120,7 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
         Cmd::Sweep(a) => sweep::sweep(a),
         Cmd::Report(a) => report::report(a),
         Cmd::Family(a) => report::family(a),
+        Cmd::Select(a) => report::select(a),
     }
 }
 

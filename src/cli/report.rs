@@ -52,3 +52,26 @@ pub fn family(a: FamilyArgs) -> Result<ExitCode> {
     print!("{}", t.markdown());
     Ok(ExitCode::SUCCESS)
 }
+
+#[derive(clap::Args)]
+pub struct SelectArgs {
+    /// Run directories, or folders holding them: a sweep's OUT/<grid> or kept records
+    #[arg(required = true)]
+    runs: Vec<PathBuf>,
+    /// The settings to rank, by name (`*` matches anything), e.g. 's4c+geom+*'
+    #[arg(long, required = true, value_delimiter = ',')]
+    arms: Vec<String>,
+    /// Write the selection file here (else only print it)
+    #[arg(long)]
+    out: Option<PathBuf>,
+}
+
+pub fn select(a: SelectArgs) -> Result<ExitCode> {
+    let sel = deer::report::select::select(&a.runs, &a.arms)?;
+    let text = deer::report::select::lines(&sel);
+    if let Some(out) = &a.out {
+        deer::checkpoint::write_atomic(out, text.as_bytes())?;
+    }
+    print!("{text}");
+    Ok(ExitCode::SUCCESS)
+}

@@ -37,6 +37,7 @@ use anyhow::{Context, Result, bail};
 use serde::Deserialize;
 
 use crate::config::Config;
+use crate::replay::SamplerKind;
 
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -98,7 +99,9 @@ fn label(key: &str, v: &toml::Value) -> String {
 
 /// The tokens of a setting name after its sampler, with what each sets.
 pub const SETTING_TOKENS: &str = "aALPHA (replay.per.alpha), bBETA (beta fixed at BETA), banneal (beta 0.4 -> 1), \
-     mean (batch-mean normalisation), sf (replay.deer.scale = median-td), first (replay.deer.detector.arm = first)";
+     mean (batch-mean normalisation), sf (replay.deer.scale = median-td), first (replay.deer.detector.arm = first), \
+     oracle (replay.deer.oracle = true), gALPHA (replay.geom.alpha), eETA (replay.ere.eta); a deer-share \
+     setting replays the run of the same name with the sampler deer, of the same seed";
 
 /// The settings a setting name stands for, PREFIX+SAMPLER[+aALPHA][+bBETA|+banneal][+mean][+sf][+first]
 /// (the names of the study's runs and selection files; PREFIX only labels), as `key=value` overrides.
@@ -117,6 +120,13 @@ pub fn setting_sets(name: &str) -> Result<Vec<String>> {
             "mean" => out.push("replay.per.is_normalisation=mean".into()),
             "sf" => out.push("replay.deer.scale=median-td".into()),
             "first" => out.push("replay.deer.detector.arm=first".into()),
+            "oracle" => out.push("replay.deer.oracle=true".into()),
+            _ if t.starts_with('g') && t[1..].parse::<f64>().is_ok() => {
+                out.push(format!("replay.geom.alpha={}", &t[1..]))
+            }
+            _ if t.starts_with('e') && t[1..].parse::<f64>().is_ok() => {
+                out.push(format!("replay.ere.eta={}", &t[1..]))
+            }
             _ if t.starts_with('a') && t[1..].parse::<f64>().is_ok() => {
                 out.push(format!("replay.per.alpha={}", &t[1..]))
             }
@@ -127,7 +137,18 @@ pub fn setting_sets(name: &str) -> Result<Vec<String>> {
             _ => bail!("setting {name:?}: unknown token {t:?}; the tokens are {SETTING_TOKENS}"),
         }
     }
+    if parts[1] == SamplerKind::DeerShare.name() {
+        out.push(format!("replay.share.from={}__s{{seed}}", share_pair(&parts)));
+    }
     Ok(out)
+}
+
+/// The DEER run a timing control's setting replays: its name with the sampler `deer`
+/// (`s4+deer-share+a0.4+b0.4` replays `s4+deer+a0.4+b0.4` of the same seed).
+fn share_pair(parts: &[&str]) -> String {
+    let mut p = parts.to_vec();
+    p[1] = SamplerKind::Deer.name();
+    p.join("+")
 }
 
 /// A selection file's chosen setting: the third field of its first line (`MEAN SEEDS NAME`, best

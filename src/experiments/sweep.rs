@@ -207,10 +207,16 @@ pub fn sweep_local(grid: &Grid, seeds: &str, out: &Path, jobs: usize) -> Result<
     let exe = std::env::current_exe().context("finding the deer executable")?;
     let mut summary = SweepSummary::default();
     let mut queue = pending_jobs(grid, out, &mut summary)?;
-    // a trunk is done unless it is queued (one no branch waits for is never asked about)
-    let mut done_trunks = vec![true; grid.trunk.as_ref().map_or(0, |t| t.runs.len())];
-    for j in queue.iter().filter(|j| j.trunk) {
-        done_trunks[j.index] = false;
+    // a trunk is done unless it is queued (one no branch waits for is never asked about); so is a run
+    let mut done = Done {
+        trunks: vec![true; grid.trunk.as_ref().map_or(0, |t| t.runs.len())],
+        runs: vec![true; grid.runs.len()],
+    };
+    for j in &queue {
+        match j.trunk {
+            true => done.trunks[j.index] = false,
+            false => done.runs[j.index] = false,
+        }
     }
     crate::train::log::progress_line(&format!(
         "sweep {}: {} runs, {} finished already, {} to run ({} to resume; {} trunks first), {} at a time",
@@ -226,7 +232,8 @@ pub fn sweep_local(grid: &Grid, seeds: &str, out: &Path, jobs: usize) -> Result<
     let mut running: Vec<Running> = Vec::new();
     loop {
         while running.len() < jobs && !crate::signals::stop_requested() {
-            let ready = |j: &Job| j.waits_for.is_none_or(|t| done_trunks[t]);
+            let ready =
+                |j: &Job| j.waits_for.is_none_or(|t| done.trunks[t]) && j.after.is_none_or(|r| done.runs[r]);
             let Some(pos) = queue.iter().position(ready) else {
                 break;
             };
@@ -241,12 +248,12 @@ pub fn sweep_local(grid: &Grid, seeds: &str, out: &Path, jobs: usize) -> Result<
             summary.interrupted = true;
             pass_stop_on(&running);
         }
-        running = reap(running, &mut summary, &bar, out, &mut done_trunks)?;
+        running = reap(running, &mut summary, &bar, out, &mut done)?;
     }
     bar.finish_and_clear();
     if !summary.interrupted {
         for j in queue {
-            let why = "not started: its trunk did not finish".to_string();
+            let why = "not started: its trunk or the DEER run it replays did not finish".to_string();
             summary.failed.push((j.spec.id.clone(), why));
         }
     }
@@ -261,8 +268,27 @@ struct Job<'g> {
     spec: &'g RunSpec,
     state: RunState,
     waits_for: Option<usize>,
+    /// A timing control: the grid run (its index) whose trace it replays, which must finish first.
+    after: Option<usize>,
     /// Whether this is a run of the trunk grid (its index, when it finishes, releases branches).
     trunk: bool,
+}
+
+/// Which trunks and which grid runs have finished (what a waiting job needs).
+struct Done {
+    trunks: Vec<bool>,
+    runs: Vec<bool>,
+}
+
+/// A timing control's paired run in its own grid: the run whose id is its `replay.share.from`
+/// with `{seed}` filled in, when that names a sibling run directory (None otherwise).
+pub fn pairs_with(grid: &Grid, spec: &RunSpec) -> Option<usize> {
+    let c = &spec.config;
+    if c.replay.sampler != crate::replay::SamplerKind::DeerShare {
+        return None;
+    }
+    let id = c.replay.share().from.replace("{seed}", &c.seed.to_string());
+    grid.runs.iter().position(|r| r.id == id)
 }
 
 /// A started run: its process and its job.
@@ -283,6 +309,7 @@ fn pending_jobs<'g>(grid: &'g Grid, out: &Path, summary: &mut SweepSummary) -> R
                     spec,
                     state: st,
                     waits_for,
+                    after: pairs_with(grid, spec),
                     trunk: false,
                 });
             }
@@ -300,6 +327,7 @@ fn pending_jobs<'g>(grid: &'g Grid, out: &Path, summary: &mut SweepSummary) -> R
                     spec,
                     state: st,
                     waits_for: None,
+                    after: None,
                     trunk: true,
                 });
             }
@@ -395,7 +423,7 @@ fn reap<'g>(
     summary: &mut SweepSummary,
     bar: &indicatif::ProgressBar,
     out: &Path,
-    done_trunks: &mut [bool],
+    done: &mut Done,
 ) -> Result<Vec<Running<'g>>> {
     let mut still = Vec::new();
     for (mut c, job) in running {
@@ -404,11 +432,12 @@ fn reap<'g>(
             continue;
         };
         let id = job.spec.id.clone();
+        let ended =
+            status.code() == Some(0) && state(&run_dir(out, job.grid, job.spec), job.spec)? == RunState::Done;
         if job.trunk {
-            let ended = status.code() == Some(0);
-            done_trunks[job.index] =
-                ended && state(&run_dir(out, job.grid, job.spec), job.spec)? == RunState::Done;
+            done.trunks[job.index] = ended;
         } else {
+            done.runs[job.index] = ended;
             bar.inc(1);
             bar.set_message(id.clone());
         }
@@ -512,32 +541,77 @@ fn slurm_safe(what: &str, p: &Path) -> Result<()> {
 }
 
 /// The Slurm scripts of a grid, and the command that submits them: `sbatch OUT/<name>/sweep.sbatch`,
-/// or for a grid of branches `sh OUT/<name>/submit.sh`, which submits the trunk grid's array and
-/// then the branches' with `--dependency=afterok` on it (each branch task needs its seed's trunk).
+/// or for a grid of branches or one with timing controls `sh OUT/<name>/submit.sh`, which submits
+/// the trunk grid's array, then the branches' with `--dependency=afterok` on it (each branch task
+/// needs its seed's trunk), then the timing controls' (`share.sbatch`) with `--dependency=afterok`
+/// on the branches' (each replays its seed's DEER branch).
 pub fn slurm_scripts(grid: &Grid, seeds: &str, out: &Path, opts: &SlurmOptions) -> Result<(PathBuf, String)> {
-    let script = slurm_script(grid, seeds, out, opts)?;
-    let Some(tg) = grid.trunk.as_deref() else {
+    let (plain, share): (Vec<usize>, Vec<usize>) =
+        (0..grid.runs.len()).partition(|&i| pairs_with(grid, &grid.runs[i]).is_none());
+    let script = slurm_script(grid, seeds, out, opts, &plain, "sweep.sbatch")?;
+    if grid.trunk.is_none() && share.is_empty() {
         return Ok((script.clone(), format!("sbatch {}", shell_quote(&script))));
-    };
-    let trunks = slurm_script(tg, seeds, out, opts)?;
-    let text = format!(
+    }
+    let mut text = format!(
         "#!/bin/sh\n\
-         # deer sweep {name}: the trunk grid's array ({tname}), then the branches' once it has ended well\n\
-         set -e\n\
-         trunks=$(sbatch --parsable {t})\n\
-         echo \"trunks: job ${{trunks%%;*}}\"\n\
-         sbatch --dependency=afterok:${{trunks%%;*}} {b}\n",
-        name = grid.name,
-        tname = tg.name,
-        t = shell_quote(&std::path::absolute(&trunks)?),
-        b = shell_quote(&std::path::absolute(&script)?),
+         # deer sweep {name}: the trunks' array, the runs' once it has ended well, the timing controls' last\n\
+         set -e\n",
+        name = grid.name
     );
+    let after = match grid.trunk.as_deref() {
+        Some(tg) => {
+            let all: Vec<usize> = (0..tg.runs.len()).collect();
+            let trunks = slurm_script(tg, seeds, out, opts, &all, "sweep.sbatch")?;
+            text.push_str(&format!(
+                "trunks=$(sbatch --parsable {t})\necho \"trunks: job ${{trunks%%;*}}\"\n",
+                t = shell_quote(&std::path::absolute(&trunks)?)
+            ));
+            "--dependency=afterok:${trunks%%;*} "
+        }
+        None => "",
+    };
+    text.push_str(&format!(
+        "runs=$(sbatch --parsable {after}{b})\necho \"runs: job ${{runs%%;*}}\"\n",
+        b = shell_quote(&std::path::absolute(&script)?)
+    ));
+    if !share.is_empty() {
+        let controls = slurm_script(grid, seeds, out, opts, &share, "share.sbatch")?;
+        text.push_str(&format!(
+            "sbatch --dependency=afterok:${{runs%%;*}} {c}\n",
+            c = shell_quote(&std::path::absolute(&controls)?)
+        ));
+    }
     let path = script.with_file_name("submit.sh");
     crate::checkpoint::write_atomic(&path, text.as_bytes())?;
     Ok((path.clone(), format!("sh {}", shell_quote(&path))))
 }
 
-fn slurm_script(grid: &Grid, seeds: &str, out: &Path, opts: &SlurmOptions) -> Result<PathBuf> {
+/// Slurm's array list of run indices, in ranges (`0-4,6,8-9`).
+fn array_spec(indices: &[usize]) -> String {
+    let mut parts: Vec<String> = Vec::new();
+    let mut i = 0;
+    while i < indices.len() {
+        let mut j = i;
+        while j + 1 < indices.len() && indices[j + 1] == indices[j] + 1 {
+            j += 1;
+        }
+        parts.push(match i == j {
+            true => indices[i].to_string(),
+            false => format!("{}-{}", indices[i], indices[j]),
+        });
+        i = j + 1;
+    }
+    parts.join(",")
+}
+
+fn slurm_script(
+    grid: &Grid,
+    seeds: &str,
+    out: &Path,
+    opts: &SlurmOptions,
+    indices: &[usize],
+    file: &str,
+) -> Result<PathBuf> {
     opts.check()?;
     let abs = |p: &Path| -> Result<PathBuf> {
         std::path::absolute(p).with_context(|| format!("making {} absolute", p.display()))
@@ -553,13 +627,13 @@ fn slurm_script(grid: &Grid, seeds: &str, out: &Path, opts: &SlurmOptions) -> Re
     }
     write_manifest(out, grid)?;
     let dir = out_abs.join(&grid.name);
-    let n = grid.runs.len();
+    let n = indices.len();
     let q = shell_quote;
     let script = format!(
         "#!/bin/bash\n\
          # deer sweep {name}: {n} runs (index -> run: runs.tsv). Submit with: sbatch {sb}\n\
          #SBATCH --job-name=deer-{name}\n\
-         #SBATCH --array=0-{last}\n\
+         #SBATCH --array={array}\n\
          {extra}\
          #SBATCH --requeue\n\
          #SBATCH --open-mode=append\n\
@@ -570,14 +644,14 @@ fn slurm_script(grid: &Grid, seeds: &str, out: &Path, opts: &SlurmOptions) -> Re
         name = grid.name,
         extra = opts.lines(),
         cpus = opts.cpus,
-        sb = q(&dir.join("sweep.sbatch")),
-        last = n - 1,
+        sb = q(&dir.join(file)),
+        array = array_spec(indices),
         dir = dir.display(),
         exe = q(&exe),
         grid = q(&grid_abs),
         out = q(&out_abs),
     );
-    let path = dir.join("sweep.sbatch");
+    let path = dir.join(file);
     crate::checkpoint::write_atomic(&path, script.as_bytes())?;
     #[cfg(unix)]
     {

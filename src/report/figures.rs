@@ -521,7 +521,7 @@ pub(crate) fn draw_all(groups: &Groups, out: &Path) -> Result<Drawn> {
     let main_window = main_window(groups);
     let main = |k: &GroupKey| match k.kind().family() {
         Family::Baseline => true,
-        Family::Deer | Family::Control => k.window == main_window,
+        Family::Deer | Family::Control | Family::Timing => k.window == main_window,
         Family::DeerAblation => false,
     };
     let p = curve_panels(groups, &main, 1, true);

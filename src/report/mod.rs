@@ -11,6 +11,7 @@
 pub mod adaptation;
 pub mod family;
 pub mod figures;
+pub mod select;
 pub mod stats;
 pub mod tables;
 
@@ -48,6 +49,8 @@ pub struct RunData {
     /// The builds that ran its segments, in order, each once (none for a run from before
     /// provenance was recorded).
     pub builds: Vec<crate::provenance::Build>,
+    /// The processors that ran its segments, each once (none where provenance records none).
+    pub cpus: Vec<crate::provenance::Cpu>,
 }
 
 /// One metrics row's importance-weight figures (`train::is_weights`).
@@ -380,15 +383,20 @@ pub(crate) fn load_run(dir: &Path) -> Result<RunData> {
     }
     let is_weights = read_is_weights(dir, &config)?;
     let mut builds: Vec<crate::provenance::Build> = Vec::new();
+    let mut cpus: Vec<crate::provenance::Cpu> = Vec::new();
     for seg in crate::provenance::read(dir)? {
         if !builds.contains(&seg.build) {
             builds.push(seg.build);
+        }
+        if let Some(c) = seg.cpu.filter(|c| !cpus.contains(c)) {
+            cpus.push(c);
         }
     }
     Ok(RunData {
         dir: dir.to_path_buf(),
         is_weights,
         builds,
+        cpus,
         seed: config.seed,
         config,
         episodes,
@@ -550,6 +558,74 @@ fn mixed_builds(groups: &Groups) -> Vec<String> {
         .collect()
 }
 
+/// Per group: the CPU kinds its runs ran on (None when no run records one: runs from before
+/// provenance kept the CPU, whose reports stay as they were).
+fn cpus_table(groups: &Groups) -> Option<tables::Table> {
+    if groups.values().flatten().all(|r| r.cpus.is_empty()) {
+        return None;
+    }
+    let show = show_window(groups);
+    let mut t = tables::Table {
+        header: [
+            "task / algo",
+            "group",
+            "runs",
+            "CPU kinds (model (SIMD level): runs)",
+        ]
+        .map(String::from)
+        .to_vec(),
+        csv_header: "task,algo,group,cpu,runs".into(),
+        ..tables::Table::default()
+    };
+    for (k, runs) in groups {
+        let mut kinds: BTreeMap<String, usize> = BTreeMap::new();
+        for r in runs {
+            match r.cpus.is_empty() {
+                true => *kinds.entry("not recorded".into()).or_default() += 1,
+                false => r
+                    .cpus
+                    .iter()
+                    .for_each(|c| *kinds.entry(c.short()).or_default() += 1),
+            }
+        }
+        let cells: Vec<String> = kinds.iter().map(|(name, n)| format!("{name}: {n}")).collect();
+        let warn = if kinds.len() > 1 {
+            " **mixed CPU kinds**"
+        } else {
+            ""
+        };
+        t.rows.push(vec![
+            format!("{} / {}", k.task, k.algo),
+            k.label(show),
+            runs.len().to_string(),
+            format!("{}{warn}", cells.join("; ")),
+        ]);
+    }
+    Some(t)
+}
+
+/// The seeds (per task and algorithm) whose runs across the groups ran on more than one CPU kind,
+/// so a paired difference of that seed compares two kinds of kernels.
+fn mixed_cpu_seeds(groups: &Groups) -> Vec<String> {
+    let mut by_seed: BTreeMap<(String, String, u64), std::collections::BTreeSet<String>> = BTreeMap::new();
+    for (k, runs) in groups {
+        for r in runs.iter().filter(|r| !r.cpus.is_empty()) {
+            let e = by_seed
+                .entry((k.task.clone(), k.algo.clone(), r.seed))
+                .or_default();
+            e.extend(r.cpus.iter().map(|c| c.simd.clone()));
+        }
+    }
+    by_seed
+        .into_iter()
+        .filter(|(_, kinds)| kinds.len() > 1)
+        .map(|((task, algo, seed), kinds)| {
+            let k: Vec<String> = kinds.into_iter().collect();
+            format!("{task} / {algo} seed {seed} ({})", k.join(", "))
+        })
+        .collect()
+}
+
 /// Per group: the builds it pooled, and whether it mixes them.
 fn builds_table(groups: &Groups) -> tables::Table {
     let show = show_window(groups);
@@ -628,6 +704,14 @@ pub fn report(paths: &[PathBuf], out: &Path, opts: &Options) -> Result<serde_jso
     md.push_str(&t4.markdown());
     md.push_str("\n## Builds: the code behind each group (`provenance.jsonl`)\n\n");
     md.push_str(&builds.markdown());
+    let mixed_cpus = mixed_cpu_seeds(&groups);
+    if let Some(t) = cpus_table(&groups) {
+        md.push_str("\n## Processors: the CPU kinds behind each group (`provenance.jsonl`)\n\n");
+        md.push_str(&t.markdown());
+        for m in &mixed_cpus {
+            md.push_str(&format!("\n- **pairs across CPU kinds**: {m}\n"));
+        }
+    }
     for (file, title, note) in &drawn.drawn {
         md.push_str(&format!("\n## {title}\n\n{note}\n\n![{title}]({file})\n"));
     }
@@ -656,6 +740,9 @@ pub fn report(paths: &[PathBuf], out: &Path, opts: &Options) -> Result<serde_jso
     let mixed = mixed_builds(&groups);
     for g in &mixed {
         eprintln!("warning: group {g} pools runs of more than one build (report.md, \"Builds\")");
+    }
+    for m in &mixed_cpus {
+        eprintln!("warning: {m}: its runs ran on more than one CPU kind (report.md, \"Processors\")");
     }
     Ok(serde_json::json!({
         "out": out.display().to_string(),

@@ -1,6 +1,7 @@
 //! A run directory's logs (episodes.csv, metrics.csv, eval.csv, the TensorBoard event file, and for
-//! DEER detector.csv, with `train.log_rewards` rewards.csv), opened together: created for a new run,
-//! or reopened at the lengths and checksums a checkpoint recorded.
+//! DEER detector.csv, with `train.log_rewards` rewards.csv, and share.csv for DEER and its timing
+//! control under a schedule of changes), opened together: created for a new run, or reopened at the
+//! lengths and checksums a checkpoint recorded.
 
 use std::path::{Path, PathBuf};
 
@@ -13,7 +14,8 @@ use super::tensorboard::EventWriter;
 use crate::adapt::PriorityRow;
 use crate::config::Config;
 use crate::csvio::Row;
-use crate::run_dir::{DETECTOR, EPISODES, EVAL, METRICS, PRIORITIES, REWARDS};
+use crate::replay::ShareRow;
+use crate::run_dir::{DETECTOR, EPISODES, EVAL, METRICS, PRIORITIES, REWARDS, SHARE};
 
 /// Each log's length in bytes at a checkpoint (0: the log is not written by this run).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
@@ -24,6 +26,9 @@ pub(crate) struct LogBytes {
     pub tensorboard: u64,
     pub detector: u64,
     pub rewards: u64,
+    /// share.csv (absent in checkpoints written before it existed: 0).
+    #[serde(default)]
+    pub share: u64,
 }
 
 /// Each log's CRC-32C over those bytes (checkpoints since the run identity was added record them).
@@ -44,14 +49,15 @@ pub(crate) enum Log {
     Eval,
     Detector,
     Rewards,
+    Share,
 }
 
 /// A CSV log: its file, its header, its length in `LogBytes`, whether this run writes it.
 type CsvLog = (&'static str, &'static str, fn(&LogBytes) -> u64, bool);
 
 /// The CSV logs a run under `cfg` may write, in `Logs`' order (detector.csv for DEER samplers,
-/// rewards.csv with `train.log_rewards`).
-fn csv_logs(cfg: &Config) -> [CsvLog; 5] {
+/// rewards.csv with `train.log_rewards`, share.csv for DEER and its timing control under changes).
+fn csv_logs(cfg: &Config) -> [CsvLog; 6] {
     [
         (EPISODES, EpisodeRow::header(), |b| b.episodes, true),
         (METRICS, MetricsRow::header(), |b| b.metrics, true),
@@ -63,6 +69,12 @@ fn csv_logs(cfg: &Config) -> [CsvLog; 5] {
             cfg.replay.sampler.is_deer(),
         ),
         (REWARDS, RewardRow::header(), |b| b.rewards, cfg.train.log_rewards),
+        (
+            SHARE,
+            ShareRow::header(),
+            |b| b.share,
+            super::share::writes_share(cfg),
+        ),
     ]
 }
 
@@ -84,6 +96,8 @@ pub(crate) struct Logs {
     pub detector: Option<Csv>,
     /// `train.log_rewards`: the per-vector-step mean reward (the detector's input stream).
     pub rewards: Option<Csv>,
+    /// DEER and its timing control under changes: each batch's post-change share.
+    pub share: Option<Csv>,
     /// The run directory (DEER's priority logs are written into its `priorities/`).
     dir: PathBuf,
 }
@@ -105,10 +119,11 @@ impl Logs {
                 None => Csv::create(&dir.join(name), header),
             }
         };
-        let [e, m, v, d, r] = csv_logs(cfg);
+        let [e, m, v, d, r, sh] = csv_logs(cfg);
         let (episodes, metrics, evals) = (csv(e)?, csv(m)?, csv(v)?);
         let detector = d.3.then(|| csv(d)).transpose()?;
         let rewards = r.3.then(|| csv(r)).transpose()?;
+        let share = sh.3.then(|| csv(sh)).transpose()?;
         let tb = match at {
             Some(m) => {
                 let crc = m.crcs.map(|c| c.tensorboard as u32);
@@ -140,6 +155,7 @@ impl Logs {
             tb,
             detector,
             rewards,
+            share,
             dir: dir.to_path_buf(),
         })
     }
@@ -176,6 +192,7 @@ impl Logs {
             Log::Eval => Some(&mut self.evals),
             Log::Detector => self.detector.as_mut(),
             Log::Rewards => self.rewards.as_mut(),
+            Log::Share => self.share.as_mut(),
         };
         if let Some(c) = csv {
             c.put(row)?;
@@ -193,7 +210,7 @@ impl Logs {
             Some(&mut self.evals),
         ]
         .into_iter()
-        .chain([self.detector.as_mut(), self.rewards.as_mut()])
+        .chain([self.detector.as_mut(), self.rewards.as_mut(), self.share.as_mut()])
         .flatten()
     }
 
@@ -213,6 +230,7 @@ impl Logs {
             tensorboard: 0,
             detector: self.detector.as_ref().map_or(0, f),
             rewards: self.rewards.as_ref().map_or(0, f),
+            share: self.share.as_ref().map_or(0, f),
         };
         let bytes = LogBytes {
             tensorboard: self.tb.bytes(),

@@ -7,6 +7,7 @@ pub(crate) mod logs;
 pub(crate) mod replay;
 pub mod rows;
 pub mod run;
+pub(crate) mod share;
 pub mod start;
 pub(crate) mod state;
 pub mod summary;

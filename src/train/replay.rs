@@ -30,10 +30,16 @@ pub(crate) enum Replay {
 impl Replay {
     /// The config's sampler, with DEER's component for a DEER sampler (`gpu` makes its refresh
     /// backend, asked only then; None: the CPU path).
+    /// `dir`: the run directory (the timing control reads its copy of the DEER trace there).
     pub fn new(
         cfg: &Config,
+        dir: &std::path::Path,
         gpu: impl FnOnce() -> Result<Option<Box<dyn RefreshBackend>>>,
     ) -> Result<Replay> {
+        if cfg.replay.sampler == crate::replay::SamplerKind::DeerShare {
+            let trace = super::share::read_trace(dir)?;
+            return Ok(Replay::Plain(sampler::share_control(&cfg.replay, trace)?));
+        }
         Ok(match sampler::build(&cfg.replay)? {
             Built::Plain(s) => Replay::Plain(s),
             Built::Deer(sampler) => {
@@ -41,7 +47,8 @@ impl Replay {
                 let variant = Variant::of(kind)
                     .with_context(|| format!("the {} sampler has no DEER variant", kind.name()))?;
                 let (c, cap) = (&cfg.replay.deer, cfg.replay.capacity);
-                let deer = Deer::new(c, variant, cfg.seed, cap, gpu()?)?;
+                let scheduled: Vec<u64> = cfg.env.changes.iter().map(|c| c.at_step).collect();
+                let deer = Deer::with_schedule(c, variant, cfg.seed, cap, gpu()?, &scheduled)?;
                 Replay::Deer {
                     sampler,
                     deer: Box::new(deer),

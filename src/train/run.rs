@@ -143,7 +143,7 @@ impl Trainer {
         let scale = ActionScale::from_bounds(&probe.action_bounds());
         let agent = Agent::new(&cfg.agent, spec.obs_dim, scale, &chosen.device, cfg.seed)?;
         let buffer = ReplayBuffer::new(cfg.replay.capacity, spec.obs_dim, spec.act_dim)?;
-        let replay = Replay::new(cfg, || {
+        let replay = Replay::new(cfg, dir, || {
             let Some(ctx) = refresh else { return Ok(None) };
             let nets = agent.refresh_nets(None, cfg.agent.gamma);
             let (od, ad, opts) = (spec.obs_dim, spec.act_dim, GpuRefreshOptions::default());
@@ -402,6 +402,7 @@ impl Trainer {
             &mut self.sample_rng,
         )?;
         self.note_is_weights(&batches);
+        self.note_share(&batches)?;
         data.resize_with(batches.len(), Batch::default);
         for (b, d) in batches.iter().zip(data.iter_mut()) {
             self.buffer.gather(&b.sample.slots, d);
@@ -450,6 +451,23 @@ impl Trainer {
             };
             self.c.is_weights.add(&b.sample.weights, new);
         }
+    }
+
+    /// DEER and its timing control, once a scheduled change is in force: the critic batch's
+    /// post-change share (`share.csv`), the mass of DEER's tree after the true change step or the
+    /// control's realised share.
+    fn note_share(&mut self, batches: &[crate::replay::TrainBatch]) -> Result<()> {
+        let newest = self.buffer.step[self.buffer.slot_of(self.buffer.inserted() - 1)];
+        let (Some(b), Some(batch)) = (
+            super::share::boundary(&self.cfg.env.changes, newest).filter(|_| self.logs.share.is_some()),
+            batches.iter().find(|b| b.update_priorities),
+        ) else {
+            return Ok(());
+        };
+        let mass = (self.replay.sampler().priorities_ref())
+            .map(|p| crate::replay::sampler::Parts::of(&self.buffer, p.tree(), Some(b)).q);
+        let row = super::share::row(&self.buffer, batch, b, mass);
+        self.logs.put(Log::Share, &row, newest)
     }
 
     /// The latest update's figures (the actor and the temperature train every policy_frequency

@@ -93,13 +93,15 @@ pub fn start(s: Start, flags: StartFlags) -> Result<Outcome> {
         Start::Fresh { mut cfg, out } => {
             flags.apply(&mut cfg);
             check_fresh(&cfg)?;
+            let share = ShareStart::check(&cfg, &out, None)?;
             let (dir, lock) = new_run_dir(&out, &cfg, "")?;
-            fresh(cfg, dir, lock)?
+            fresh(cfg, dir, lock, share)?
         }
         Start::Into { mut cfg, dir, lock } => {
             flags.apply(&mut cfg);
             check_fresh(&cfg)?;
-            fresh(cfg, dir, lock)?
+            let share = ShareStart::check(&cfg, parent_of(&dir), None)?;
+            fresh(cfg, dir, lock, share)?
         }
         Start::Resume { dir, set } => resume(&dir, &set, flags)?,
         Start::Branch { trunk, set, out } => branch(&trunk, &set, Place::Under(out), flags)?,
@@ -133,9 +135,51 @@ fn check_fresh(cfg: &Config) -> Result<()> {
     super::budget::check(cfg)
 }
 
+/// The folder holding a run directory.
+fn parent_of(dir: &Path) -> &Path {
+    dir.parent().unwrap_or(Path::new("."))
+}
+
+/// The share trace of a run at its start (`train::share`): checked before anything is written (the
+/// timing control's paired DEER run and its identity), written with the run's first files.
+struct ShareStart {
+    id: super::share::ShareIdentity,
+    /// The timing control's DEER run.
+    from: Option<PathBuf>,
+    writes: bool,
+}
+
+impl ShareStart {
+    /// `parent`: the folder the run directory is (or will be) in; `trunk`: its trunk's run id and
+    /// the branch point.
+    fn check(cfg: &Config, parent: &Path, trunk: Option<(&str, u64)>) -> Result<ShareStart> {
+        let id = super::share::ShareIdentity::of(cfg, trunk);
+        let from = match cfg.replay.sampler == crate::replay::SamplerKind::DeerShare {
+            true => Some(super::share::check_source(cfg, parent, &id)?),
+            false => None,
+        };
+        Ok(ShareStart {
+            id,
+            from,
+            writes: super::share::writes_share(cfg),
+        })
+    }
+
+    fn write(&self, dir: &Path) -> Result<()> {
+        if let Some(from) = &self.from {
+            super::share::attach(from, dir)?;
+        }
+        match self.writes {
+            true => super::share::write_identity(dir, &self.id),
+            false => Ok(()),
+        }
+    }
+}
+
 /// A new run in a locked, empty directory: its identity and config written.
-fn fresh(cfg: Config, dir: PathBuf, lock: DirLock) -> Result<Opened> {
+fn fresh(cfg: Config, dir: PathBuf, lock: DirLock, share: ShareStart) -> Result<Opened> {
     write_identity(&dir)?;
+    share.write(&dir)?;
     write(&dir.join(CONFIG), &cfg.to_toml())?;
     Ok(Opened {
         cfg,
@@ -259,12 +303,18 @@ fn branch(trunk: &Path, set: &[String], place: Place, flags: StartFlags) -> Resu
         true => trunk_rewards(trunk, &cfg, at)?,
         false => Vec::new(),
     };
+    let parent = match &place {
+        Place::Under(out) => out.clone(),
+        Place::Into(dir, _) => parent_of(dir).to_path_buf(),
+    };
+    let share = ShareStart::check(&cfg, &parent, Some((&header.run_id, at)))?;
     let (dir, lock) = match place {
         Place::Under(out) => new_run_dir(&out, &cfg, "__branch")?,
         Place::Into(dir, lock) => (dir, lock),
     };
     let filled = (|| {
         write_identity(&dir)?;
+        share.write(&dir)?;
         copy_trunk_logs(trunk, &dir, &header)?;
         write(&dir.join(CONFIG), &cfg.to_toml())?;
         write(
@@ -411,6 +461,7 @@ fn log_marks(origin: &Origin, cfg: &Config) -> Option<LogMarks> {
         Origin::Branch(_, h, _, _) => Some(LogMarks {
             bytes: LogBytes {
                 detector: 0,
+                share: 0,
                 rewards: if cfg.train.log_rewards {
                     h.log_bytes.rewards
                 } else {
@@ -418,7 +469,11 @@ fn log_marks(origin: &Origin, cfg: &Config) -> Option<LogMarks> {
                 },
                 ..h.log_bytes
             },
-            crcs: h.log_crcs.map(|c| LogBytes { detector: 0, ..c }),
+            crcs: h.log_crcs.map(|c| LogBytes {
+                detector: 0,
+                share: 0,
+                ..c
+            }),
         }),
     }
 }

@@ -29,7 +29,8 @@ impl Variant {
             SamplerKind::DeerNoDw => Some(Variant::NoDw),
             SamplerKind::DeerTdOnly => Some(Variant::TdOnly),
             SamplerKind::DeerDoeOnly => Some(Variant::DoeOnly),
-            SamplerKind::Uniform | SamplerKind::Per | SamplerKind::Cer | SamplerKind::La3p => None,
+            // the baselines and the timing control keep no DEER priorities
+            _ => None,
         }
     }
 }

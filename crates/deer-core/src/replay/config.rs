@@ -4,6 +4,9 @@ use anyhow::{Result, bail};
 use serde::{Deserialize, Serialize};
 
 use super::sampler::SamplerKind;
+use super::sampler::ere::EreConfig;
+use super::sampler::geom::GeomConfig;
+use super::sampler::share::ShareConfig;
 
 /// PER (Schaul et al. 2016) constants.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -85,6 +88,15 @@ pub struct ReplayConfig {
     pub per: PerConfig,
     #[serde(default)]
     pub la3p: La3pConfig,
+    /// The settings of the samplers added after the study's first records: present when the
+    /// sampler reads them (`with_read_sections`) or when set, so a config that does not use them
+    /// serialises as it always has. Read through `geom()`, `ere()`, `share()`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub geom: Option<GeomConfig>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ere: Option<EreConfig>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub share: Option<ShareConfig>,
 }
 
 fn default_capacity() -> usize {
@@ -98,6 +110,9 @@ impl Default for ReplayConfig {
             sampler: SamplerKind::Uniform,
             per: PerConfig::default(),
             la3p: La3pConfig::default(),
+            geom: None,
+            ere: None,
+            share: None,
         }
     }
 }
@@ -141,6 +156,37 @@ impl ReplayConfig {
         if !(l.inverse_eps > 0.0 && l.inverse_eps.is_finite()) {
             bail!("replay.la3p.inverse_eps = {} must be > 0", l.inverse_eps);
         }
-        Ok(())
+        self.geom().validate()?;
+        self.ere().validate()?;
+        self.share().validate(self.sampler)
+    }
+
+    /// `[replay.geom]` (its defaults when absent).
+    pub fn geom(&self) -> GeomConfig {
+        self.geom.clone().unwrap_or_default()
+    }
+    /// `[replay.ere]` (its defaults when absent).
+    pub fn ere(&self) -> EreConfig {
+        self.ere.clone().unwrap_or_default()
+    }
+    /// `[replay.share]` (empty when absent).
+    pub fn share(&self) -> ShareConfig {
+        self.share.clone().unwrap_or_default()
+    }
+
+    /// The config with the optional sections its sampler reads filled in with their defaults, so
+    /// a run's config.toml shows every setting it ran under.
+    pub fn with_read_sections(mut self) -> ReplayConfig {
+        let reads = self.sampler.reads();
+        if reads.contains(&"geom") {
+            self.geom.get_or_insert_with(GeomConfig::default);
+        }
+        if reads.contains(&"ere") {
+            self.ere.get_or_insert_with(EreConfig::default);
+        }
+        if reads.contains(&"share") {
+            self.share.get_or_insert_with(ShareConfig::default);
+        }
+        self
     }
 }

@@ -8,7 +8,7 @@ pub mod sum_tree;
 
 pub use config::{IsNormalisation, La3pConfig, PerConfig, ReplayConfig};
 pub use sampler::{
-    Built, CriticLoss, DeerSampler, Family, Priorities, Sample, Sampler, SamplerKind, TrainBatch,
+    Built, CriticLoss, DeerSampler, Family, Priorities, Sample, Sampler, SamplerKind, ShareRow, TrainBatch,
 };
 pub use storage::{Batch, ReplayBuffer, Transitions};
 pub use sum_tree::SumTree;

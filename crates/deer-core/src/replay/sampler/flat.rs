@@ -76,7 +76,7 @@ impl Parts {
 
 /// The first id in `ids` inserted after step `boundary` (`ids.end` if none): insertion steps grow
 /// with the id, so a binary search.
-fn first_after(buffer: &ReplayBuffer, ids: Range<u64>, boundary: u64) -> u64 {
+pub(super) fn first_after(buffer: &ReplayBuffer, ids: Range<u64>, boundary: u64) -> u64 {
     let (mut lo, mut hi) = (ids.start, ids.end);
     while lo < hi {
         let mid = lo + (hi - lo) / 2;

@@ -1,6 +1,8 @@
 //! The samplers: uniform, PER (Schaul et al. 2016), CER (Zhang and Sutton 2017), LA3P (Saglam et
-//! al., following its official code), the tree DEER prioritises through (PER's sampling with
-//! DEER's priorities) and DEER's mechanism control (DEER's part masses, uniform inside each part).
+//! al., following its official code), the recency samplers Truncated Geometric (Korniak et al.
+//! 2026) and ERE (Wang and Ross 2019), the tree DEER prioritises through (PER's sampling with
+//! DEER's priorities), DEER's mechanism control (DEER's part masses, uniform inside each part) and
+//! its timing control (a DEER run's realised post-change share, update by update).
 //! One file each, and one line each in the registry (`samplers!` below: the names, properties and
 //! factory).
 //!
@@ -11,9 +13,12 @@
 //! takes priority feedback; one that keeps priorities DEER can set exposes them (`Priorities`).
 
 mod cer;
+pub mod ere;
 mod flat;
+pub mod geom;
 mod la3p;
 mod per;
+pub mod share;
 mod uniform;
 
 use std::ops::Range;
@@ -28,6 +33,7 @@ use crate::rng::Rng;
 pub use flat::Parts;
 pub use la3p::la3p_leaf;
 pub use per::{beta, is_weight, is_weights};
+pub use share::ShareRow;
 
 /// `SamplerKind` and its per-sampler properties from the registry's lines (below).
 macro_rules! samplers {
@@ -89,6 +95,10 @@ samplers! {
         |_| plain(cer::Cer::default());
     La3p = "la3p", Baseline, ["la3p"], 2,
         |c| plain(la3p::La3p::new(c)?);
+    /// Truncated Geometric replay: position i of n weighs 2^(alpha i / capacity).
+    Geom = "geom", Baseline, ["geom"], 0, |c| plain(geom::Geom::new(&c.geom(), c.capacity)?);
+    /// ERE: uniform over the newest c_k of the buffer, c_k shrinking over each episode's updates.
+    Ere = "ere", Baseline, ["ere"], 0, |c| plain(ere::Ere::new(&c.ere(), c.capacity)?);
     /// DEER (Eq. 16 with the live score) and its section 3.5 ablations: PER's sampling from
     /// priorities DEER sets.
     Deer = "deer", Deer, ["per", "deer"], 1, |c| deer(per::Per::new(c, SamplerKind::Deer)?);
@@ -101,6 +111,21 @@ samplers! {
     /// DEER's mechanism control: DEER's mass on each side of the change point, uniform inside.
     DeerFlat = "deer-flat", Control, ["per", "deer"], 1,
         |c| deer(flat::Flat::new(c)?);
+    /// DEER's timing control: a DEER run's post-change share of each batch, uniform inside each
+    /// part (built with its trace, `share_control`).
+    DeerShare = "deer-share", Timing, ["per", "share"], 0, |_| bail!(
+        "deer-share replays a DEER run's trace (replay.share.from, read by deer train); build it with \
+         sampler::share_control(config, trace)"
+    );
+}
+
+/// DEER's timing control over a DEER run's trace (`share.csv`'s rows, in order).
+pub fn share_control(cfg: &ReplayConfig, trace: Vec<ShareRow>) -> Result<Box<dyn Sampler>> {
+    cfg.validate()?;
+    if cfg.sampler != SamplerKind::DeerShare {
+        bail!("share_control builds deer-share, not {}", cfg.sampler.name());
+    }
+    Ok(Box::new(share::Share::new(cfg, trace)?))
 }
 
 fn plain(s: impl Sampler + 'static) -> Result<Built> {
@@ -120,6 +145,8 @@ pub enum Family {
     DeerAblation,
     /// DEER's mechanism control (`deer-flat`).
     Control,
+    /// DEER's timing control (`deer-share`): no detector, no priorities, a DEER run's trace.
+    Timing,
 }
 
 impl SamplerKind {
@@ -137,14 +164,19 @@ impl SamplerKind {
             .join(" | ")
     }
 
-    /// DEER or one of its ablations or its control (DEER's component runs beside the sampler).
+    /// DEER or one of its ablations or its mechanism control (DEER's component runs beside the
+    /// sampler).
     pub fn is_deer(self) -> bool {
-        self.family() != Family::Baseline
+        matches!(
+            self.family(),
+            Family::Deer | Family::DeerAblation | Family::Control
+        )
     }
 
-    /// Whether the critic's batches carry Eq. 18's importance weights (PER and DEER; LA3P's are 1).
+    /// Whether the critic's batches carry Eq. 18's importance weights (PER, DEER and its controls;
+    /// LA3P's are 1).
     pub fn is_weighted(self) -> bool {
-        self == SamplerKind::Per || self.is_deer()
+        matches!(self, SamplerKind::Per | SamplerKind::DeerShare) || self.is_deer()
     }
 }
 
