@@ -174,6 +174,25 @@ pub fn with_preset(name: Option<&str>, set: &[String]) -> Result<Vec<String>> {
     Ok(out)
 }
 
+/// The settings a config.toml leaves out at their defaults (so that a config which does not use them
+/// serialises as it did before they existed), with those defaults: result settings all the same, so
+/// that a run which sets one differs from a run which leaves it out.
+fn optional_defaults() -> Vec<(String, serde_json::Value)> {
+    use crate::replay::sampler::{ere::EreConfig, geom::GeomConfig, share::ShareConfig};
+    let mut out = vec![("replay.deer.oracle".to_string(), serde_json::Value::Bool(false))];
+    let sections = [
+        ("replay.geom", serde_json::to_value(GeomConfig::default())),
+        ("replay.ere", serde_json::to_value(EreConfig::default())),
+        ("replay.share", serde_json::to_value(ShareConfig::default())),
+    ];
+    for (section, v) in sections {
+        if let Ok(serde_json::Value::Object(m)) = v {
+            out.extend(m.into_iter().map(|(k, v)| (format!("{section}.{k}"), v)));
+        }
+    }
+    out
+}
+
 /// A seed and result settings against another's: each key that differs (`skip` aside) as
 /// `key = a (label: b)`, the seed first (a seed of None is not compared).
 pub fn differences(
@@ -353,8 +372,11 @@ impl Config {
                 .and_then(|rest| rest.split_once('.'))
                 .is_some_and(|(section, _)| !reads.contains(&section))
         };
-        self.settings()
-            .into_iter()
+        let mut all = self.settings();
+        for (k, v) in optional_defaults() {
+            all.entry(k).or_insert(v);
+        }
+        all.into_iter()
             .filter(|(k, _)| k != "seed" && !RESULT_NEUTRAL_KEYS.contains(&k.as_str()) && !unread(k))
             .collect()
     }

@@ -64,6 +64,14 @@ fn priority_equations_match_hand_computations() {
     assert!((js_score(&te, &rf) - want).abs() < 1e-15);
 }
 
+/// burn's device random stream (the agents' initialisation and their updates' noise) is one per
+/// process: a test that builds an agent holds this, so that tests running beside it in other
+/// threads do not draw from its stream (two runs of one test then give the same numbers).
+fn device_stream() -> std::sync::MutexGuard<'static, ()> {
+    static STREAM: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    STREAM.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 fn agent_and_buffer() -> (deer::agent::Agent, deer::replay::ReplayBuffer) {
     use deer::agent::{ActionScale, Agent, AgentConfig};
     let cfg = AgentConfig {
@@ -87,6 +95,7 @@ fn agent_and_buffer() -> (deer::agent::Agent, deer::replay::ReplayBuffer) {
 
 #[test]
 fn refresh_matches_a_float64_reference_and_doe_is_zero_after_a_snapshot() {
+    let _stream = device_stream();
     let (mut agent, buf) = agent_and_buffer();
     // train a little so online and target critics differ
     let mut sampler = deer::replay::sampler::new(&deer::replay::ReplayConfig::default()).unwrap();
@@ -327,6 +336,8 @@ struct Harness {
     stream: Rng,
     step: u64,
     shift: u64,
+    /// Held while the harness lives (`device_stream`).
+    _stream: std::sync::MutexGuard<'static, ()>,
 }
 
 /// The detector's window, segments and cadence in the harness.
@@ -358,7 +369,19 @@ impl Harness {
         snapshot: deer::adapt::SnapshotAt,
         tweak: impl Fn(&mut deer::adapt::DeerConfig),
     ) -> Harness {
+        Harness::scheduled(kind, variant, snapshot, tweak, &[])
+    }
+
+    /// `of_kind`, DEER told the schedule's change steps `scheduled` (what `oracle` declares).
+    fn scheduled(
+        kind: deer::replay::SamplerKind,
+        variant: deer::adapt::Variant,
+        snapshot: deer::adapt::SnapshotAt,
+        tweak: impl Fn(&mut deer::adapt::DeerConfig),
+        scheduled: &[u64],
+    ) -> Harness {
         use deer::adapt::detector::Arming;
+        let stream = device_stream();
         let (agent, _) = agent_and_buffer();
         let mut buffer = deer::replay::ReplayBuffer::new(500, 5, 2).unwrap();
         let sampling = deer::replay::ReplayConfig {
@@ -381,7 +404,7 @@ impl Harness {
         };
         tweak(&mut cfg.deer);
         let mut sampler = deer::replay::sampler::new(&cfg).unwrap();
-        let mut d = deer::adapt::Deer::new(&cfg.deer, variant, 3, 500, None).unwrap();
+        let mut d = deer::adapt::Deer::with_schedule(&cfg.deer, variant, 3, 500, None, scheduled).unwrap();
         let mut rng = Rng::new(1, 1);
         let mut f = |k: usize| -> Vec<f32> { (0..k).map(|_| rng.normal() as f32).collect() };
         for step in 1..=300u64 {
@@ -401,12 +424,20 @@ impl Harness {
             stream: Rng::new(4, 4),
             step: 0,
             shift: 150,
+            _stream: stream,
         }
     }
 
     /// One step as the training loop takes it: reward -> detector, sample, update, priorities,
     /// end-of-step hook. Returns the critic before the update and the trained batch's slots.
     fn step(&mut self) -> (deer::agent::nets::TwinCritic, Vec<usize>) {
+        let out = self.step_to_priorities();
+        self.end_step();
+        out
+    }
+
+    /// The step up to the trained batch's priorities (before the end-of-step hook's refresh).
+    fn step_to_priorities(&mut self) -> (deer::agent::nets::TwinCritic, Vec<usize>) {
         self.step += 1;
         let mean = if self.step <= self.shift { 0.0 } else { 3.0 };
         let r = mean + 0.3 * self.stream.normal();
@@ -424,6 +455,11 @@ impl Harness {
                 self.sampler.priorities().unwrap(),
             )
             .unwrap();
+        (before, b[0].sample.slots.clone())
+    }
+
+    /// The end-of-step hook.
+    fn end_step(&mut self) {
         self.deer
             .after_step(
                 self.step,
@@ -433,7 +469,6 @@ impl Harness {
                 self.sampler.priorities().unwrap(),
             )
             .unwrap();
-        (before, b[0].sample.slots.clone())
     }
 
     fn leaf(&self, slot: usize) -> f64 {
@@ -509,6 +544,99 @@ fn after_a_declaration_pre_change_leaves_follow_eq_15_with_the_live_critic() {
         }
     }
     assert!(checked > 50, "only {checked} pre-change rows checked");
+}
+
+/// DEER told the true change point (`replay.deer.oracle`): nothing before the schedule's step; at
+/// the first step that holds a post-change transition, the boundary is the schedule's step, the
+/// snapshot the critic of that moment, and the batch trained at that very step already gets Eq.
+/// 15's leaf on pre-change and Eq. 16's on post-change transitions; the detector's own
+/// declarations (the stream shifts there too) never move the boundary.
+#[test]
+fn told_the_change_point_deer_declares_it_at_once_and_its_first_batch_follows_eqs_15_16() {
+    let mut h = Harness::scheduled(
+        deer::replay::SamplerKind::Deer,
+        deer::adapt::Variant::Full,
+        deer::adapt::SnapshotAt::ChangePoint,
+        |d| d.oracle = true,
+        &[150],
+    );
+    let alpha = h.sampler.priorities_ref().unwrap().alpha();
+    for _ in 0..150 {
+        h.step();
+        assert_eq!(h.deer.boundary(), None, "a change point before the scheduled one");
+    }
+    let (before, slots) = h.step_to_priorities();
+    assert_eq!(h.deer.change_points(), (&[150u64][..], &[151u64][..]));
+    assert!(
+        same_weights(h.deer.snapshot().unwrap(), &before),
+        "the snapshot is not the critic of the change"
+    );
+    let s = score_weight(h.deer.detector().last_score());
+    let (mut pre, mut post) = (0, 0);
+    for &k in &slots {
+        let (Some(td), Some(d)) = h.deer.cached(k) else {
+            panic!("slot {k} trained without a cached |TD| and DoE")
+        };
+        // the snapshot is the critic the batch was trained from: DoE 0 up to float rounding
+        assert!(d.abs() < 1e-4, "DoE {d} of slot {k}");
+        let p = match h.buffer.step[k] <= 150 {
+            true => {
+                pre += 1;
+                2.0 * sig(-(d as f64).abs())
+            }
+            false => {
+                post += 1;
+                s * (2.0 * sig(d as f64) - 1.0) + (1.0 - s) * (2.0 * sig(td as f64) - 1.0)
+            }
+        };
+        let want = (p + 1e-6).powf(alpha);
+        assert!(
+            (h.leaf(k) - want).abs() <= 1e-9 * want.max(1.0),
+            "slot {k}: {} vs {want}",
+            h.leaf(k)
+        );
+    }
+    assert!(pre > 10 && post > 10, "{pre} pre, {post} post");
+    h.end_step();
+    // the stream's shift makes the detector declare; the boundary stays the schedule's
+    for _ in 0..150 {
+        h.step();
+    }
+    assert!(h.deer.detector().len() > 200);
+    assert_eq!(h.deer.change_points().0, &[150u64][..]);
+    assert_eq!(h.deer.boundary(), Some(150));
+}
+
+/// With no change scheduled there is nothing to tell: the oracle arm is DEER, leaf for leaf, its
+/// detector's declarations included.
+#[test]
+fn told_nothing_deer_is_deer() {
+    let tell = |oracle: bool| {
+        Harness::scheduled(
+            deer::replay::SamplerKind::Deer,
+            deer::adapt::Variant::Full,
+            deer::adapt::SnapshotAt::ChangePoint,
+            move |d| d.oracle = oracle,
+            &[],
+        )
+    };
+    // one harness after the other (each one's steps as the training loop takes them)
+    let run = |mut h: Harness| {
+        let leaves = (0..260)
+            .map(|_| {
+                h.step();
+                (0..h.buffer.len()).map(|k| h.leaf(k)).collect::<Vec<_>>()
+            })
+            .collect::<Vec<_>>();
+        let (c, d) = h.deer.change_points();
+        (leaves, c.to_vec(), d.to_vec())
+    };
+    let (told, deer) = (run(tell(true)), run(tell(false)));
+    assert!(!deer.1.is_empty(), "DEER declared nothing: no test");
+    assert_eq!((&told.1, &told.2), (&deer.1, &deer.2));
+    for (k, (a, b)) in told.0.iter().zip(&deer.0).enumerate() {
+        assert_eq!(a, b, "step {}", k + 1);
+    }
 }
 
 /// The other reading, kept as an option: the snapshot is the critic at the declaration.

@@ -451,6 +451,138 @@ fn selection_arms_read_the_committed_file_when_the_grid_loads() {
     std::fs::remove_dir_all(&root).unwrap();
 }
 
+/// Stage 4's arms through a sweep: the recency samplers, DEER told the true change point, and the
+/// timing control, which waits for its seed's DEER branch and replays its trace update by update
+/// (round(n q) of each of its batches after the change step, the same steps); `deer select` ranks
+/// the settings by mean `after`; a control pointed at another seed's DEER run is refused by name.
+#[test]
+fn the_timing_control_runs_after_its_deer_arm_and_replays_its_share() {
+    let root = tmp("timing");
+    write_branch_grid(&root);
+    let grid = root.join("s4.toml");
+    std::fs::write(
+        &grid,
+        "name = \"s4\"\ntrunk = \"trunks.toml\"\n\
+         set = { total_steps = 2500, \"env.changes\" = [{ at_step = 1500, damping_scale = 5.0 }] }\n\
+         arms = [\"s4+deer-share+a0.4+b0.4\", \"s4+deer+a0.4+b0.4\", \"s4+deer+a0.4+b0.4+oracle\", \"s4+geom+g8\", \"s4+ere+e0.99\"]\n",
+    )
+    .unwrap();
+    let out = root.join("out");
+    // listed first in the grid, the control still runs after DEER (here, with two jobs)
+    let j: serde_json::Value = serde_json::from_slice(
+        &common::ok(deer(&[
+            "sweep",
+            s(&grid),
+            "--seeds",
+            "0",
+            "--out",
+            s(&out),
+            "--jobs",
+            "2",
+        ]))
+        .stdout,
+    )
+    .unwrap();
+    assert_eq!(j["finished"].as_array().unwrap().len(), 5, "{j}");
+    let (d, c) = (
+        out.join("s4/s4+deer+a0.4+b0.4__s0"),
+        out.join("s4/s4+deer-share+a0.4+b0.4__s0"),
+    );
+    let rows = |dir: &Path, f: &str| -> Vec<Vec<String>> {
+        let text = std::fs::read_to_string(dir.join(f)).unwrap();
+        text.lines()
+            .skip(1)
+            .map(|l| l.split(',').map(String::from).collect())
+            .collect()
+    };
+    let (dr, cr) = (rows(&d, "share.csv"), rows(&c, "share.csv"));
+    assert_eq!(dr.len(), 1000, "one row per update after the change");
+    assert_eq!(dr.len(), cr.len());
+    for (a, b) in dr.iter().zip(&cr) {
+        assert_eq!(
+            (&a[0], &a[1], &a[2]),
+            (&b[0], &b[1], &b[2]),
+            "step, batch, boundary"
+        );
+        let q: f64 = a[3].parse().unwrap();
+        let post: f64 = b[4].parse().unwrap();
+        assert_eq!(
+            post,
+            (32.0 * q).round(),
+            "step {}: DEER's q {q}, the control drew {post}",
+            a[0]
+        );
+    }
+    assert_eq!(
+        std::fs::read(d.join("share.json")).unwrap(),
+        std::fs::read(c.join("share_trace.json")).unwrap()
+    );
+    let cfg = std::fs::read_to_string(c.join("config.toml")).unwrap();
+    assert!(cfg.contains("from = \"s4+deer+a0.4+b0.4__s{seed}\""), "{cfg}");
+    // the oracle's change point is the schedule's
+    let sum: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(out.join("s4/s4+deer+a0.4+b0.4+oracle__s0/summary.json")).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(sum["change_points"], serde_json::json!([1500]), "{sum}");
+    let geom = std::fs::read_to_string(out.join("s4/s4+geom+g8__s0/config.toml")).unwrap();
+    assert!(geom.contains("[replay.geom]\nalpha = 8.0"), "{geom}");
+    // the selection rule over the recency arms
+    let sel = String::from_utf8(
+        common::ok(deer(&[
+            "select",
+            s(&out.join("s4")),
+            "--arms",
+            "s4+geom+*,s4+ere+*",
+        ]))
+        .stdout,
+    )
+    .unwrap();
+    let names: Vec<&str> = sel.lines().map(|l| l.split(' ').nth(2).unwrap()).collect();
+    assert_eq!(names.len(), 2, "{sel}");
+    assert!(
+        names.contains(&"s4+geom+g8") && names.contains(&"s4+ere+e0.99"),
+        "{sel}"
+    );
+    let means: Vec<f64> = sel
+        .lines()
+        .map(|l| l.split(' ').next().unwrap().parse().unwrap())
+        .collect();
+    assert!(means[0] >= means[1], "not best first: {sel}");
+    // a control replaying another seed's DEER branch is refused before it writes anything
+    let trunk1 = out.join("t/trunk__s1");
+    common::ok(deer(&[
+        "sweep",
+        s(&root.join("trunks.toml")),
+        "--seeds",
+        "1",
+        "--out",
+        s(&out),
+    ]));
+    let wrong = root.join("wrong");
+    let e = common::fails(deer(&[
+        "train",
+        "--branch",
+        s(&trunk1),
+        "--out",
+        s(&wrong),
+        "--set",
+        "total_steps=2500",
+        "--set",
+        "env.changes=[{at_step = 1500, damping_scale = 5.0}]",
+        "--set",
+        "replay.sampler=deer-share",
+        "--set",
+        &format!("replay.share.from={}", d.display()),
+    ]));
+    assert!(e.contains("another experiment") && e.contains("trunk"), "{e}");
+    assert!(
+        !wrong.exists() || std::fs::read_dir(&wrong).unwrap().next().is_none(),
+        "a refused start left a run"
+    );
+    std::fs::remove_dir_all(&root).unwrap();
+}
+
 #[test]
 fn setting_names_are_the_settings_docs_study_defines() {
     use deer::experiments::grid::setting_sets;
@@ -483,7 +615,44 @@ fn setting_names_are_the_settings_docs_study_defines() {
         ]
     );
     assert_eq!(sets("m+uniform"), ["replay.sampler=uniform"]);
-    for bad in ["uniform", "m+", "m+per+a", "m+per+bx", "m+per++a0.4"] {
+    assert_eq!(
+        sets("s4c+geom+g16"),
+        ["replay.sampler=geom", "replay.geom.alpha=16"]
+    );
+    assert_eq!(
+        sets("s4c+ere+e0.996"),
+        ["replay.sampler=ere", "replay.ere.eta=0.996"]
+    );
+    assert_eq!(
+        sets("s4+deer+a0.4+b0.4+oracle"),
+        [
+            "replay.sampler=deer",
+            "replay.per.alpha=0.4",
+            "replay.per.beta_start=0.4",
+            "replay.per.beta_end=0.4",
+            "replay.deer.oracle=true"
+        ]
+    );
+    // the timing control replays the DEER run of its own name and seed
+    assert_eq!(
+        sets("s4+deer-share+a0.4+b0.4"),
+        [
+            "replay.sampler=deer-share",
+            "replay.per.alpha=0.4",
+            "replay.per.beta_start=0.4",
+            "replay.per.beta_end=0.4",
+            "replay.share.from=s4+deer+a0.4+b0.4__s{seed}"
+        ]
+    );
+    for bad in [
+        "uniform",
+        "m+",
+        "m+per+a",
+        "m+per+bx",
+        "m+per++a0.4",
+        "m+geom+g",
+        "m+ere+ex",
+    ] {
         assert!(setting_sets(bad).is_err(), "{bad} accepted");
     }
 }
