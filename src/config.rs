@@ -177,7 +177,7 @@ pub fn with_preset(name: Option<&str>, set: &[String]) -> Result<Vec<String>> {
 /// The settings a config.toml leaves out at their defaults (so that a config which does not use them
 /// serialises as it did before they existed), with those defaults: result settings all the same, so
 /// that a run which sets one differs from a run which leaves it out.
-fn optional_defaults() -> Vec<(String, serde_json::Value)> {
+pub fn optional_defaults() -> Vec<(String, serde_json::Value)> {
     use crate::replay::sampler::{ere::EreConfig, geom::GeomConfig, share::ShareConfig};
     let mut out = vec![("replay.deer.oracle".to_string(), serde_json::Value::Bool(false))];
     let sections = [

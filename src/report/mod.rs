@@ -12,6 +12,7 @@ pub mod adaptation;
 pub mod family;
 pub mod figures;
 pub mod select;
+pub mod share;
 pub mod stats;
 pub mod tables;
 
@@ -51,6 +52,8 @@ pub struct RunData {
     pub builds: Vec<crate::provenance::Build>,
     /// The processors that ran its segments, each once (none where provenance records none).
     pub cpus: Vec<crate::provenance::Cpu>,
+    /// DEER and the timing control under changes: each batch's post-change share (`share.csv`).
+    pub share: Vec<crate::replay::ShareRow>,
 }
 
 /// One metrics row's importance-weight figures (`train::is_weights`).
@@ -393,6 +396,7 @@ pub(crate) fn load_run(dir: &Path) -> Result<RunData> {
         }
     }
     Ok(RunData {
+        share: share::read(dir)?,
         dir: dir.to_path_buf(),
         is_weights,
         builds,
@@ -413,12 +417,22 @@ pub(crate) fn load_run(dir: &Path) -> Result<RunData> {
 /// sampler): an edited config.toml is refused, not believed.
 fn check_record(dir: &Path, config: &Config, summary: &Summary) -> Result<()> {
     let differ = match &summary.settings {
-        Some(s) => crate::config::differences(
-            (Some(config.seed), &config.result_settings()),
-            (summary.seed, s),
-            &[],
-            "summary.json",
-        ),
+        Some(s) => {
+            let mine = config.result_settings();
+            // a summary written before an optional setting existed ran under its default
+            let mut s = s.clone();
+            for (k, v) in crate::config::optional_defaults() {
+                if mine.contains_key(&k) {
+                    s.entry(k).or_insert(v);
+                }
+            }
+            crate::config::differences(
+                (Some(config.seed), &mine),
+                (summary.seed, &s),
+                &[],
+                "summary.json",
+            )
+        }
         None => [
             ("env.task", config.env.task.name(), summary.task.as_str()),
             ("agent.algo", config.agent.algo.name(), summary.algo.as_str()),
@@ -704,6 +718,11 @@ pub fn report(paths: &[PathBuf], out: &Path, opts: &Options) -> Result<serde_jso
     md.push_str(&t4.markdown());
     md.push_str("\n## Builds: the code behind each group (`provenance.jsonl`)\n\n");
     md.push_str(&builds.markdown());
+    if let Some(t) = share::table(&groups) {
+        tables::write(out, "table5_post_change_share", &t)?;
+        md.push_str("\n## Table 5: the realised post-change share of the draws (`share.csv`)\n\n");
+        md.push_str(&t.markdown());
+    }
     let mixed_cpus = mixed_cpu_seeds(&groups);
     if let Some(t) = cpus_table(&groups) {
         md.push_str("\n## Processors: the CPU kinds behind each group (`provenance.jsonl`)\n\n");
@@ -786,5 +805,43 @@ mod tests {
         );
         // one run alone is its own reference
         assert_eq!(GroupKey::of(&always, &reference(&[&always])).variant, "");
+    }
+
+    /// An optional setting a config.toml leaves out at its default (`replay.deer.oracle`): a run
+    /// that sets it is its own group, and a summary written before the setting existed reads as
+    /// the default, not as an edited config.
+    #[test]
+    fn an_optional_setting_names_its_group_and_older_summaries_read_as_its_default() {
+        let plain = deer("always");
+        let mut told = plain.clone();
+        told.replay.deer.oracle = true;
+        let r = reference(&[&plain, &told]);
+        assert_ne!(GroupKey::of(&plain, &r), GroupKey::of(&told, &r));
+        assert!(
+            GroupKey::of(&told, &r).label(false).contains("oracle"),
+            "{}",
+            GroupKey::of(&told, &r).label(false)
+        );
+        let mut older = plain.result_settings();
+        older.remove("replay.deer.oracle");
+        let summary = |settings| Summary {
+            seed: Some(plain.seed),
+            settings: Some(settings),
+            ..serde_json::from_value::<Summary>(blank_summary()).unwrap()
+        };
+        check_record(Path::new("run"), &plain, &summary(older.clone())).unwrap();
+        let e = check_record(Path::new("run"), &told, &summary(older))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("replay.deer.oracle = true"), "{e}");
+    }
+
+    fn blank_summary() -> serde_json::Value {
+        serde_json::json!({
+            "run_dir": "", "task": "hopper-v4", "algo": "sac", "sampler": "deer", "device": "cpu",
+            "env_steps": 0, "total_steps": 100, "segment_env_steps": 0, "grad_steps": 0, "episodes": 0,
+            "wall_s": 0.0, "env_steps_per_s": 0.0, "grad_steps_per_s": 0.0, "checkpoint_bytes": 0,
+            "interrupted": false, "time_s": crate::train::summary::TimeSplit::default(), "physics_switches": []
+        })
     }
 }
