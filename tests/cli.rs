@@ -267,6 +267,10 @@ fn demo_branches_per_and_deer_through_one_change() {
         "DEER declared change points:",
         "DEER - PER",
         "deer-study",
+        // the held-out answers beside the one seed, from the committed tables
+        "the study's setting, 10 held-out seeds: -296 [-1200, +706], DEER better in 3 of 10",
+        "the paper's reading, 10 seeds: -2942 [-4288, -1686], DEER better in 0 of 10",
+        "HalfCheetah SAC, the best cell: the study's setting, 10 held-out seeds: +280 [+184, +370], DEER better in 9 of 10",
     ] {
         assert!(text.contains(want), "{want:?} missing from\n{text}");
     }

@@ -281,8 +281,11 @@ pub fn describe(r: &DemoResult) -> String {
          deer: the paper's reading (alpha 0.6, beta annealed 0.4 -> 1); deer-study: alpha 0.4, beta fixed 0.4\n\
          (the setting the evidence study chose: `--preset deer-study`, docs/deer.md).\n\
          DEER - PER, after the change: {:+.1} (paper's reading), {:+.1} (study's setting)\n\
-         One seed and one change: a demonstration, not evidence (docs/study.md compares samplers over seeds).\n",
-        r.deer_minus_per, r.deer_study_minus_per
+         One seed and one change: a demonstration, not evidence. The study's answer, DEER - PER on `after`\n\
+         over seeds (95 % bootstrap interval; docs/study.md):\n{}\n",
+        r.deer_minus_per,
+        r.deer_study_minus_per,
+        answers(&r.task, &r.algo).join("\n")
     );
     match &r.clip {
         Ok(p) => {
@@ -293,6 +296,72 @@ pub fn describe(r: &DemoResult) -> String {
         Err(e) => s += &format!("No clip: {e}\n"),
     }
     s
+}
+
+/// The study's answers printed beside the demo's one seed: what each is, the committed Table 4 it
+/// comes from (read at build time, so the figures live in the study's records alone), DEER's and
+/// the baseline's group names in it, and the task (as the demo prints it) and algorithm it is about
+/// (None: always shown).
+const ANSWERS: [(&str, &str, &str, &str, Option<(&str, &str)>); 3] = [
+    (
+        "the paper's reading, 10 seeds",
+        include_str!("../../docs/results/idp/table4_paired_differences.csv"),
+        "deer",
+        "per",
+        Some(("InvertedDoublePendulum-v4", "sac")),
+    ),
+    (
+        "the study's setting, 10 held-out seeds",
+        include_str!("../../docs/results/idp-heldout/table4_paired_differences.csv"),
+        "deer",
+        "per [is=mean;beta_end=1.0;alpha=0.6]",
+        Some(("InvertedDoublePendulum-v4", "sac")),
+    ),
+    (
+        "HalfCheetah SAC, the best cell: the study's setting, 10 held-out seeds",
+        include_str!("../../docs/results/halfcheetah-heldout/table4_paired_differences.csv"),
+        "deer",
+        "per [is=mean;beta_end=1.0;alpha=0.6]",
+        None,
+    ),
+];
+
+/// One row of a committed Table 4: DEER minus the baseline on `after`, its bootstrap interval, the
+/// seeds and how many of them DEER was better in.
+fn answer(csv_text: &str, sampler: &str, baseline: &str) -> Option<(f64, f64, f64, u64, u64)> {
+    let mut rd = csv::Reader::from_reader(csv_text.as_bytes());
+    let h = rd.headers().ok()?.clone();
+    let col = |name: &str| h.iter().position(|c| c == name);
+    let (s, b) = (col("sampler")?, col("baseline")?);
+    let (m, lo, hi, n, better) = (
+        col("after_mean")?,
+        col("after_lo")?,
+        col("after_hi")?,
+        col("seeds")?,
+        col("better")?,
+    );
+    let row = rd
+        .records()
+        .flatten()
+        .find(|r| r.get(s) == Some(sampler) && r.get(b) == Some(baseline))?;
+    let f = |i: usize| row.get(i)?.parse::<f64>().ok();
+    let u = |i: usize| row.get(i)?.parse::<u64>().ok();
+    Some((f(m)?, f(lo)?, f(hi)?, u(n)?, u(better)?))
+}
+
+/// The held-out answers for the demo's task and algorithm (where the study has them) and for the
+/// best cell, each as one line.
+pub fn answers(task: &str, algo: &str) -> Vec<String> {
+    ANSWERS
+        .iter()
+        .filter(|a| a.4.is_none_or(|(t, al)| t == task && al == algo))
+        .filter_map(|(what, csv_text, s, b, _)| {
+            let (m, lo, hi, n, better) = answer(csv_text, s, b)?;
+            Some(format!(
+                "  {what}: {m:+.0} [{lo:+.0}, {hi:+.0}], DEER better in {better} of {n}"
+            ))
+        })
+        .collect()
 }
 
 /// Load the demo's trunk config (with `--set` overrides).
