@@ -174,6 +174,10 @@ pub fn with_preset(name: Option<&str>, set: &[String]) -> Result<Vec<String>> {
     Ok(out)
 }
 
+/// The most entries of a config's lists (the physics changes, the priority-log steps): a run with
+/// that many changes already changes its physics every few hundred steps of a million.
+pub const MAX_LIST: usize = 10_000;
+
 /// The settings a config.toml leaves out at their defaults (so that a config which does not use them
 /// serialises as it did before they existed), with those defaults: result settings all the same, so
 /// that a run which sets one differs from a run which leaves it out.
@@ -258,6 +262,24 @@ impl Config {
     pub fn validate(&self) -> Result<()> {
         if self.total_steps == 0 {
             bail!("total_steps must be at least 1");
+        }
+        // whatever is accepted must read back: config.toml (and summary.json) stay far under the
+        // size deer reads a config of
+        let lists = [
+            ("env.changes", self.env.changes.len()),
+            (
+                "replay.deer.priority_log_steps",
+                self.replay.deer.priority_log_steps.len(),
+            ),
+            (
+                "replay.deer.priority_log_after_change",
+                self.replay.deer.priority_log_after_change.len(),
+            ),
+        ];
+        for (name, n) in lists {
+            if n > MAX_LIST {
+                bail!("{name} has {n} entries; at most {MAX_LIST} are accepted");
+            }
         }
         // a TOML integer is a signed 64-bit number: config.toml could not hold a larger one
         for (name, v) in [("seed", self.seed), ("total_steps", self.total_steps)] {

@@ -132,7 +132,14 @@ pub struct Cut(pub u64);
 
 impl Csv {
     pub fn create(path: &Path, header: &str) -> Result<Csv> {
-        let f = File::create(path).with_context(|| format!("creating {}", path.display()))?;
+        let f = crate::files::open_for_writing(
+            path,
+            std::fs::OpenOptions::new()
+                .write(true)
+                .create(true)
+                .truncate(true),
+            "log",
+        )?;
         let mut c = Csv {
             path: path.to_path_buf(),
             w: BufWriter::new(f),
@@ -147,10 +154,8 @@ impl Csv {
     /// Reopen a log for appending after cutting it back to `bytes`, once `verify` accepts it.
     pub fn resume(path: &Path, bytes: u64, header: &str, crc: Option<u32>) -> Result<(Csv, Cut)> {
         let (have, prefix) = verify(path, bytes, Some(header), crc)?;
-        let f = std::fs::OpenOptions::new()
-            .write(true)
-            .open(path)
-            .with_context(|| format!("opening {} to resume", path.display()))?;
+        let f =
+            crate::files::open_for_writing(path, std::fs::OpenOptions::new().write(true), "log to resume")?;
         f.set_len(bytes)
             .with_context(|| format!("cutting {} back to {bytes} bytes", path.display()))?;
         let mut w = BufWriter::new(f);

@@ -21,6 +21,7 @@ pub struct DirLock {
 /// A new directory `parent/<name>` (or `<name>-2`, `-3`, ... when taken: two runs started in the
 /// same second), created atomically and locked before the caller writes into it.
 pub(crate) fn create_unique(parent: &Path, name: &str) -> Result<(std::path::PathBuf, DirLock)> {
+    fits(parent, name)?;
     std::fs::create_dir_all(parent).with_context(|| format!("creating {}", parent.display()))?;
     for k in 1..10_000u32 {
         let dir = match k {
@@ -42,6 +43,37 @@ pub(crate) fn create_unique(parent: &Path, name: &str) -> Result<(std::path::Pat
     )
 }
 
+/// The deepest file a run directory holds (a priority log), below its name with the longest suffix
+/// `create_unique` gives it.
+const DEEPEST: &str = "-9999/priorities/step_18446744073709551615.csv.tmp";
+
+/// Whether a run directory `name` under `parent` can hold every file a run writes: each part of the
+/// path at most 255 bytes and the whole under the 4096 a path may have, checked before anything is
+/// created (a refused start leaves no folder behind).
+fn fits(parent: &Path, name: &str) -> Result<()> {
+    let abs = std::path::absolute(parent).unwrap_or_else(|_| parent.to_path_buf());
+    let deepest = abs.join(format!("{name}{DEEPEST}"));
+    let long_part = deepest.components().any(|c| c.as_os_str().len() > 255);
+    if long_part || deepest.as_os_str().len() >= 4096 {
+        bail!(
+            "--out {}: too long for a run directory under it ({} bytes with the run's name and files; a path \
+             may have 4095, and each part of it 255)",
+            parent.display(),
+            deepest.as_os_str().len()
+        );
+    }
+    Ok(())
+}
+
+/// Whether another process holds `dir`'s lock now (a directory with no lock file is held by none);
+/// nothing is created or written.
+pub(crate) fn held_elsewhere(dir: &Path) -> bool {
+    let Ok(f) = File::open(dir.join(".lock")) else {
+        return false;
+    };
+    matches!(f.try_lock(), Err(std::fs::TryLockError::WouldBlock))
+}
+
 impl DirLock {
     /// Take the lock on `dir` (created if needed) and record this process as its holder, or fail
     /// naming the process that holds it.
@@ -56,13 +88,15 @@ impl DirLock {
     pub(crate) fn take(dir: &Path, what: &str) -> Result<DirLock> {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
         let path = dir.join(".lock");
-        let mut f = std::fs::OpenOptions::new()
-            .read(true)
-            .write(true)
-            .create(true)
-            .truncate(false)
-            .open(&path)
-            .with_context(|| format!("opening {}", path.display()))?;
+        let mut f = crate::files::open_for_writing(
+            &path,
+            std::fs::OpenOptions::new()
+                .read(true)
+                .write(true)
+                .create(true)
+                .truncate(false),
+            "lock file",
+        )?;
         // std's exclusive, non-blocking lock: flock(LOCK_EX | LOCK_NB) on Linux
         match f.try_lock() {
             Ok(()) => {}

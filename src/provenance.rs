@@ -154,11 +154,11 @@ pub fn append(dir: &Path, start: &str, at_step: u64) -> Result<()> {
         cpu: Some(Cpu::this()),
     };
     let path = dir.join(PROVENANCE);
-    let mut f = std::fs::OpenOptions::new()
-        .create(true)
-        .append(true)
-        .open(&path)
-        .with_context(|| format!("opening {}", path.display()))?;
+    let mut f = crate::files::open_for_writing(
+        &path,
+        std::fs::OpenOptions::new().create(true).append(true),
+        "provenance",
+    )?;
     writeln!(f, "{}", serde_json::to_string(&seg)?).with_context(|| format!("writing {}", path.display()))
 }
 

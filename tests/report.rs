@@ -206,19 +206,19 @@ fn report_tables_match_an_independent_computation_and_skip_broken_runs() {
     let mut lines = csv.lines();
     assert_eq!(
         lines.next().unwrap(),
-        "task,algo,total_steps,changes,sampler,window,seeds,mean,std,per_seed"
+        "task,algo,total_steps,changes,sampler,window,variant,seeds,mean,std,per_seed"
     );
     let mut seen = 0;
     for l in lines {
         let f: Vec<&str> = l.split(',').collect();
         let (sampler, window) = (f[4], f[5]);
         if sampler == "deer" && window == "250" {
-            assert_eq!(f[6], "1");
+            assert_eq!(f[7], "1");
             continue;
         }
         let (m, s) = want[sampler];
-        assert_eq!(f[6], "3", "{l}");
-        let (gm, gs): (f64, f64) = (f[7].parse().unwrap(), f[8].parse().unwrap());
+        assert_eq!(f[7], "3", "{l}");
+        let (gm, gs): (f64, f64) = (f[8].parse().unwrap(), f[9].parse().unwrap());
         assert!(
             (gm - m).abs() < 1e-9 && (gs - s).abs() < 1e-9,
             "{sampler}: {gm} {gs} vs {m} {s}"

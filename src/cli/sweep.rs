@@ -105,9 +105,12 @@ pub fn sweep(a: SweepArgs) -> Result<ExitCode> {
     }))?);
     if !s.failed.is_empty() {
         bail!(
-            "{} of {} runs failed (their logs are next to their run directories)",
+            "{} of {} runs failed (grid {}'s {} and {} trunks; their logs are next to their run directories)",
             s.failed.len(),
-            grid.runs.len()
+            grid.runs.len() + s.trunks,
+            grid.name,
+            grid.runs.len(),
+            s.trunks
         );
     }
     Ok(exit_code(s.interrupted))

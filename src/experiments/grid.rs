@@ -103,44 +103,82 @@ pub const SETTING_TOKENS: &str = "aALPHA (replay.per.alpha), bBETA (beta fixed a
      oracle (replay.deer.oracle = true), gALPHA (replay.geom.alpha), eETA (replay.ere.eta); a deer-share \
      setting replays the run of the same name with the sampler deer, of the same seed";
 
-/// The settings a setting name stands for, PREFIX+SAMPLER[+aALPHA][+bBETA|+banneal][+mean][+sf][+first]
-/// (the names of the study's runs and selection files; PREFIX only labels), as `key=value` overrides.
+/// The settings a setting name stands for, PREFIX+SAMPLER[+TOKEN...] (`SETTING_TOKENS`; the names
+/// of the study's runs and selection files; PREFIX only labels), as `key=value` overrides. A token
+/// for a setting its sampler does not read (`m+uniform+sf`), or two tokens for one setting
+/// (`m+per+a0.4+a0.6`, `+b0.4+banneal`), is refused: such a name would stand for a run it does not
+/// describe.
 pub fn setting_sets(name: &str) -> Result<Vec<String>> {
     let parts: Vec<&str> = name.split('+').collect();
     if parts.len() < 2 || parts.iter().any(|p| p.is_empty()) {
         bail!("setting {name:?}: expected PREFIX+SAMPLER[+TOKEN...], e.g. m+per+a0.4+b0.4");
     }
+    let Some(kind) = SamplerKind::of_name(parts[1]) else {
+        bail!(
+            "setting {name:?}: unknown sampler {:?} (one of {})",
+            parts[1],
+            SamplerKind::choices()
+        );
+    };
     let mut out = vec![format!("replay.sampler={}", parts[1])];
+    let mut set_by: BTreeMap<String, &str> = BTreeMap::new();
     for t in &parts[2..] {
-        match *t {
-            "banneal" => out.extend([
-                "replay.per.beta_start=0.4".into(),
-                "replay.per.beta_end=1.0".into(),
-            ]),
-            "mean" => out.push("replay.per.is_normalisation=mean".into()),
-            "sf" => out.push("replay.deer.scale=median-td".into()),
-            "first" => out.push("replay.deer.detector.arm=first".into()),
-            "oracle" => out.push("replay.deer.oracle=true".into()),
-            _ if t.starts_with('g') && t[1..].parse::<f64>().is_ok() => {
-                out.push(format!("replay.geom.alpha={}", &t[1..]))
+        let Some((section, sets)) = token_sets(t) else {
+            bail!("setting {name:?}: unknown token {t:?}; the tokens are {SETTING_TOKENS}");
+        };
+        if !kind.reads().contains(&section) {
+            bail!(
+                "setting {name:?}: token {t:?} sets replay.{section}.*, which the {} sampler does not read",
+                kind.name()
+            );
+        }
+        for kv in sets {
+            let key = kv.split_once('=').map_or(kv.as_str(), |(k, _)| k).to_string();
+            if let Some(first) = set_by.insert(key.clone(), t) {
+                bail!("setting {name:?}: tokens {first:?} and {t:?} both set {key}");
             }
-            _ if t.starts_with('e') && t[1..].parse::<f64>().is_ok() => {
-                out.push(format!("replay.ere.eta={}", &t[1..]))
-            }
-            _ if t.starts_with('a') && t[1..].parse::<f64>().is_ok() => {
-                out.push(format!("replay.per.alpha={}", &t[1..]))
-            }
-            _ if t.starts_with('b') && t[1..].parse::<f64>().is_ok() => out.extend([
-                format!("replay.per.beta_start={}", &t[1..]),
-                format!("replay.per.beta_end={}", &t[1..]),
-            ]),
-            _ => bail!("setting {name:?}: unknown token {t:?}; the tokens are {SETTING_TOKENS}"),
+            out.push(kv);
         }
     }
-    if parts[1] == SamplerKind::DeerShare.name() {
+    if kind == SamplerKind::DeerShare {
         out.push(format!("replay.share.from={}__s{{seed}}", share_pair(&parts)));
     }
     Ok(out)
+}
+
+/// A token's `[replay]` section and its `key=value` settings (None: not a token).
+fn token_sets(t: &str) -> Option<(&'static str, Vec<String>)> {
+    let num = |p: char| t.strip_prefix(p).filter(|v| v.parse::<f64>().is_ok());
+    let fixed = |kvs: &[&str]| kvs.iter().map(|s| s.to_string()).collect();
+    Some(match t {
+        "banneal" => (
+            "per",
+            fixed(&["replay.per.beta_start=0.4", "replay.per.beta_end=1.0"]),
+        ),
+        "mean" => ("per", fixed(&["replay.per.is_normalisation=mean"])),
+        "sf" => ("deer", fixed(&["replay.deer.scale=median-td"])),
+        "first" => ("deer", fixed(&["replay.deer.detector.arm=first"])),
+        "oracle" => ("deer", fixed(&["replay.deer.oracle=true"])),
+        _ => {
+            if let Some(v) = num('g') {
+                ("geom", vec![format!("replay.geom.alpha={v}")])
+            } else if let Some(v) = num('e') {
+                ("ere", vec![format!("replay.ere.eta={v}")])
+            } else if let Some(v) = num('a') {
+                ("per", vec![format!("replay.per.alpha={v}")])
+            } else if let Some(v) = num('b') {
+                (
+                    "per",
+                    vec![
+                        format!("replay.per.beta_start={v}"),
+                        format!("replay.per.beta_end={v}"),
+                    ],
+                )
+            } else {
+                return None;
+            }
+        }
+    })
 }
 
 /// The DEER run a timing control's setting replays: its name with the sampler `deer`
@@ -288,6 +326,26 @@ fn axis_variants(axes: &BTreeMap<String, Vec<toml::Value>>) -> Vec<Variant> {
 impl Grid {
     /// Read a grid and expand it over `seeds`.
     pub fn load(path: &Path, seeds: &[u64]) -> Result<Grid> {
+        Grid::load_in(path, seeds, &mut Vec::new())
+    }
+
+    /// `load`, with the chain of grids whose trunk this one is (a grid that is its own trunk, or a
+    /// cycle of trunks, is refused by name).
+    fn load_in(path: &Path, seeds: &[u64], chain: &mut Vec<PathBuf>) -> Result<Grid> {
+        let me = std::fs::canonicalize(path).unwrap_or_else(|_| path.to_path_buf());
+        if let Some(i) = chain.iter().position(|p| *p == me) {
+            let cycle: Vec<String> = chain[i..]
+                .iter()
+                .chain([&me])
+                .map(|p| p.display().to_string())
+                .collect();
+            bail!(
+                "grid {}: its trunk grids form a cycle ({})",
+                path.display(),
+                cycle.join(" -> ")
+            );
+        }
+        chain.push(me);
         let text = crate::csvio::read_text(path, "grid")?;
         let g: GridFile = toml::from_str(&text).with_context(|| format!("grid {}", path.display()))?;
         check(path, &g, seeds)?;
@@ -300,7 +358,7 @@ impl Grid {
         let base_dir = path.parent().unwrap_or(Path::new("."));
         let (runs, trunk) = match &g.trunk {
             Some(t) => {
-                let trunk = Grid::load(&base_dir.join(t), seeds)
+                let trunk = Grid::load_in(&base_dir.join(t), seeds, chain)
                     .with_context(|| format!("grid {}: its trunk grid", path.display()))?;
                 (
                     branch_runs(path, &trunk, seeds, &fixed, &variants)?,
@@ -317,6 +375,10 @@ impl Grid {
                 r.id
             );
         }
+        for r in &runs {
+            run_name_ok(path, &r.id)?;
+        }
+        one_run_per_experiment(path, &runs)?;
         Ok(Grid {
             name: g.name,
             path: path.to_path_buf(),
@@ -324,6 +386,47 @@ impl Grid {
             trunk,
         })
     }
+}
+
+/// The longest run name (a file name is at most 255 bytes, and a run's log adds `.log`).
+pub const MAX_RUN_NAME: usize = 200;
+
+/// A run's name is a folder under the sweep's (and a line of runs.tsv and the Slurm list): it must
+/// be one plain file name, whatever made it (a config's file name, axis values, an arm, a prefix, a
+/// selection file's choice): no path separator, no control character (a newline would break the
+/// lists), not starting with '.' (so never `.` or `..`), at most `MAX_RUN_NAME` bytes.
+fn run_name_ok(path: &Path, id: &str) -> Result<()> {
+    let bad = id.chars().find(|c| c.is_control() || *c == '/' || *c == '\\');
+    if id.is_empty() || id.starts_with('.') || bad.is_some() || id.len() > MAX_RUN_NAME {
+        bail!(
+            "grid {}: run name {id:?} is not a plain folder name (no '/', '\\' or control characters, not \
+             starting with '.', at most {MAX_RUN_NAME} bytes): it comes from the grid's arms, prefixes, \
+             selection files, axis values or config names",
+            path.display()
+        );
+    }
+    Ok(())
+}
+
+/// Two runs of a grid that are one experiment (the same seed and result settings under two names,
+/// e.g. `m+per+a0.4` and `m+per+a0.40`) would be one group twice: refused, naming both.
+fn one_run_per_experiment(path: &Path, runs: &[RunSpec]) -> Result<()> {
+    let mut seen: std::collections::HashMap<String, &str> = std::collections::HashMap::new();
+    for r in runs {
+        let key = serde_json::to_string(&(
+            r.config.seed,
+            r.branch.as_ref().map(|b| b.trunk),
+            r.config.result_settings(),
+        ))?;
+        if let Some(other) = seen.insert(key, &r.id) {
+            bail!(
+                "grid {}: runs {other} and {} are one experiment (the same seed and settings under two names)",
+                path.display(),
+                r.id
+            );
+        }
+    }
+    Ok(())
 }
 
 /// A grid file's fields, checked before anything is expanded.

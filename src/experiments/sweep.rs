@@ -190,6 +190,8 @@ pub struct SweepSummary {
     pub resumed: Vec<String>,
     pub failed: Vec<(String, String)>,
     pub interrupted: bool,
+    /// Trunks this sweep ran (or waited for) before their branches.
+    pub trunks: usize,
 }
 
 /// Run every unfinished run of the grid, `jobs` at a time, each as `deer sweep GRID --seeds S --out
@@ -228,19 +230,40 @@ pub fn sweep_local(grid: &Grid, seeds: &str, out: &Path, jobs: usize) -> Result<
         queue.iter().filter(|j| j.trunk).count(),
         jobs
     ));
+    summary.trunks = queue.iter().filter(|j| j.trunk).count();
     let bar = progress_bar(queue.iter().filter(|j| !j.trunk).count());
     let mut running: Vec<Running> = Vec::new();
+    let mut said_waiting = std::collections::BTreeSet::new();
     loop {
         while running.len() < jobs && !crate::signals::stop_requested() {
             let ready =
                 |j: &Job| j.waits_for.is_none_or(|t| done.trunks[t]) && j.after.is_none_or(|r| done.runs[r]);
-            let Some(pos) = queue.iter().position(ready) else {
+            let free = |j: &Job| !crate::lock::held_elsewhere(&run_dir(out, j.grid, j.spec));
+            let Some(pos) = queue.iter().position(|j| ready(j) && free(j)) else {
                 break;
             };
-            let job = queue.remove(pos);
+            let mut job = queue.remove(pos);
+            // another process may have run it while this one waited (a second sweep over one trunk)
+            job.state = state(&run_dir(out, job.grid, job.spec), job.spec)?;
+            if job.trunk && job.state == RunState::Done {
+                done.trunks[job.index] = true;
+                continue;
+            }
             running.push((spawn_run(&exe, seeds, out, &job)?, job));
         }
-        if running.is_empty() {
+        let held: Vec<&Job> = queue
+            .iter()
+            .filter(|j| crate::lock::held_elsewhere(&run_dir(out, j.grid, j.spec)))
+            .collect();
+        for j in &held {
+            if said_waiting.insert(j.spec.id.clone()) {
+                crate::train::log::progress_line(&format!(
+                    "sweep {}: waiting for {}, which another deer process is running",
+                    grid.name, j.spec.id
+                ));
+            }
+        }
+        if running.is_empty() && (held.is_empty() || crate::signals::stop_requested()) {
             break;
         }
         std::thread::sleep(Duration::from_millis(200));

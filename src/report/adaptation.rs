@@ -197,24 +197,23 @@ pub fn table(groups: &Groups) -> Table {
             declared_cell(k, &runs),
         ]);
         for a in &runs {
-            t.csv.push(format!(
-                "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
-                k.task,
-                k.algo,
-                k.total_steps,
-                k.schedule,
-                k.sampler,
+            t.csv.push(super::tables::csv_line([
+                k.task.clone(),
+                k.algo.clone(),
+                k.total_steps.to_string(),
+                k.schedule.clone(),
+                k.sampler.clone(),
                 k.window.map_or(String::new(), |w| w.to_string()),
-                k.variant,
-                a.seed,
-                a.before,
-                a.early,
-                a.after,
-                a.last,
+                k.variant.clone(),
+                a.seed.to_string(),
+                a.before.to_string(),
+                a.early.to_string(),
+                a.after.to_string(),
+                a.last.to_string(),
                 a.recovery.map_or(String::new(), |r| r.to_string()),
-                a.horizon,
-                a.declared.map_or(String::new(), |d| d.to_string())
-            ));
+                a.horizon.to_string(),
+                a.declared.map_or(String::new(), |d| d.to_string()),
+            ]));
         }
     }
     t.notes.push(
@@ -270,7 +269,8 @@ fn paired(runs: &[RunAdaptation], base: &[RunAdaptation]) -> (Vec<f64>, Vec<f64>
 /// One row of Table 4 before its Holm p is known.
 struct PairedRow {
     cells: Vec<String>,
-    csv: String,
+    /// Its CSV fields (without the Holm column).
+    csv: Vec<String>,
     p: Option<f64>,
     in_family: bool,
 }
@@ -341,19 +341,26 @@ fn paired_row(
             format!("{em:+.0} [{el:+.0}, {eh:+.0}]"),
             format!("{better}/{n}"),
         ],
-        csv: format!(
-            "{},{},{},{},{},{},{n},{am},{al},{ah},{em},{el},{eh},{better},{},{},{},{}",
-            k.task,
-            k.algo,
-            k.total_steps,
-            k.schedule,
+        csv: vec![
+            k.task.clone(),
+            k.algo.clone(),
+            k.total_steps.to_string(),
+            k.schedule.clone(),
             k.label(show),
             b.label(show),
+            n.to_string(),
+            am.to_string(),
+            al.to_string(),
+            ah.to_string(),
+            em.to_string(),
+            el.to_string(),
+            eh.to_string(),
+            better.to_string(),
             opt(t.map(|t| t.0)),
             opt(t.map(|t| t.1)),
             opt(p),
-            power.map_or(String::new(), |n| n.to_string())
-        ),
+            power.map_or(String::new(), |n| n.to_string()),
+        ],
         p,
         in_family,
     }
@@ -388,11 +395,9 @@ fn paired_layout(rows: Vec<PairedRow>, holm_of: Vec<Option<f64>>, with_holm: boo
             r.cells.push(h.map_or("-".into(), |h| format!("{h:.4}")));
         }
         t.rows.push(r.cells);
-        t.csv.push(format!(
-            "{},{}",
-            r.csv,
-            h.map_or(String::new(), |h| h.to_string())
-        ));
+        let mut f = r.csv;
+        f.push(h.map_or(String::new(), |h| h.to_string()));
+        t.csv.push(super::tables::csv_line(f));
     }
     t.notes.push(
         "Pairs: runs of one setting with the same seed. An interval that excludes 0 is a difference at \

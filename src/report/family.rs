@@ -41,7 +41,19 @@ struct Member {
 /// The family table of `reports` (report folders, each with table4_paired_differences.csv).
 pub fn family(reports: &[PathBuf]) -> Result<Table> {
     let mut members = Vec::new();
+    let mut seen: Vec<(PathBuf, &PathBuf)> = Vec::new();
     for dir in reports {
+        // one report named twice (or through a link) would count its hypotheses twice
+        let real = std::fs::canonicalize(dir)
+            .with_context(|| format!("{}: no such report folder", dir.display()))?;
+        if let Some((_, first)) = seen.iter().find(|(r, _)| *r == real) {
+            bail!(
+                "{} is the report {} again: each stage's report counts once in a family",
+                dir.display(),
+                first.display()
+            );
+        }
+        seen.push((real, dir));
         let of = members_of(dir)?;
         if of.is_empty() {
             bail!(
@@ -71,6 +83,15 @@ fn members_of(dir: &Path) -> Result<Vec<Member>> {
         let p = row
             .after_p
             .with_context(|| format!("{}, row {}: a family row without a p", path.display(), i + 2))?;
+        for (what, v) in [("after_p", Some(p)), ("holm_p", row.holm_p)] {
+            if let Some(v) = v.filter(|v| !(0.0..=1.0).contains(v)) {
+                bail!(
+                    "{}, row {}: {what} = {v} is not a p-value in [0, 1]",
+                    path.display(),
+                    i + 2
+                );
+            }
+        }
         out.push(Member {
             report: dir.to_path_buf(),
             row,

@@ -572,6 +572,30 @@ fn mixed_builds(groups: &Groups) -> Vec<String> {
         .collect()
 }
 
+/// A report folder's files are written in place: a link among them (report.md pointing elsewhere)
+/// would be written through, so the report refuses a folder that holds one.
+fn refuse_links_in(out: &Path) -> Result<()> {
+    let Ok(entries) = std::fs::read_dir(out) else {
+        return Ok(());
+    };
+    for e in entries.flatten() {
+        if e.file_type().is_ok_and(|t| t.is_symlink()) {
+            bail!(
+                "--out {}: {} is a symbolic link; the report writes its files in place and would write \
+                 through it (remove it, or report into another folder)",
+                out.display(),
+                e.path().display()
+            );
+        }
+    }
+    Ok(())
+}
+
+/// A CSV field always in quotes, its own quotes doubled.
+fn quoted(s: &str) -> String {
+    format!("\"{}\"", s.replace('"', "\"\""))
+}
+
 /// Per group: the CPU kinds its runs ran on (None when no run records one: runs from before
 /// provenance kept the CPU, whose reports stay as they were).
 fn cpus_table(groups: &Groups) -> Option<tables::Table> {
@@ -661,11 +685,13 @@ fn builds_table(groups: &Groups) -> tables::Table {
             format!("{}{warn}", cells.join("; ")),
         ]);
         for (name, n) in &b {
+            // these two fields were always quoted; csv_line quotes only where needed
             t.csv.push(format!(
-                "{},{},\"{}\",\"{name}\",{n}",
+                "{},{},{},{},{n}",
                 k.task,
                 k.algo,
-                k.label(show)
+                quoted(&k.label(show)),
+                quoted(name)
             ));
         }
     }
@@ -683,6 +709,17 @@ pub struct Options {
 /// Write the report: figures, tables, report.md and skipped.txt under `out`.
 pub fn report(paths: &[PathBuf], out: &Path, opts: &Options) -> Result<serde_json::Value> {
     let (groups, skipped) = load_groups(paths)?;
+    // a family member with no runs would leave the family smaller than registered, silently
+    for k in &opts.holm {
+        if !groups.keys().any(|g| g.kind() == *k) {
+            bail!(
+                "--holm {}: no run of the {} sampler among the reported ones (the family would lack its hypotheses)",
+                k.name(),
+                k.name()
+            );
+        }
+    }
+    refuse_links_in(out)?;
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     for (d, why) in &skipped {
         eprintln!("skipped {}: {why}", d.display());

@@ -4,7 +4,7 @@
 //! steps after the change (the check that the timing control got DEER's share: the two rows must
 //! agree within the binomial noise of the draws).
 
-use super::tables::Table;
+use super::tables::{Table, csv_line};
 use super::{Groups, RunData, show_window};
 use crate::replay::ShareRow;
 
@@ -31,19 +31,6 @@ pub(crate) fn shares(r: &RunData) -> Option<Vec<Option<f64>>> {
             .map(|&(p, n)| (n > 0).then(|| p as f64 / n as f64))
             .collect(),
     )
-}
-
-/// One CSV line, quoted where a field needs it.
-fn csv_line(fields: &[String]) -> String {
-    let mut w = csv::WriterBuilder::new()
-        .terminator(csv::Terminator::Any(b'\n'))
-        .from_writer(Vec::new());
-    w.write_record(fields).expect("an in-memory writer");
-    let bytes = w.into_inner().expect("an in-memory writer");
-    String::from_utf8(bytes)
-        .expect("UTF-8 fields")
-        .trim_end_matches('\n')
-        .to_string()
 }
 
 /// The table, or None when no run has a share log (a report of runs from before it existed stays
@@ -84,7 +71,7 @@ pub fn table(groups: &Groups) -> Option<Table> {
                 ];
                 let mut f = f.to_vec();
                 f.push(format!("{m:.6}"));
-                t.csv.push(csv_line(&f));
+                t.csv.push(csv_line(f));
             }
         }
         t.rows.push(cells);

@@ -38,6 +38,22 @@ impl Table {
     }
 }
 
+/// One CSV line from its fields, quoted where a field needs it (a comma, a quote, a line break: a
+/// list-valued setting such as `agent.hidden=[64,64]`), as the csv crate writes; the fields of the
+/// study's reports need none, so their bytes are what they were.
+pub fn csv_line<S: AsRef<str>>(fields: impl IntoIterator<Item = S>) -> String {
+    let mut w = csv::WriterBuilder::new()
+        .terminator(csv::Terminator::Any(b'\n'))
+        .from_writer(Vec::new());
+    let fields: Vec<String> = fields.into_iter().map(|f| f.as_ref().to_string()).collect();
+    w.write_record(&fields).expect("an in-memory writer");
+    let bytes = w.into_inner().expect("an in-memory writer");
+    String::from_utf8(bytes)
+        .expect("UTF-8 fields")
+        .trim_end_matches('\n')
+        .to_string()
+}
+
 pub fn write(out: &Path, name: &str, t: &Table) -> Result<()> {
     std::fs::write(out.join(format!("{name}.md")), t.markdown())?;
     let mut csv = format!("{}\n", t.csv_header);
@@ -113,7 +129,7 @@ pub fn convergence(groups: &Groups) -> Table {
         header: std::iter::once("task / algo".to_string())
             .chain(cols.iter().map(|c| c.label(show)))
             .collect(),
-        csv_header: "task,algo,total_steps,changes,sampler,window,seeds,mean,std,per_seed".into(),
+        csv_header: "task,algo,total_steps,changes,sampler,window,variant,seeds,mean,std,per_seed".into(),
         ..Table::default()
     };
     let mut short = false;
@@ -134,17 +150,19 @@ pub fn convergence(groups: &Groups) -> Table {
                     let few = runs.iter().any(|x| x.episodes.len() < 100);
                     short |= few;
                     let (m, s) = mean_std(&per);
-                    t.csv.push(format!(
-                        "{},{},{},{},{},{},{},{m},{s},{}",
-                        r.task,
-                        r.algo,
-                        r.total_steps,
-                        r.schedule,
-                        c.sampler,
+                    t.csv.push(csv_line([
+                        r.task.clone(),
+                        r.algo.clone(),
+                        r.total_steps.to_string(),
+                        r.schedule.clone(),
+                        c.sampler.clone(),
                         c.window.map_or(String::new(), |w| w.to_string()),
-                        runs.len(),
-                        per.iter().map(|v| v.to_string()).collect::<Vec<_>>().join(";")
-                    ));
+                        c.variant.clone(),
+                        runs.len().to_string(),
+                        m.to_string(),
+                        s.to_string(),
+                        per.iter().map(|v| v.to_string()).collect::<Vec<_>>().join(";"),
+                    ]));
                     stats.push(Some((m, s, runs.len(), few)));
                 }
                 None => stats.push(None),
@@ -205,7 +223,7 @@ pub(crate) fn time_per_step(groups: &Groups) -> Table {
             .chain(["total wall".to_string(), "DEER share".to_string()])
             .collect(),
         csv_header: format!(
-            "task,algo,sampler,window,seeds,{},wall",
+            "task,algo,total_steps,changes,sampler,window,variant,seeds,{},wall",
             PARTS
                 .iter()
                 .map(|p| format!("{}_ms", p.0))
@@ -217,6 +235,7 @@ pub(crate) fn time_per_step(groups: &Groups) -> Table {
     let show = super::show_window(groups);
     let mut keys: Vec<&GroupKey> = groups.keys().collect();
     keys.sort_by_key(|k| (k.task.clone(), k.algo.clone(), label_rank(k)));
+    let settings: Vec<GroupKey> = keys.iter().map(|k| k.setting()).collect();
     for k in keys {
         let runs = &groups[k];
         let per_step = |r: &RunData, f: &dyn Fn(&Summary) -> f64| -> Option<f64> {
@@ -238,25 +257,24 @@ pub(crate) fn time_per_step(groups: &Groups) -> Table {
             (true, Some(w)) if w > 0.0 => format!("{:.1} %", 100.0 * deer / w),
             _ => "-".into(),
         };
-        let mut cells = vec![format!("{} / {}", k.task, k.algo), k.label(show)];
+        let mut cells = vec![row_name(k, &settings), k.label(show)];
         cells.extend(parts.iter().map(|v| fmt(*v)));
         cells.push(fmt(wall));
         cells.push(share);
         t.rows.push(cells);
-        t.csv.push(format!(
-            "{},{},{},{},{},{},{}",
-            k.task,
-            k.algo,
-            k.sampler,
+        let mut f = vec![
+            k.task.clone(),
+            k.algo.clone(),
+            k.total_steps.to_string(),
+            k.schedule.clone(),
+            k.sampler.clone(),
             k.window.map_or(String::new(), |w| w.to_string()),
-            runs.len(),
-            parts
-                .iter()
-                .map(|v| v.map_or(String::new(), |v| v.to_string()))
-                .collect::<Vec<_>>()
-                .join(","),
-            wall.map_or(String::new(), |v| v.to_string())
-        ));
+            k.variant.clone(),
+            runs.len().to_string(),
+        ];
+        f.extend(parts.iter().map(|v| v.map_or(String::new(), |v| v.to_string())));
+        f.push(wall.map_or(String::new(), |v| v.to_string()));
+        t.csv.push(csv_line(f));
     }
     t.notes.push(
         "ms per env step over the whole run (every segment of a resumed run); DEER share = (detector + \

@@ -224,8 +224,10 @@ pub(crate) fn read_identity(dir: &Path) -> Result<String> {
     }
 }
 
+/// A run directory's small file, written whole: atomically (a link at `path` is replaced, never
+/// written through).
 fn write(path: &Path, text: &str) -> Result<()> {
-    std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))
+    checkpoint::write_atomic(path, text.as_bytes())
 }
 
 /// `--resume DIR`: lock the directory first, then read and check its checkpoint and config; nothing
@@ -234,8 +236,12 @@ fn resume(dir: &Path, set: &[String], flags: StartFlags) -> Result<Opened> {
     if !dir.is_dir() {
         bail!("--resume {}: no such run directory", dir.display());
     }
+    // a copy made of links would be written through, into the run it points at: refused before
+    // even the lock file is opened
+    refuse_links(dir)?;
     // the lock is taken before anything is read, and the holder written only once every check passed
     let lock = DirLock::take(dir, "run directory")?;
+    check_provenance(dir, "--resume")?;
     let reader = open_checkpoint(dir, "--resume")?;
     let path = dir.join(CONFIG);
     let text = crate::csvio::read_text(&path, "config")?;
@@ -266,6 +272,46 @@ fn resume(dir: &Path, set: &[String], flags: StartFlags) -> Result<Opened> {
     })
 }
 
+/// No entry of a run directory (nor of its priorities/) is a symbolic link.
+fn refuse_links(dir: &Path) -> Result<()> {
+    for d in [dir.to_path_buf(), dir.join(crate::run_dir::PRIORITIES)] {
+        let Ok(entries) = std::fs::read_dir(&d) else {
+            continue;
+        };
+        for e in entries.flatten() {
+            if e.file_type().is_ok_and(|t| t.is_symlink()) {
+                bail!(
+                    "{}: {} is a symbolic link; deer continues only runs whose files are their own \
+                     (was the directory copied with `cp -s`? copy it with `cp -r`)",
+                    dir.display(),
+                    e.path().display()
+                );
+            }
+        }
+    }
+    Ok(())
+}
+
+/// A run's provenance must read (a run that cannot be reported is not continued: its compute would
+/// be lost) and, where it exists, must record the start that made its checkpoint.
+fn check_provenance(dir: &Path, what: &str) -> Result<()> {
+    let segments = crate::provenance::read(dir).with_context(|| {
+        format!(
+            "{what} {}: its provenance.jsonl does not read (the run could not be reported)",
+            dir.display()
+        )
+    })?;
+    // (a run from before provenance was kept has no file at all)
+    if segments.is_empty() && dir.join(crate::run_dir::PROVENANCE).exists() {
+        bail!(
+            "{what} {}: its provenance.jsonl records no start, but the run has a checkpoint (the file was \
+             emptied)",
+            dir.display()
+        );
+    }
+    Ok(())
+}
+
 /// A checkpoint to resume must be this run's: the run id it records is the directory's, and it was
 /// written under the directory's experiment (seed, env, agent, replay).
 fn check_identity(dir: &Path, r: &checkpoint::Reader, h: &Header, stored: &Config) -> Result<()> {
@@ -291,6 +337,7 @@ fn check_identity(dir: &Path, r: &checkpoint::Reader, h: &Header, stored: &Confi
 /// `--branch TRUNK`: the trunk's checkpoint and config, the branch's checks, then a new directory
 /// holding the trunk's logs up to the checkpoint.
 fn branch(trunk: &Path, set: &[String], place: Place, flags: StartFlags) -> Result<Opened> {
+    check_provenance(trunk, "--branch")?;
     let reader = open_checkpoint(trunk, "--branch")?;
     let trunk_cfg = checkpoint_config(&reader)?;
     let mut cfg = Config::parse(&trunk_cfg.to_toml(), set).context("--branch: the branch's config")?;

@@ -143,7 +143,14 @@ impl EventWriter {
     pub fn create(dir: &Path) -> Result<EventWriter> {
         let host = std::fs::read_to_string("/etc/hostname").unwrap_or_else(|_| "deer".into());
         let path = dir.join(format!("events.out.tfevents.{}.{}", now() as u64, host.trim()));
-        let f = File::create(&path).with_context(|| format!("creating {}", path.display()))?;
+        let f = crate::files::open_for_writing(
+            &path,
+            std::fs::OpenOptions::new()
+                .write(true)
+                .create(true)
+                .truncate(true),
+            "event file",
+        )?;
         let mut w = EventWriter {
             path,
             w: BufWriter::new(f),
@@ -164,10 +171,11 @@ impl EventWriter {
     pub fn resume(dir: &Path, bytes: u64, crc: Option<u32>) -> Result<(EventWriter, crate::csvio::Cut)> {
         let path = event_file(dir)?;
         let (have, prefix) = crate::csvio::verify(&path, bytes, None, crc)?;
-        let f = std::fs::OpenOptions::new()
-            .write(true)
-            .open(&path)
-            .with_context(|| format!("opening {} to resume", path.display()))?;
+        let f = crate::files::open_for_writing(
+            &path,
+            std::fs::OpenOptions::new().write(true),
+            "event file to resume",
+        )?;
         f.set_len(bytes)
             .with_context(|| format!("cutting {} back to {bytes} bytes", path.display()))?;
         let mut w = BufWriter::new(f);

@@ -120,8 +120,14 @@ pub fn previous(path: &Path) -> std::path::PathBuf {
 fn write_keeping_previous(path: &Path, bytes: &[u8]) -> Result<()> {
     let tmp = write_tmp(path, bytes)?;
     if path.is_file() {
-        std::fs::rename(path, previous(path))
-            .with_context(|| format!("keeping {} as {}", path.display(), previous(path).display()))?;
+        if let Err(e) = std::fs::rename(path, previous(path)) {
+            let _ = std::fs::remove_file(&tmp);
+            return Err(anyhow::anyhow!(e).context(format!(
+                "keeping {} as {} (the new file was not written)",
+                path.display(),
+                previous(path).display()
+            )));
+        }
     }
     finish(&tmp, path)
 }
@@ -133,7 +139,15 @@ fn write_tmp(path: &Path, bytes: &[u8]) -> Result<std::path::PathBuf> {
     tmp.push(".tmp");
     let tmp = std::path::PathBuf::from(tmp);
     let write = || -> std::io::Result<()> {
-        let mut f = File::create(&tmp)?;
+        // a link or a leftover at the scratch name is removed, never written through
+        match std::fs::remove_file(&tmp) {
+            Err(e) if e.kind() != std::io::ErrorKind::NotFound => return Err(e),
+            _ => {}
+        }
+        let mut f = std::fs::OpenOptions::new()
+            .write(true)
+            .create_new(true)
+            .open(&tmp)?;
         f.write_all(bytes)?;
         f.sync_all()
     };

@@ -73,6 +73,37 @@ pub fn open_regular(path: &Path, what: &str) -> Result<(File, u64)> {
     Ok((f, meta.len()))
 }
 
+/// Open `path` to write in place (`options`: append, or write without truncating), refusing a
+/// symbolic link there (O_NOFOLLOW: a run directory copied with `cp -s` would otherwise be written
+/// through, into the run it points at) and anything but a regular file.
+pub fn open_for_writing(path: &Path, options: &mut std::fs::OpenOptions, what: &str) -> Result<File> {
+    let f = match options
+        .custom_flags(libc::O_NOFOLLOW | libc::O_NONBLOCK)
+        .open(path)
+    {
+        Ok(f) => f,
+        Err(e) if e.raw_os_error() == Some(libc::ELOOP) => bail!(
+            "{what} {}: is a symbolic link; deer writes only the files of its own directories \
+             (was the directory copied with `cp -s`?)",
+            path.display()
+        ),
+        Err(e) => {
+            return Err(e).with_context(|| format!("{what} {}: cannot open it to write", path.display()));
+        }
+    };
+    let meta = f
+        .metadata()
+        .with_context(|| format!("{what} {}", path.display()))?;
+    if !meta.file_type().is_file() {
+        bail!(
+            "{what} {}: is {}; deer writes only regular files",
+            path.display(),
+            file_type_name(meta.file_type())
+        );
+    }
+    Ok(f)
+}
+
 /// Read a regular file whole, refusing one over `kind`'s cap.
 pub fn read(path: &Path, what: &str, kind: Kind) -> Result<Vec<u8>> {
     let (f, len) = open_regular(path, what)?;

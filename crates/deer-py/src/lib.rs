@@ -25,6 +25,52 @@ fn value_error(e: anyhow::Error) -> PyErr {
     PyValueError::new_err(format!("{e:#}"))
 }
 
+/// Where two settings differ, as "key: ours vs theirs" for each differing top-level key (the JSON of
+/// both): what a strict `load_state_dict` names.
+fn differences<T: serde::Serialize>(ours: &T, theirs: &T) -> String {
+    let (a, b) = (
+        serde_json::to_value(ours).unwrap_or_default(),
+        serde_json::to_value(theirs).unwrap_or_default(),
+    );
+    let (Some(a), Some(b)) = (a.as_object(), b.as_object()) else {
+        return String::new();
+    };
+    a.iter()
+        .filter(|(k, v)| b.get(*k) != Some(*v))
+        .map(|(k, v)| {
+            format!(
+                "{k}: {v} here, {} in the state",
+                b.get(k).cloned().unwrap_or_default()
+            )
+        })
+        .collect::<Vec<_>>()
+        .join("; ")
+}
+
+/// The first value of `x` that is not finite, as an error naming `what` and its position.
+fn finite(what: &str, x: &[f32]) -> PyResult<()> {
+    match x.iter().position(|v| !v.is_finite()) {
+        None => Ok(()),
+        Some(i) => Err(PyValueError::new_err(format!(
+            "{what}: {} at flat position {i} must be finite",
+            x[i]
+        ))),
+    }
+}
+
+/// Ids given back for a priority update must have been inserted (an id overwritten since it was
+/// drawn is dropped, as in the trainer; one never inserted is a caller's bug: slot positions
+/// passed for ids, say).
+fn inserted_ids(what: &str, ring: &Ring, ids: &[u64]) -> PyResult<()> {
+    match ids.iter().find(|&&id| id >= ring.inserted()) {
+        None => Ok(()),
+        Some(id) => Err(PyValueError::new_err(format!(
+            "{what}: id {id} was never inserted (ids so far: 0..{}; pass the batch's \"index\", not slot positions)",
+            ring.inserted()
+        ))),
+    }
+}
+
 /// The checkpoint format's version of a buffer's state (`state_dict`).
 const STATE_FORMAT: u32 = 1;
 
@@ -129,6 +175,18 @@ impl PyReplay {
         let mut g = locked(&self.inner)?;
         let n = reward.len()?;
         let Inner { ring, sampler, .. } = &mut *g;
+        finite("obs", obs.as_slice()?)?;
+        finite("action", action.as_slice()?)?;
+        finite("reward", reward.as_slice()?)?;
+        finite("next_obs", next_obs.as_slice()?)?;
+        if ring.len() > 0 {
+            let newest = ring.step_of(ring.inserted() - 1);
+            if step < newest {
+                return Err(PyValueError::new_err(format!(
+                    "step: {step} is before the newest transition's step {newest} (steps never go down)"
+                )));
+            }
+        }
         let ids = ring
             .push_batch(
                 obs.as_slice()?,
@@ -216,6 +274,8 @@ impl PyReplay {
         py.detach(|| {
             let mut g = locked(&self.inner)?;
             let Inner { ring, sampler, .. } = &mut *g;
+            inserted_ids("update_priorities", ring, &ids)?;
+            finite("abs_td", &td)?;
             sampler.update(ring, &ids, &td).map_err(value_error)
         })
     }
@@ -247,16 +307,32 @@ impl PyReplay {
                 doe.len()
             )));
         }
-        if !(eps > 0.0 && eps.is_finite() && scale > 0.0 && scale.is_finite() && score.is_finite()) {
-            return Err(PyValueError::new_err(format!(
-                "update_deer_priorities: eps = {eps} and scale = {scale} must be finite and > 0, score = {score} finite"
-            )));
+        for (name, v) in [("eps", eps), ("scale", scale)] {
+            if !(v > 0.0 && v.is_finite()) {
+                return Err(PyValueError::new_err(format!(
+                    "{name}: {v} must be finite and > 0"
+                )));
+            }
         }
+        if !score.is_finite() {
+            return Err(PyValueError::new_err(format!("score: {score} must be finite")));
+        }
+        finite("abs_td", &td)?;
+        finite("doe", &doe)?;
         py.detach(|| {
             let mut g = locked(&self.inner)?;
             let Inner {
                 ring, sampler, cfg, ..
             } = &mut *g;
+            inserted_ids("update_deer_priorities", ring, &ids)?;
+            if let (Some(b), true) = (boundary, ring.len() > 0) {
+                let newest = ring.step_of(ring.inserted() - 1);
+                if b > newest + 1 {
+                    return Err(PyValueError::new_err(format!(
+                        "boundary: {b} is past every inserted step (the newest is {newest}): a change point is at or before the data"
+                    )));
+                }
+            }
             let Some(variant) = Variant::of(cfg.sampler) else {
                 return Err(PyValueError::new_err(format!(
                     "update_deer_priorities needs a DEER sampler (deer, deer-no-dw, deer-td-only, deer-doe-only, deer-flat); this buffer's is {}",
@@ -333,10 +409,41 @@ impl PyReplay {
         Ok(PyBytes::new(py, &w.to_bytes()))
     }
 
+    /// Load a state of a buffer with this one's settings and dims (strict, as PyTorch's
+    /// `load_state_dict`): a state of another buffer is refused naming what differs; `from_state`
+    /// takes a state's own settings.
     fn load_state_dict(&self, state: &[u8]) -> PyResult<()> {
         let r = Reader::from_bytes("replay state", state).map_err(value_error)?;
-        *locked(&self.inner)? = Inner::load(&r).map_err(value_error)?;
+        let loaded = Inner::load(&r).map_err(value_error)?;
+        let mut g = locked(&self.inner)?;
+        let mut diff = differences(&g.cfg, &loaded.cfg);
+        for (name, here, there) in [
+            ("obs_dim", g.ring.obs_dim(), loaded.ring.obs_dim()),
+            ("act_dim", g.ring.act_dim(), loaded.ring.act_dim()),
+        ] {
+            if here != there {
+                diff.push_str(&format!(
+                    "{}{name}: {here} here, {there} in the state",
+                    if diff.is_empty() { "" } else { "; " }
+                ));
+            }
+        }
+        if !diff.is_empty() {
+            return Err(PyValueError::new_err(format!(
+                "load_state_dict: the state is of another buffer ({diff}); ReplayBuffer.from_state_dict(state) makes a buffer with its settings"
+            )));
+        }
+        *g = loaded;
         Ok(())
+    }
+
+    /// A buffer with a state's own settings, dims and contents.
+    #[staticmethod]
+    fn from_state(state: &[u8]) -> PyResult<PyReplay> {
+        let r = Reader::from_bytes("replay state", state).map_err(value_error)?;
+        Ok(PyReplay {
+            inner: Mutex::new(Inner::load(&r).map_err(value_error)?),
+        })
     }
 
     /// Write the state to `path` atomically (the previous file kept as `path.prev`).
@@ -421,7 +528,7 @@ impl PyDetector {
     fn new(config: &str, seed: u64) -> PyResult<PyDetector> {
         let cfg: DetectorConfig = serde_json::from_str(config)
             .map_err(|e| PyValueError::new_err(format!("detector settings: {e}")))?;
-        cfg.validate("detector").map_err(value_error)?;
+        cfg.validate("").map_err(value_error)?;
         cfg.check_memory("").map_err(value_error)?;
         let d = Detector::new(&cfg, seed).map_err(value_error)?;
         Ok(PyDetector { inner: Mutex::new(d) })
@@ -463,12 +570,38 @@ impl PyDetector {
         serde_json::to_string(&*self.guard()?).map_err(|e| PyRuntimeError::new_err(e.to_string()))
     }
 
+    /// Load a state of a detector with this one's settings (strict, as PyTorch's
+    /// `load_state_dict`), checked as the constructor checks its settings; `from_state` takes a
+    /// state's own settings.
     fn load_state_dict(&self, state: &str) -> PyResult<()> {
-        let d: Detector =
-            serde_json::from_str(state).map_err(|e| PyValueError::new_err(format!("detector state: {e}")))?;
-        *self.guard()? = d;
+        let d = checked_state(state)?;
+        let mut g = self.guard()?;
+        let diff = differences(g.config(), d.config());
+        if !diff.is_empty() {
+            return Err(PyValueError::new_err(format!(
+                "load_state_dict: the state is of another detector ({diff}); ChangeDetector.from_state_dict(state) makes one with its settings"
+            )));
+        }
+        *g = d;
         Ok(())
     }
+
+    /// A detector with a state's own settings, checked as the constructor checks them.
+    #[staticmethod]
+    fn from_state(state: &str) -> PyResult<PyDetector> {
+        Ok(PyDetector {
+            inner: Mutex::new(checked_state(state)?),
+        })
+    }
+}
+
+/// A detector's state from its JSON, its settings and contents checked (`Detector::check_state`).
+fn checked_state(state: &str) -> PyResult<Detector> {
+    let d: Detector =
+        serde_json::from_str(state).map_err(|e| PyValueError::new_err(format!("detector state: {e}")))?;
+    d.check_state("")
+        .map_err(|e| PyValueError::new_err(format!("detector state: {e:#}")))?;
+    Ok(d)
 }
 
 impl PyDetector {

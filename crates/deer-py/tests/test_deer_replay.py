@@ -7,9 +7,11 @@ Run by tests/python.rs (`cargo test`), which builds the wheel; by hand:
     DEER_BIN=target/release/deer python -m unittest discover -s crates/deer-py/tests
 """
 
+import copy
 import json
 import math
 import os
+import pickle
 import subprocess
 import tempfile
 import unittest
@@ -202,8 +204,7 @@ class State(unittest.TestCase):
             b = a.sample(16)
             a.update_priorities(b["index"], np.abs(b["reward"]) % 3)
         state = a.state_dict()
-        b = dr.ReplayBuffer(1, 3, 2)
-        b.load_state_dict(state)
+        b = dr.ReplayBuffer.from_state_dict(state)
         with tempfile.TemporaryDirectory() as d:
             path = os.path.join(d, "replay.bin")
             a.save(path)
@@ -257,6 +258,153 @@ class BadInput(unittest.TestCase):
     def test_an_unknown_detector_setting_is_refused(self):
         with self.assertRaisesRegex(ValueError, "unknown field `windw`"):
             dr.ChangeDetector(windw=10)
+
+
+class FourthProbe(unittest.TestCase):
+    """The fourth hostile probe's Python cases (docs/testing.md): each failed before its mend."""
+
+    def test_a_detector_state_is_checked_like_the_constructor(self):  # item 9
+        good = json.loads(dr.ChangeDetector(window=100, segments=10).state_dict())
+        for key, bad, msg in (("hidden", [100000, 100000], "memory|budget|GiB"), ("window", 0, "window"),
+                              ("segments", 1, "segments"), ("quantiles", 10**6, "quantiles"),
+                              ("threshold", -1.0, "threshold"), ("threshold", 5.0, "threshold"),
+                              ("score_every", 0, "score_every")):
+            s = json.loads(json.dumps(good))
+            s["cfg"][key] = bad
+            with self.assertRaisesRegex(ValueError, msg, msg=key):
+                dr.ChangeDetector.from_state_dict(json.dumps(s))
+        s = dr.ChangeDetector(window=100, segments=10, score_every=50)
+        s.push(np.ones(30))
+        state = json.loads(s.state_dict())
+        state["recent"][3] = _nan_bits()
+        with self.assertRaisesRegex(ValueError, "not finite"):
+            dr.ChangeDetector.from_state_dict(json.dumps(state))
+
+    def test_load_state_dict_is_strict(self):  # item 11
+        a = dr.ReplayBuffer(10, 3, 1, sampler="per")
+        fill(a, 4, 3, 1)
+        b = dr.ReplayBuffer(100, 5, 1, sampler="deer")
+        with self.assertRaisesRegex(ValueError, "another buffer.*capacity: 100 here, 10 in the state.*obs_dim: 5 here, 3"):
+            b.load_state_dict(a.state_dict())
+        self.assertEqual((b.sampler, b.obs_dim, b.config["capacity"]), ("deer", 5, 100))
+        d = dr.ChangeDetector(window=500, segments=10)
+        with self.assertRaisesRegex(ValueError, "another detector.*window: 500 here, 100 in the state"):
+            d.load_state_dict(dr.ChangeDetector(window=100, segments=10).state_dict())
+        self.assertEqual(d.config["window"], 500)
+
+    def test_ids_are_integers_that_were_inserted(self):  # item 12
+        buf = dr.ReplayBuffer(10, 1, 1, sampler="per")
+        fill(buf, 5, 1, 1)
+        for bad in ([1.7], [True, False], [[1, 2], [3, 4]], ["1"]):
+            with self.assertRaisesRegex(TypeError, "integer ids", msg=repr(bad)):
+                buf.get(bad)
+        with self.assertRaisesRegex(ValueError, "negative"):
+            buf.update_priorities(np.array([-1], dtype=np.int64), [1.0])
+        for never in (7, 2**64 - 1):
+            with self.assertRaisesRegex(ValueError, f"id {never} was never inserted"):
+                buf.update_priorities(np.array([never], dtype=np.uint64), [1.0])
+
+    def test_add_takes_finite_data_and_real_flags(self):  # item 13
+        buf = dr.ReplayBuffer(10, 2, 1)
+        o, a = np.zeros(2), np.zeros(1)
+        for name, args in (("obs", ([np.nan, 0], a, 0.0, o, False)), ("action", (o, [np.inf], 0.0, o, False)),
+                           ("reward", (o, a, np.nan, o, False)), ("next_obs", (o, a, 0.0, [0, -np.inf], False))):
+            with self.assertRaisesRegex(ValueError, rf"{name}: .* at flat position \d must be finite"):
+                buf.add(*args)
+        for done in ("False", 0.5, np.nan):
+            with self.assertRaisesRegex(TypeError, "done: expected booleans"):
+                buf.add(o, a, 0.0, o, done)
+        with self.assertRaisesRegex(ValueError, "done: integer flags must be 0 or 1"):
+            buf.add(o, a, 0.0, o, 2)
+        with self.assertRaisesRegex(TypeError, "obs: expected real numbers, got dtype complex"):
+            buf.add(np.array([1 + 2j, 0]), a, 0.0, o, False)
+        with self.assertRaisesRegex(ValueError, r"reward: expected shape \(n,\)"):
+            buf.add(o, a, np.zeros((1, 2, 1)), o, False)
+        with self.assertRaisesRegex(TypeError, "step: expected an integer"):
+            buf.add(o, a, 0.0, o, False, step=3.7)
+        with self.assertRaisesRegex(TypeError, "capacity: expected an integer"):
+            dr.ReplayBuffer(10.9, 2, 1)
+        buf.add(o, a, 0.0, o, 1)
+        self.assertEqual(len(buf), 1)
+        with self.assertRaisesRegex(TypeError, "batch_size: expected an integer"):
+            buf.sample(3.9)
+        c = copy.copy(buf)
+        c.add(o, a, 1.0, o, False)
+        self.assertEqual((len(buf), len(c)), (1, 2))
+
+    def test_a_failed_refresh_leaves_the_priorities_as_they_were(self):  # item 14
+        buf = dr.ReplayBuffer(20, 1, 1, sampler="deer")
+        fill(buf, 20, 1, 1)
+        before = buf.probabilities().copy()
+        calls = []
+
+        def fails_late(batch):
+            calls.append(1)
+            if len(calls) == 3:
+                raise KeyboardInterrupt
+            n = len(batch["index"])
+            return np.full(n, 5.0), np.full(n, 1.0)
+
+        with self.assertRaises(KeyboardInterrupt):
+            buf.refresh_deer_priorities(fails_late, boundary=10, score=0.5, chunk=4)
+        np.testing.assert_array_equal(buf.probabilities(), before)
+        ok = lambda b: (np.ones(len(b["index"])), np.ones(len(b["index"])))
+        for chunk in (-1, 0):
+            with self.assertRaisesRegex(ValueError, "chunk: .* must be at least 1"):
+                buf.refresh_deer_priorities(ok, boundary=10, score=0.5, chunk=chunk)
+        for bad in (lambda b: (["a"] * len(b["index"]), ok(b)[1]), lambda b: (np.ones((len(b["index"]), 1)), ok(b)[1])):
+            with self.assertRaises((TypeError, ValueError)):
+                buf.refresh_deer_priorities(bad, boundary=10, score=0.5, chunk=4)
+        np.testing.assert_array_equal(buf.probabilities(), before)
+
+    def test_boundary_and_steps_are_checked(self):  # item 15
+        buf = dr.ReplayBuffer(20, 1, 1, sampler="deer")
+        fill(buf, 10, 1, 1)  # steps 0..9
+        b = buf.sample(4)
+        with self.assertRaisesRegex(ValueError, "boundary: 1000000 is past every inserted step"):
+            buf.update_deer_priorities(b["index"], np.ones(4), np.ones(4), boundary=10**6, score=0.5)
+        with self.assertRaisesRegex(TypeError, "boundary: expected an integer"):
+            buf.update_deer_priorities(b["index"], np.ones(4), np.ones(4), boundary=3.5, score=0.5)
+        with self.assertRaisesRegex(ValueError, "step: 3 is before the newest transition's step 9"):
+            buf.add(np.zeros(1), np.zeros(1), 0.0, np.zeros(1), False, step=3)
+
+    def test_settings_errors_name_the_field(self):  # item 18's texts
+        with self.assertRaisesRegex(ValueError, "^window = 7 must be a positive multiple of segments"):
+            dr.ChangeDetector(window=7, segments=2)
+        with self.assertRaisesRegex(ValueError, "per.alpha: nan must be finite"):
+            dr.ReplayBuffer(10, 1, 1, sampler="per", per={"alpha": float("nan")})
+        buf = dr.ReplayBuffer(10, 1, 1, sampler="per", per={"alpha": np.float32(0.5)})
+        self.assertEqual(buf.config["per"]["alpha"], 0.5)
+        buf = dr.ReplayBuffer(10, 1, 1, sampler="deer")
+        fill(buf, 4, 1, 1)
+        with self.assertRaisesRegex(ValueError, "^score: NaN must be finite$"):
+            buf.update_deer_priorities([0], [1.0], [1.0], boundary=1, score=float("nan"))
+
+    def test_pickle_and_deepcopy_give_independent_equal_objects(self):
+        buf = dr.ReplayBuffer(16, 2, 1, sampler="per", seed=3)
+        fill(buf, 10, 2, 1)
+        det = dr.ChangeDetector(window=100, segments=10)
+        det.push(np.linspace(0, 1, 150))
+        for clone in (pickle.loads(pickle.dumps(buf)), copy.deepcopy(buf)):
+            np.testing.assert_array_equal(clone.sample(8)["index"], copy.deepcopy(buf).sample(8)["index"])
+        d2 = pickle.loads(pickle.dumps(det))
+        r = np.linspace(1, 0, 200)
+        self.assertEqual(d2.scores(r), copy.deepcopy(det).scores(r))
+
+
+def _nan_bits():
+    """A NaN as the detector's state writes a float (its IEEE bits as an integer)."""
+    return int(np.array(np.nan).view(np.uint64))
+
+
+class Readme(unittest.TestCase):
+    def test_the_readme_snippet_runs_as_written(self):
+        readme = os.path.join(os.path.dirname(__file__), "..", "..", "..", "README.md")
+        text = open(readme, encoding="utf-8").read()
+        block = text.split("DEER's replay in a Python trainer", 1)[1].split("```python\n", 1)[1].split("```", 1)[0]
+        scope = {}
+        exec(compile(block, "README.md", "exec"), scope)  # a NameError or a refusal fails the test
+        self.assertEqual(len(scope["buf"]), 1000)
 
 
 @unittest.skipUnless(os.environ.get("DEER_BIN"), "DEER_BIN (the deer binary) not set")

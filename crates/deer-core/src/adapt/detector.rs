@@ -422,6 +422,34 @@ impl Detector {
         })
     }
 
+    /// Check a state read from outside (a Python `load_state_dict`, a file) as `new` checks its
+    /// settings: the settings themselves and their memory, at most the 2m rewards the windows hold,
+    /// every reward, score and plateau sum finite, the stream index no less than the rewards held.
+    /// Errors name each field as `{what}<field>`.
+    pub fn check_state(&self, what: &str) -> Result<()> {
+        self.cfg.validate(what)?;
+        self.cfg.check_memory(what)?;
+        let held = self.recent.len();
+        if held > 2 * self.cfg.window || (held as u64) > self.t {
+            bail!(
+                "the state holds {held} recent rewards after {} pushed: at most min(2 {what}window = {}, pushed)",
+                self.t,
+                2 * self.cfg.window
+            );
+        }
+        let p = &self.plateau;
+        let sums = [p.sum, p.sum_sq, self.last_score];
+        let previous = p.previous.map_or([0.0, 0.0], |(m, s)| [m, s]);
+        let finite = |x: &f64| x.is_finite();
+        if !self.recent.iter().all(finite)
+            || !sums.iter().chain(&previous).all(finite)
+            || !self.level_before.is_none_or(|x| x.is_finite())
+        {
+            bail!("the state holds a reward, score or running sum that is not finite");
+        }
+        Ok(())
+    }
+
     /// Replace the settings (after loading a checkpoint: the config file is the source of truth).
     pub fn set_config(&mut self, cfg: &DetectorConfig) {
         self.cfg = cfg.clone();

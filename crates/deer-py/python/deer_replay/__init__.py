@@ -14,6 +14,8 @@ reward-stream change detector. Settings carry the names and defaults of deer's T
 
 import copy as _copy
 import json
+import math
+import operator
 
 import numpy as np
 
@@ -27,20 +29,95 @@ SAMPLERS = tuple(_core.sampler_names())
 DEER_SAMPLERS = tuple(s for s in SAMPLERS if s.startswith("deer"))
 
 
+def _int(name, x, minimum=None):
+    """``x`` as a Python int: an integer (Python's or numpy's), never a float, string or bool
+    truncated or read as one."""
+    if isinstance(x, (bool, np.bool_)):
+        raise TypeError(f"{name}: expected an integer, got a boolean ({x!r})")
+    try:
+        v = operator.index(x)
+    except TypeError:
+        raise TypeError(f"{name}: expected an integer, got {type(x).__name__} {x!r}") from None
+    if minimum is not None and v < minimum:
+        raise ValueError(f"{name}: {v} must be at least {minimum}")
+    return v
+
+
+# numpy's kinds a numeric field takes: signed, unsigned, float (bool, complex, strings and objects
+# are refused rather than cast)
+_NUMERIC = "iuf"
+
+
 def _rows(name, x, width, dtype):
     """``x`` as a contiguous (n, width) array of ``dtype`` (one transition may be given flat), or
-    with ``width`` None as a contiguous 1-D array."""
+    with ``width`` None as a contiguous 1-D array (one value may be given as a scalar). Integers
+    and floats are converted; booleans, complex numbers, strings and objects are refused, as is
+    any other shape."""
     if type(x) is np.ndarray and x.dtype == dtype and x.flags.c_contiguous:
         a = x  # already what the core reads: no conversion (the common case in a training loop)
     else:
-        a = np.ascontiguousarray(np.asarray(x, dtype=dtype))
-    if a.ndim == 1 and width is not None:
-        a = a.reshape(1, -1)
+        a = np.asarray(x)
+        if a.dtype.kind not in _NUMERIC:
+            raise TypeError(f"{name}: expected real numbers, got dtype {a.dtype}")
+        a = np.ascontiguousarray(a, dtype=dtype)
     if width is None:
-        a = a.reshape(-1)
-    elif a.ndim != 2 or a.shape[1] != width:
+        if a.ndim > 1:
+            raise ValueError(f"{name}: expected shape (n,), got {a.shape}")
+        return a.reshape(-1)
+    if a.ndim == 1:
+        a = a.reshape(1, -1)
+    if a.ndim != 2 or a.shape[1] != width:
         raise ValueError(f"{name}: expected shape (n, {width}) or ({width},), got {np.shape(x)}")
     return a
+
+
+def _ids(name, x):
+    """Ids as a contiguous uint64 array: integers only (a float, a boolean mask or a nested list is
+    refused, never cast), none negative."""
+    if type(x) is np.ndarray and x.dtype == np.uint64 and x.ndim == 1 and x.flags.c_contiguous:
+        return x
+    a = np.asarray(x)
+    if a.dtype.kind not in "iu" or a.ndim > 1:
+        raise TypeError(f"{name}: expected a 1-D array of integer ids, got dtype {a.dtype}, shape {a.shape}")
+    if a.dtype.kind == "i" and a.size and a.min() < 0:
+        raise ValueError(f"{name}: id {a.min()} is negative")
+    return np.ascontiguousarray(a.reshape(-1), dtype=np.uint64)
+
+
+def _flags(name, x):
+    """Termination flags as a contiguous bool array: booleans, or integers that are 0 or 1 (a
+    string, a float or NaN is refused, never read as terminated)."""
+    if type(x) is np.ndarray and x.dtype == np.bool_ and x.ndim <= 1 and x.flags.c_contiguous:
+        return x.reshape(-1)
+    a = np.asarray(x)
+    if a.ndim > 1:
+        raise ValueError(f"{name}: expected shape (n,), got {a.shape}")
+    if a.dtype.kind in "iu":
+        if not np.isin(a, (0, 1)).all():
+            raise ValueError(f"{name}: integer flags must be 0 or 1")
+    elif a.dtype.kind != "b":
+        raise TypeError(f"{name}: expected booleans (or 0/1 integers), got dtype {a.dtype}")
+    return np.ascontiguousarray(a.reshape(-1), dtype=np.bool_)
+
+
+def _settings(what, table):
+    """A settings table as the JSON the core reads: numpy scalars as Python numbers, a value that
+    is not finite refused naming its key."""
+    if not isinstance(table, dict):
+        raise TypeError(f"{what}: expected a dict of settings, got {type(table).__name__}")
+
+    def plain(key, v):
+        if isinstance(v, np.generic):
+            v = v.item()
+        if isinstance(v, float) and not math.isfinite(v):
+            raise ValueError(f"{key}: {v} must be finite")
+        if isinstance(v, dict):
+            return {k: plain(f"{key}.{k}" if key else k, x) for k, x in v.items()}
+        if isinstance(v, (list, tuple)):
+            return [plain(key, x) for x in v]
+        return v
+
+    return plain(what, table)
 
 
 class ReplayBuffer:
@@ -55,13 +132,12 @@ class ReplayBuffer:
     def __init__(self, capacity, obs_dim, act_dim, sampler="uniform", seed=0, per=None, la3p=None):
         if sampler not in SAMPLERS:
             raise ValueError(f"sampler: {sampler!r} is not one of {', '.join(SAMPLERS)}")
-        cfg = {"capacity": int(capacity), "sampler": sampler}
+        cfg = {"capacity": _int("capacity", capacity, 1), "sampler": sampler}
         for key, table in (("per", per), ("la3p", la3p)):
             if table is not None:
-                if not isinstance(table, dict):
-                    raise ValueError(f"{key}: expected a dict of [replay.{key}] settings, got {type(table).__name__}")
-                cfg[key] = table
-        self._core = _core.ReplayBuffer(json.dumps(cfg), int(obs_dim), int(act_dim), int(seed))
+                cfg[key] = _settings(key, table)
+        dims = (_int("obs_dim", obs_dim, 1), _int("act_dim", act_dim, 1), _int("seed", seed, 0))
+        self._core = _core.ReplayBuffer(json.dumps(cfg), *dims)
 
     @property
     def obs_dim(self):
@@ -82,15 +158,12 @@ class ReplayBuffer:
         action = _rows("action", action, self.act_dim, np.float32)
         next_obs = _rows("next_obs", next_obs, self.obs_dim, np.float32)
         reward = _rows("reward", reward, None, np.float32)
-        done = _rows("done", done, None, np.bool_)
+        done = _flags("done", done)
         for name, a in (("action", action), ("next_obs", next_obs), ("reward", reward), ("done", done)):
             if a.shape[0] != n:
                 raise ValueError(f"{name}: {a.shape[0]} rows for {n} observations")
-        if step is None:
-            step = self._core.inserted
-        if int(step) < 0:
-            raise ValueError(f"step: {step} must be >= 0")
-        first, end = self._core.add(obs, action, reward, next_obs, done, int(step))
+        step = self._core.inserted if step is None else _int("step", step, 0)
+        first, end = self._core.add(obs, action, reward, next_obs, done, step)
         return range(first, end)
 
     def sample_batches(self, batch_size, progress=0.0):
@@ -101,7 +174,7 @@ class ReplayBuffer:
         is the share of training done (PER's beta anneals over it)."""
         if not 0.0 <= float(progress) <= 1.0:
             raise ValueError(f"progress: {progress} must be in [0, 1]")
-        return self._core.sample(int(batch_size), float(progress))
+        return self._core.sample(_int("batch_size", batch_size, 1), float(progress))
 
     def sample(self, batch_size, progress=0.0):
         """One batch (``sample_batches``'s only one); LA3P's three batches need ``sample_batches``."""
@@ -112,8 +185,9 @@ class ReplayBuffer:
 
     def update_priorities(self, index, abs_td):
         """PER's and LA3P's feedback: |TD| per sampled id (LA3P: the max over the twin critics).
-        Returns how many were applied (ids overwritten since they were drawn are dropped)."""
-        index = _rows("index", index, None, np.uint64)
+        Returns how many were applied (ids overwritten since they were drawn are dropped; an id
+        never inserted is an error)."""
+        index = _ids("index", index)
         abs_td = np.abs(_rows("abs_td", abs_td, None, np.float32))
         if abs_td.shape != index.shape:
             raise ValueError(f"abs_td: {abs_td.shape[0]} values for {index.shape[0]} ids")
@@ -126,29 +200,41 @@ class ReplayBuffer:
         as an env step (None before any: priority |TD| + eps); ``score``: the detector's latest
         score (Eq. 16's weight is score / ln 2, clamped into [0, 1]); ``eps`` is
         ``replay.deer.eps``; ``scale``: what the sigmoids divide DoE and |TD| by after a change
-        point (1: the paper's rule)."""
-        index = _rows("index", index, None, np.uint64)
+        point (1: the paper's rule). ``boundary`` is at most one past the newest inserted step."""
+        index = _ids("index", index)
         abs_td = np.abs(_rows("abs_td", abs_td, None, np.float32))
         doe = np.abs(_rows("doe", doe, None, np.float32))
-        b = None if boundary is None else int(boundary)
+        b = None if boundary is None else _int("boundary", boundary, 0)
         return self._core.update_deer_priorities(index, abs_td, doe, b, float(score), float(eps), float(scale))
 
     def get(self, index):
         """The held transitions ``index`` names, as a dict of arrays (``sample``'s, without
         weights); an id no longer held is an error naming it."""
-        return self._core.get(_rows("index", index, None, np.uint64))
+        return self._core.get(_ids("index", index))
 
     def refresh_deer_priorities(self, priorities_of, boundary, score, eps=1e-6, scale=1.0, chunk=65536):
         """Recompute every held transition's DEER priority, as ``deer train`` does after each
         declared change point (and every ``replay.deer.priority_refresh_every`` steps after one):
         ``priorities_of(batch) -> (abs_td, doe)`` runs the trainer's live critic and its snapshot on
-        ``get``'s dict for ``chunk`` ids at a time. Returns how many priorities were set."""
-        ids, done = self.ids(), 0
-        for start in range(0, len(ids), int(chunk)):
-            part = ids[start:start + int(chunk)]
-            abs_td, doe = priorities_of(self.get(part))
-            done += self.update_deer_priorities(part, abs_td, doe, boundary, score, eps, scale)
-        return done
+        ``get``'s dict for ``chunk`` ids at a time, returning two arrays of one value per id.
+        Returns how many priorities were set. All or nothing: every chunk is computed and checked
+        before any priority is set, so a callback that raises (or an interrupt) leaves the
+        priorities as they were."""
+        chunk = _int("chunk", chunk, 1)
+        ids, tds, does = self.ids(), [], []
+        for start in range(0, len(ids), chunk):
+            part = ids[start:start + chunk]
+            got = priorities_of(self.get(part))
+            if not isinstance(got, tuple) or len(got) != 2:
+                raise TypeError("priorities_of: must return a pair (abs_td, doe)")
+            for name, x, into in (("abs_td", got[0], tds), ("doe", got[1], does)):
+                a = _rows(f"priorities_of's {name}", x, None, np.float32)
+                if a.shape != part.shape:
+                    raise ValueError(f"priorities_of's {name}: {a.shape[0]} values for {part.shape[0]} ids")
+                into.append(a)
+        if not len(ids):
+            return 0
+        return self.update_deer_priorities(ids, np.concatenate(tds), np.concatenate(does), boundary, score, eps, scale)
 
     def probabilities(self):
         """Each held slot's leaf over the tree's total: PER's and DEER's sampling probabilities
@@ -178,7 +264,26 @@ class ReplayBuffer:
         return self._core.state_dict()
 
     def load_state_dict(self, state):
+        """Load a state of a buffer with these settings and dims (strict, as PyTorch's): one of
+        another buffer is refused naming what differs (``from_state_dict`` takes its settings)."""
         self._core.load_state_dict(bytes(state))
+
+    @classmethod
+    def from_state_dict(cls, state):
+        """A buffer with a state's own settings, dims and contents."""
+        self = cls.__new__(cls)
+        self._core = _core.ReplayBuffer.from_state(bytes(state))
+        return self
+
+    def __reduce__(self):
+        # pickle, copy.copy and copy.deepcopy go through the state: a copy shares nothing
+        return (_replay_from_state, (self.state_dict(),))
+
+    def __copy__(self):
+        return ReplayBuffer.from_state_dict(self.state_dict())
+
+    def __deepcopy__(self, memo):
+        return ReplayBuffer.from_state_dict(self.state_dict())
 
     def save(self, path):
         """Write the state to ``path`` atomically (the previous file kept as ``path.prev``)."""
@@ -240,7 +345,7 @@ class ChangeDetector:
     arm_after, first_hold, plateau_window, plateau_tolerance)."""
 
     def __init__(self, seed=0, **settings):
-        self._core = _core.ChangeDetector(json.dumps(settings), int(seed))
+        self._core = _core.ChangeDetector(json.dumps(_settings("", settings)), _int("seed", seed, 0))
 
     def push(self, rewards):
         """Push rewards in stream order; returns the change points declared (stream indices)."""
@@ -268,4 +373,30 @@ class ChangeDetector:
         return self._core.state_dict()
 
     def load_state_dict(self, state):
+        """Load a state of a detector with these settings (strict, as PyTorch's), checked as the
+        constructor checks its settings (``from_state_dict`` takes a state's own settings)."""
         self._core.load_state_dict(state)
+
+    @classmethod
+    def from_state_dict(cls, state):
+        """A detector with a state's own settings, checked as the constructor checks them."""
+        self = cls.__new__(cls)
+        self._core = _core.ChangeDetector.from_state(state)
+        return self
+
+    def __reduce__(self):
+        return (_detector_from_state, (self.state_dict(),))
+
+    def __copy__(self):
+        return ChangeDetector.from_state_dict(self.state_dict())
+
+    def __deepcopy__(self, memo):
+        return ChangeDetector.from_state_dict(self.state_dict())
+
+
+def _replay_from_state(state):
+    return ReplayBuffer.from_state_dict(state)
+
+
+def _detector_from_state(state):
+    return ChangeDetector.from_state_dict(state)

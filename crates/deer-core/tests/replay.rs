@@ -3,10 +3,10 @@
 //! total, a running max stuck at its start value, batch and buffer IS normalisation swapped, a
 //! priority written to a slot overwritten since it was sampled) and against naive O(n) references.
 
-use deer::replay::IsNormalisation;
-use deer::replay::sampler::{beta, is_weight, new as new_sampler};
-use deer::replay::{CriticLoss, ReplayBuffer, ReplayConfig, Sampler, SamplerKind, SumTree};
-use deer::rng::Rng;
+use deer_core::replay::IsNormalisation;
+use deer_core::replay::sampler::{beta, is_weight, new as new_sampler};
+use deer_core::replay::{CriticLoss, ReplayBuffer, ReplayConfig, Sampler, SamplerKind, SumTree};
+use deer_core::rng::Rng;
 use proptest::prelude::*;
 
 fn cfg(kind: SamplerKind, capacity: usize) -> ReplayConfig {
@@ -328,7 +328,7 @@ fn la3p_inverse_sampling_covers_the_filled_buffer_after_wrap() {
     assert!(x < 43.82, "chi-square {x} (19 dof, 0.999 quantile 43.82)");
     // LA3P clamps priorities at 1 before the exponent
     assert_eq!(
-        deer::replay::sampler::la3p_leaf(&cfg(SamplerKind::La3p, cap).la3p, 0.3),
+        deer_core::replay::sampler::la3p_leaf(&cfg(SamplerKind::La3p, cap).la3p, 0.3),
         1.0
     );
 }
@@ -470,7 +470,7 @@ fn deer_flat_gives_each_part_deers_mass_and_is_uniform_inside_it() {
     // DEER's mass on the post-change part, by hand in float64 (leaves p^alpha)
     let leaf: Vec<f64> = p.iter().map(|x| x.powf(alpha)).collect();
     let q = leaf[31..].iter().sum::<f64>() / leaf.iter().sum::<f64>();
-    let parts = deer::replay::sampler::Parts::of(&b, flat.priorities_ref().unwrap().tree(), Some(60));
+    let parts = deer_core::replay::sampler::Parts::of(&b, flat.priorities_ref().unwrap().tree(), Some(60));
     assert_eq!((parts.pre.clone(), parts.post.clone()), (30..61, 61..80));
     assert!((parts.q - q).abs() < 1e-12, "{} vs {q}", parts.q);
     let (batch, rounds) = (32, 4000);
@@ -513,7 +513,7 @@ fn deer_flat_gives_each_part_deers_mass_and_is_uniform_inside_it() {
 #[test]
 fn deer_flat_weights_follow_eq18_from_its_own_probabilities() {
     let (b, _, mut flat, _) = deer_and_flat();
-    let q = deer::replay::sampler::Parts::of(&b, flat.priorities_ref().unwrap().tree(), Some(60)).q;
+    let q = deer_core::replay::sampler::Parts::of(&b, flat.priorities_ref().unwrap().tree(), Some(60)).q;
     let mut rng = Rng::new(6, 6);
     let beta = 0.4 + 0.6 * 0.25;
     let s = &flat.sample(&b, 40, 0.25, &mut rng).unwrap()[0].sample;
@@ -539,7 +539,7 @@ fn deer_flat_weights_follow_eq18_from_its_own_probabilities() {
 /// baseline builds a plain one and has none.
 #[test]
 fn every_deer_sampler_is_built_with_priorities_to_set_and_every_baseline_without() {
-    use deer::replay::sampler::{Built, build};
+    use deer_core::replay::sampler::{Built, build};
     for k in SamplerKind::ALL {
         if k == SamplerKind::DeerShare {
             // the timing control replays a DEER run's trace: built with it, never from settings alone
@@ -547,13 +547,13 @@ fn every_deer_sampler_is_built_with_priorities_to_set_and_every_baseline_without
                 .err()
                 .expect("deer-share built from settings alone");
             assert!(e.to_string().contains("share"), "{e}");
-            assert!(!k.is_deer() && deer::adapt::Variant::of(k).is_none() && k.is_weighted());
+            assert!(!k.is_deer() && deer_core::adapt::priority::Variant::of(k).is_none() && k.is_weighted());
             continue;
         }
         let built = build(&cfg(k, 64)).unwrap();
         let deer = matches!(built, Built::Deer(_));
         assert_eq!(deer, k.is_deer(), "{}", k.name());
-        assert_eq!(deer::adapt::Variant::of(k).is_some(), deer, "{}", k.name());
+        assert_eq!(deer_core::adapt::priority::Variant::of(k).is_some(), deer, "{}", k.name());
         let kind = match &built {
             Built::Plain(s) => s.kind(),
             Built::Deer(s) => s.kind(),

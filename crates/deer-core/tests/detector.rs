@@ -5,9 +5,9 @@
 //! null of a stream of the same kind (`deer detect --null-steps`) does not, and still declares a
 //! shift of the stated size within 2m.
 
-use deer::adapt::calibration::null_scores;
-use deer::adapt::detector::{Arming, DetectorConfig, scan};
-use deer::rng::Rng;
+use deer_core::adapt::calibration::null_scores;
+use deer_core::adapt::detector::{Arming, DetectorConfig, scan};
+use deer_core::rng::Rng;
 
 const M: usize = 500;
 
@@ -182,4 +182,43 @@ fn first_arming_keeps_the_first_declaration_until_the_return_recovers() {
     // holding for 1500 rewards only: the step at 5000 (2000 after the change) is declared again
     let held = declared(&cfg(Arming::First, 1500));
     assert!(near(&held, 5000), "first_hold = 1500: {held:?}");
+}
+
+/// A state read from outside is checked as `Detector::new` checks its settings: an invalid or
+/// too-large setting, a NaN reward and more rewards than the windows hold are refused, naming why.
+#[test]
+fn a_loaded_state_is_checked_like_new_settings() {
+    use deer_core::adapt::detector::Detector;
+    let cfg = DetectorConfig {
+        window: 100,
+        segments: 10,
+        ..DetectorConfig::default()
+    };
+    let mut d = Detector::new(&cfg, 1).unwrap();
+    for i in 0..50 {
+        d.push(i as f64);
+    }
+    let good = serde_json::to_value(&d).unwrap();
+    let load = |v: &serde_json::Value| -> String {
+        let d: Detector = serde_json::from_value(v.clone()).unwrap();
+        d.check_state("").map_or_else(|e| format!("{e:#}"), |_| "ok".into())
+    };
+    assert_eq!(load(&good), "ok");
+    let with = |path: &[&str], x: serde_json::Value| {
+        let mut v = good.clone();
+        let mut at = &mut v;
+        for p in &path[..path.len() - 1] {
+            at = &mut at[*p];
+        }
+        at[path[path.len() - 1]] = x;
+        v
+    };
+    assert!(load(&with(&["cfg", "window"], 0.into())).contains("window"));
+    assert!(load(&with(&["cfg", "hidden"], serde_json::json!([100000, 100000]))).contains("detector"));
+    let mut v = good.clone();
+    v["recent"][3] = f64::NAN.to_bits().into();
+    assert!(load(&v).contains("not finite"), "{}", load(&v));
+    v = good.clone();
+    v["t"] = 3.into();
+    assert!(load(&v).contains("recent rewards"), "{}", load(&v));
 }
