@@ -20,6 +20,7 @@ pub mod lock;
 pub mod provenance;
 pub mod report;
 pub mod rollout;
+pub mod roofline;
 pub mod run_dir;
 pub mod signals;
 pub mod train;

@@ -17,7 +17,7 @@ const LAYERS: &[&[&str]] = &[
     &["gpu"],
     &["config", "config_docs"],
     &["train", "collect", "eval", "rollout"],
-    &["experiments", "report", "bench"],
+    &["experiments", "report", "bench", "roofline"],
 ];
 
 fn layer_of(module: &str) -> Option<usize> {

@@ -83,6 +83,26 @@ pub enum BenchCmd {
         #[arg(long, default_value_t = 200, value_parser = at_least_one)]
         frames: usize,
     },
+    /// How close the update is to the machine: the gemm's FP32 peak (all threads and one), the
+    /// FLOPs of one SAC or TD3 update product by product, the achieved fraction, the products'
+    /// share of the update's time, and the CPU refresh on the same roofline.
+    Roofline {
+        #[arg(long, value_enum, default_value = "sac")]
+        algo: AlgoArg,
+        #[arg(long, default_value = "hopper-v4")]
+        task: Task,
+        #[arg(long, default_value_t = 256, value_parser = at_least_one)]
+        batch: usize,
+        /// Gradient steps to time (after 10 warm-up steps)
+        #[arg(long, default_value_t = 300, value_parser = at_least_one)]
+        steps: usize,
+        /// The square product that measures the peak (n x n x n)
+        #[arg(long, default_value_t = 1024, value_parser = at_least_one)]
+        size: usize,
+        /// Transitions in the CPU refresh put on the same roofline
+        #[arg(long, default_value_t = 100_000, value_parser = at_least_one)]
+        refresh_capacity: usize,
+    },
     /// Prioritised replay: sample, update and rebuild times at a given capacity.
     Replay {
         #[arg(long, default_value_t = 1_000_000)]
@@ -146,6 +166,14 @@ pub fn bench(what: BenchCmd) -> Result<ExitCode> {
             height,
             frames,
         } => bench_render(task, width, height, frames)?,
+        BenchCmd::Roofline {
+            algo,
+            task,
+            batch,
+            steps,
+            size,
+            refresh_capacity,
+        } => deer::roofline::bench_roofline(algo.into(), task, batch, steps, size, refresh_capacity)?,
         BenchCmd::Replay {
             capacity,
             batch,

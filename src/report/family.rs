@@ -45,7 +45,7 @@ pub fn family(reports: &[PathBuf]) -> Result<Table> {
     for dir in reports {
         // one report named twice (or through a link) would count its hypotheses twice
         let real = std::fs::canonicalize(dir)
-            .with_context(|| format!("{}: no such report folder", dir.display()))?;
+            .with_context(|| format!("{}: no such report folder (a `deer report --holm ...` output, holding table4_paired_differences.csv)", dir.display()))?;
         if let Some((_, first)) = seen.iter().find(|(r, _)| *r == real) {
             bail!(
                 "{} is the report {} again: each stage's report counts once in a family",
