@@ -620,6 +620,41 @@ fn paired_statistics_pair_by_seed_and_holm_adjusts_the_family() {
     // a row outside the family has no Holm p
     let flat_per = t4.lines().find(|l| l.contains(",deer-flat,per,")).expect(&t4);
     assert_eq!(col(flat_per, "holm_p"), "", "{t4}");
+    // a pair --holm cannot name joins the family by its Table 4 label; an unknown one is refused
+    let o = Command::new(env!("CARGO_BIN_EXE_deer"))
+        .args(["report", root.to_str().unwrap(), "--out", out.to_str().unwrap()])
+        .args(["--holm", "per", "--pair", "deer-flat - per"])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let t4 = std::fs::read_to_string(out.join("table4_paired_differences.csv")).unwrap();
+    let (d_per, flat_per) = (
+        t4.lines().find(|l| l.contains(",deer,per,")).expect(&t4),
+        t4.lines().find(|l| l.contains(",deer-flat,per,")).expect(&t4),
+    );
+    // both rows have p = 2/256 (every pair's difference positive): Holm gives each 2 x 2/256
+    assert_eq!(col(d_per, "holm_p").parse::<f64>().unwrap(), 4.0 / 256.0, "{t4}");
+    assert_eq!(
+        col(flat_per, "holm_p").parse::<f64>().unwrap(),
+        4.0 / 256.0,
+        "{t4}"
+    );
+    assert!(
+        t4.lines()
+            .find(|l| l.contains(",deer,deer-flat,"))
+            .is_some_and(|r| col(r, "holm_p").is_empty()),
+        "{t4}"
+    );
+    let bad = Command::new(env!("CARGO_BIN_EXE_deer"))
+        .args(["report", root.to_str().unwrap(), "--out", out.to_str().unwrap()])
+        .args(["--pair", "deer - cer"])
+        .output()
+        .unwrap();
+    let e = String::from_utf8_lossy(&bad.stderr);
+    assert!(
+        !bad.status.success() && e.contains("--pair 'deer - cer'") && e.contains("deer - per"),
+        "{e}"
+    );
     // an unknown sampler in the family is refused, naming the choices
     let bad = Command::new(env!("CARGO_BIN_EXE_deer"))
         .args([

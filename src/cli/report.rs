@@ -17,6 +17,11 @@ pub struct ReportArgs {
     /// `per,deer-flat`), over every setting of the report, gets a Holm-adjusted p in Table 4
     #[arg(long, value_delimiter = ',')]
     holm: Vec<String>,
+    /// A further member of the family, named as Table 4's difference column prints it, e.g.
+    /// `--pair "deer [replay.deer.oracle=true] - deer"` (repeatable): a difference `--holm` cannot
+    /// name, such as two groups of one sampler
+    #[arg(long)]
+    pair: Vec<String>,
 }
 
 pub fn report(a: ReportArgs) -> Result<ExitCode> {
@@ -30,7 +35,8 @@ pub fn report(a: ReportArgs) -> Result<ExitCode> {
             })
         })
         .collect::<Result<Vec<_>>>()?;
-    let r = deer::report::report(&a.runs, &a.out, &deer::report::Options { holm })?;
+    let opts = deer::report::Options { holm, pairs: a.pair };
+    let r = deer::report::report(&a.runs, &a.out, &opts)?;
     println!("{}", serde_json::to_string_pretty(&r)?);
     Ok(ExitCode::SUCCESS)
 }

@@ -278,7 +278,9 @@ struct PairedRow {
 /// Table 4: the differences `compared` picks, seed by seed, on `after` (bootstrap and Student's t
 /// intervals, the exact sign-flip p) and on `early`; with a family (`holm`: DEER minus every group
 /// of these samplers), each of its rows' Holm-adjusted p.
-pub(crate) fn paired_table(groups: &Groups, holm: &[SamplerKind]) -> Table {
+/// `pairs`: further members of the family, each a Table 4 difference as its column prints it
+/// (`A - B`, the groups' labels); one that names no row is refused, listing the rows.
+pub(crate) fn paired_table(groups: &Groups, holm: &[SamplerKind], pairs: &[String]) -> anyhow::Result<Table> {
     let show = super::show_window(groups);
     let all = groups_with_changes(groups);
     let mut rows = Vec::new();
@@ -298,9 +300,19 @@ pub(crate) fn paired_table(groups: &Groups, holm: &[SamplerKind]) -> Table {
             if d_after.is_empty() {
                 continue;
             }
-            let in_family = k.kind() == SamplerKind::Deer && holm.contains(&b.kind());
+            let named = pairs.contains(&format!("{} - {}", k.label(show), b.label(show)));
+            let in_family = named || (k.kind() == SamplerKind::Deer && holm.contains(&b.kind()));
             rows.push(paired_row(k, b, show, &d_after, &d_early, in_family));
         }
+    }
+    if let Some(p) = pairs.iter().find(|p| !rows.iter().any(|r| &r.cells[1] == *p)) {
+        let mut have: Vec<&str> = rows.iter().map(|r| r.cells[1].as_str()).collect();
+        have.sort();
+        have.dedup();
+        anyhow::bail!(
+            "--pair '{p}': no such difference in Table 4 (its rows: {})",
+            have.join("; ")
+        );
     }
     let family: Vec<usize> = (0..rows.len())
         .filter(|&i| rows[i].in_family && rows[i].p.is_some())
@@ -310,7 +322,11 @@ pub(crate) fn paired_table(groups: &Groups, holm: &[SamplerKind]) -> Table {
     for (&i, a) in family.iter().zip(adjusted) {
         holm_of[i] = Some(a);
     }
-    paired_layout(rows, holm_of, !holm.is_empty())
+    Ok(paired_layout(
+        rows,
+        holm_of,
+        !holm.is_empty() || !pairs.is_empty(),
+    ))
 }
 
 fn paired_row(

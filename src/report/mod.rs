@@ -704,6 +704,9 @@ pub struct Options {
     /// The pre-registered family: DEER minus each group of these samplers (every setting of the
     /// report) gets a Holm-adjusted sign-flip p in Table 4.
     pub holm: Vec<crate::replay::SamplerKind>,
+    /// Further members of the family, each a Table 4 difference as printed (`A - B`): a pair
+    /// `holm` cannot name, such as two DEER groups (oracle DEER minus DEER).
+    pub pairs: Vec<String>,
 }
 
 /// Write the report: figures, tables, report.md and skipped.txt under `out`.
@@ -729,7 +732,7 @@ pub fn report(paths: &[PathBuf], out: &Path, opts: &Options) -> Result<serde_jso
     tables::write(out, "table1_convergence", &t1)?;
     tables::write(out, "table2_time_per_step", &t2)?;
     let t3 = adaptation::table(&groups);
-    let t4 = adaptation::paired_table(&groups, &opts.holm);
+    let t4 = adaptation::paired_table(&groups, &opts.holm, &opts.pairs)?;
     let builds = builds_table(&groups);
     tables::write(out, "table3_adaptation", &t3)?;
     tables::write(out, "table4_paired_differences", &t4)?;
