@@ -47,7 +47,7 @@ fn contents(dir: &Path) -> Vec<(PathBuf, Vec<u8>)> {
     out
 }
 
-/// 1. A grid's run names are folder names: an arm, a prefix or a selection that holds a path or a
+/// Item 1: A grid's run names are folder names: an arm, a prefix or a selection that holds a path or a
 /// line break is refused before anything is created.
 #[test]
 fn names_that_would_be_paths_are_refused() {
@@ -93,7 +93,7 @@ fn names_that_would_be_paths_are_refused() {
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
-/// 2. A run directory copied as links (`cp -as`) is refused by `--resume` before anything is
+/// Item 2: A run directory copied as links (`cp -as`) is refused by `--resume` before anything is
 /// written: the run it points at stays byte for byte.
 #[test]
 fn resume_never_writes_through_links() {
@@ -112,7 +112,7 @@ fn resume_never_writes_through_links() {
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
-/// 3. `deer report --out DIR` refuses a DIR whose report.md is a link, leaving its target alone.
+/// Item 3: `deer report --out DIR` refuses a DIR whose report.md is a link, leaving its target alone.
 #[test]
 fn report_never_writes_through_a_link() {
     let dir = tmp("report-link");
@@ -171,7 +171,7 @@ fn a_provenance_that_does_not_read_refuses_the_start_and_changes_nothing() {
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
-/// 6. What deer accepts it can read back: a schedule of more changes than a run can use is refused
+/// Item 6: What deer accepts it can read back: a schedule of more changes than a run can use is refused
 /// by name, and the largest accepted config round-trips through config.toml.
 #[test]
 fn a_config_deer_accepts_reads_back() {
@@ -192,7 +192,7 @@ fn a_config_deer_accepts_reads_back() {
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
-/// 7. An --out too long for a run's files is refused before anything is created.
+/// Item 7: An --out too long for a run's files is refused before anything is created.
 #[test]
 fn an_out_too_long_for_a_run_leaves_nothing() {
     let dir = tmp("long-out");
@@ -209,7 +209,7 @@ fn an_out_too_long_for_a_run_leaves_nothing() {
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
-/// 8. A grid that is its own trunk, or a cycle of trunks, is refused by name (it overflowed the
+/// Item 8: A grid that is its own trunk, or a cycle of trunks, is refused by name (it overflowed the
 /// stack).
 #[test]
 fn trunk_cycles_are_refused() {
@@ -244,7 +244,7 @@ fn trunk_cycles_are_refused() {
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
-/// 10. Runs that differ in a list-valued key (`agent.hidden`): every CSV row of the report has its
+/// Item 10: Runs that differ in a list-valued key (`agent.hidden`): every CSV row of the report has its
 /// header's column count, Tables 3 and 4 name the setting, and `deer family` reads the report back.
 /// (Tables 1 and 2 still key their rows by sampler alone: docs/testing.md, "Fourth pass".)
 #[test]
@@ -301,7 +301,7 @@ fn list_valued_settings_keep_the_report_csvs_whole() {
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
-/// 16 and 18. `deer family` counts a report once (named twice, or through a link) and takes only
+/// Items 16 and 18: `deer family` counts a report once (named twice, or through a link) and takes only
 /// p-values in [0, 1]; `deer report --holm S` with no run of S is refused.
 #[test]
 fn a_family_counts_each_report_once_and_reads_only_p_values() {
@@ -342,7 +342,7 @@ fn a_family_counts_each_report_once_and_reads_only_p_values() {
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
-/// 17. Setting names that contradict themselves or say nothing for their sampler are refused, and
+/// Item 17: Setting names that contradict themselves or say nothing for their sampler are refused, and
 /// two names of one experiment in a grid are refused naming both.
 #[test]
 fn contradictory_inert_and_duplicate_settings_are_refused() {
@@ -390,7 +390,7 @@ fn contradictory_inert_and_duplicate_settings_are_refused() {
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
-/// 18. A checkpoint write whose previous copy cannot be kept (`.prev` is a directory) fails naming it
+/// Item 18: A checkpoint write whose previous copy cannot be kept (`.prev` is a directory) fails naming it
 /// and leaves no scratch file.
 #[test]
 fn a_checkpoint_that_cannot_keep_its_previous_copy_leaves_no_scratch_file() {
@@ -424,7 +424,7 @@ fn a_checkpoint_never_writes_through_a_link_at_its_scratch_name() {
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
-/// 18. Two sweeps over one trunk at once: the second waits for the trunk the first is running
+/// Item 18: Two sweeps over one trunk at once: the second waits for the trunk the first is running
 /// (saying so), then runs its own branches, instead of failing "2 of 1 runs failed".
 #[test]
 fn a_second_sweep_over_a_running_trunk_waits_for_it() {

@@ -298,11 +298,20 @@ pub fn describe(r: &DemoResult) -> String {
     s
 }
 
+/// (what, Table 4's CSV, DEER's group, the baseline's group, (task, algorithm) or None).
+type Answer = (
+    &'static str,
+    &'static str,
+    &'static str,
+    &'static str,
+    Option<(&'static str, &'static str)>,
+);
+
 /// The study's answers printed beside the demo's one seed: what each is, the committed Table 4 it
 /// comes from (read at build time, so the figures live in the study's records alone), DEER's and
 /// the baseline's group names in it, and the task (as the demo prints it) and algorithm it is about
 /// (None: always shown).
-const ANSWERS: [(&str, &str, &str, &str, Option<(&str, &str)>); 3] = [
+const ANSWERS: [Answer; 3] = [
     (
         "the paper's reading, 10 seeds",
         include_str!("../../docs/results/idp/table4_paired_differences.csv"),

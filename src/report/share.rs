@@ -20,7 +20,7 @@ pub(crate) fn shares(r: &RunData) -> Option<Vec<Option<f64>>> {
         return None;
     }
     let w = (end - t).div_ceil(WINDOWS as u64).max(1);
-    let mut sums = vec![(0u64, 0u64); WINDOWS];
+    let mut sums = [(0u64, 0u64); WINDOWS];
     for row in r.share.iter().filter(|row| row.step > t) {
         let j = (((row.step - t - 1) / w) as usize).min(WINDOWS - 1);
         sums[j].0 += row.post as u64;

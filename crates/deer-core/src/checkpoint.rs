@@ -119,15 +119,15 @@ pub fn previous(path: &Path) -> std::path::PathBuf {
 /// `write_atomic`, first moving an existing `path` to `previous(path)`.
 fn write_keeping_previous(path: &Path, bytes: &[u8]) -> Result<()> {
     let tmp = write_tmp(path, bytes)?;
-    if path.is_file() {
-        if let Err(e) = std::fs::rename(path, previous(path)) {
-            let _ = std::fs::remove_file(&tmp);
-            return Err(anyhow::anyhow!(e).context(format!(
-                "keeping {} as {} (the new file was not written)",
-                path.display(),
-                previous(path).display()
-            )));
-        }
+    if path.is_file()
+        && let Err(e) = std::fs::rename(path, previous(path))
+    {
+        let _ = std::fs::remove_file(&tmp);
+        return Err(anyhow::anyhow!(e).context(format!(
+            "keeping {} as {} (the new file was not written)",
+            path.display(),
+            previous(path).display()
+        )));
     }
     finish(&tmp, path)
 }

@@ -201,7 +201,8 @@ fn a_loaded_state_is_checked_like_new_settings() {
     let good = serde_json::to_value(&d).unwrap();
     let load = |v: &serde_json::Value| -> String {
         let d: Detector = serde_json::from_value(v.clone()).unwrap();
-        d.check_state("").map_or_else(|e| format!("{e:#}"), |_| "ok".into())
+        d.check_state("")
+            .map_or_else(|e| format!("{e:#}"), |_| "ok".into())
     };
     assert_eq!(load(&good), "ok");
     let with = |path: &[&str], x: serde_json::Value| {

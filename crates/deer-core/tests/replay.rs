@@ -553,7 +553,12 @@ fn every_deer_sampler_is_built_with_priorities_to_set_and_every_baseline_without
         let built = build(&cfg(k, 64)).unwrap();
         let deer = matches!(built, Built::Deer(_));
         assert_eq!(deer, k.is_deer(), "{}", k.name());
-        assert_eq!(deer_core::adapt::priority::Variant::of(k).is_some(), deer, "{}", k.name());
+        assert_eq!(
+            deer_core::adapt::priority::Variant::of(k).is_some(),
+            deer,
+            "{}",
+            k.name()
+        );
         let kind = match &built {
             Built::Plain(s) => s.kind(),
             Built::Deer(s) => s.kind(),
