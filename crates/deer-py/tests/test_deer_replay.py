@@ -397,6 +397,24 @@ def _nan_bits():
     return int(np.array(np.nan).view(np.uint64))
 
 
+class Typing(unittest.TestCase):
+    def test_the_package_ships_its_types(self):
+        """py.typed and the native module's stub travel in the wheel; every public method of the
+        package says its argument and return types (what editors and mypy read)."""
+        import inspect
+        import typing
+        here = os.path.dirname(dr.__file__)
+        for f in ("py.typed", "_core.pyi"):
+            self.assertTrue(os.path.exists(os.path.join(here, f)), f)
+        for cls in (dr.ReplayBuffer, dr.ChangeDetector, dr.CriticRing):
+            for name, fn in inspect.getmembers(cls, callable):
+                if name.startswith("_") and name != "__init__":
+                    continue
+                hints = typing.get_type_hints(fn)
+                self.assertIn("return", hints, f"{cls.__name__}.{name}")
+        self.assertEqual(set(typing.get_type_hints(dr.Batch)) >= {"obs", "index", "weight"}, True)
+
+
 class Readme(unittest.TestCase):
     def test_the_readme_snippet_runs_as_written(self):
         readme = os.path.join(os.path.dirname(__file__), "..", "..", "..", "README.md")

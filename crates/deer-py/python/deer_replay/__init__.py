@@ -14,14 +14,37 @@ reward-stream change detector. Settings carry the names and defaults of deer's T
 
 import copy as _copy
 import json
+import os
 import math
 import operator
+from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple, TypedDict, Union
 
 import numpy as np
+import numpy.typing as npt
 
 from . import _core
 
-__all__ = ["ReplayBuffer", "ChangeDetector", "CriticRing", "SAMPLERS", "DEER_SAMPLERS"]
+__all__ = ["ReplayBuffer", "ChangeDetector", "CriticRing", "Batch", "SAMPLERS", "DEER_SAMPLERS"]
+
+#: What an array argument takes: a numpy array, or anything ``np.asarray`` reads (lists, tensors
+#: on the CPU).
+ArrayLike = npt.ArrayLike
+
+
+class Batch(TypedDict):
+    """One drawn batch (``ReplayBuffer.sample``): row-major float32 arrays of n rows, the ids for
+    the priority update and Eq. 18's importance weights; ``get`` returns the first six keys."""
+
+    obs: npt.NDArray[np.float32]
+    action: npt.NDArray[np.float32]
+    reward: npt.NDArray[np.float32]
+    next_obs: npt.NDArray[np.float32]
+    done: npt.NDArray[np.float32]
+    index: npt.NDArray[np.uint64]
+    weight: npt.NDArray[np.float32]
+    critic_loss: Optional[str]
+    train_actor: bool
+    update_priorities: bool
 
 #: Every sampler by name (``replay.sampler``).
 SAMPLERS = tuple(_core.sampler_names())
@@ -29,7 +52,7 @@ SAMPLERS = tuple(_core.sampler_names())
 DEER_SAMPLERS = tuple(s for s in SAMPLERS if s.startswith("deer"))
 
 
-def _int(name, x, minimum=None):
+def _int(name: str, x: Any, minimum: Optional[int] = None) -> int:
     """``x`` as a Python int: an integer (Python's or numpy's), never a float, string or bool
     truncated or read as one."""
     if isinstance(x, (bool, np.bool_)):
@@ -48,7 +71,7 @@ def _int(name, x, minimum=None):
 _NUMERIC = "iuf"
 
 
-def _rows(name, x, width, dtype):
+def _rows(name: str, x: Any, width: Optional[int], dtype: Any) -> np.ndarray:
     """``x`` as a contiguous (n, width) array of ``dtype`` (one transition may be given flat), or
     with ``width`` None as a contiguous 1-D array (one value may be given as a scalar). Integers
     and floats are converted; booleans, complex numbers, strings and objects are refused, as is
@@ -71,7 +94,7 @@ def _rows(name, x, width, dtype):
     return a
 
 
-def _ids(name, x):
+def _ids(name: str, x: Any) -> np.ndarray:
     """Ids as a contiguous uint64 array: integers only (a float, a boolean mask or a nested list is
     refused, never cast), none negative."""
     if type(x) is np.ndarray and x.dtype == np.uint64 and x.ndim == 1 and x.flags.c_contiguous:
@@ -84,7 +107,7 @@ def _ids(name, x):
     return np.ascontiguousarray(a.reshape(-1), dtype=np.uint64)
 
 
-def _flags(name, x):
+def _flags(name: str, x: Any) -> np.ndarray:
     """Termination flags as a contiguous bool array: booleans, or integers that are 0 or 1 (a
     string, a float or NaN is refused, never read as terminated)."""
     if type(x) is np.ndarray and x.dtype == np.bool_ and x.ndim <= 1 and x.flags.c_contiguous:
@@ -100,7 +123,7 @@ def _flags(name, x):
     return np.ascontiguousarray(a.reshape(-1), dtype=np.bool_)
 
 
-def _settings(what, table):
+def _settings(what: str, table: Any) -> Any:
     """A settings table as the JSON the core reads: numpy scalars as Python numbers, a value that
     is not finite refused naming its key."""
     if not isinstance(table, dict):
@@ -129,7 +152,16 @@ class ReplayBuffer:
     ``seed`` seeds the sampler's random stream.
     """
 
-    def __init__(self, capacity, obs_dim, act_dim, sampler="uniform", seed=0, per=None, la3p=None):
+    def __init__(
+        self,
+        capacity: int,
+        obs_dim: int,
+        act_dim: int,
+        sampler: str = "uniform",
+        seed: int = 0,
+        per: Optional[Dict[str, Any]] = None,
+        la3p: Optional[Dict[str, Any]] = None,
+    ) -> None:
         if sampler not in SAMPLERS:
             raise ValueError(f"sampler: {sampler!r} is not one of {', '.join(SAMPLERS)}")
         cfg = {"capacity": _int("capacity", capacity, 1), "sampler": sampler}
@@ -140,33 +172,41 @@ class ReplayBuffer:
         self._core = _core.ReplayBuffer(json.dumps(cfg), *dims)
 
     @property
-    def obs_dim(self):
+    def obs_dim(self) -> int:
         return self._core.obs_dim
 
     @property
-    def act_dim(self):
+    def act_dim(self) -> int:
         return self._core.act_dim
 
-    def add(self, obs, action, reward, next_obs, done, step=None):
+    def add(
+        self,
+        obs: ArrayLike,
+        action: ArrayLike,
+        reward: ArrayLike,
+        next_obs: ArrayLike,
+        done: ArrayLike,
+        step: Optional[int] = None,
+    ) -> range:
         """Insert one transition (1-D obs and action) or n (arrays of n rows). ``done`` is
         termination, not truncation (a truncated episode's last transition still bootstraps, as
         Gymnasium's ``terminated``). ``step``: the env step it was collected at (default: the
         number of transitions inserted before it); DEER's boundary is an env step. Returns the ids
         given, ``range(first, end)``."""
-        obs = _rows("obs", obs, self.obs_dim, np.float32)
-        n = obs.shape[0]
-        action = _rows("action", action, self.act_dim, np.float32)
-        next_obs = _rows("next_obs", next_obs, self.obs_dim, np.float32)
-        reward = _rows("reward", reward, None, np.float32)
-        done = _flags("done", done)
-        for name, a in (("action", action), ("next_obs", next_obs), ("reward", reward), ("done", done)):
-            if a.shape[0] != n:
-                raise ValueError(f"{name}: {a.shape[0]} rows for {n} observations")
-        step = self._core.inserted if step is None else _int("step", step, 0)
-        first, end = self._core.add(obs, action, reward, next_obs, done, step)
+        o = _rows("obs", obs, self.obs_dim, np.float32)
+        n = o.shape[0]
+        a = _rows("action", action, self.act_dim, np.float32)
+        o2 = _rows("next_obs", next_obs, self.obs_dim, np.float32)
+        r = _rows("reward", reward, None, np.float32)
+        d = _flags("done", done)
+        for name, x in (("action", a), ("next_obs", o2), ("reward", r), ("done", d)):
+            if x.shape[0] != n:
+                raise ValueError(f"{name}: {x.shape[0]} rows for {n} observations")
+        at = self._core.inserted if step is None else _int("step", step, 0)
+        first, end = self._core.add(o, a, r, o2, d, at)
         return range(first, end)
 
-    def sample_batches(self, batch_size, progress=0.0):
+    def sample_batches(self, batch_size: int, progress: float = 0.0) -> List[Batch]:
         """This update's batches, each a dict: obs, action, reward, next_obs, done (float32 1.0
         where terminated), index (uint64 ids for the priority update), weight (Eq. 18's importance
         weights, 1 where the sampler has none), critic_loss ("mse", "pal", "huber" or None),
@@ -174,26 +214,35 @@ class ReplayBuffer:
         is the share of training done (PER's beta anneals over it)."""
         if not 0.0 <= float(progress) <= 1.0:
             raise ValueError(f"progress: {progress} must be in [0, 1]")
-        return self._core.sample(_int("batch_size", batch_size, 1), float(progress))
+        return self._core.sample(_int("batch_size", batch_size, 1), float(progress))  # type: ignore[return-value]
 
-    def sample(self, batch_size, progress=0.0):
+    def sample(self, batch_size: int, progress: float = 0.0) -> Batch:
         """One batch (``sample_batches``'s only one); LA3P's three batches need ``sample_batches``."""
         batches = self.sample_batches(batch_size, progress)
         if len(batches) != 1:
             raise ValueError(f"sampler {self.sampler!r} gives {len(batches)} batches per update: use sample_batches")
         return batches[0]
 
-    def update_priorities(self, index, abs_td):
+    def update_priorities(self, index: ArrayLike, abs_td: ArrayLike) -> int:
         """PER's and LA3P's feedback: |TD| per sampled id (LA3P: the max over the twin critics).
         Returns how many were applied (ids overwritten since they were drawn are dropped; an id
         never inserted is an error)."""
-        index = _ids("index", index)
-        abs_td = np.abs(_rows("abs_td", abs_td, None, np.float32))
-        if abs_td.shape != index.shape:
-            raise ValueError(f"abs_td: {abs_td.shape[0]} values for {index.shape[0]} ids")
-        return self._core.update_priorities(index, abs_td)
+        ids = _ids("index", index)
+        td = np.abs(_rows("abs_td", abs_td, None, np.float32))
+        if td.shape != ids.shape:
+            raise ValueError(f"abs_td: {td.shape[0]} values for {ids.shape[0]} ids")
+        return self._core.update_priorities(ids, td)
 
-    def update_deer_priorities(self, index, abs_td, doe, boundary=None, score=0.0, eps=1e-6, scale=1.0):
+    def update_deer_priorities(
+        self,
+        index: ArrayLike,
+        abs_td: ArrayLike,
+        doe: ArrayLike,
+        boundary: Optional[int] = None,
+        score: float = 0.0,
+        eps: float = 1e-6,
+        scale: float = 1.0,
+    ) -> int:
         """DEER's feedback: priorities from |TD| and DoE by Eqs. 15-16 (then Eq. 17's alpha), for a
         DEER sampler. ``doe``: |min(Q1, Q2)(s, a) - min(Q1s, Q2s)(s, a)| against the critic
         snapshot (Eq. 10; the trainer computes both critics); ``boundary``: the newest change point
@@ -201,18 +250,26 @@ class ReplayBuffer:
         score (Eq. 16's weight is score / ln 2, clamped into [0, 1]); ``eps`` is
         ``replay.deer.eps``; ``scale``: what the sigmoids divide DoE and |TD| by after a change
         point (1: the paper's rule). ``boundary`` is at most one past the newest inserted step."""
-        index = _ids("index", index)
-        abs_td = np.abs(_rows("abs_td", abs_td, None, np.float32))
-        doe = np.abs(_rows("doe", doe, None, np.float32))
+        ids = _ids("index", index)
+        td = np.abs(_rows("abs_td", abs_td, None, np.float32))
+        de = np.abs(_rows("doe", doe, None, np.float32))
         b = None if boundary is None else _int("boundary", boundary, 0)
-        return self._core.update_deer_priorities(index, abs_td, doe, b, float(score), float(eps), float(scale))
+        return self._core.update_deer_priorities(ids, td, de, b, float(score), float(eps), float(scale))
 
-    def get(self, index):
+    def get(self, index: ArrayLike) -> Dict[str, np.ndarray]:
         """The held transitions ``index`` names, as a dict of arrays (``sample``'s, without
         weights); an id no longer held is an error naming it."""
         return self._core.get(_ids("index", index))
 
-    def refresh_deer_priorities(self, priorities_of, boundary, score, eps=1e-6, scale=1.0, chunk=65536):
+    def refresh_deer_priorities(
+        self,
+        priorities_of: Callable[[Dict[str, np.ndarray]], Tuple[ArrayLike, ArrayLike]],
+        boundary: Optional[int],
+        score: float,
+        eps: float = 1e-6,
+        scale: float = 1.0,
+        chunk: int = 65536,
+    ) -> int:
         """Recompute every held transition's DEER priority, as ``deer train`` does after each
         declared change point (and every ``replay.deer.priority_refresh_every`` steps after one):
         ``priorities_of(batch) -> (abs_td, doe)`` runs the trainer's live critic and its snapshot on
@@ -221,7 +278,9 @@ class ReplayBuffer:
         before any priority is set, so a callback that raises (or an interrupt) leaves the
         priorities as they were."""
         chunk = _int("chunk", chunk, 1)
-        ids, tds, does = self.ids(), [], []
+        ids = self.ids()
+        tds: List[np.ndarray] = []
+        does: List[np.ndarray] = []
         for start in range(0, len(ids), chunk):
             part = ids[start:start + chunk]
             got = priorities_of(self.get(part))
@@ -236,40 +295,40 @@ class ReplayBuffer:
             return 0
         return self.update_deer_priorities(ids, np.concatenate(tds), np.concatenate(does), boundary, score, eps, scale)
 
-    def probabilities(self):
+    def probabilities(self) -> Optional[npt.NDArray[np.float64]]:
         """Each held slot's leaf over the tree's total: PER's and DEER's sampling probabilities
         (for ``deer-flat``, the DEER tree it takes its part masses from; None for the samplers
         without one tree)."""
         return self._core.probabilities()
 
-    def ids(self):
+    def ids(self) -> npt.NDArray[np.uint64]:
         """The insertion id held in each slot."""
         return self._core.ids()
 
-    def __len__(self):
+    def __len__(self) -> int:
         return len(self._core)
 
     @property
-    def sampler(self):
+    def sampler(self) -> str:
         return self._core.sampler
 
     @property
-    def config(self):
+    def config(self) -> Dict[str, Any]:
         """The ``[replay]`` settings in force (defaults filled in)."""
         return json.loads(self._core.config)
 
-    def state_dict(self):
+    def state_dict(self) -> bytes:
         """The whole state as bytes in deer's checksummed checkpoint format (settings, ring,
         sampler, random stream): ``load_state_dict`` resumes the draws exactly."""
         return self._core.state_dict()
 
-    def load_state_dict(self, state):
+    def load_state_dict(self, state: bytes) -> None:
         """Load a state of a buffer with these settings and dims (strict, as PyTorch's): one of
         another buffer is refused naming what differs (``from_state_dict`` takes its settings)."""
         self._core.load_state_dict(bytes(state))
 
     @classmethod
-    def from_state_dict(cls, state):
+    def from_state_dict(cls, state: bytes) -> "ReplayBuffer":
         """A buffer with a state's own settings, dims and contents."""
         self = cls.__new__(cls)
         self._core = _core.ReplayBuffer.from_state(bytes(state))
@@ -285,12 +344,12 @@ class ReplayBuffer:
     def __deepcopy__(self, memo):
         return ReplayBuffer.from_state_dict(self.state_dict())
 
-    def save(self, path):
+    def save(self, path: Union[str, "os.PathLike[str]"]) -> int:
         """Write the state to ``path`` atomically (the previous file kept as ``path.prev``)."""
         return self._core.save(str(path))
 
     @classmethod
-    def load(cls, path):
+    def load(cls, path: Union[str, "os.PathLike[str]"]) -> "ReplayBuffer":
         self = cls.__new__(cls)
         self._core = _core.ReplayBuffer.load(str(path))
         return self
@@ -309,15 +368,15 @@ class CriticRing:
     parameter pytrees are immutable, so ``copy=lambda p: p`` keeps them as they are.
     """
 
-    def __init__(self, window=1000, score_every=50, copy=_copy.deepcopy):
+    def __init__(self, window: int = 1000, score_every: int = 50, copy: Callable[[Any], Any] = _copy.deepcopy) -> None:
         if int(window) < 1 or int(score_every) < 1:
             raise ValueError(f"window = {window} and score_every = {score_every} must be at least 1")
         self.score_every = int(score_every)
         self.keep = -(-int(window) // self.score_every) + 2
         self._copy = copy
-        self._copies = []
+        self._copies: List[Tuple[int, Any]] = []
 
-    def record(self, t, critic):
+    def record(self, t: int, critic: Any) -> bool:
         """Keep a copy of ``critic`` at stream index ``t`` if ``t`` is on the cadence; returns
         whether it was kept."""
         t = int(t)
@@ -327,13 +386,13 @@ class CriticRing:
         del self._copies[:-self.keep]
         return True
 
-    def at_or_before(self, t):
+    def at_or_before(self, t: int) -> Optional[Tuple[int, Any]]:
         for k, c in reversed(self._copies):
             if k <= int(t):
                 return k, c
         return self._copies[0] if self._copies else None
 
-    def __len__(self):
+    def __len__(self) -> int:
         return len(self._copies)
 
 
@@ -344,14 +403,14 @@ class ChangeDetector:
     defaults (window, segments, threshold, score_every, hidden, lr, l2, max_iter, quantiles, arm,
     arm_after, first_hold, plateau_window, plateau_tolerance)."""
 
-    def __init__(self, seed=0, **settings):
+    def __init__(self, seed: int = 0, **settings: Any) -> None:
         self._core = _core.ChangeDetector(json.dumps(_settings("", settings)), _int("seed", seed, 0))
 
-    def push(self, rewards):
+    def push(self, rewards: ArrayLike) -> List[int]:
         """Push rewards in stream order; returns the change points declared (stream indices)."""
         return [c for _, _, c in self.scores(rewards) if c is not None]
 
-    def scores(self, rewards):
+    def scores(self, rewards: ArrayLike) -> List[Tuple[int, float, Optional[int]]]:
         """Push rewards; returns every score computed as (t, score, change_at or None)."""
         r = _rows("rewards", rewards, None, np.float64)
         if not np.all(np.isfinite(r)):
@@ -359,26 +418,26 @@ class ChangeDetector:
         return self._core.push(r)
 
     @property
-    def last_score(self):
+    def last_score(self) -> float:
         return self._core.last_score
 
     @property
-    def config(self):
+    def config(self) -> Dict[str, Any]:
         return json.loads(self._core.config)
 
-    def __len__(self):
+    def __len__(self) -> int:
         return len(self._core)
 
-    def state_dict(self):
+    def state_dict(self) -> str:
         return self._core.state_dict()
 
-    def load_state_dict(self, state):
+    def load_state_dict(self, state: str) -> None:
         """Load a state of a detector with these settings (strict, as PyTorch's), checked as the
         constructor checks its settings (``from_state_dict`` takes a state's own settings)."""
         self._core.load_state_dict(state)
 
     @classmethod
-    def from_state_dict(cls, state):
+    def from_state_dict(cls, state: str) -> "ChangeDetector":
         """A detector with a state's own settings, checked as the constructor checks them."""
         self = cls.__new__(cls)
         self._core = _core.ChangeDetector.from_state(state)
