@@ -47,6 +47,9 @@ fn build_package() -> PathBuf {
         .map(|e| e.unwrap().path())
         .find(|p| p.extension().is_some_and(|x| x == "whl"))
         .expect("maturin wrote no wheel");
+    // one wheel for every CPython >= 3.9 (PyO3's stable ABI: docs/python.md)
+    let name = wheel.file_name().unwrap().to_string_lossy().into_owned();
+    assert!(name.contains("-cp39-abi3-"), "{name} is not an abi3 wheel");
     let site = out.join("site-test");
     let _ = std::fs::remove_dir_all(&site);
     let status = Command::new(venv.join("python"))
