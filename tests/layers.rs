@@ -1,6 +1,7 @@
 //! The module graph is one-way (docs/design.md, "Layers"): a module of the library uses only modules
-//! of its own layer or of the layers below it. Read from the `crate::` paths of every source file,
-//! grouped ones (`crate::{a, b}`) included. Cargo keeps `deer-core` below the rest (it cannot name
+//! of its own layer or of the layers below it. Read from the `crate::` paths of every source file's
+//! code (comments left out), grouped ones (`crate::{a, b}`, over several lines too) included; a
+//! name in no layer is an error. Cargo keeps `deer-core` below the rest (it cannot name
 //! `deer`); what Cargo cannot check, that the core stays free of burn, wgpu and MuJoCo, is tested here
 //! from `cargo tree`.
 
@@ -20,7 +21,15 @@ const LAYERS: &[&[&str]] = &[
     &["experiments", "report", "bench", "roofline"],
 ];
 
+/// Exported macros (`crate::name!`) and the module that defines each: a use of one is a use of
+/// that module.
+const MACROS: &[(&str, &str)] = &[("rows", "csvio")];
+
 fn layer_of(module: &str) -> Option<usize> {
+    let module = MACROS
+        .iter()
+        .find(|(m, _)| *m == module)
+        .map_or(module, |(_, defined)| defined);
     LAYERS.iter().position(|l| l.contains(&module))
 }
 
@@ -42,8 +51,68 @@ fn files(dir: &Path, out: &mut Vec<std::path::PathBuf>) {
     }
 }
 
+/// Source text without its comments (line, block and doc comments), strings kept: a path named
+/// in a comment is no use, and `"http://..."` is not a comment. Line ends are kept, so offsets
+/// still give line numbers.
+fn code_only(text: &str) -> String {
+    let b: Vec<char> = text.chars().collect();
+    let (mut out, mut i) = (String::with_capacity(text.len()), 0);
+    while i < b.len() {
+        let next = b.get(i + 1).copied();
+        if b[i] == '/' && next == Some('/') {
+            while i < b.len() && b[i] != '\n' {
+                i += 1;
+            }
+        } else if b[i] == '/' && next == Some('*') {
+            let mut depth = 0;
+            while i < b.len() {
+                if b[i] == '/' && b.get(i + 1) == Some(&'*') {
+                    depth += 1;
+                    i += 2;
+                } else if b[i] == '*' && b.get(i + 1) == Some(&'/') {
+                    depth -= 1;
+                    i += 2;
+                    if depth == 0 {
+                        break;
+                    }
+                } else {
+                    if b[i] == '\n' {
+                        out.push('\n');
+                    }
+                    i += 1;
+                }
+            }
+        } else if b[i] == '"' {
+            // a string (escapes skipped), copied whole
+            out.push('"');
+            i += 1;
+            while i < b.len() && b[i] != '"' {
+                if b[i] == '\\' {
+                    out.push(b[i]);
+                    i += 1;
+                }
+                out.push(b[i]);
+                i += 1;
+            }
+            out.push('"');
+            i += 1;
+        } else if b[i] == '\'' && (b.get(i + 2) == Some(&'\'') || next == Some('\\')) {
+            // a char literal ('"', '\'', '\n'), copied whole; a lifetime is not one
+            let end = (i + 1..b.len())
+                .find(|&j| j > i + 1 && b[j] == '\'' && b[j - 1] != '\\')
+                .unwrap_or(i + 2);
+            out.extend(&b[i..=end.min(b.len() - 1)]);
+            i = end + 1;
+        } else {
+            out.push(b[i]);
+            i += 1;
+        }
+    }
+    out
+}
+
 /// The top-level modules named right after one `crate::`: `a::b` gives `a`, `{a::x, b}` gives `a`
-/// and `b` (a group cut by a line end gives the names on its line).
+/// and `b`, a group over several lines included.
 fn used_modules(after: &str) -> Vec<String> {
     let ident = |s: &str| -> String {
         s.chars()
@@ -76,6 +145,26 @@ fn grouped_paths_name_each_module() {
     assert_eq!(
         used_modules("{agent::{Agent, nets}, train::logs, env};"),
         ["agent", "train", "env"]
+    );
+    // a group rustfmt wraps over lines names every module in it (the test once read one line)
+    assert_eq!(
+        used_modules("{\n    agent::Agent,\n    report::tables,\n};"),
+        ["agent", "report"]
+    );
+}
+
+#[test]
+fn comments_are_not_code_and_strings_stay() {
+    let text = "use crate::env; // crate::report\n/* crate::train\n */ let u = \"http://x\"; let c = '\"'; // crate::gpu\n";
+    let code = code_only(text);
+    assert_eq!(code.lines().count(), text.lines().count());
+    assert!(
+        code.contains("crate::env") && code.contains("\"http://x\"") && code.contains("'\"'"),
+        "{code}"
+    );
+    assert!(
+        !code.contains("report") && !code.contains("train") && !code.contains("gpu"),
+        "{code}"
     );
 }
 
@@ -123,17 +212,22 @@ fn every_module_uses_only_its_own_layer_and_those_below() {
         }
         let here =
             layer_of(&from).unwrap_or_else(|| panic!("module `{from}` is in no layer: add it to LAYERS"));
-        let text = std::fs::read_to_string(f).unwrap();
-        for (i, line) in text.lines().enumerate() {
-            for to in line.split("crate::").skip(1).flat_map(used_modules) {
-                let Some(there) = layer_of(&to) else { continue };
+        let code = code_only(&std::fs::read_to_string(f).unwrap());
+        for (at, _) in code.match_indices("crate::") {
+            let line = code[..at].matches('\n').count() + 1;
+            for to in used_modules(&code[at + "crate::".len()..]) {
+                // a name in no layer (a module missing from LAYERS, a macro missing from MACROS)
+                // is an error, not a path to skip
+                let Some(there) = layer_of(&to) else {
+                    bad.push(format!(
+                        "{}:{line}: `crate::{to}` is in no layer: add it to LAYERS",
+                        f.display()
+                    ));
+                    continue;
+                };
                 checked += 1;
                 if there > here {
-                    bad.push(format!(
-                        "{}:{}: `{from}` uses `{to}` above it",
-                        f.display(),
-                        i + 1
-                    ));
+                    bad.push(format!("{}:{line}: `{from}` uses `{to}` above it", f.display()));
                 }
             }
         }
