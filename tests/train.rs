@@ -5,7 +5,7 @@
 use std::path::PathBuf;
 
 mod common;
-use common::tmp;
+use common::{deer, tmp};
 
 use deer::config::Config;
 
@@ -383,5 +383,30 @@ fn every_run_records_the_build_that_made_it() {
         e.contains("newer deer") && e.contains(&format!("format {}", deer::run_dir::FORMAT + 1)),
         "{e}"
     );
+    // ... by the report and by a resume, before any of its other files is read: a newer layout's
+    // episodes.csv (a renamed column) must not be what the refusal names
+    let eps = std::fs::read_to_string(run.join("episodes.csv")).unwrap();
+    std::fs::write(
+        run.join("episodes.csv"),
+        eps.replacen("return", "episode_return", 1),
+    )
+    .unwrap();
+    let rep = deer()
+        .args(["report"])
+        .arg(&run)
+        .arg("--out")
+        .arg(dir.join("rep"))
+        .output()
+        .unwrap();
+    let e = String::from_utf8_lossy(&rep.stderr);
+    assert!(e.contains("newer deer") && !e.contains("episode_return"), "{e}");
+    let res = deer()
+        .args(["train", "--resume"])
+        .arg(&run)
+        .args(["--set", "total_steps=900"])
+        .output()
+        .unwrap();
+    let e = String::from_utf8_lossy(&res.stderr);
+    assert!(!res.status.success() && e.contains("newer deer"), "{e}");
     std::fs::remove_dir_all(&dir).unwrap();
 }

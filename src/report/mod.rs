@@ -318,6 +318,9 @@ pub type Groups = BTreeMap<GroupKey, Vec<RunData>>;
 
 /// Read one run directory (an error says why it cannot be used).
 pub(crate) fn load_run(dir: &Path) -> Result<RunData> {
+    // the provenance first: it holds the layout's version, so a run a newer deer wrote is refused
+    // as that ("written by a newer deer"), not by the first of its files this deer misreads
+    let segments = crate::provenance::read(dir)?;
     let cfg_path = dir.join(run_dir::CONFIG);
     let text = crate::csvio::read_text(&cfg_path, "run config")?;
     let config = Config::parse(&text, &[]).with_context(|| format!("{}", cfg_path.display()))?;
@@ -387,7 +390,7 @@ pub(crate) fn load_run(dir: &Path) -> Result<RunData> {
     let is_weights = read_is_weights(dir, &config)?;
     let mut builds: Vec<crate::provenance::Build> = Vec::new();
     let mut cpus: Vec<crate::provenance::Cpu> = Vec::new();
-    for seg in crate::provenance::read(dir)? {
+    for seg in segments {
         if !builds.contains(&seg.build) {
             builds.push(seg.build);
         }
