@@ -244,7 +244,14 @@ pub fn sweep_local(grid: &Grid, seeds: &str, out: &Path, jobs: usize) -> Result<
             };
             let mut job = queue.remove(pos);
             // another process may have run it while this one waited (a second sweep over one trunk)
-            job.state = state(&run_dir(out, job.grid, job.spec), job.spec)?;
+            job.state = match state(&run_dir(out, job.grid, job.spec), job.spec) {
+                Ok(st) => st,
+                Err(e) => {
+                    // the runs already started go on; this one is reported, not the sweep ended
+                    summary.failed.push((job.spec.id.clone(), format!("{e:#}")));
+                    continue;
+                }
+            };
             if job.trunk && job.state == RunState::Done {
                 done.trunks[job.index] = true;
                 continue;
