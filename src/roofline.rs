@@ -283,12 +283,6 @@ pub fn bench_roofline(
     }))
 }
 
-/// The fraction of a peak that `steps_per_s` updates of `mflops` each reach (for a reference
-/// implementation timed elsewhere, such as the JAX update).
-pub fn fraction_of_peak(mflops: f64, steps_per_s: f64, peak_gflops: f64) -> f64 {
-    mflops * 1e-3 * steps_per_s / peak_gflops
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -60,17 +60,24 @@ pub fn open_regular(path: &Path, what: &str) -> Result<(File, u64)> {
         }
         Err(e) => return Err(e).with_context(|| format!("{what} {}: cannot read it", path.display())),
     };
+    let len = regular_len(&f, path, what, "reads")?;
+    Ok((f, len))
+}
+
+/// The length of the open file `f` (opened from `path`), or an error naming what it is when it is
+/// not a regular file (`verb`: what deer does with files, "reads" or "writes").
+fn regular_len(f: &File, path: &Path, what: &str, verb: &str) -> Result<u64> {
     let meta = f
         .metadata()
-        .with_context(|| format!("{what} {}: cannot read it", path.display()))?;
+        .with_context(|| format!("{what} {}: cannot inspect it", path.display()))?;
     if !meta.file_type().is_file() {
         bail!(
-            "{what} {}: is {}; deer reads only regular files",
+            "{what} {}: is {}; deer {verb} only regular files",
             path.display(),
             file_type_name(meta.file_type())
         );
     }
-    Ok((f, meta.len()))
+    Ok(meta.len())
 }
 
 /// Open `path` to write in place (`options`: append, or write without truncating), refusing a
@@ -91,16 +98,7 @@ pub fn open_for_writing(path: &Path, options: &mut std::fs::OpenOptions, what: &
             return Err(e).with_context(|| format!("{what} {}: cannot open it to write", path.display()));
         }
     };
-    let meta = f
-        .metadata()
-        .with_context(|| format!("{what} {}", path.display()))?;
-    if !meta.file_type().is_file() {
-        bail!(
-            "{what} {}: is {}; deer writes only regular files",
-            path.display(),
-            file_type_name(meta.file_type())
-        );
-    }
+    regular_len(&f, path, what, "writes")?;
     Ok(f)
 }
 

@@ -143,7 +143,21 @@ def _settings(what: str, table: Any) -> Any:
     return plain(what, table)
 
 
-class ReplayBuffer:
+class _ThroughState:
+    """pickle, ``copy.copy`` and ``copy.deepcopy`` through ``state_dict`` and the class's
+    ``from_state_dict``: a copy shares nothing with the original and continues it exactly."""
+
+    def __reduce__(self):
+        return (type(self).from_state_dict, (self.state_dict(),))
+
+    def __copy__(self):
+        return type(self).from_state_dict(self.state_dict())
+
+    def __deepcopy__(self, memo):
+        return self.__copy__()
+
+
+class ReplayBuffer(_ThroughState):
     """A ring of transitions with one of deer's samplers.
 
     ``capacity``, ``sampler`` and the tables ``per`` (alpha, beta_start, beta_end, eps,
@@ -334,15 +348,6 @@ class ReplayBuffer:
         self._core = _core.ReplayBuffer.from_state(bytes(state))
         return self
 
-    def __reduce__(self):
-        # pickle, copy.copy and copy.deepcopy go through the state: a copy shares nothing
-        return (_replay_from_state, (self.state_dict(),))
-
-    def __copy__(self):
-        return ReplayBuffer.from_state_dict(self.state_dict())
-
-    def __deepcopy__(self, memo):
-        return ReplayBuffer.from_state_dict(self.state_dict())
 
     def save(self, path: Union[str, "os.PathLike[str]"]) -> int:
         """Write the state to ``path`` atomically (the previous file kept as ``path.prev``)."""
@@ -396,7 +401,7 @@ class CriticRing:
         return len(self._copies)
 
 
-class ChangeDetector:
+class ChangeDetector(_ThroughState):
     """DEER's change detector over one reward stream (Section 4.1 of the paper): a classifier
     tells the last m rewards from the m before; a score (Eq. 14) at or over ``threshold`` declares
     a change point m rewards back. Settings are ``[replay.deer.detector]``'s keys with their
@@ -442,20 +447,3 @@ class ChangeDetector:
         self = cls.__new__(cls)
         self._core = _core.ChangeDetector.from_state(state)
         return self
-
-    def __reduce__(self):
-        return (_detector_from_state, (self.state_dict(),))
-
-    def __copy__(self):
-        return ChangeDetector.from_state_dict(self.state_dict())
-
-    def __deepcopy__(self, memo):
-        return ChangeDetector.from_state_dict(self.state_dict())
-
-
-def _replay_from_state(state):
-    return ReplayBuffer.from_state_dict(state)
-
-
-def _detector_from_state(state):
-    return ChangeDetector.from_state_dict(state)
