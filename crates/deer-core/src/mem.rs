@@ -133,3 +133,29 @@ pub fn advise_huge<T>(v: &[T]) {
         }
     }
 }
+
+/// Hint that `x[i..i + len]` is about to be read (x86_64's prefetch into every cache level; nothing
+/// on other targets). A sampled batch reads unrelated rows of arrays far larger than the caches:
+/// hinting all of its rows before copying any lets the memory system fetch them together instead
+/// of one row's misses at a time. A range outside `x` is ignored.
+#[inline]
+pub fn prefetch<T>(x: &[T], i: usize, len: usize) {
+    #[cfg(target_arch = "x86_64")]
+    if let Some(row) = i.checked_add(len).and_then(|end| x.get(i..end))
+        && let Some(last) = row.last()
+    {
+        use std::arch::x86_64::{_MM_HINT_T0, _mm_prefetch};
+        const LINE: usize = 64;
+        let first = row.as_ptr() as *const i8;
+        // SAFETY: a prefetch is a hint: it reads nothing the program sees and cannot fault, and
+        // every address given lies inside `row` anyway (each line it starts on, then its last byte).
+        unsafe {
+            for off in (0..std::mem::size_of_val(row)).step_by(LINE) {
+                _mm_prefetch::<_MM_HINT_T0>(first.add(off));
+            }
+            _mm_prefetch::<_MM_HINT_T0>(last as *const T as *const i8);
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = (x, i, len);
+}

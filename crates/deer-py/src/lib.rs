@@ -15,10 +15,13 @@ use deer_core::adapt::priority::{PriorityParams, Variant, score_weight};
 use deer_core::checkpoint::{Reader, Writer};
 use deer_core::replay::{self, Batch, CriticLoss, ReplayBuffer as Ring, ReplayConfig, Sampler};
 use deer_core::rng::{Rng, streams};
-use numpy::{IntoPyArray, PyArray1, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2};
+use numpy::ndarray::{Ix1, Ix2};
+use numpy::{
+    IntoPyArray, PyArray1, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2, PyUntypedArrayMethods,
+};
 use pyo3::exceptions::{PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
-use pyo3::types::{PyBytes, PyDict};
+use pyo3::types::{PyBytes, PyDict, PyInt, PyRange};
 
 /// deer-core's errors as Python's ValueError, with their whole context chain.
 fn value_error(e: anyhow::Error) -> PyErr {
@@ -49,6 +52,14 @@ fn differences<T: serde::Serialize>(ours: &T, theirs: &T) -> String {
 
 /// The first value of `x` that is not finite, as an error naming `what` and its position.
 fn finite(what: &str, x: &[f32]) -> PyResult<()> {
+    // the common case, all finite, in one branch-free pass the compiler vectorises (an f32 is not
+    // finite when its exponent bits are all ones); the position only on failure
+    if x.iter().fold(0u32, |bad, v| {
+        bad | ((v.to_bits() & 0x7f80_0000 == 0x7f80_0000) as u32)
+    }) == 0
+    {
+        return Ok(());
+    }
     match x.iter().position(|v| !v.is_finite()) {
         None => Ok(()),
         Some(i) => Err(PyValueError::new_err(format!(
@@ -147,6 +158,73 @@ fn loss_name(l: Option<CriticLoss>) -> Option<&'static str> {
     })
 }
 
+/// One `add`'s arrays, as the core reads them.
+struct Rows<'a> {
+    obs: &'a [f32],
+    action: &'a [f32],
+    reward: &'a [f32],
+    next_obs: &'a [f32],
+    done: &'a [bool],
+}
+
+/// `x`'s values if it is a numpy array of exactly `T`, `D` dimensions, C-contiguous and (where
+/// given, 2-D) of shape `shape`; None otherwise (no conversion is tried). A copy, as rust-numpy's
+/// `to_vec` makes it under the GIL: for the few rows of one env step that is cheaper than
+/// registering a read-only borrow (measured: docs/python.md).
+fn exact<T: numpy::Element, D: numpy::ndarray::Dimension>(
+    x: &Bound<'_, PyAny>,
+    shape: Option<[usize; 2]>,
+) -> Option<Vec<T>> {
+    let a = x.cast::<numpy::PyArray<T, D>>().ok()?;
+    if !a.is_c_contiguous() || shape.is_some_and(|s| a.shape() != s) {
+        return None;
+    }
+    a.to_vec().ok()
+}
+
+/// Check and insert one `add`'s rows (finite values, steps never going down), then tell the
+/// sampler; returns the ids [first, end).
+fn insert(g: &mut Inner, rows: &Rows<'_>, step: Option<u64>) -> PyResult<(u64, u64)> {
+    let Inner { ring, sampler, .. } = g;
+    finite("obs", rows.obs)?;
+    finite("action", rows.action)?;
+    finite("reward", rows.reward)?;
+    finite("next_obs", rows.next_obs)?;
+    let step = step.unwrap_or(ring.inserted());
+    if !ring.is_empty() {
+        let newest = ring.step_of(ring.inserted() - 1);
+        if step < newest {
+            return Err(PyValueError::new_err(format!(
+                "step: {step} is before the newest transition's step {newest} (steps never go down)"
+            )));
+        }
+    }
+    // the Python buffer has one physics phase (0): a vector env's step needs no allocation for it
+    const ZEROS: [u32; 64] = [0; 64];
+    let n = rows.reward.len();
+    let many;
+    let phases = match n <= ZEROS.len() {
+        true => &ZEROS[..n],
+        false => {
+            many = vec![0; n];
+            &many[..]
+        }
+    };
+    let ids = ring
+        .push_batch(
+            rows.obs,
+            rows.action,
+            rows.reward,
+            rows.next_obs,
+            rows.done,
+            phases,
+            step,
+        )
+        .map_err(value_error)?;
+    sampler.on_insert(ring, ids.clone()).map_err(value_error)?;
+    Ok((ids.start, ids.end))
+}
+
 #[pymethods]
 impl PyReplay {
     /// `config`: the `[replay]` table as JSON (capacity, sampler, per, la3p).
@@ -161,8 +239,10 @@ impl PyReplay {
     }
 
     /// Insert n transitions (row-major (n, dim) float32 arrays, contiguous); `step` is the env step
-    /// they were collected at (DEER's boundary compares with it). Returns the ids [first, end).
+    /// they were collected at (DEER's boundary compares with it; None: the transitions inserted
+    /// before them). Returns the ids [first, end).
     #[allow(clippy::too_many_arguments)]
+    #[pyo3(signature = (obs, action, reward, next_obs, done, step=None))]
     fn add(
         &self,
         obs: PyReadonlyArray2<f32>,
@@ -170,36 +250,72 @@ impl PyReplay {
         reward: PyReadonlyArray1<f32>,
         next_obs: PyReadonlyArray2<f32>,
         done: PyReadonlyArray1<bool>,
-        step: u64,
+        step: Option<u64>,
     ) -> PyResult<(u64, u64)> {
+        let rows = Rows {
+            obs: obs.as_slice()?,
+            action: action.as_slice()?,
+            reward: reward.as_slice()?,
+            next_obs: next_obs.as_slice()?,
+            done: done.as_slice()?,
+        };
+        insert(&mut *locked(&self.inner)?, &rows, step)
+    }
+
+    /// `add` for arguments already as the core reads them (the call a training loop makes every
+    /// env step): contiguous float32 obs, action, next_obs of shape (n, width), float32 reward and
+    /// bool done of shape (n,), step None or a Python int >= 0. Anything else gives None without
+    /// reading it (the wrapper converts it and calls `add`, whose errors name the argument).
+    /// Returns the ids as a `range`: one call, no conversion.
+    #[allow(clippy::too_many_arguments)]
+    #[pyo3(signature = (obs, action, reward, next_obs, done, step=None))]
+    fn add_exact<'py>(
+        &self,
+        obs: &Bound<'py, PyAny>,
+        action: &Bound<'py, PyAny>,
+        reward: &Bound<'py, PyAny>,
+        next_obs: &Bound<'py, PyAny>,
+        done: &Bound<'py, PyAny>,
+        step: Option<&Bound<'py, PyAny>>,
+    ) -> PyResult<Option<Bound<'py, PyRange>>> {
+        let done_py = done.py();
+        let step = match step {
+            None => None,
+            // an int, not a bool (a subclass of int) or a numpy integer: those take `add`'s checks
+            Some(s) if s.is_exact_instance_of::<PyInt>() => match s.extract::<u64>() {
+                Ok(v) => Some(v),
+                Err(_) => return Ok(None),
+            },
+            Some(_) => return Ok(None),
+        };
         let mut g = locked(&self.inner)?;
-        let n = reward.len()?;
-        let Inner { ring, sampler, .. } = &mut *g;
-        finite("obs", obs.as_slice()?)?;
-        finite("action", action.as_slice()?)?;
-        finite("reward", reward.as_slice()?)?;
-        finite("next_obs", next_obs.as_slice()?)?;
-        if ring.len() > 0 {
-            let newest = ring.step_of(ring.inserted() - 1);
-            if step < newest {
-                return Err(PyValueError::new_err(format!(
-                    "step: {step} is before the newest transition's step {newest} (steps never go down)"
-                )));
-            }
+        let (o, a) = (g.ring.obs_dim(), g.ring.act_dim());
+        let (Some(reward), Some(done)) = (exact::<f32, Ix1>(reward, None), exact::<bool, Ix1>(done, None))
+        else {
+            return Ok(None);
+        };
+        let n = reward.len();
+        let (Some(obs), Some(action), Some(next_obs)) = (
+            exact::<f32, Ix2>(obs, Some([n, o])),
+            exact::<f32, Ix2>(action, Some([n, a])),
+            exact::<f32, Ix2>(next_obs, Some([n, o])),
+        ) else {
+            return Ok(None);
+        };
+        if done.len() != n {
+            return Ok(None);
         }
-        let ids = ring
-            .push_batch(
-                obs.as_slice()?,
-                action.as_slice()?,
-                reward.as_slice()?,
-                next_obs.as_slice()?,
-                done.as_slice()?,
-                &vec![0; n],
-                step,
-            )
-            .map_err(value_error)?;
-        sampler.on_insert(ring, ids.clone()).map_err(value_error)?;
-        Ok((ids.start, ids.end))
+        let rows = Rows {
+            obs: &obs,
+            action: &action,
+            reward: &reward,
+            next_obs: &next_obs,
+            done: &done,
+        };
+        let (first, end) = insert(&mut g, &rows, step)?;
+        let id =
+            |v: u64| isize::try_from(v).map_err(|_| PyRuntimeError::new_err(format!("id {v} overflows")));
+        PyRange::new(done_py, id(first)?, id(end)?).map(Some)
     }
 
     /// Draw this update's batches (`progress`: the share of training done, for PER's beta):
@@ -325,7 +441,7 @@ impl PyReplay {
                 ring, sampler, cfg, ..
             } = &mut *g;
             inserted_ids("update_deer_priorities", ring, &ids)?;
-            if let (Some(b), true) = (boundary, ring.len() > 0) {
+            if let (Some(b), true) = (boundary, !ring.is_empty()) {
                 let newest = ring.step_of(ring.inserted() - 1);
                 if b > newest + 1 {
                     return Err(PyValueError::new_err(format!(
@@ -471,11 +587,17 @@ fn transitions(
     act_dim: usize,
 ) -> PyResult<Bound<'_, PyDict>> {
     let n = ids.len();
+    // each 2-D array made with its shape (a reshape would be a second array object over it)
+    let rows = |v: Vec<f32>, width: usize| {
+        numpy::ndarray::Array2::from_shape_vec((n, width), v)
+            .map(|a| a.into_pyarray(py))
+            .map_err(|e| PyRuntimeError::new_err(format!("gathered batch: {e}")))
+    };
     let d = PyDict::new(py);
-    d.set_item("obs", data.obs.into_pyarray(py).reshape([n, obs_dim])?)?;
-    d.set_item("action", data.action.into_pyarray(py).reshape([n, act_dim])?)?;
+    d.set_item("obs", rows(data.obs, obs_dim)?)?;
+    d.set_item("action", rows(data.action, act_dim)?)?;
     d.set_item("reward", data.reward.into_pyarray(py))?;
-    d.set_item("next_obs", data.next_obs.into_pyarray(py).reshape([n, obs_dim])?)?;
+    d.set_item("next_obs", rows(data.next_obs, obs_dim)?)?;
     d.set_item("done", data.done.into_pyarray(py))?;
     d.set_item("index", ids.into_pyarray(py))?;
     Ok(d)
@@ -628,6 +750,7 @@ fn default_replay_config() -> PyResult<String> {
 
 #[pymodule]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     m.add_class::<PyReplay>()?;
     m.add_class::<PyDetector>()?;
     m.add_function(wrap_pyfunction!(sampler_names, m)?)?;

@@ -415,10 +415,87 @@ class Typing(unittest.TestCase):
         self.assertEqual(set(typing.get_type_hints(dr.Batch)) >= {"obs", "index", "weight"}, True)
 
 
+class StubsAndVersion(unittest.TestCase):
+    def test_the_stub_names_every_native_name_with_its_parameters(self):
+        """_core.pyi against the native module: the same public names in each class and at the
+        top, and each native method's parameters (PyO3's text signatures) as the stub writes them."""
+        import ast
+        from deer_replay import _core
+        with open(os.path.join(os.path.dirname(dr.__file__), "_core.pyi"), encoding="utf-8") as f:
+            stub = ast.parse(f.read())
+        top = {n.name for n in stub.body if isinstance(n, (ast.FunctionDef, ast.ClassDef))}
+        top |= {n.target.id for n in stub.body if isinstance(n, ast.AnnAssign)}
+        self.assertEqual(top, {n for n in dir(_core) if not n.startswith("_")} | {"__version__"})
+        for cls in (n for n in stub.body if isinstance(n, ast.ClassDef)):
+            native = getattr(_core, cls.name)
+            methods = {f.name: f for f in cls.body if isinstance(f, ast.FunctionDef)}
+            self.assertEqual({m for m in methods if not m.startswith("_")},
+                             {m for m in dir(native) if not m.startswith("_")}, cls.name)
+            for name, f in methods.items():
+                sig = getattr(getattr(native, name), "__text_signature__", None)
+                if name == "__init__":
+                    sig = native.__text_signature__
+                if sig is None:  # a property or a plain attribute: named above
+                    continue
+                want = [a.arg for a in f.args.args]
+                got = [p.strip().split("=")[0] for p in sig.strip("()").split(",") if p.strip() not in ("", "/", "*")]
+                got = ["self" if g in ("$self", "$cls", "cls") else g for g in got]
+                if name == "__init__":
+                    got = ["self"] + got
+                self.assertEqual(want, got, f"{cls.name}.{name}")
+
+    def test_one_version_for_the_crate_the_module_and_the_wheel(self):
+        from importlib.metadata import PackageNotFoundError, version
+        cargo = os.path.join(os.path.dirname(__file__), "..", "Cargo.toml")
+        with open(cargo, encoding="utf-8") as f:
+            crate = next(line.split('"')[1] for line in f if line.startswith("version"))
+        self.assertEqual(dr.__version__, crate)
+        try:
+            self.assertEqual(version("deer-replay"), crate)
+        except PackageNotFoundError:  # imported from a source folder, not an installed wheel
+            pass
+
+
+class ExactArrays(unittest.TestCase):
+    def test_arrays_as_the_core_reads_them_and_converted_ones_give_the_same_buffer(self):
+        """add's one-call path (contiguous float32, bool done) and its converting path (lists,
+        float64, Fortran order, int flags) insert the same transitions: the same draws after."""
+        rng = np.random.default_rng(7)
+        exact, converted = (dr.ReplayBuffer(100, 3, 2, sampler="per", seed=1) for _ in range(2))
+        for step in range(20):
+            o, a = rng.standard_normal((4, 3), dtype=np.float32), rng.standard_normal((4, 2), dtype=np.float32)
+            r, d = rng.standard_normal(4, dtype=np.float32), rng.random(4) < 0.3
+            self.assertEqual(exact.add(o, a, r, o, d, step=step), converted.add(
+                np.asfortranarray(o.astype(np.float64)), a.tolist(), r.astype(np.float64), o.tolist(),
+                d.astype(np.int64), step=np.int64(step)))
+        x, y = exact.sample(16), converted.sample(16)
+        for k in ("obs", "action", "reward", "next_obs", "done", "index", "weight"):
+            np.testing.assert_array_equal(x[k], y[k], k)
+        self.assertEqual(x["obs"].shape, (16, 3))
+        self.assertTrue(x["obs"].flags.c_contiguous)
+
+    def test_the_one_call_path_still_refuses_what_add_refuses(self):
+        b = dr.ReplayBuffer(100, 3, 2, seed=1)
+        o, a, r, d = np.zeros((2, 3), np.float32), np.zeros((2, 2), np.float32), np.zeros(2, np.float32), np.zeros(2, bool)
+        b.add(o, a, r, o, d, step=5)
+        bad = o.copy()
+        bad[1, 2] = np.nan
+        with self.assertRaisesRegex(ValueError, "obs: NaN at flat position 5"):
+            b.add(bad, a, r, o, d, step=6)
+        with self.assertRaisesRegex(ValueError, "step: 4 is before"):
+            b.add(o, a, r, o, d, step=4)
+        with self.assertRaisesRegex(ValueError, r"action: expected shape \(n, 2\)"):
+            b.add(o, np.zeros((2, 3), np.float32), r, o, d)
+        with self.assertRaisesRegex(ValueError, "done: 3 rows for 2"):
+            b.add(o, a, r, o, np.zeros(3, bool))
+        self.assertEqual(len(b), 2)
+
+
 class Readme(unittest.TestCase):
     def test_the_readme_snippet_runs_as_written(self):
         readme = os.path.join(os.path.dirname(__file__), "..", "..", "..", "README.md")
-        text = open(readme, encoding="utf-8").read()
+        with open(readme, encoding="utf-8") as f:
+            text = f.read()
         block = text.split("DEER's replay in a Python trainer", 1)[1].split("```python\n", 1)[1].split("```", 1)[0]
         scope = {}
         exec(compile(block, "README.md", "exec"), scope)  # a NameError or a refusal fails the test

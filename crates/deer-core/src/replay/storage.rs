@@ -200,24 +200,41 @@ impl ReplayBuffer {
             );
         }
         let first = self.inserted;
-        for i in 0..n {
+        // consecutive ids fill consecutive slots: copy each run up to the ring's end whole
+        let mut i = 0;
+        while i < n {
             let s = self.slot_of(self.inserted);
-            self.obs[s * o..(s + 1) * o].copy_from_slice(&obs[i * o..(i + 1) * o]);
-            self.next_obs[s * o..(s + 1) * o].copy_from_slice(&next_obs[i * o..(i + 1) * o]);
-            self.action[s * a..(s + 1) * a].copy_from_slice(&action[i * a..(i + 1) * a]);
-            self.reward[s] = reward[i];
-            self.terminated[s] = terminated[i] as u8;
-            self.phase[s] = phase[i];
-            self.step[s] = global_step;
-            self.env_id[s] = i as u32;
-            self.inserted += 1;
+            let run = (n - i).min(self.capacity - s);
+            let (to, from) = (s..s + run, i..i + run);
+            let rows = |w: usize| (s * w..(s + run) * w, i * w..(i + run) * w);
+            let ((so, ro), (sa, ra)) = (rows(o), rows(a));
+            self.obs[so.clone()].copy_from_slice(&obs[ro.clone()]);
+            self.next_obs[so].copy_from_slice(&next_obs[ro]);
+            self.action[sa].copy_from_slice(&action[ra]);
+            self.reward[to.clone()].copy_from_slice(&reward[from.clone()]);
+            self.phase[to.clone()].copy_from_slice(&phase[from.clone()]);
+            self.step[to.clone()].fill(global_step);
+            for (k, t) in from.zip(to) {
+                self.terminated[t] = terminated[k] as u8;
+                self.env_id[t] = k as u32;
+            }
+            self.inserted += run as u64;
+            i += run;
         }
         Ok(first..self.inserted)
     }
 
-    /// Copy the sampled slots' fields into contiguous batch arrays.
+    /// Copy the sampled slots' fields into contiguous batch arrays (every row's cache lines asked
+    /// for first: the rows are unrelated, so their misses overlap instead of queueing row by row).
     pub fn gather(&self, slots: &[usize], out: &mut Batch) {
         let (o, a) = (self.obs_dim, self.act_dim);
+        for &s in slots {
+            crate::mem::prefetch(&self.obs, s * o, o);
+            crate::mem::prefetch(&self.next_obs, s * o, o);
+            crate::mem::prefetch(&self.action, s * a, a);
+            crate::mem::prefetch(&self.reward, s, 1);
+            crate::mem::prefetch(&self.terminated, s, 1);
+        }
         out.clear();
         for &s in slots {
             out.obs.extend_from_slice(&self.obs[s * o..(s + 1) * o]);
@@ -298,6 +315,82 @@ mod tests {
         b.push_batch(&[r, r], &[r], &[r], &[r + 1.0, r + 1.0], &[false], &[0], 0)
             .unwrap()
             .start
+    }
+
+    /// A batch pushed whole (it wraps the ring mid-batch, or is longer than the ring) leaves the
+    /// ring as the same rows pushed one at a time do, every field and id alike.
+    #[test]
+    fn a_batch_that_wraps_is_its_rows_pushed_one_by_one() {
+        let (o, a) = (3, 2);
+        type Row = (Vec<f32>, Vec<f32>, f32, Vec<f32>, bool, u32);
+        let row = |k: usize| -> Row {
+            let v = k as f32;
+            (
+                vec![v, v + 0.1, v + 0.2],
+                vec![-v, -v - 0.5],
+                v * 10.0,
+                vec![v + 1.0, v + 1.1, v + 1.2],
+                k.is_multiple_of(3),
+                k as u32 % 4,
+            )
+        };
+        for (before, n) in [(3, 4), (0, 12), (4, 1), (2, 5)] {
+            let (mut whole, mut single) = (
+                ReplayBuffer::new(5, o, a).unwrap(),
+                ReplayBuffer::new(5, o, a).unwrap(),
+            );
+            for k in 0..before {
+                let (ob, ac, r, no, d, p) = row(k);
+                for b in [&mut whole, &mut single] {
+                    b.push_batch(&ob, &ac, &[r], &no, &[d], &[p], 7).unwrap();
+                }
+            }
+            let rows: Vec<_> = (before..before + n).map(row).collect();
+            let cat = |f: &dyn Fn(&Row) -> Vec<f32>| rows.iter().flat_map(f).collect::<Vec<f32>>();
+            let ids = whole
+                .push_batch(
+                    &cat(&|r| r.0.clone()),
+                    &cat(&|r| r.1.clone()),
+                    &cat(&|r| vec![r.2]),
+                    &cat(&|r| r.3.clone()),
+                    &rows.iter().map(|r| r.4).collect::<Vec<_>>(),
+                    &rows.iter().map(|r| r.5).collect::<Vec<_>>(),
+                    9,
+                )
+                .unwrap();
+            assert_eq!(ids, before as u64..(before + n) as u64);
+            for (k, r) in rows.iter().enumerate() {
+                let mut one = single.clone();
+                one.push_batch(&r.0, &r.1, &[r.2], &r.3, &[r.4], &[r.5], 9)
+                    .unwrap();
+                // the batch's k-th row was its env copy k
+                let s = one.slot_of(one.inserted() - 1);
+                one.env_id[s] = k as u32;
+                single = one;
+            }
+            assert_eq!(
+                (&whole.obs, &whole.action, &whole.reward, &whole.next_obs),
+                (&single.obs, &single.action, &single.reward, &single.next_obs),
+                "before {before}, n {n}"
+            );
+            assert_eq!(
+                (
+                    &whole.terminated,
+                    &whole.step,
+                    &whole.phase,
+                    &whole.env_id,
+                    whole.inserted()
+                ),
+                (
+                    &single.terminated,
+                    &single.step,
+                    &single.phase,
+                    &single.env_id,
+                    single.inserted()
+                ),
+                "before {before}, n {n}"
+            );
+        }
     }
 
     #[test]

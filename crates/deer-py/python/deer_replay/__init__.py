@@ -24,7 +24,9 @@ import numpy.typing as npt
 
 from . import _core
 
-__all__ = ["ReplayBuffer", "ChangeDetector", "CriticRing", "Batch", "SAMPLERS", "DEER_SAMPLERS"]
+__version__: str = _core.__version__  # the crate's version (crates/deer-py/Cargo.toml), the wheel's too
+
+__all__ = ["__version__", "ReplayBuffer", "ChangeDetector", "CriticRing", "Batch", "SAMPLERS", "DEER_SAMPLERS"]
 
 #: What an array argument takes: a numpy array, or anything ``np.asarray`` reads (lists, tensors
 #: on the CPU).
@@ -207,6 +209,10 @@ class ReplayBuffer(_ThroughState):
         Gymnasium's ``terminated``). ``step``: the env step it was collected at (default: the
         number of transitions inserted before it); DEER's boundary is an env step. Returns the ids
         given, ``range(first, end)``."""
+        # a training loop's arrays are usually already what the core reads: one call checks them
+        ids = self._core.add_exact(obs, action, reward, next_obs, done, step)
+        if ids is not None:
+            return ids
         o = _rows("obs", obs, self.obs_dim, np.float32)
         n = o.shape[0]
         a = _rows("action", action, self.act_dim, np.float32)
@@ -216,7 +222,7 @@ class ReplayBuffer(_ThroughState):
         for name, x in (("action", a), ("next_obs", o2), ("reward", r), ("done", d)):
             if x.shape[0] != n:
                 raise ValueError(f"{name}: {x.shape[0]} rows for {n} observations")
-        at = self._core.inserted if step is None else _int("step", step, 0)
+        at = None if step is None else _int("step", step, 0)
         first, end = self._core.add(o, a, r, o2, d, at)
         return range(first, end)
 
@@ -232,7 +238,10 @@ class ReplayBuffer(_ThroughState):
 
     def sample(self, batch_size: int, progress: float = 0.0) -> Batch:
         """One batch (``sample_batches``'s only one); LA3P's three batches need ``sample_batches``."""
-        batches = self.sample_batches(batch_size, progress)
+        if type(batch_size) is int and batch_size >= 1 and type(progress) is float and 0.0 <= progress <= 1.0:
+            batches = self._core.sample(batch_size, progress)  # already checked: the common call
+        else:
+            batches = self.sample_batches(batch_size, progress)
         if len(batches) != 1:
             raise ValueError(f"sampler {self.sampler!r} gives {len(batches)} batches per update: use sample_batches")
         return batches[0]

@@ -5,6 +5,8 @@ from typing import Dict, List, Optional, Tuple
 import numpy as np
 import numpy.typing as npt
 
+__version__: str
+
 class ReplayBuffer:
     def __init__(self, config: str, obs_dim: int, act_dim: int, seed: int) -> None: ...
     def add(
@@ -14,8 +16,17 @@ class ReplayBuffer:
         reward: npt.NDArray[np.float32],
         next_obs: npt.NDArray[np.float32],
         done: npt.NDArray[np.bool_],
-        step: int,
+        step: Optional[int] = None,
     ) -> Tuple[int, int]: ...
+    def add_exact(
+        self,
+        obs: object,
+        action: object,
+        reward: object,
+        next_obs: object,
+        done: object,
+        step: object = None,
+    ) -> Optional[range]: ...
     def sample(self, batch_size: int, progress: float) -> List[Dict[str, object]]: ...
     def get(self, index: npt.NDArray[np.uint64]) -> Dict[str, np.ndarray]: ...
     def update_priorities(self, index: npt.NDArray[np.uint64], abs_td: npt.NDArray[np.float32]) -> int: ...
