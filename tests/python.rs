@@ -122,3 +122,43 @@ fn the_examples_learn_where_torch_is_installed() {
     assert!(out.status.success(), "{log}");
     assert!(log.contains("Ran 3 tests") && !log.contains("skipped"), "{log}");
 }
+
+/// The python for the JAX example: DEER_JAX_PYTHON, else .deps/jax-venv's; Err (why) when it lacks
+/// jax, optax or Gymnasium's MuJoCo tasks.
+fn jax_python() -> Result<PathBuf, String> {
+    let python = std::env::var_os("DEER_JAX_PYTHON")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| root().join(".deps/jax-venv/bin/python"));
+    let has = Command::new(&python)
+        .args(["-c", "import jax, optax, gymnasium, mujoco"])
+        .output()
+        .map_err(|e| format!("{}: {e}", python.display()))?;
+    match has.status.success() {
+        true => Ok(python),
+        false => Err(format!(
+            "{} lacks jax, optax or Gymnasium with mujoco; set DEER_JAX_PYTHON to a python that has them",
+            python.display()
+        )),
+    }
+}
+
+#[test]
+fn the_jax_example_learns_where_jax_is_installed() {
+    let python = match jax_python() {
+        Ok(p) => p,
+        Err(why) => {
+            eprintln!("skipped: {why}");
+            return;
+        }
+    };
+    let site = built_package();
+    let out = Command::new(&python)
+        .args(["-m", "unittest", "-v"])
+        .arg(root().join("examples/python/test_example_jax.py"))
+        .env("PYTHONPATH", site)
+        .output()
+        .expect("running python");
+    let log = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{log}");
+    assert!(log.contains("Ran 2 tests") && !log.contains("skipped"), "{log}");
+}

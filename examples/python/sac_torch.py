@@ -40,10 +40,11 @@ import torch.nn.functional as F
 import torch.optim as optim
 
 import deer_replay as dr
+import replay_loop
+from replay_loop import PhysicsChange, make_buffer, parse_replay_args, summary
 
 LOG_STD_MAX = 2
 LOG_STD_MIN = -5
-ONE_BATCH = [s for s in dr.SAMPLERS if s != "la3p"]
 
 
 def parse_args(argv=None):
@@ -64,80 +65,6 @@ def parse_args(argv=None):
     p.add_argument("--no-autotune", action="store_true")
     p.add_argument("--hidden", type=int, default=256)
     return parse_replay_args(p, argv)
-
-
-def parse_replay_args(p, argv):
-    """Add the arguments both examples share (the replay, the change, the detector) to ``p`` and
-    parse ``argv`` with it."""
-    p.add_argument("--replay", default="uniform", choices=ONE_BATCH)
-    p.add_argument("--alpha-per", type=float, default=0.6, help="replay.per.alpha")
-    p.add_argument("--beta-start", type=float, default=0.4, help="replay.per.beta_start")
-    p.add_argument("--beta-end", type=float, default=1.0, help="replay.per.beta_end")
-    p.add_argument("--is-normalisation", default="batch", choices=["batch", "mean"])
-    p.add_argument("--change", default=None, help="KIND=SCALE, KIND damping or friction (none: stationary)")
-    p.add_argument("--change-at", type=int, default=30_000)
-    p.add_argument("--refresh-every", type=int, default=20_000, help="replay.deer.priority_refresh_every")
-    p.add_argument("--detector", default="{}", help="ChangeDetector settings as JSON ([replay.deer.detector]'s keys)")
-    p.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
-    p.add_argument("--log-episodes", action="store_true")
-    args = p.parse_args(argv)
-    args.change = parse_change(p, args.change)
-    try:
-        args.detector = json.loads(args.detector)
-    except json.JSONDecodeError as e:
-        p.error(f"--detector: not JSON ({e})")
-    return args
-
-
-def parse_change(p, text):
-    if text is None:
-        return None
-    kind, _, scale = text.partition("=")
-    if kind not in ("damping", "friction"):
-        p.error(f"--change: kind {kind!r} is not one of damping, friction (expected KIND=SCALE)")
-    try:
-        scale = float(scale)
-    except ValueError:
-        p.error(f"--change: scale {scale!r} is not a number (expected KIND=SCALE)")
-    if not np.isfinite(scale) or scale < 0:
-        p.error(f"--change: scale {scale} must be a finite number >= 0")
-    return kind, scale
-
-
-class PhysicsChange(gym.Wrapper):
-    """Scales the model's dof damping or sliding friction (``change = (kind, scale)``) at the first
-    reset at or after ``at`` env steps, and keeps each episode's {"step", "return", "length",
-    "physics"}."""
-
-    def __init__(self, env, change, at, log=False):
-        super().__init__(env)
-        self.change, self.at, self.log = change, at, log
-        model = env.unwrapped.model
-        self.damping, self.friction = model.dof_damping.copy(), model.geom_friction[:, 0].copy()
-        self.changed, self.steps, self.episodes = False, 0, []
-        self.ret, self.len = 0.0, 0
-
-    def reset(self, **kwargs):
-        if self.change is not None and not self.changed and self.steps >= self.at:
-            kind, scale = self.change
-            model = self.env.unwrapped.model
-            if kind == "damping":
-                model.dof_damping[:] = self.damping * scale
-            else:
-                model.geom_friction[:, 0] = self.friction * scale
-            self.changed = True
-        self.ret, self.len = 0.0, 0
-        return self.env.reset(**kwargs)
-
-    def step(self, action):
-        obs, reward, terminated, truncated, info = self.env.step(action)
-        self.steps, self.ret, self.len = self.steps + 1, self.ret + float(reward), self.len + 1
-        if terminated or truncated:
-            self.episodes.append({"step": self.steps, "return": self.ret, "length": self.len,
-                                  "physics": "changed" if self.changed else "default"})
-            if self.log:
-                print(json.dumps(self.episodes[-1]), flush=True)
-        return obs, reward, terminated, truncated, info
 
 
 class SoftQNetwork(nn.Module):
@@ -248,76 +175,34 @@ class Sac:
         return tuple(q(obs, action).view(-1) for q in critic)
 
 
-class DeerSide:
-    """DEER's part of the loop: the detector on the reward stream, the critic ring, the snapshot
-    taken at a change point, DoE for each batch and the whole-buffer refreshes. ``agent`` gives
-    ``critic`` (a module), ``target(b)`` (the TD target) and ``critic_values(critic, obs, action)``
-    (the twin critics' values)."""
+class DeerSide(replay_loop.DeerSide):
+    """DEER's side of the loop (replay_loop.DeerSide) for a PyTorch agent that gives ``critic`` (a
+    module), ``target(b)`` (the TD target) and ``critic_values(critic, obs, action)`` (the twin
+    critics' values): Sac here, DeerSAC in sac_sb3.py."""
 
-    def __init__(self, agent, args):
-        self.agent, self.args = agent, args
-        self.detector = dr.ChangeDetector(seed=args.seed, **args.detector)
-        cfg = self.detector.config
-        self.ring = dr.CriticRing(window=cfg["window"], score_every=cfg["score_every"])
-        self.snapshot = None
-        self.boundary = None
-        self.next_refresh = None
-        self.declared = []
+    copy_state = staticmethod(copy.deepcopy)
 
-    def on_reward(self, reward, step):
-        """One env step's reward (``step`` counts env steps, this one included); returns whether
-        a change point was declared."""
-        declared = False
-        for _, _, change_at in self.detector.scores([reward]):
-            if change_at is not None:
-                self.boundary = change_at  # one reward per env step: the stream index is the step
-                self.declared.append({"change_at": change_at, "declared_at": step})
-                _, state = self.ring.at_or_before(change_at)
-                self.snapshot = copy.deepcopy(self.agent.critic)
-                self.snapshot.load_state_dict(state)
-                self.next_refresh = step
-                declared = True
-        self.ring.record(len(self.detector), self.agent.critic.state_dict())
-        return declared
+    def critic_state(self):
+        return self.agent.critic.state_dict()
 
-    def doe(self, b, q_min):
-        """Eq. 10: |min(Q1, Q2) - min(Q1s, Q2s)| at the batch's (s, a); 0 before a change point."""
-        if self.snapshot is None:
-            return np.zeros_like(q_min)
+    def critic_from_state(self, state):
+        critic = copy.deepcopy(self.agent.critic)
+        critic.load_state_dict(state)
+        return critic
+
+    def as_batch(self, batch):
+        return tensors(batch)
+
+    def twin_q(self, critic, b):
         with torch.no_grad():
-            q_snap = torch.min(*self.agent.critic_values(self.snapshot, b["obs"], b["action"])).numpy()
-        return np.abs(q_min - q_snap)
+            return tuple(q.numpy() for q in self.agent.critic_values(critic, b["obs"], b["action"]))
 
-    def feedback(self, buf, batch, b, abs_td, q_min):
-        buf.update_deer_priorities(batch["index"], abs_td, self.doe(b, q_min), self.boundary,
-                                   self.detector.last_score)
-
-    def refresh_if_due(self, buf, step):
-        if self.next_refresh is None or step < self.next_refresh:
-            return
-        buf.refresh_deer_priorities(self.priorities_of, self.boundary, self.detector.last_score)
-        self.next_refresh = step + self.args.refresh_every
-
-    def priorities_of(self, batch):
-        b = tensors(batch)
-        target = self.agent.target(b)
-        with torch.no_grad():
-            q1, q2 = self.agent.critic_values(self.agent.critic, b["obs"], b["action"])
-            abs_td = torch.maximum((q1 - target).abs(), (q2 - target).abs()).numpy()
-            q_min = torch.min(q1, q2).numpy()
-        return abs_td, self.doe(b, q_min)
+    def td_target(self, b):
+        return self.agent.target(b).numpy()
 
 
 def tensors(batch):
     return {k: torch.as_tensor(batch[k]) for k in ("obs", "action", "reward", "next_obs", "done")}
-
-
-def make_buffer(env, args):
-    per = {"alpha": args.alpha_per, "beta_start": args.beta_start, "beta_end": args.beta_end,
-           "is_normalisation": args.is_normalisation}
-    return dr.ReplayBuffer(args.buffer_size, env.observation_space.shape[0], env.action_space.shape[0],
-                           sampler=args.replay, seed=args.seed,
-                           per=per if args.replay == "per" or args.replay in dr.DEER_SAMPLERS else None)
 
 
 def update(agent, deer, buf, step, args):
@@ -365,23 +250,6 @@ def train(args):
             if deer is not None:
                 deer.refresh_if_due(buf, step)
     return summary(args, env.episodes, deer, time.time() - start)
-
-
-def summary(args, episodes, deer, wall):
-    def mean(keep, among=episodes):
-        r = [e["return"] for e in among if keep(e)]
-        return float(np.mean(r)) if r else None
-
-    return {
-        "env_id": args.env_id, "replay": args.replay, "seed": args.seed, "steps": args.total_timesteps,
-        "change": None if args.change is None else f"{args.change[0]}={args.change[1]}@{args.change_at}",
-        "episodes": len(episodes),
-        "mean_return_random_actions": mean(lambda e: e["step"] <= args.learning_starts),
-        "mean_return_default": mean(lambda e: e["physics"] == "default"),
-        "mean_return_changed": mean(lambda e: e["physics"] == "changed"),
-        "mean_return_last_20": mean(lambda e: True, episodes[-20:]),
-        "change_points": [] if deer is None else deer.declared, "wall_s": round(wall, 1),
-    }
 
 
 if __name__ == "__main__":
