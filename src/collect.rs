@@ -1,7 +1,7 @@
 //! `deer collect`: run the vector env under a config's physics schedule with a uniform random policy
 //! and log every episode. (The learning `deer train` builds on the same loop.)
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::time::Instant;
 
 use anyhow::{Context, Result};
@@ -11,26 +11,15 @@ use crate::config::Config;
 use crate::csvio::Csv;
 use crate::csvio::Row;
 use crate::env::{Env, StepBatch, VecEnv, random_actions};
-use crate::lock::DirLock;
 use crate::rng::Rng;
 use crate::run_dir::{CONFIG, EPISODES};
 use crate::train::rows::EpisodeRow;
-
-/// Create `out/<task>__<label>__s<seed>__<unix time>/` (label: `random`, or `<algo>__<sampler>`;
-/// `-2`, `-3`, ... appended when another run took the name in the same second) and lock it; the
-/// caller writes into it.
-pub(crate) fn create_run_dir(out: &Path, cfg: &Config, label: &str) -> Result<(PathBuf, DirLock)> {
-    let time = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)?
-        .as_secs();
-    crate::lock::create_unique(out, &format!("{}__{label}__s{}__{time}", cfg.env.task, cfg.seed))
-}
 
 /// Step the copies with uniform random actions for `total_steps`, logging every episode into a new
 /// run directory under `out`; progress goes to stderr, the returned summary is the caller's.
 pub fn collect(cfg: &Config, out: &Path) -> Result<serde_json::Value> {
     cfg.validate()?;
-    let (dir, _lock) = create_run_dir(out, cfg, "random")?;
+    let (dir, _lock) = crate::run_dir::create(out, &cfg.env.task.to_string(), cfg.seed, "random")?;
     std::fs::write(dir.join(CONFIG), cfg.to_toml())
         .with_context(|| format!("writing {}", dir.join(CONFIG).display()))?;
     let mut vec = VecEnv::new(

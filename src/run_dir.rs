@@ -38,3 +38,18 @@ pub const SHARE_ID: &str = "share.json";
 /// The timing control's copy of its paired DEER run's `share.csv` and `share.json`.
 pub const SHARE_TRACE: &str = "share_trace.csv";
 pub const SHARE_TRACE_ID: &str = "share_trace.json";
+
+/// Create `out/<task>__<label>__s<seed>__<unix time>/` (label: `random` for `deer collect`,
+/// `<algo>__<sampler>[suffix]` for `deer train`; `-2`, `-3`, ... appended when another run took the
+/// name in the same second) and lock it; the caller writes into it.
+pub(crate) fn create(
+    out: &std::path::Path,
+    task: &str,
+    seed: u64,
+    label: &str,
+) -> anyhow::Result<(std::path::PathBuf, crate::lock::DirLock)> {
+    let time = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)?
+        .as_secs();
+    crate::lock::create_unique(out, &format!("{task}__{label}__s{seed}__{time}"))
+}

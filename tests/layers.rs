@@ -17,7 +17,9 @@ const LAYERS: &[&[&str]] = &[
     &["adapt"],
     &["gpu"],
     &["config", "config_docs"],
-    &["train", "collect", "eval", "rollout"],
+    &["train", "eval", "rollout"],
+    // `deer collect` is the training loop without learning: it stands on train's rows and log
+    &["collect"],
     &["experiments", "report", "bench", "roofline"],
 ];
 

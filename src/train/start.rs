@@ -192,7 +192,7 @@ fn fresh(cfg: Config, dir: PathBuf, lock: DirLock, share: ShareStart) -> Result<
 /// `out/<task>__<algo>__<sampler>[suffix]__s<seed>__<unix time>[-k]`, created and locked.
 fn new_run_dir(out: &Path, cfg: &Config, suffix: &str) -> Result<(PathBuf, DirLock)> {
     let label = format!("{}__{}{suffix}", cfg.agent.algo.name(), cfg.replay.sampler.name());
-    crate::collect::create_run_dir(out, cfg, &label)
+    crate::run_dir::create(out, &cfg.env.task.to_string(), cfg.seed, &label)
 }
 
 /// A new run's identity: an id no other run has (time, process, a counter), in `run_id`.
