@@ -159,3 +159,28 @@ pub fn prefetch<T>(x: &[T], i: usize, len: usize) {
     #[cfg(not(target_arch = "x86_64"))]
     let _ = (x, i, len);
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A hint reads nothing: any range, inside the slice, across its end, empty or overflowing,
+    /// leaves the data as it was and does not panic.
+    #[test]
+    fn prefetch_is_a_hint_for_any_range() {
+        let x: Vec<f32> = (0..100).map(|i| i as f32).collect();
+        for (i, len) in [
+            (0, 100),
+            (37, 11),
+            (95, 11),
+            (100, 1),
+            (0, 0),
+            (usize::MAX, 2),
+            (3, usize::MAX),
+        ] {
+            prefetch(&x, i, len);
+        }
+        prefetch::<u8>(&[], 0, 1);
+        assert!(x.iter().enumerate().all(|(i, &v)| v == i as f32));
+    }
+}
