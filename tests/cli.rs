@@ -271,6 +271,9 @@ fn demo_branches_per_and_deer_through_one_change() {
         "the study's setting, 10 held-out seeds: -296 [-1200, +706], DEER better in 3 of 10",
         "the paper's reading, 10 seeds: -2942 [-4288, -1686], DEER better in 0 of 10",
         "HalfCheetah SAC, the best cell: the study's setting, 10 held-out seeds: +280 [+184, +370], DEER better in 9 of 10",
+        // stage 4: DEER against the recency samplers that need no detector
+        "against ERE recency (no detector), 10 held-out seeds: -670 [-800, -548], DEER better in 0 of 10",
+        "against Truncated Geometric recency, 10 held-out seeds: -260 [-357, -149], DEER better in 1 of 10",
     ] {
         assert!(text.contains(want), "{want:?} missing from\n{text}");
     }

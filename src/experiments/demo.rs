@@ -311,7 +311,7 @@ type Answer = (
 /// comes from (read at build time, so the figures live in the study's records alone), DEER's and
 /// the baseline's group names in it, and the task (as the demo prints it) and algorithm it is about
 /// (None: always shown).
-const ANSWERS: [Answer; 3] = [
+const ANSWERS: [Answer; 5] = [
     (
         "the paper's reading, 10 seeds",
         include_str!("../../docs/results/idp/table4_paired_differences.csv"),
@@ -333,7 +333,24 @@ const ANSWERS: [Answer; 3] = [
         "per [is=mean;beta_end=1.0;alpha=0.6]",
         None,
     ),
+    (
+        "HalfCheetah SAC, the study's setting against ERE recency (no detector), 10 held-out seeds",
+        include_str!("../../docs/results/halfcheetah-recency/table4_paired_differences.csv"),
+        STAGE4_DEER,
+        "ere",
+        None,
+    ),
+    (
+        "HalfCheetah SAC, the study's setting against Truncated Geometric recency, 10 held-out seeds",
+        include_str!("../../docs/results/halfcheetah-recency/table4_paired_differences.csv"),
+        STAGE4_DEER,
+        "geom",
+        None,
+    ),
 ];
+
+/// DEER's group in stage 4's report (its runs differ from oracle DEER's in `replay.deer.oracle`).
+const STAGE4_DEER: &str = "deer [is=batch;beta_end=0.4;alpha=0.4;replay.deer.oracle=false]";
 
 /// One row of a committed Table 4: DEER minus the baseline on `after`, its bootstrap interval, the
 /// seeds and how many of them DEER was better in.
