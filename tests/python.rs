@@ -162,3 +162,50 @@ fn the_jax_example_learns_where_jax_is_installed() {
     assert!(out.status.success(), "{log}");
     assert!(log.contains("Ran 2 tests") && !log.contains("skipped"), "{log}");
 }
+
+/// `pip install ./crates/deer-py` into a fresh virtual environment, as for any maturin project (pip
+/// fetches maturin and numpy from PyPI into the build and the venv; the crate's build is shared with
+/// the wheel's above through CARGO_TARGET_DIR): the package imports, works and reports the crate's
+/// version.
+#[test]
+fn pip_installs_the_package_from_the_source_tree_into_a_fresh_venv() {
+    let venv = root().join("target/python/venv-pip-test");
+    let _ = std::fs::remove_dir_all(&venv);
+    let status = Command::new(root().join(".deps/venv/bin/python"))
+        .args(["-m", "venv"])
+        .arg(&venv)
+        .status()
+        .expect("creating a venv");
+    assert!(status.success(), "python -m venv failed");
+    let out = Command::new(venv.join("bin/pip"))
+        .args(["install", "--quiet", "--disable-pip-version-check"])
+        .arg(root().join("crates/deer-py"))
+        .env("CARGO_TARGET_DIR", root().join("target/python"))
+        .output()
+        .expect("running pip");
+    assert!(
+        out.status.success(),
+        "pip install failed:\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let check = "import deer_replay as dr, numpy as np\n\
+                 b = dr.ReplayBuffer(10, 2, 1, sampler='per', seed=0)\n\
+                 b.add(np.zeros((4, 2), np.float32), np.zeros((4, 1), np.float32), np.ones(4, np.float32),\n\
+                       np.zeros((4, 2), np.float32), np.zeros(4, bool))\n\
+                 assert b.sample(3)['obs'].shape == (3, 2)\n\
+                 print(dr.__version__)";
+    let out = Command::new(venv.join("bin/python"))
+        .args(["-c", check])
+        .current_dir(std::env::temp_dir()) // not the source tree: the installed package
+        .output()
+        .expect("running the venv's python");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let cargo = std::fs::read_to_string(root().join("crates/deer-py/Cargo.toml")).unwrap();
+    let crate_version = cargo
+        .lines()
+        .find_map(|l| l.strip_prefix("version = \""))
+        .and_then(|v| v.strip_suffix('"'))
+        .unwrap();
+    assert_eq!(String::from_utf8_lossy(&out.stdout).trim(), crate_version);
+    let _ = std::fs::remove_dir_all(&venv);
+}
