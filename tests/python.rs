@@ -83,84 +83,69 @@ fn the_python_package_passes_its_tests() {
     assert!(ran >= 20, "only {ran} Python tests ran:\n{log}");
 }
 
-/// The python for the examples: DEER_TORCH_PYTHON, else .deps/venv's; Err (why) when
-/// it lacks torch or Gymnasium's MuJoCo tasks.
-fn torch_python() -> Result<PathBuf, String> {
-    let python = std::env::var_os("DEER_TORCH_PYTHON")
+/// The python for an examples' test file: `$var`, else `default` (under the repository); Err (why)
+/// when it cannot import `imports`.
+fn example_python(var: &str, default: &str, imports: &str) -> Result<PathBuf, String> {
+    let python = std::env::var_os(var)
         .map(PathBuf::from)
-        .unwrap_or_else(|| root().join(".deps/venv/bin/python"));
+        .unwrap_or_else(|| root().join(default));
     let has = Command::new(&python)
-        .args(["-c", "import torch, gymnasium, mujoco, stable_baselines3"])
+        .args(["-c", &format!("import {imports}")])
         .output()
         .map_err(|e| format!("{}: {e}", python.display()))?;
     match has.status.success() {
         true => Ok(python),
         false => Err(format!(
-            "{} lacks torch, Stable-Baselines3 or Gymnasium with mujoco; set DEER_TORCH_PYTHON to a python that has them",
+            "{} cannot import {imports}; set {var} to a python that can",
             python.display()
         )),
     }
+}
+
+/// Run an examples' test file (examples/python) with the python `example_python` found, over the
+/// built package: all `tests` of them, none skipped; skipped, saying why, where that python is
+/// missing (CI installs no torch or jax).
+fn run_example_tests(python: Result<PathBuf, String>, file: &str, tests: usize) {
+    let python = match python {
+        Ok(p) => p,
+        Err(why) => {
+            eprintln!("skipped: {why}");
+            return;
+        }
+    };
+    let site = built_package();
+    let out = Command::new(&python)
+        .args(["-m", "unittest", "-v"])
+        .arg(root().join("examples/python").join(file))
+        .env("PYTHONPATH", site)
+        .output()
+        .expect("running python");
+    let log = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{log}");
+    assert!(
+        log.contains(&format!("Ran {tests} tests")) && !log.contains("skipped"),
+        "{log}"
+    );
 }
 
 #[test]
 fn the_examples_learn_where_torch_is_installed() {
-    let python = match torch_python() {
-        Ok(p) => p,
-        Err(why) => {
-            eprintln!("skipped: {why}");
-            return;
-        }
-    };
-    let site = built_package();
-    let out = Command::new(&python)
-        .args(["-m", "unittest", "-v"])
-        .arg(root().join("examples/python/test_examples.py"))
-        .env("PYTHONPATH", site)
-        .output()
-        .expect("running python");
-    let log = String::from_utf8_lossy(&out.stderr);
-    assert!(out.status.success(), "{log}");
-    assert!(log.contains("Ran 3 tests") && !log.contains("skipped"), "{log}");
-}
-
-/// The python for the JAX example: DEER_JAX_PYTHON, else .deps/jax-venv's; Err (why) when it lacks
-/// jax, optax or Gymnasium's MuJoCo tasks.
-fn jax_python() -> Result<PathBuf, String> {
-    let python = std::env::var_os("DEER_JAX_PYTHON")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| root().join(".deps/jax-venv/bin/python"));
-    let has = Command::new(&python)
-        .args(["-c", "import jax, optax, gymnasium, mujoco"])
-        .output()
-        .map_err(|e| format!("{}: {e}", python.display()))?;
-    match has.status.success() {
-        true => Ok(python),
-        false => Err(format!(
-            "{} lacks jax, optax or Gymnasium with mujoco; set DEER_JAX_PYTHON to a python that has them",
-            python.display()
-        )),
-    }
+    let python = example_python(
+        "DEER_TORCH_PYTHON",
+        ".deps/venv/bin/python",
+        "torch, gymnasium, mujoco, stable_baselines3",
+    );
+    run_example_tests(python, "test_examples.py", 3);
 }
 
 #[test]
 fn the_jax_example_learns_where_jax_is_installed() {
-    let python = match jax_python() {
-        Ok(p) => p,
-        Err(why) => {
-            eprintln!("skipped: {why}");
-            return;
-        }
-    };
-    let site = built_package();
-    let out = Command::new(&python)
-        .args(["-m", "unittest", "-v"])
-        .arg(root().join("examples/python/test_example_jax.py"))
-        .env("PYTHONPATH", site)
-        .output()
-        .expect("running python");
-    let log = String::from_utf8_lossy(&out.stderr);
-    assert!(out.status.success(), "{log}");
-    assert!(log.contains("Ran 2 tests") && !log.contains("skipped"), "{log}");
+    let python = example_python(
+        "DEER_JAX_PYTHON",
+        ".deps/jax-venv/bin/python",
+        "jax, optax, gymnasium, mujoco",
+    );
+    run_example_tests(python, "test_example_jax.py", 2);
 }
 
 /// `pip install ./crates/deer-py` into a fresh virtual environment, as for any maturin project (pip

@@ -4,6 +4,7 @@ the summary. ``sac_torch.py`` (PyTorch, CleanRL-style), ``sac_sb3.py`` (Stable-B
 ``sac_jax.py`` (JAX with optax) stand on it; each gives ``DeerSide`` its critic hooks.
 """
 
+import argparse
 import json
 
 import gymnasium as gym
@@ -12,6 +13,29 @@ import numpy as np
 import deer_replay as dr
 
 ONE_BATCH = [s for s in dr.SAMPLERS if s != "la3p"]
+
+
+def parse_sac_args(description, argv=None, more=None):
+    """CleanRL's ``sac_continuous_action.py`` flags with its defaults, then ``more(p)``'s, then the
+    replay flags (``parse_replay_args``)."""
+    p = argparse.ArgumentParser(description=description)
+    p.add_argument("--env-id", default="InvertedDoublePendulum-v4")
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--total-timesteps", type=int, default=60_000)
+    p.add_argument("--learning-starts", type=int, default=5_000)
+    p.add_argument("--buffer-size", type=int, default=1_000_000)
+    p.add_argument("--batch-size", type=int, default=256)
+    p.add_argument("--gamma", type=float, default=0.99)
+    p.add_argument("--tau", type=float, default=0.005)
+    p.add_argument("--policy-lr", type=float, default=3e-4)
+    p.add_argument("--q-lr", type=float, default=1e-3)
+    p.add_argument("--policy-frequency", type=int, default=2)
+    p.add_argument("--alpha", type=float, default=0.2, help="entropy coefficient (without --no-autotune: its start)")
+    p.add_argument("--no-autotune", action="store_true")
+    p.add_argument("--hidden", type=int, default=256)
+    if more is not None:
+        more(p)
+    return parse_replay_args(p, argv)
 
 
 def parse_replay_args(p, argv):

@@ -15,7 +15,6 @@ are immutable, so the critic ring keeps them as they are (``copy=lambda p: p``).
 Prints one JSON line per episode with ``--log-episodes``, and the same summary as sac_torch.py.
 """
 
-import argparse
 import json
 import time
 from functools import partial
@@ -27,7 +26,7 @@ import numpy as np
 import optax
 
 import replay_loop
-from replay_loop import PhysicsChange, make_buffer, parse_replay_args, summary
+from replay_loop import PhysicsChange, make_buffer, parse_sac_args, summary
 
 import deer_replay as dr
 
@@ -36,22 +35,7 @@ LOG_STD_MIN = -5
 
 
 def parse_args(argv=None):
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--env-id", default="InvertedDoublePendulum-v4")
-    p.add_argument("--seed", type=int, default=1)
-    p.add_argument("--total-timesteps", type=int, default=60_000)
-    p.add_argument("--learning-starts", type=int, default=5_000)
-    p.add_argument("--buffer-size", type=int, default=1_000_000)
-    p.add_argument("--batch-size", type=int, default=256)
-    p.add_argument("--gamma", type=float, default=0.99)
-    p.add_argument("--tau", type=float, default=0.005)
-    p.add_argument("--policy-lr", type=float, default=3e-4)
-    p.add_argument("--q-lr", type=float, default=1e-3)
-    p.add_argument("--policy-frequency", type=int, default=2)
-    p.add_argument("--alpha", type=float, default=0.2, help="entropy coefficient (without --no-autotune: its start)")
-    p.add_argument("--no-autotune", action="store_true")
-    p.add_argument("--hidden", type=int, default=256)
-    return parse_replay_args(p, argv)
+    return parse_sac_args(__doc__.split("\n\n")[0], argv)
 
 
 def linear(key, n_in, n_out):

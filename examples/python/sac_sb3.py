@@ -22,7 +22,8 @@ from stable_baselines3.common.type_aliases import ReplayBufferSamples
 from stable_baselines3.common.utils import polyak_update
 
 import deer_replay as dr
-from sac_torch import DeerSide, PhysicsChange, parse_replay_args, summary
+from replay_loop import PhysicsChange, parse_replay_args, summary
+from sac_torch import DeerSide
 
 
 def parse_args(argv=None):

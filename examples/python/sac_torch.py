@@ -26,7 +26,6 @@ and a summary at the end: mean returns (under random actions, before and after t
 the last 20 episodes), the change points declared, the wall time.
 """
 
-import argparse
 import copy
 import json
 import random
@@ -41,30 +40,14 @@ import torch.optim as optim
 
 import deer_replay as dr
 import replay_loop
-from replay_loop import PhysicsChange, make_buffer, parse_replay_args, summary
+from replay_loop import PhysicsChange, make_buffer, parse_sac_args, summary
 
 LOG_STD_MAX = 2
 LOG_STD_MIN = -5
 
 
 def parse_args(argv=None):
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--env-id", default="InvertedDoublePendulum-v4")
-    p.add_argument("--seed", type=int, default=1)
-    p.add_argument("--total-timesteps", type=int, default=60_000)
-    p.add_argument("--learning-starts", type=int, default=5_000)
-    p.add_argument("--buffer-size", type=int, default=1_000_000)
-    p.add_argument("--batch-size", type=int, default=256)
-    p.add_argument("--gamma", type=float, default=0.99)
-    p.add_argument("--tau", type=float, default=0.005)
-    p.add_argument("--policy-lr", type=float, default=3e-4)
-    p.add_argument("--q-lr", type=float, default=1e-3)
-    p.add_argument("--policy-frequency", type=int, default=2)
-    p.add_argument("--target-network-frequency", type=int, default=1)
-    p.add_argument("--alpha", type=float, default=0.2, help="entropy coefficient (without --no-autotune: its start)")
-    p.add_argument("--no-autotune", action="store_true")
-    p.add_argument("--hidden", type=int, default=256)
-    return parse_replay_args(p, argv)
+    return parse_sac_args(__doc__.split("\n\n")[0], argv, lambda p: p.add_argument("--target-network-frequency", type=int, default=1))
 
 
 class SoftQNetwork(nn.Module):
