@@ -264,8 +264,8 @@ impl PyReplay {
 
     /// `add` for arguments already as the core reads them (the call a training loop makes every
     /// env step): contiguous float32 obs, action, next_obs of shape (n, width), float32 reward and
-    /// bool done of shape (n,), step None or a Python int >= 0. Anything else gives None without
-    /// reading it (the wrapper converts it and calls `add`, whose errors name the argument).
+    /// bool done of shape (n,), step None or a Python int >= 0. Anything else gives None with
+    /// nothing inserted (the wrapper converts it and calls `add`, whose errors name the argument).
     /// Returns the ids as a `range`: one call, no conversion.
     #[allow(clippy::too_many_arguments)]
     #[pyo3(signature = (obs, action, reward, next_obs, done, step=None))]
