@@ -172,6 +172,19 @@ class DeerSide:
         return np.maximum(np.abs(q1 - target), np.abs(q2 - target)), self.doe(b, np.minimum(q1, q2))
 
 
+def critic_update(agent, deer, buf, step, args, as_batch, as_weights):
+    """Sample this update's batch, take the agent's critic step with its importance weights and
+    feed |TD| (PER) or |TD| and DoE (DEER) back; returns the batch in the agent's form."""
+    batch = buf.sample(args.batch_size, progress=min(1.0, step / args.total_timesteps))
+    b = as_batch(batch)
+    abs_td, q_min = agent.critic_step(b, as_weights(batch["weight"]))
+    if deer is not None:
+        deer.feedback(buf, batch, b, abs_td, q_min)
+    elif args.replay == "per":
+        buf.update_priorities(batch["index"], abs_td)
+    return b
+
+
 def make_buffer(env, args):
     per = {"alpha": args.alpha_per, "beta_start": args.beta_start, "beta_end": args.beta_end,
            "is_normalisation": args.is_normalisation}

@@ -212,13 +212,7 @@ def arrays(batch):
 
 
 def update(agent, deer, buf, step, args):
-    batch = buf.sample(args.batch_size, progress=min(1.0, step / args.total_timesteps))
-    b = arrays(batch)
-    abs_td, q_min = agent.critic_step(b, jnp.asarray(batch["weight"]))
-    if deer is not None:
-        deer.feedback(buf, batch, b, abs_td, q_min)
-    elif args.replay == "per":
-        buf.update_priorities(batch["index"], abs_td)
+    b = replay_loop.critic_update(agent, deer, buf, step, args, arrays, jnp.asarray)
     if step % args.policy_frequency == 0:
         agent.actor_step(b)
     agent.polyak()

@@ -189,13 +189,7 @@ def tensors(batch):
 
 
 def update(agent, deer, buf, step, args):
-    batch = buf.sample(args.batch_size, progress=min(1.0, step / args.total_timesteps))
-    b = tensors(batch)
-    abs_td, q_min = agent.critic_step(b, torch.as_tensor(batch["weight"]))
-    if deer is not None:
-        deer.feedback(buf, batch, b, abs_td, q_min)
-    elif args.replay == "per":
-        buf.update_priorities(batch["index"], abs_td)
+    b = replay_loop.critic_update(agent, deer, buf, step, args, tensors, torch.as_tensor)
     if step % args.policy_frequency == 0:
         agent.actor_step(b)
     if step % args.target_network_frequency == 0:
