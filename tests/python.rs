@@ -151,9 +151,11 @@ fn the_jax_example_learns_where_jax_is_installed() {
 /// `pip install ./crates/deer-py` into a fresh virtual environment, as for any maturin project (pip
 /// fetches maturin and numpy from PyPI into the build and the venv; the crate's build is shared with
 /// the wheel's above through CARGO_TARGET_DIR): the package imports, works and reports the crate's
-/// version.
+/// version. It waits for the wheel above first: two maturin builds in one target folder at once
+/// race on its staging folder (`target/python/maturin`), and CI's clean clone fails on that.
 #[test]
 fn pip_installs_the_package_from_the_source_tree_into_a_fresh_venv() {
+    built_package();
     let venv = root().join("target/python/venv-pip-test");
     let _ = std::fs::remove_dir_all(&venv);
     let status = Command::new(root().join(".deps/venv/bin/python"))
