@@ -182,16 +182,10 @@ pub const MAX_LIST: usize = 10_000;
 /// serialises as it did before they existed), with those defaults: result settings all the same, so
 /// that a run which sets one differs from a run which leaves it out.
 pub fn optional_defaults() -> Vec<(String, serde_json::Value)> {
-    use crate::replay::sampler::{ere::EreConfig, geom::GeomConfig, share::ShareConfig};
     let mut out = vec![("replay.deer.oracle".to_string(), serde_json::Value::Bool(false))];
-    let sections = [
-        ("replay.geom", serde_json::to_value(GeomConfig::default())),
-        ("replay.ere", serde_json::to_value(EreConfig::default())),
-        ("replay.share", serde_json::to_value(ShareConfig::default())),
-    ];
-    for (section, v) in sections {
-        if let Ok(serde_json::Value::Object(m)) = v {
-            out.extend(m.into_iter().map(|(k, v)| (format!("{section}.{k}"), v)));
+    for s in crate::replay::sampler::SECTIONS {
+        if let Ok(serde_json::Value::Object(m)) = serde_json::to_value((s.defaults)()) {
+            out.extend(m.into_iter().map(|(k, v)| (format!("replay.{}.{k}", s.name), v)));
         }
     }
     out
@@ -476,9 +470,7 @@ fn refuse_unknown_replay_keys(value: &toml::Table) -> Result<()> {
     };
     // every optional section present, so its key is known
     let mut all = ReplaySection::default();
-    all.sampling.geom = Some(Default::default());
-    all.sampling.ere = Some(Default::default());
-    all.sampling.share = Some(Default::default());
+    all.sampling.sections = crate::replay::Sections::all_defaults();
     let known = toml::Table::try_from(all).expect("the defaults serialise");
     if let Some(k) = replay.keys().find(|k| !known.contains_key(*k)) {
         let valid: Vec<&str> = known.keys().map(String::as_str).collect();

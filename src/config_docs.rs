@@ -117,23 +117,6 @@ pub const KEY_DOCS: &[(&str, &str)] = &[
         "LA3P's inverse priorities 1 / (p + this)",
     ),
     (
-        "replay.geom.alpha",
-        "Truncated Geometric: position i of n (oldest 0) weighs 2^(alpha i / capacity); 0 is uniform (its authors: 4)",
-    ),
-    (
-        "replay.ere.eta",
-        "ERE: the window's decay over a cycle of updates (ERE: 0.996)",
-    ),
-    ("replay.ere.c_min", "ERE: the smallest window c_min (ERE: 5000)"),
-    (
-        "replay.ere.horizon",
-        "ERE: K, the env steps of one cycle (the task's episode limit: 1000)",
-    ),
-    (
-        "replay.share.from",
-        "deer-share: the DEER run directory whose share.csv it replays ({seed}: this run's seed; relative to the folder holding this run)",
-    ),
-    (
         "replay.deer.oracle",
         "DEER told the true change points: env.changes' steps instead of the detector's declarations (extension)",
     ),
@@ -261,10 +244,17 @@ pub const KEY_DOCS: &[(&str, &str)] = &[
     ),
 ];
 
+/// Every key's line: those above, then each sampler table's from its own file
+/// (`replay::sampler::SECTIONS`).
+pub fn key_docs() -> impl Iterator<Item = &'static (&'static str, &'static str)> {
+    let sections = crate::replay::sampler::SECTIONS.iter();
+    KEY_DOCS.iter().chain(sections.flat_map(|s| s.docs.iter()))
+}
+
 /// A key's description; `replay.sampler`'s begins with the samplers of the registry
 /// (`replay::sampler`), each named once there.
 fn doc_of(key: &str) -> Option<String> {
-    let doc = KEY_DOCS.iter().find(|d| d.0 == key)?.1;
+    let doc = key_docs().find(|d| d.0 == key)?.1;
     Some(match key {
         "replay.sampler" => format!("{} ({doc})", crate::replay::SamplerKind::choices()),
         _ => doc.to_string(),
@@ -280,7 +270,7 @@ pub fn annotated(cfg: &crate::config::Config) -> String {
     let mut present: Vec<String> = Vec::new();
     let mut out = String::new();
     let unset = |table: &str, present: &[String], out: &mut String| {
-        for (key, doc) in KEY_DOCS {
+        for (key, doc) in key_docs() {
             let (t, k) = key.rsplit_once('.').unwrap_or(("", key));
             if t == table && !present.iter().any(|p| p == key) && !key.starts_with("env.changes.") {
                 out.push_str(&format!("# {k} = (unset)  # {doc}\n"));
@@ -333,7 +323,7 @@ pub fn undocumented(cfg: &crate::config::Config) -> Vec<String> {
             } else {
                 format!("{table}.{k}")
             };
-            if !KEY_DOCS.iter().any(|d| d.0 == key) {
+            if !key_docs().any(|d| d.0 == key) {
                 missing.push(key);
             }
         }

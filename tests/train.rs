@@ -46,9 +46,11 @@ fn smoke_every_task_algorithm_and_sampler() {
                 let mut cfg = quick(task, algo, sampler);
                 if sampler == "deer-share" {
                     let from: &PathBuf = deer_run.as_ref().expect("a DEER run before the timing control");
-                    cfg.replay.share = Some(deer::replay::sampler::share::ShareConfig {
-                        from: from.display().to_string(),
-                    });
+                    cfg.replay
+                        .sections
+                        .set(deer::replay::sampler::share::ShareConfig {
+                            from: from.display().to_string(),
+                        });
                 }
                 let s = deer::train::start::train(&cfg, &out)
                     .map(|o| o.summary)

@@ -97,13 +97,30 @@ fn label(key: &str, v: &toml::Value) -> String {
     }
 }
 
-/// The tokens of a setting name after its sampler, with what each sets.
-pub const SETTING_TOKENS: &str = "aALPHA (replay.per.alpha), bBETA (beta fixed at BETA), banneal (beta 0.4 -> 1), \
+/// The tokens of a setting name after its sampler, with what each sets: these, then each sampler
+/// table's (`Section::TOKEN`, from its file).
+const FIXED_TOKENS: &str = "aALPHA (replay.per.alpha), bBETA (beta fixed at BETA), banneal (beta 0.4 -> 1), \
      mean (batch-mean normalisation), sf (replay.deer.scale = median-td), first (replay.deer.detector.arm = first), \
-     oracle (replay.deer.oracle = true), gALPHA (replay.geom.alpha), eETA (replay.ere.eta); a deer-share \
-     setting replays the run of the same name with the sampler deer, of the same seed";
+     oracle (replay.deer.oracle = true)";
 
-/// The settings a setting name stands for, PREFIX+SAMPLER[+TOKEN...] (`SETTING_TOKENS`; the names
+/// Every token with what it sets (errors and help).
+pub fn setting_tokens() -> String {
+    let sections = crate::replay::sampler::SECTIONS.iter().filter_map(|s| {
+        let (letter, key) = s.token?;
+        Some(format!(
+            ", {letter}{} (replay.{}.{key})",
+            key.to_uppercase(),
+            s.name
+        ))
+    });
+    format!(
+        "{FIXED_TOKENS}{}; a deer-share setting replays the run of the same name with the sampler deer, \
+         of the same seed",
+        sections.collect::<String>()
+    )
+}
+
+/// The settings a setting name stands for, PREFIX+SAMPLER[+TOKEN...] (`setting_tokens`; the names
 /// of the study's runs and selection files; PREFIX only labels), as `key=value` overrides. A token
 /// for a setting its sampler does not read (`m+uniform+sf`), or two tokens for one setting
 /// (`m+per+a0.4+a0.6`, `+b0.4+banneal`), is refused: such a name would stand for a run it does not
@@ -124,7 +141,10 @@ pub fn setting_sets(name: &str) -> Result<Vec<String>> {
     let mut set_by: BTreeMap<String, &str> = BTreeMap::new();
     for t in &parts[2..] {
         let Some((section, sets)) = token_sets(t) else {
-            bail!("setting {name:?}: unknown token {t:?}; the tokens are {SETTING_TOKENS}");
+            bail!(
+                "setting {name:?}: unknown token {t:?}; the tokens are {}",
+                setting_tokens()
+            );
         };
         if !kind.reads().contains(&section) {
             bail!(
@@ -160,10 +180,8 @@ fn token_sets(t: &str) -> Option<(&'static str, Vec<String>)> {
         "first" => ("deer", fixed(&["replay.deer.detector.arm=first"])),
         "oracle" => ("deer", fixed(&["replay.deer.oracle=true"])),
         _ => {
-            if let Some(v) = num('g') {
-                ("geom", vec![format!("replay.geom.alpha={v}")])
-            } else if let Some(v) = num('e') {
-                ("ere", vec![format!("replay.ere.eta={v}")])
+            if let Some((s, key, v)) = section_token(t) {
+                (s, vec![format!("replay.{s}.{key}={v}")])
             } else if let Some(v) = num('a') {
                 ("per", vec![format!("replay.per.alpha={v}")])
             } else if let Some(v) = num('b') {
@@ -178,6 +196,15 @@ fn token_sets(t: &str) -> Option<(&'static str, Vec<String>)> {
                 return None;
             }
         }
+    })
+}
+
+/// A sampler table's token (`Section::TOKEN`, e.g. `g16`): its table, key and value.
+fn section_token(t: &str) -> Option<(&'static str, &'static str, &str)> {
+    crate::replay::sampler::SECTIONS.iter().find_map(|s| {
+        let (letter, key) = s.token?;
+        let v = t.strip_prefix(letter).filter(|v| v.parse::<f64>().is_ok())?;
+        Some((s.name, key, v))
     })
 }
 

@@ -317,7 +317,11 @@ pub fn pairs_with(grid: &Grid, spec: &RunSpec) -> Option<usize> {
     if c.replay.sampler != crate::replay::SamplerKind::DeerShare {
         return None;
     }
-    let id = c.replay.share().from.replace("{seed}", &c.seed.to_string());
+    let id = c
+        .replay
+        .section::<crate::replay::sampler::share::ShareConfig>()
+        .from
+        .replace("{seed}", &c.seed.to_string());
     grid.runs.iter().position(|r| r.id == id)
 }
 

@@ -95,7 +95,12 @@ pub(crate) fn row(buffer: &ReplayBuffer, batch: &TrainBatch, b: u64, tree_mass: 
 /// The DEER run a timing control replays: `replay.share.from` with `{seed}` replaced, a relative
 /// path taken from `parent`, the folder holding the control's run directory.
 pub(crate) fn source(cfg: &Config, parent: &Path) -> PathBuf {
-    let from = PathBuf::from(cfg.replay.share().from.replace("{seed}", &cfg.seed.to_string()));
+    let from = PathBuf::from(
+        cfg.replay
+            .section::<crate::replay::sampler::share::ShareConfig>()
+            .from
+            .replace("{seed}", &cfg.seed.to_string()),
+    );
     match from.is_absolute() {
         true => from,
         false => parent.join(from),

@@ -63,7 +63,7 @@ fn positions(s: &mut dyn Sampler, b: &ReplayBuffer, batch: usize, rounds: usize,
 fn geom_draws_follow_its_pmf_by_chi_square() {
     let (cap, held, alpha) = (2000, 1500, 8.0);
     let mut c = cfg(SamplerKind::Geom, cap);
-    c.geom = Some(GeomConfig { alpha });
+    c.sections.set(GeomConfig { alpha });
     let mut s = new_sampler(&c).unwrap();
     let b = filled(cap, held, s.as_mut());
     let k = alpha / cap as f64;
@@ -119,18 +119,18 @@ fn geom_and_ere_settings_are_checked_by_name() {
     for (sampler, edit, field) in [
         (
             SamplerKind::Geom,
-            (|c: &mut ReplayConfig| c.geom = Some(GeomConfig { alpha: -1.0 })) as fn(&mut ReplayConfig),
+            (|c: &mut ReplayConfig| c.sections.set(GeomConfig { alpha: -1.0 })) as fn(&mut ReplayConfig),
             "replay.geom.alpha",
         ),
         (
             SamplerKind::Geom,
-            |c| c.geom = Some(GeomConfig { alpha: f64::NAN }),
+            |c| c.sections.set(GeomConfig { alpha: f64::NAN }),
             "replay.geom.alpha",
         ),
         (
             SamplerKind::Ere,
             |c| {
-                c.ere = Some(EreConfig {
+                c.sections.set(EreConfig {
                     eta: 1.5,
                     ..EreConfig::default()
                 })
@@ -140,7 +140,7 @@ fn geom_and_ere_settings_are_checked_by_name() {
         (
             SamplerKind::Ere,
             |c| {
-                c.ere = Some(EreConfig {
+                c.sections.set(EreConfig {
                     c_min: 0,
                     ..EreConfig::default()
                 })
@@ -150,7 +150,7 @@ fn geom_and_ere_settings_are_checked_by_name() {
         (
             SamplerKind::Ere,
             |c| {
-                c.ere = Some(EreConfig {
+                c.sections.set(EreConfig {
                     horizon: 0,
                     ..EreConfig::default()
                 })
@@ -187,7 +187,7 @@ fn ere_windows_follow_wang_and_ross_and_k_counts_the_episode_steps() {
     }
     // draws lie in the newest c_k and are uniform there
     let mut c = cfg(SamplerKind::Ere, n);
-    c.ere = Some(EreConfig { eta, c_min, horizon });
+    c.sections.set(EreConfig { eta, c_min, horizon });
     let mut s = new_sampler(&c).unwrap();
     let b = filled(n, 15_000, s.as_mut()); // newest at step 15 000: k = 1000, c = max(366, 500)
     let pos = positions(s.as_mut(), &b, 256, 400, &mut Rng::new(5, 5));
@@ -222,7 +222,7 @@ fn trace(steps: std::ops::RangeInclusive<u64>, b: u64, batch: u32) -> Vec<ShareR
 
 fn share_cfg(capacity: usize) -> ReplayConfig {
     let mut c = cfg(SamplerKind::DeerShare, capacity);
-    c.share = Some(deer_core::replay::sampler::share::ShareConfig {
+    c.sections.set(deer_core::replay::sampler::share::ShareConfig {
         from: "deer-run".into(),
     });
     c.per.beta_start = 0.4;
@@ -339,7 +339,7 @@ fn geom_ere_and_the_timing_control_resume_exactly() {
     let g = cfg(SamplerKind::Geom, 3000);
     resumes_exactly(|| new_sampler(&g).unwrap(), 1500, 64);
     let mut e = cfg(SamplerKind::Ere, 3000);
-    e.ere = Some(EreConfig {
+    e.sections.set(EreConfig {
         c_min: 100,
         horizon: 7,
         ..EreConfig::default()

@@ -4,9 +4,7 @@ use anyhow::{Result, bail};
 use serde::{Deserialize, Serialize};
 
 use super::sampler::SamplerKind;
-use super::sampler::ere::EreConfig;
-use super::sampler::geom::GeomConfig;
-use super::sampler::share::ShareConfig;
+use super::sampler::section::{Section, Sections};
 
 /// PER (Schaul et al. 2016) constants.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -76,8 +74,9 @@ impl Default for La3pConfig {
     }
 }
 
+/// Unknown keys are refused by the samplers' tables (`Sections`), which take every key that is not
+/// a field here and name the valid ones.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
 pub struct ReplayConfig {
     #[serde(default = "default_capacity")]
     pub capacity: usize,
@@ -88,15 +87,11 @@ pub struct ReplayConfig {
     pub per: PerConfig,
     #[serde(default)]
     pub la3p: La3pConfig,
-    /// The settings of the samplers added after the study's first records: present when the
-    /// sampler reads them (`with_read_sections`) or when set, so a config that does not use them
-    /// serialises as it always has. Read through `geom()`, `ere()`, `share()`.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub geom: Option<GeomConfig>,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub ere: Option<EreConfig>,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub share: Option<ShareConfig>,
+    /// The tables of the samplers added after the study's first records (`[replay.geom]`, ...),
+    /// each defined in its sampler's file and registered by its line (`sampler::section`): present
+    /// when the sampler reads them (`with_read_sections`) or when set. Read through `section`.
+    #[serde(flatten)]
+    pub sections: Sections,
 }
 
 fn default_capacity() -> usize {
@@ -110,14 +105,15 @@ impl Default for ReplayConfig {
             sampler: SamplerKind::Uniform,
             per: PerConfig::default(),
             la3p: La3pConfig::default(),
-            geom: None,
-            ere: None,
-            share: None,
+            sections: Sections::default(),
         }
     }
 }
 
 impl ReplayConfig {
+    /// The keys of `[replay]` that are fields here (the samplers' tables aside).
+    pub const KEYS: &[&str] = &["capacity", "sampler", "per", "la3p"];
+
     pub fn validate(&self) -> Result<()> {
         if self.capacity == 0 {
             bail!("replay.capacity must be at least 1");
@@ -156,36 +152,19 @@ impl ReplayConfig {
         if !(l.inverse_eps > 0.0 && l.inverse_eps.is_finite()) {
             bail!("replay.la3p.inverse_eps = {} must be > 0", l.inverse_eps);
         }
-        self.geom().validate()?;
-        self.ere().validate()?;
-        self.share().validate(self.sampler)
+        self.sections.validate(self.sampler)
     }
 
-    /// `[replay.geom]` (its defaults when absent).
-    pub fn geom(&self) -> GeomConfig {
-        self.geom.clone().unwrap_or_default()
-    }
-    /// `[replay.ere]` (its defaults when absent).
-    pub fn ere(&self) -> EreConfig {
-        self.ere.clone().unwrap_or_default()
-    }
-    /// `[replay.share]` (empty when absent).
-    pub fn share(&self) -> ShareConfig {
-        self.share.clone().unwrap_or_default()
+    /// A sampler's table `[replay.NAME]` (its defaults when absent).
+    pub fn section<T: Section>(&self) -> T {
+        self.sections.get()
     }
 
-    /// The config with the optional sections its sampler reads filled in with their defaults, so
-    /// a run's config.toml shows every setting it ran under.
+    /// The config with the tables its sampler reads filled in with their defaults, so a run's
+    /// config.toml shows every setting it ran under.
     pub fn with_read_sections(mut self) -> ReplayConfig {
-        let reads = self.sampler.reads();
-        if reads.contains(&"geom") {
-            self.geom.get_or_insert_with(GeomConfig::default);
-        }
-        if reads.contains(&"ere") {
-            self.ere.get_or_insert_with(EreConfig::default);
-        }
-        if reads.contains(&"share") {
-            self.share.get_or_insert_with(ShareConfig::default);
+        for name in self.sampler.reads() {
+            self.sections.or_defaults(name);
         }
         self
     }

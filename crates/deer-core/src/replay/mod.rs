@@ -8,7 +8,8 @@ pub mod sum_tree;
 
 pub use config::{IsNormalisation, La3pConfig, PerConfig, ReplayConfig};
 pub use sampler::{
-    Built, CriticLoss, DeerSampler, Family, Priorities, Sample, Sampler, SamplerKind, ShareRow, TrainBatch,
+    Built, CriticLoss, DeerSampler, Family, Priorities, Sample, Sampler, SamplerKind, Section, Sections,
+    ShareRow, TrainBatch,
 };
 pub use storage::{Batch, ReplayBuffer, Transitions};
 pub use sum_tree::SumTree;

@@ -19,7 +19,7 @@ use std::ops::Range;
 use anyhow::{Result, bail};
 use serde::{Deserialize, Serialize};
 
-use super::{Sample, Sampler, SamplerKind, TrainBatch, check_batch};
+use super::{Sample, Sampler, SamplerKind, Section, TrainBatch, check_batch};
 use crate::replay::storage::ReplayBuffer;
 use crate::rng::Rng;
 
@@ -46,8 +46,22 @@ impl Default for EreConfig {
     }
 }
 
-impl EreConfig {
-    pub fn validate(&self) -> Result<()> {
+impl Section for EreConfig {
+    const NAME: &'static str = "ere";
+    const DOCS: &'static [(&'static str, &'static str)] = &[
+        (
+            "replay.ere.eta",
+            "ERE: the window's decay over a cycle of updates (ERE: 0.996)",
+        ),
+        ("replay.ere.c_min", "ERE: the smallest window c_min (ERE: 5000)"),
+        (
+            "replay.ere.horizon",
+            "ERE: K, the env steps of one cycle (the task's episode limit: 1000)",
+        ),
+    ];
+    const TOKEN: Option<(char, &'static str)> = Some(('e', "eta"));
+
+    fn validate(&self, _: SamplerKind) -> Result<()> {
         if !(self.eta > 0.0 && self.eta <= 1.0) {
             bail!("replay.ere.eta = {} must be in (0, 1] (ERE: 0.996)", self.eta);
         }
@@ -81,7 +95,7 @@ pub(super) struct Ere {
 
 impl Ere {
     pub(super) fn new(cfg: &EreConfig, capacity: usize) -> Result<Ere> {
-        cfg.validate()?;
+        cfg.validate(SamplerKind::Ere)?;
         Ok(Ere {
             cfg: cfg.clone(),
             capacity,

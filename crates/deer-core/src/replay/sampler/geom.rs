@@ -14,7 +14,7 @@ use std::ops::Range;
 use anyhow::{Result, bail};
 use serde::{Deserialize, Serialize};
 
-use super::{Sample, Sampler, SamplerKind, TrainBatch, check_batch};
+use super::{Sample, Sampler, SamplerKind, Section, TrainBatch, check_batch};
 use crate::replay::storage::ReplayBuffer;
 use crate::rng::Rng;
 
@@ -37,8 +37,15 @@ impl Default for GeomConfig {
 /// full buffer already holds half the mass.
 pub const MAX_GEOM_ALPHA: f64 = 1000.0;
 
-impl GeomConfig {
-    pub fn validate(&self) -> Result<()> {
+impl Section for GeomConfig {
+    const NAME: &'static str = "geom";
+    const DOCS: &'static [(&'static str, &'static str)] = &[(
+        "replay.geom.alpha",
+        "Truncated Geometric: position i of n (oldest 0) weighs 2^(alpha i / capacity); 0 is uniform (its authors: 4)",
+    )];
+    const TOKEN: Option<(char, &'static str)> = Some(('g', "alpha"));
+
+    fn validate(&self, _: SamplerKind) -> Result<()> {
         if !(self.alpha >= 0.0 && self.alpha <= MAX_GEOM_ALPHA) {
             bail!(
                 "replay.geom.alpha = {} must be in [0, {MAX_GEOM_ALPHA}] (0 is uniform, the authors' default 4)",
@@ -47,7 +54,9 @@ impl GeomConfig {
         }
         Ok(())
     }
+}
 
+impl GeomConfig {
     /// The per-position exponent k = alpha / capacity.
     pub fn k(&self, capacity: usize) -> f64 {
         self.alpha / capacity as f64
@@ -82,7 +91,7 @@ pub(super) struct Geom {
 
 impl Geom {
     pub(super) fn new(cfg: &GeomConfig, capacity: usize) -> Result<Geom> {
-        cfg.validate()?;
+        cfg.validate(SamplerKind::Geom)?;
         Ok(Geom { k: cfg.k(capacity) })
     }
 }

@@ -18,6 +18,7 @@ mod flat;
 pub mod geom;
 mod la3p;
 mod per;
+pub mod section;
 pub mod share;
 mod uniform;
 
@@ -33,12 +34,13 @@ use crate::rng::Rng;
 pub use flat::Parts;
 pub use la3p::la3p_leaf;
 pub use per::{beta, is_weight, is_weights};
+pub use section::{Section, SectionInfo, Sections};
 pub use share::ShareRow;
 
 /// `SamplerKind` and its per-sampler properties from the registry's lines (below).
 macro_rules! samplers {
     ($($(#[$m:meta])* $kind:ident = $name:literal, $family:ident, [$($reads:literal),*], $trees:literal,
-       $build:expr;)*) => {
+       $build:expr $(, section $sec:ty)?;)*) => {
         /// Every sampler by name (`replay.sampler`), from the registry.
         #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize)]
         pub enum SamplerKind {
@@ -58,10 +60,16 @@ macro_rules! samplers {
                 match self { $(SamplerKind::$kind => Family::$family,)* }
             }
 
-            /// The `[replay]` sub-tables whose settings this sampler reads (`deer report` leaves the
-            /// others out when it groups runs: a uniform run's `replay.per.alpha` changes nothing).
+            /// The `[replay]` sub-tables whose settings this sampler reads, its own table last
+            /// (`deer report` leaves the others out when it groups runs: a uniform run's
+            /// `replay.per.alpha` changes nothing).
             pub fn reads(self) -> &'static [&'static str] {
-                match self { $(SamplerKind::$kind => &[$($reads),*],)* }
+                match self {
+                    $(SamplerKind::$kind => {
+                        const READS: &[&str] = &[$($reads,)* $(<$sec as Section>::NAME)?];
+                        READS
+                    })*
+                }
             }
 
             /// Sum trees it keeps over the buffer (the memory plan).
@@ -69,6 +77,9 @@ macro_rules! samplers {
                 match self { $(SamplerKind::$kind => $trees,)* }
             }
         }
+
+        /// The samplers' own tables (`section TYPE` in a registry line), in the registry's order.
+        pub const SECTIONS: &[SectionInfo] = &[$($(SectionInfo::of::<$sec>(),)?)*];
 
         /// The sampler of a `[replay]` config, from the registry.
         pub fn build(cfg: &ReplayConfig) -> Result<Built> {
@@ -84,8 +95,9 @@ macro_rules! samplers {
 }
 
 // The registry: one line per sampler, its name (`replay.sampler`), family, the `[replay]`
-// sub-tables it reads, the sum trees it keeps over the buffer (the memory plan) and how it is
-// built. Adding a sampler is its own file plus one line here.
+// sub-tables it reads besides its own, the sum trees it keeps over the buffer (the memory plan),
+// how it is built and its own table (`section TYPE`: its settings, defaults, validation,
+// documentation and grid token, `sampler::section`). Adding a sampler is its own file plus one line here.
 samplers! {
     #[default]
     Uniform = "uniform", Baseline, [], 0, |_| plain(uniform::Uniform);
@@ -96,9 +108,11 @@ samplers! {
     La3p = "la3p", Baseline, ["la3p"], 2,
         |c| plain(la3p::La3p::new(c)?);
     /// Truncated Geometric replay: position i of n weighs 2^(alpha i / capacity).
-    Geom = "geom", Baseline, ["geom"], 0, |c| plain(geom::Geom::new(&c.geom(), c.capacity)?);
+    Geom = "geom", Baseline, [], 0,
+        |c| plain(geom::Geom::new(&c.section(), c.capacity)?), section geom::GeomConfig;
     /// ERE: uniform over the newest c_k of the buffer, c_k shrinking over each episode's updates.
-    Ere = "ere", Baseline, ["ere"], 0, |c| plain(ere::Ere::new(&c.ere(), c.capacity)?);
+    Ere = "ere", Baseline, [], 0,
+        |c| plain(ere::Ere::new(&c.section(), c.capacity)?), section ere::EreConfig;
     /// DEER (Eq. 16 with the live score) and its section 3.5 ablations: PER's sampling from
     /// priorities DEER sets.
     Deer = "deer", Deer, ["per", "deer"], 1, |c| deer(per::Per::new(c, SamplerKind::Deer)?);
@@ -113,10 +127,10 @@ samplers! {
         |c| deer(flat::Flat::new(c)?);
     /// DEER's timing control: a DEER run's post-change share of each batch, uniform inside each
     /// part (built with its trace, `share_control`).
-    DeerShare = "deer-share", Timing, ["per", "share"], 0, |_| bail!(
+    DeerShare = "deer-share", Timing, ["per"], 0, |_| bail!(
         "deer-share replays a DEER run's trace (replay.share.from, read by deer train); build it with \
          sampler::share_control(config, trace)"
-    );
+    ), section share::ShareConfig;
 }
 
 /// DEER's timing control over a DEER run's trace (`share.csv`'s rows, in order).

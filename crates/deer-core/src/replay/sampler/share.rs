@@ -21,7 +21,7 @@ use serde::{Deserialize, Serialize};
 
 use super::flat::first_after;
 use super::per::{beta, is_weights};
-use super::{Sample, Sampler, SamplerKind, TrainBatch, check_batch};
+use super::{Sample, Sampler, SamplerKind, Section, TrainBatch, check_batch};
 use crate::replay::config::{PerConfig, ReplayConfig};
 use crate::replay::storage::ReplayBuffer;
 use crate::rng::Rng;
@@ -36,9 +36,15 @@ pub struct ShareConfig {
     pub from: String,
 }
 
-impl ShareConfig {
+impl Section for ShareConfig {
+    const NAME: &'static str = "share";
+    const DOCS: &'static [(&'static str, &'static str)] = &[(
+        "replay.share.from",
+        "deer-share: the DEER run directory whose share.csv it replays ({seed}: this run's seed; relative to the folder holding this run)",
+    )];
+
     /// Required by `deer-share`, unused by the others.
-    pub fn validate(&self, sampler: SamplerKind) -> Result<()> {
+    fn validate(&self, sampler: SamplerKind) -> Result<()> {
         if sampler == SamplerKind::DeerShare && self.from.trim().is_empty() {
             bail!(
                 "replay.share.from is empty: deer-share replays a DEER run's share.csv; name that run's \
