@@ -12,6 +12,7 @@ pub mod nets;
 pub mod params;
 pub mod policy;
 pub mod sac;
+pub mod stacked;
 pub mod td3;
 pub mod weights;
 pub mod workers;

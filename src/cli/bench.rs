@@ -103,6 +103,21 @@ pub enum BenchCmd {
         #[arg(long, default_value_t = 100_000, value_parser = at_least_one)]
         refresh_capacity: usize,
     },
+    /// The twin critics' step composed (two critics on two threads, as the trainer runs it)
+    /// against both critics as one batched product, interleaved rounds (docs/benchmarks.md).
+    Twin {
+        #[arg(long, default_value = "hopper-v4")]
+        task: Task,
+        #[arg(long, default_value_t = 256, value_parser = at_least_one)]
+        hidden: usize,
+        #[arg(long, default_value_t = 256, value_parser = at_least_one)]
+        batch: usize,
+        /// Critic steps per round (after 10 warm-up steps of each)
+        #[arg(long, default_value_t = 200, value_parser = at_least_one)]
+        steps: usize,
+        #[arg(long, default_value_t = 7, value_parser = at_least_one)]
+        rounds: usize,
+    },
     /// Prioritised replay: sample, update and rebuild times at a given capacity.
     Replay {
         #[arg(long, default_value_t = 1_000_000)]
@@ -174,6 +189,16 @@ pub fn bench(what: BenchCmd) -> Result<ExitCode> {
             size,
             refresh_capacity,
         } => deer::roofline::bench_roofline(algo.into(), task, batch, steps, size, refresh_capacity)?,
+        BenchCmd::Twin {
+            task,
+            hidden,
+            batch,
+            steps,
+            rounds,
+        } => {
+            let spec = task.spec();
+            deer::agent::stacked::bench_twin(spec.obs_dim, spec.act_dim, hidden, batch, steps, rounds)?
+        }
         BenchCmd::Replay {
             capacity,
             batch,
