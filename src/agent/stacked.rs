@@ -96,8 +96,8 @@ impl StackedCritic {
         let sa = Tensor::cat(vec![t.obs.clone(), t.action.clone()], 1).autodiff();
         let x = self.forward(sa) - y.clone().autodiff().unsqueeze_dim::<3>(0);
         let d = x.clone().detach().inner();
-        let d1 = d.clone().slice([0..1]).reshape([n, 1]);
-        let d2 = d.slice([1..2]).reshape([n, 1]);
+        let d1 = d.clone().narrow(0, 0, 1).reshape([n, 1]);
+        let d2 = d.narrow(0, 1, 1).reshape([n, 1]);
         let q_min = to_vec((d1.clone() + y.clone()).min_pair(d2.clone() + y.clone()));
         let abs_td = to_vec(d1.abs().max_pair(d2.abs()));
         let w = t.weight.clone().autodiff().unsqueeze_dim::<3>(0);
