@@ -269,8 +269,8 @@ fn paired(runs: &[RunAdaptation], base: &[RunAdaptation]) -> (Vec<f64>, Vec<f64>
 /// One row of Table 4 before its Holm p is known.
 struct PairedRow {
     cells: Vec<String>,
-    /// Its CSV fields (without the Holm column).
-    csv: Vec<String>,
+    /// Its CSV row (the Holm column set by the layout).
+    csv: super::table4::PairedCsv,
     p: Option<f64>,
     in_family: bool,
 }
@@ -344,7 +344,6 @@ fn paired_row(
     let power = super::stats::pairs_for_power(d_after);
     let better = d_after.iter().filter(|d| **d > 0.0).count();
     let n = d_after.len();
-    let opt = |v: Option<f64>| v.map_or(String::new(), |v| v.to_string());
     PairedRow {
         cells: vec![
             format!("{} / {} (changes {})", k.task, k.algo, k.schedule),
@@ -357,26 +356,27 @@ fn paired_row(
             format!("{em:+.0} [{el:+.0}, {eh:+.0}]"),
             format!("{better}/{n}"),
         ],
-        csv: vec![
-            k.task.clone(),
-            k.algo.clone(),
-            k.total_steps.to_string(),
-            k.schedule.clone(),
-            k.label(show),
-            b.label(show),
-            n.to_string(),
-            am.to_string(),
-            al.to_string(),
-            ah.to_string(),
-            em.to_string(),
-            el.to_string(),
-            eh.to_string(),
-            better.to_string(),
-            opt(t.map(|t| t.0)),
-            opt(t.map(|t| t.1)),
-            opt(p),
-            power.map_or(String::new(), |n| n.to_string()),
-        ],
+        csv: super::table4::PairedCsv {
+            task: k.task.clone(),
+            algo: k.algo.clone(),
+            total_steps: k.total_steps,
+            changes: k.schedule.clone(),
+            sampler: k.label(show),
+            baseline: b.label(show),
+            seeds: n,
+            after_mean: am,
+            after_lo: al,
+            after_hi: ah,
+            early_mean: em,
+            early_lo: el,
+            early_hi: eh,
+            better,
+            after_t_lo: t.map(|t| t.0),
+            after_t_hi: t.map(|t| t.1),
+            after_p: p,
+            pairs_80: power,
+            holm_p: None,
+        },
         p,
         in_family,
     }
@@ -402,19 +402,17 @@ fn paired_layout(rows: Vec<PairedRow>, holm_of: Vec<Option<f64>>, with_holm: boo
     }
     let mut t = Table {
         header,
-        csv_header: "task,algo,total_steps,changes,sampler,baseline,seeds,after_mean,after_lo,after_hi,early_mean,early_lo,early_hi,better,after_t_lo,after_t_hi,after_p,pairs_80,holm_p"
-            .into(),
         ..Table::default()
     };
+    let mut csv = Vec::new();
     for (mut r, h) in rows.into_iter().zip(holm_of) {
         if with_holm {
             r.cells.push(h.map_or("-".into(), |h| format!("{h:.4}")));
         }
         t.rows.push(r.cells);
-        let mut f = r.csv;
-        f.push(h.map_or(String::new(), |h| h.to_string()));
-        t.csv.push(super::tables::csv_line(f));
+        csv.push(super::table4::PairedCsv { holm_p: h, ..r.csv });
     }
+    (t.csv_header, t.csv) = super::table4::lines(&csv);
     t.notes.push(
         "Pairs: runs of one setting with the same seed. An interval that excludes 0 is a difference at \
          the 95 % level (bootstrap over seeds, or Student's t on the paired differences); one that \

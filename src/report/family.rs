@@ -4,32 +4,9 @@
 
 use std::path::{Path, PathBuf};
 
-use anyhow::{Context, Result, bail};
-use serde::Deserialize;
-
+use super::table4::PairedCsv;
 use super::tables::Table;
-
-/// The Table 4 columns a family reads (by name: the others are ignored).
-#[derive(Clone, Debug, Deserialize)]
-struct PairedCsv {
-    task: String,
-    algo: String,
-    changes: String,
-    sampler: String,
-    baseline: String,
-    seeds: usize,
-    after_mean: f64,
-    after_lo: f64,
-    after_hi: f64,
-    after_t_lo: Option<f64>,
-    after_t_hi: Option<f64>,
-    after_p: Option<f64>,
-    better: usize,
-    early_mean: f64,
-    early_lo: f64,
-    early_hi: f64,
-    holm_p: Option<f64>,
-}
+use anyhow::{Context, Result, bail};
 
 /// One hypothesis of the family, with the report it came from.
 struct Member {

@@ -14,6 +14,7 @@ pub mod figures;
 pub mod select;
 pub mod share;
 pub mod stats;
+pub mod table4;
 pub mod tables;
 
 use std::collections::BTreeMap;
