@@ -68,7 +68,7 @@ fn fits(parent: &Path, name: &str) -> Result<()> {
 /// Whether another process holds `dir`'s lock now (a directory with no lock file is held by none);
 /// nothing is created or written.
 pub(crate) fn held_elsewhere(dir: &Path) -> bool {
-    let Ok(f) = File::open(dir.join(".lock")) else {
+    let Ok(f) = File::open(dir.join(crate::run_dir::LOCK)) else {
         return false;
     };
     matches!(f.try_lock(), Err(std::fs::TryLockError::WouldBlock))
@@ -87,7 +87,7 @@ impl DirLock {
     /// directory byte for byte as it was); `record_holder` names this process once it writes.
     pub(crate) fn take(dir: &Path, what: &str) -> Result<DirLock> {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-        let path = dir.join(".lock");
+        let path = dir.join(crate::run_dir::LOCK);
         let mut f = crate::files::open_for_writing(
             &path,
             std::fs::OpenOptions::new()

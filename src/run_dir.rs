@@ -29,8 +29,22 @@ pub const PROVENANCE: &str = "provenance.jsonl";
 pub const DEVICE: &str = "device.txt";
 /// A branch's trunk and branch point.
 pub const BRANCH: &str = "branch.txt";
-/// DEER's priority logs (`step_<global step>.csv`).
+/// DEER's priority logs (`priority_log`'s names).
 pub const PRIORITIES: &str = "priorities";
+/// The lock of the process writing the run (`lock::DirLock`).
+pub const LOCK: &str = ".lock";
+/// The start of a TensorBoard event file's name (`events.out.tfevents.<time>.<host>`).
+pub const TFEVENTS_PREFIX: &str = "events.out.tfevents.";
+
+/// A priority log's file name under `PRIORITIES`: `step_<global step>.csv`.
+pub fn priority_log(step: u64) -> String {
+    format!("step_{step}.csv")
+}
+
+/// The step of a priority log's file name (`priority_log`'s inverse; None: not one).
+pub fn priority_log_step(name: &str) -> Option<u64> {
+    name.strip_prefix("step_")?.strip_suffix(".csv")?.parse().ok()
+}
 /// DEER's and the timing control's post-change share of every batch once a scheduled change is in
 /// force (`ShareRow`s), and the identity (seed, task, schedule, trunk) of the run that wrote it.
 pub const SHARE: &str = "share.csv";
@@ -52,4 +66,24 @@ pub(crate) fn create(
         .duration_since(std::time::UNIX_EPOCH)?
         .as_secs();
     crate::lock::create_unique(out, &format!("{task}__{label}__s{seed}__{time}"))
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn a_priority_log_s_name_gives_its_step_back_and_nothing_else_does() {
+        assert_eq!(
+            super::priority_log_step(&super::priority_log(499_000)),
+            Some(499_000)
+        );
+        for other in [
+            "step_.csv",
+            "step_12.csv.tmp",
+            "steps_12.csv",
+            "step_x.csv",
+            "12.csv",
+        ] {
+            assert_eq!(super::priority_log_step(other), None, "{other}");
+        }
+    }
 }

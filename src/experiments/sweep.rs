@@ -139,7 +139,7 @@ fn finished_trunk(out: &Path, grid: &Grid, spec: &RunSpec, t: usize) -> Result<P
 fn clear_except_lock(dir: &Path) -> Result<()> {
     for e in std::fs::read_dir(dir).with_context(|| format!("reading {}", dir.display()))? {
         let p = e?.path();
-        if p.file_name().is_some_and(|n| n == ".lock") {
+        if p.file_name().is_some_and(|n| n == crate::run_dir::LOCK) {
             continue;
         }
         let r = if p.is_dir() {

@@ -379,9 +379,7 @@ pub(crate) fn load_run(dir: &Path) -> Result<RunData> {
         if let Ok(rd) = std::fs::read_dir(dir.join(run_dir::PRIORITIES)) {
             for e in rd.flatten() {
                 let name = e.file_name().to_string_lossy().to_string();
-                if let Some(step) = name.strip_prefix("step_").and_then(|s| s.strip_suffix(".csv"))
-                    && let Ok(step) = step.parse()
-                {
+                if let Some(step) = run_dir::priority_log_step(&name) {
                     priority_logs.push((step, e.path()));
                 }
             }

@@ -177,7 +177,10 @@ impl Logs {
     pub fn priority_log(&self, step: u64, rows: impl Iterator<Item = PriorityRow>) -> Result<()> {
         let dir = self.dir.join(PRIORITIES);
         std::fs::create_dir_all(&dir)?;
-        let mut w = Csv::create(&dir.join(format!("step_{step}.csv")), PriorityRow::header())?;
+        let mut w = Csv::create(
+            &dir.join(crate::run_dir::priority_log(step)),
+            PriorityRow::header(),
+        )?;
         for r in rows {
             w.put(&r)?;
         }

@@ -120,7 +120,7 @@ fn event_file(dir: &Path) -> Result<std::path::PathBuf> {
         .find(|p| {
             p.file_name()
                 .and_then(|n| n.to_str())
-                .is_some_and(|n| n.starts_with("events.out.tfevents."))
+                .is_some_and(|n| n.starts_with(crate::run_dir::TFEVENTS_PREFIX))
         })
         .with_context(|| format!("{}: no TensorBoard event file", dir.display()))
 }
@@ -142,7 +142,12 @@ impl EventWriter {
     /// A new event file in `dir` (TensorBoard's naming: `events.out.tfevents.<time>.<host>`).
     pub fn create(dir: &Path) -> Result<EventWriter> {
         let host = std::fs::read_to_string("/etc/hostname").unwrap_or_else(|_| "deer".into());
-        let path = dir.join(format!("events.out.tfevents.{}.{}", now() as u64, host.trim()));
+        let path = dir.join(format!(
+            "{}{}.{}",
+            crate::run_dir::TFEVENTS_PREFIX,
+            now() as u64,
+            host.trim()
+        ));
         let f = crate::files::open_for_writing(
             &path,
             std::fs::OpenOptions::new()
