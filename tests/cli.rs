@@ -274,6 +274,7 @@ fn demo_branches_per_and_deer_through_one_change() {
         // stage 4: DEER against the recency samplers that need no detector
         "against ERE recency (no detector), 10 held-out seeds: -670 [-800, -548], DEER better in 0 of 10",
         "against Truncated Geometric recency, 10 held-out seeds: -260 [-357, -149], DEER better in 1 of 10",
+        "Hopper SAC, DEER told the true change against Truncated Geometric recency, 10 held-out seeds: -36 [-133, +59], DEER better in 4 of 10",
     ] {
         assert!(text.contains(want), "{want:?} missing from\n{text}");
     }

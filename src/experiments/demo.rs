@@ -311,7 +311,7 @@ type Answer = (
 /// comes from (read at build time, so the figures live in the study's records alone), DEER's and
 /// the baseline's group names in it, and the task (as the demo prints it) and algorithm it is about
 /// (None: always shown).
-const ANSWERS: [Answer; 5] = [
+const ANSWERS: [Answer; 6] = [
     (
         "the paper's reading, 10 seeds",
         include_str!("../../docs/results/idp/table4_paired_differences.csv"),
@@ -347,32 +347,26 @@ const ANSWERS: [Answer; 5] = [
         "geom",
         None,
     ),
+    (
+        "Hopper SAC, DEER told the true change against Truncated Geometric recency, 10 held-out seeds",
+        include_str!("../../docs/results/hopper-recency/table4_paired_differences.csv"),
+        "deer [is=batch;beta_end=0.4;alpha=0.4]",
+        "geom",
+        None,
+    ),
 ];
 
 /// DEER's group in stage 4's report (its runs differ from oracle DEER's in `replay.deer.oracle`).
 const STAGE4_DEER: &str = "deer [is=batch;beta_end=0.4;alpha=0.4;replay.deer.oracle=false]";
 
-/// One row of a committed Table 4: DEER minus the baseline on `after`, its bootstrap interval, the
-/// seeds and how many of them DEER was better in.
-fn answer(csv_text: &str, sampler: &str, baseline: &str) -> Option<(f64, f64, f64, u64, u64)> {
-    let mut rd = csv::Reader::from_reader(csv_text.as_bytes());
-    let h = rd.headers().ok()?.clone();
-    let col = |name: &str| h.iter().position(|c| c == name);
-    let (s, b) = (col("sampler")?, col("baseline")?);
-    let (m, lo, hi, n, better) = (
-        col("after_mean")?,
-        col("after_lo")?,
-        col("after_hi")?,
-        col("seeds")?,
-        col("better")?,
-    );
-    let row = rd
-        .records()
+/// One row of a committed Table 4 (read by its schema, `report::table4`): DEER minus the baseline
+/// on `after`, its bootstrap interval, the seeds and how many of them DEER was better in.
+fn answer(csv_text: &str, sampler: &str, baseline: &str) -> Option<(f64, f64, f64, usize, usize)> {
+    let row = csv::Reader::from_reader(csv_text.as_bytes())
+        .deserialize::<crate::report::table4::PairedCsv>()
         .flatten()
-        .find(|r| r.get(s) == Some(sampler) && r.get(b) == Some(baseline))?;
-    let f = |i: usize| row.get(i)?.parse::<f64>().ok();
-    let u = |i: usize| row.get(i)?.parse::<u64>().ok();
-    Some((f(m)?, f(lo)?, f(hi)?, u(n)?, u(better)?))
+        .find(|r| r.sampler == sampler && r.baseline == baseline)?;
+    Some((row.after_mean, row.after_lo, row.after_hi, row.seeds, row.better))
 }
 
 /// The held-out answers for the demo's task and algorithm (where the study has them) and for the
@@ -393,4 +387,18 @@ pub fn answers(task: &str, algo: &str) -> Vec<String> {
 /// Load the demo's trunk config (with `--set` overrides).
 pub fn load_trunk(path: &Path, set: &[String]) -> Result<Config> {
     Config::load(path, set).with_context(|| format!("the demo's trunk config {}", path.display()))
+}
+
+#[cfg(test)]
+mod tests {
+    /// A group name that no longer matches its committed table would drop its line silently.
+    #[test]
+    fn every_answer_is_found_in_its_committed_table() {
+        for (what, csv_text, s, b, _) in super::ANSWERS {
+            assert!(
+                super::answer(csv_text, s, b).is_some(),
+                "{what}: no row {s} - {b}"
+            );
+        }
+    }
 }
