@@ -128,6 +128,11 @@ fn random_batch(n: usize, obs: usize, act: usize, seed: u64) -> Batch {
     }
 }
 
+/// The largest |a - b| over two equally long vectors.
+fn max_abs_diff(a: &[f32], b: &[f32]) -> f32 {
+    a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0f32, f32::max)
+}
+
 /// The median of `xs`.
 fn median(mut xs: Vec<f64>) -> f64 {
     xs.sort_by(f64::total_cmp);
@@ -183,11 +188,7 @@ pub fn bench_twin(
         td
     };
     let (td_a, td_b) = (composed_step(1), stacked_step(1));
-    let max_diff = td_a
-        .iter()
-        .zip(&td_b)
-        .map(|(a, b)| (a - b).abs())
-        .fold(0f32, f32::max);
+    let max_diff = max_abs_diff(&td_a, &td_b);
     composed_step(10);
     stacked_step(10);
     let (mut a, mut s) = (Vec::new(), Vec::new());
@@ -230,11 +231,7 @@ mod tests {
         let sa = Tensor::cat(vec![obs, act], 1);
         let got: Vec<f32> = stacked.valid().forward(sa).into_data().try_into_vec().unwrap();
         let scale = want.iter().fold(0f32, |m, v| m.max(v.abs()));
-        want.iter()
-            .zip(&got)
-            .map(|(a, b)| (a - b).abs())
-            .fold(0f32, f32::max)
-            / scale
+        max_abs_diff(&want, &got) / scale
     }
 
     #[test]
@@ -264,19 +261,9 @@ mod tests {
                 CriticLoss::Mse,
             );
             let s = stacked.step(&mut ob, 1e-3, &Tensors::new(&b, &ones, &inner), &y());
-            let td = a
-                .abs_td
-                .iter()
-                .zip(&s.abs_td)
-                .map(|(x, y)| (x - y).abs())
-                .fold(0f32, f32::max);
+            let td = max_abs_diff(&a.abs_td, &s.abs_td);
             assert!(td < 1e-4, "step {k}: |TD| differs by {td}");
-            let qm = a
-                .q_min
-                .iter()
-                .zip(&s.q_min)
-                .map(|(x, y)| (x - y).abs())
-                .fold(0f32, f32::max);
+            let qm = max_abs_diff(&a.q_min, &s.q_min);
             assert!(qm < 1e-4, "step {k}: min Q differs by {qm}");
             (twin, stacked) = (a.critic, s.critic);
         }

@@ -54,14 +54,13 @@ fn shown_opt<S: Serializer>(v: &Option<f64>, s: S) -> Result<S::Ok, S::Error> {
 
 /// The CSV header and one line per row, as the csv crate writes them (quoting included).
 pub(crate) fn lines(rows: &[PairedCsv]) -> (String, Vec<String>) {
-    let mut w = csv::WriterBuilder::new()
-        .terminator(csv::Terminator::Any(b'\n'))
-        .from_writer(Vec::new());
-    let empty = rows.is_empty();
-    if empty {
+    if rows.is_empty() {
         // the header alone: the csv crate writes it before the first record only
         return (HEADER.to_string(), Vec::new());
     }
+    let mut w = csv::WriterBuilder::new()
+        .terminator(csv::Terminator::Any(b'\n'))
+        .from_writer(Vec::new());
     for r in rows {
         w.serialize(r).expect("an in-memory writer");
     }

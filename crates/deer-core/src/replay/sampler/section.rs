@@ -176,7 +176,7 @@ impl Sections {
     /// A table's value set by name (the registered section's type reads it).
     fn set_named(&mut self, name: &str, v: toml::Value) -> Result<()> {
         let Some(s) = SectionInfo::named(name) else {
-            let fields = super::super::config::ReplayConfig::KEYS.iter().copied();
+            let fields = crate::replay::ReplayConfig::KEYS.iter().copied();
             let valid: Vec<&str> = fields.chain(SECTIONS.iter().map(|s| s.name)).collect();
             bail!(
                 "unknown field `{name}` in [replay], expected one of `{}`",
